@@ -1,0 +1,226 @@
+//! Every DQN hyperparameter, named and documented in one place, with the two presets.
+//!
+//! `paper` is the seed paper's setting. Its values are those of the PyTorch DQN tutorial it
+//! cites, and where the paper is silent the tutorial's choices are kept (AdamW with amsgrad,
+//! gradient values clipped at 100, one update per environment step, a 10,000-transition memory).
+//! `nature` is Mnih et al. (2015) with Dopamine's Adam. docs/deviations.md lists where either
+//! departs from its source.
+
+use serde::{Deserialize, Serialize};
+
+/// A named starting point for [`DqnConfig`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Preset {
+    #[default]
+    Paper,
+    Nature,
+}
+
+/// How epsilon falls from `start` to `end`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EpsilonDecay {
+    /// `end + (start - end) * exp(-steps / decay_steps)` (the paper, the PyTorch tutorial).
+    Exponential,
+    /// Straight line reaching `end` after `decay_steps` (Nature DQN).
+    Linear,
+}
+
+/// How the target network follows the online one.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase", tag = "kind", deny_unknown_fields)]
+pub enum TargetUpdate {
+    /// `target = tau * online + (1 - tau) * target` after every update.
+    Soft { tau: f32 },
+    /// Copy the online network every `every` updates.
+    Hard { every: u64 },
+}
+
+/// The DQN learner's hyperparameters. Steps are agent steps: one action of one environment.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DqnConfig {
+    /// Transitions per learning batch.
+    pub batch_size: usize,
+    /// Discount factor.
+    pub gamma: f32,
+    /// Adam's learning rate.
+    pub learning_rate: f32,
+    /// Adam's beta1, beta2.
+    pub adam_betas: [f32; 2],
+    /// Adam's epsilon.
+    pub adam_eps: f32,
+    /// Decoupled weight decay (AdamW); 0 is plain Adam. PyTorch's AdamW default is 0.01.
+    pub weight_decay: f32,
+    /// AMSGrad: divide by the running maximum of the second moment.
+    pub amsgrad: bool,
+    /// Clip every gradient element to [-v, v] (PyTorch's `clip_grad_value_`).
+    pub grad_clip_value: Option<f32>,
+    /// Rescale gradients whose global L2 norm exceeds this.
+    pub grad_clip_norm: Option<f32>,
+    /// Target network update rule.
+    pub target_update: TargetUpdate,
+    /// Epsilon at step 0.
+    pub epsilon_start: f32,
+    /// Epsilon once decayed.
+    pub epsilon_end: f32,
+    /// Decay constant (exponential) or length (linear), in agent steps.
+    pub epsilon_decay_steps: f32,
+    pub epsilon_decay: EpsilonDecay,
+    /// Agent steps before the first update (the memory fills with at least this many).
+    pub learning_starts: u64,
+    /// One update per this many agent steps (1 = one update per environment step).
+    pub update_every: u32,
+    /// Replay memory size in transitions.
+    pub replay_capacity: usize,
+    /// Prioritized replay (Schaul et al. 2016): sample in proportion to |TD error|^alpha.
+    pub prioritized: bool,
+    pub priority_alpha: f32,
+    /// Importance-sampling exponent at the start; annealed linearly to 1.
+    pub priority_beta_start: f32,
+    /// Agent steps over which beta reaches 1.
+    pub priority_beta_steps: u64,
+    /// Added to |TD error| so no transition gets priority zero.
+    pub priority_eps: f32,
+    /// Double DQN: the online network picks the next action, the target network values it.
+    pub double_dqn: bool,
+    /// Multi-step returns.
+    pub n_step: usize,
+    /// Huber loss threshold (1.0 is smooth L1).
+    pub huber_delta: f32,
+    /// Learner sees clipped rewards (sign, as in Nature DQN). Raw scores are always logged.
+    pub clip_rewards: bool,
+}
+
+impl Default for DqnConfig {
+    fn default() -> Self {
+        Self::preset(Preset::Paper)
+    }
+}
+
+impl DqnConfig {
+    pub fn preset(preset: Preset) -> Self {
+        match preset {
+            Preset::Paper => Self {
+                batch_size: 128,
+                gamma: 0.99,
+                learning_rate: 1e-4,
+                adam_betas: [0.9, 0.999],
+                adam_eps: 1e-8,
+                weight_decay: 0.01,
+                amsgrad: true,
+                grad_clip_value: Some(100.0),
+                grad_clip_norm: None,
+                target_update: TargetUpdate::Soft { tau: 0.005 },
+                epsilon_start: 0.9,
+                epsilon_end: 0.05,
+                epsilon_decay_steps: 1000.0,
+                epsilon_decay: EpsilonDecay::Exponential,
+                learning_starts: 128,
+                update_every: 1,
+                replay_capacity: 10_000,
+                prioritized: true,
+                priority_alpha: 0.6,
+                priority_beta_start: 0.4,
+                priority_beta_steps: 1_000_000,
+                priority_eps: 1e-6,
+                double_dqn: false,
+                n_step: 1,
+                huber_delta: 1.0,
+                clip_rewards: true,
+            },
+            Preset::Nature => Self {
+                batch_size: 32,
+                gamma: 0.99,
+                learning_rate: 1e-4,
+                adam_betas: [0.9, 0.999],
+                adam_eps: 1.5e-4,
+                weight_decay: 0.0,
+                amsgrad: false,
+                grad_clip_value: None,
+                grad_clip_norm: None,
+                target_update: TargetUpdate::Hard { every: 8_000 },
+                epsilon_start: 1.0,
+                epsilon_end: 0.01,
+                epsilon_decay_steps: 250_000.0,
+                epsilon_decay: EpsilonDecay::Linear,
+                learning_starts: 20_000,
+                update_every: 4,
+                replay_capacity: 1_000_000,
+                prioritized: false,
+                priority_alpha: 0.6,
+                priority_beta_start: 0.4,
+                priority_beta_steps: 1_000_000,
+                priority_eps: 1e-6,
+                double_dqn: false,
+                n_step: 1,
+                huber_delta: 1.0,
+                clip_rewards: true,
+            },
+        }
+    }
+
+    /// Epsilon after `steps` agent steps.
+    pub fn epsilon(&self, steps: u64) -> f32 {
+        let (s, e, d) = (self.epsilon_start, self.epsilon_end, self.epsilon_decay_steps.max(1e-9));
+        match self.epsilon_decay {
+            EpsilonDecay::Exponential => e + (s - e) * (-(steps as f32) / d).exp(),
+            EpsilonDecay::Linear => s + (e - s) * (steps as f32 / d).min(1.0),
+        }
+    }
+
+    /// Importance-sampling exponent after `steps` agent steps.
+    pub fn priority_beta(&self, steps: u64) -> f32 {
+        let f = (steps as f32 / self.priority_beta_steps.max(1) as f32).min(1.0);
+        self.priority_beta_start + (1.0 - self.priority_beta_start) * f
+    }
+
+    /// Problems with the values, each naming its key.
+    pub fn problems(&self) -> Vec<String> {
+        let mut p = Vec::new();
+        if self.batch_size == 0 {
+            p.push("batch_size must be at least 1".into());
+        }
+        if !(0.0..=1.0).contains(&self.gamma) {
+            p.push(format!("gamma must be in [0, 1], not {}", self.gamma));
+        }
+        if self.learning_rate <= 0.0 || self.learning_rate.is_nan() {
+            p.push(format!("learning_rate must be positive, not {}", self.learning_rate));
+        }
+        if self.replay_capacity < self.batch_size {
+            p.push(format!("replay_capacity ({}) must hold at least one batch ({})", self.replay_capacity, self.batch_size));
+        }
+        if self.update_every == 0 {
+            p.push("update_every must be at least 1".into());
+        }
+        if self.n_step == 0 {
+            p.push("n_step must be at least 1".into());
+        }
+        if let TargetUpdate::Soft { tau } = self.target_update
+            && !(tau > 0.0 && tau <= 1.0)
+        {
+            p.push(format!("target_update.tau must be in (0, 1], not {tau}"));
+        }
+        if let TargetUpdate::Hard { every: 0 } = self.target_update {
+            p.push("target_update.every must be at least 1".into());
+        }
+        p
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_epsilon_follows_the_tutorial_formula() {
+        let c = DqnConfig::preset(Preset::Paper);
+        assert!((c.epsilon(0) - 0.9).abs() < 1e-6);
+        let want = 0.05 + 0.85 * (-1.0f32).exp();
+        assert!((c.epsilon(1000) - want).abs() < 1e-6);
+        let n = DqnConfig::preset(Preset::Nature);
+        assert!((n.epsilon(125_000) - 0.505).abs() < 1e-4);
+        assert!((n.epsilon(10_000_000) - 0.01).abs() < 1e-6);
+    }
+}

@@ -1,0 +1,179 @@
+//! The DQN agent: a Q-network with its target, the optimizer, and epsilon-greedy acting over
+//! per-game legal actions. [`replay`] holds its memory, [`learner`] its update.
+
+pub mod config;
+pub mod learner;
+pub mod optim;
+pub mod replay;
+
+use burn::prelude::*;
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64;
+use serde::{Deserialize, Serialize};
+
+pub use config::{DqnConfig, EpsilonDecay, Preset, TargetUpdate};
+pub use learner::UpdateStats;
+pub use replay::{Batch, Replay};
+
+use crate::env::{GameSpec, NUM_CANONICAL};
+use crate::model::{QNetwork, QNetworkConfig, greedy};
+use crate::{Error, Result};
+
+/// How a head's outputs map onto one game's actions.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GameHead {
+    pub game: String,
+    /// Legal head outputs.
+    pub mask: Vec<bool>,
+    /// Env action (index in the game's minimal set) of each head output.
+    pub to_env: Vec<Option<u32>>,
+}
+
+impl GameHead {
+    /// An 18-wide head acts through ALE's canonical ids; a head as wide as the game's
+    /// minimal set acts on it directly.
+    pub fn new(spec: &GameSpec, num_actions: usize) -> Result<Self> {
+        let n = spec.actions.len();
+        if num_actions == NUM_CANONICAL {
+            let to_env: Vec<Option<u32>> =
+                (0..NUM_CANONICAL as u8).map(|c| spec.actions.index_of(c).map(|i| i as u32)).collect();
+            Ok(Self { game: spec.name.clone(), mask: to_env.iter().map(|a| a.is_some()).collect(), to_env })
+        } else if num_actions == n {
+            Ok(Self { game: spec.name.clone(), mask: vec![true; n], to_env: (0..n as u32).map(Some).collect() })
+        } else {
+            Err(Error::Invalid(format!(
+                "a head of {num_actions} actions cannot act in {}, which has {n} actions; use the 18-action canonical head or a fresh head",
+                spec.name
+            )))
+        }
+    }
+    pub fn num_actions(&self) -> usize {
+        self.mask.len()
+    }
+    fn random_action(&self, rng: &mut impl Rng) -> usize {
+        let legal: Vec<usize> = (0..self.mask.len()).filter(|&i| self.mask[i]).collect();
+        legal[rng.random_range(0..legal.len())]
+    }
+}
+
+/// Running totals that a resumed run continues from.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Counters {
+    pub agent_steps: u64,
+    pub updates: u64,
+    pub episodes: u64,
+    pub frames: u64,
+}
+
+/// Where training runs.
+pub fn device(name: &str) -> Result<Device> {
+    match name {
+        "flex" | "cpu" => Ok(Device::flex()),
+        #[cfg(feature = "cuda")]
+        "cuda" => Ok(Device::cuda(0)),
+        #[cfg(feature = "wgpu")]
+        "wgpu" => Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
+        other => Err(Error::Invalid(format!(
+            "device `{other}` is not available in this build; use `flex`{}",
+            if cfg!(any(feature = "cuda", feature = "wgpu")) { " or a GPU backend enabled at build time" } else { " (build with --features cuda or wgpu for GPUs)" }
+        ))),
+    }
+}
+
+/// A DQN agent.
+pub struct Agent {
+    pub net: QNetworkConfig,
+    pub dqn: DqnConfig,
+    /// Trained network (on the autodiff device).
+    pub online: QNetwork,
+    /// Target network (no autodiff).
+    pub target: QNetwork,
+    pub optim: optim::Adam,
+    pub counters: Counters,
+    pub rng: Pcg64,
+    /// Leading conv layers of the encoder that get no gradient (0..=3).
+    pub frozen_conv_layers: usize,
+    pub frozen_head: bool,
+    device: Device,
+    recent_losses: Vec<f32>,
+}
+
+impl Agent {
+    pub fn new(net: QNetworkConfig, dqn: DqnConfig, device: &Device, seed: u64) -> Self {
+        let train_device = device.clone().autodiff();
+        // Burn's initialisers draw from the device's seeded generator.
+        device.seed(seed);
+        let online = net.init(&train_device);
+        let target = online.valid();
+        Self {
+            net,
+            dqn,
+            online,
+            target,
+            optim: optim::Adam::default(),
+            counters: Counters::default(),
+            rng: Pcg64::seed_from_u64(seed),
+            frozen_conv_layers: 0,
+            frozen_head: false,
+            device: device.clone(),
+            recent_losses: Vec::new(),
+        }
+    }
+
+    /// The device inference runs on (no autodiff).
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// Stops gradients into the first `layers` convolutions (3 freezes the whole encoder) and,
+    /// if `head`, into the head.
+    pub fn freeze(&mut self, layers: usize, head: bool) {
+        let mut online = self.online.clone();
+        let e = &mut online.encoder;
+        if layers >= 1 {
+            e.conv1 = e.conv1.clone().no_grad();
+        }
+        if layers >= 2 {
+            e.conv2 = e.conv2.clone().no_grad();
+        }
+        if layers >= 3 {
+            e.conv3 = e.conv3.clone().no_grad();
+        }
+        if head {
+            online.head = online.head.clone().no_grad();
+        }
+        self.online = online;
+        self.frozen_conv_layers = layers.min(3);
+        self.frozen_head = head;
+    }
+
+    /// Current exploration rate.
+    pub fn epsilon(&self) -> f32 {
+        self.dqn.epsilon(self.counters.agent_steps)
+    }
+
+    /// Greedy Q-values of a batch of `[n, 4, 84, 84]` observations.
+    pub fn q_values(&self, obs: &[u8]) -> Vec<f32> {
+        self.online.valid().q_values(obs, &self.device).into_data().convert::<f32>().try_into_vec::<f32>().expect("f32 Q-values")
+    }
+
+    /// Epsilon-greedy actions for a batch of one game's observations: one forward for the batch.
+    /// Returns head indices; map them with `head.to_env`.
+    pub fn act(&mut self, obs: &[u8], head: &GameHead, epsilon: f32) -> Vec<usize> {
+        let n = obs.len() / crate::env::OBS_BYTES;
+        let explore: Vec<bool> = (0..n).map(|_| self.rng.random::<f32>() < epsilon).collect();
+        let greedy_actions = if explore.iter().all(|&e| e) {
+            vec![0; n]
+        } else {
+            let q = self.q_values(obs);
+            let masks: Vec<bool> = (0..n).flat_map(|_| head.mask.iter().copied()).collect();
+            greedy(&q, &masks, head.num_actions())
+        };
+        (0..n).map(|i| if explore[i] { head.random_action(&mut self.rng) } else { greedy_actions[i] }).collect()
+    }
+
+    /// Losses of the last updates (for divergence reports).
+    pub fn recent_losses(&self) -> &[f32] {
+        &self.recent_losses
+    }
+}

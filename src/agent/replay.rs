@@ -1,0 +1,372 @@
+//! Replay memory that stores each 84x84 frame once and rebuilds 4-frame stacks when sampling.
+//!
+//! The memory is split into streams, one per environment, each a ring of entries in time order.
+//! Entry `k` holds the newest frame of observation `o_k`, and, unless `o_k` starts an episode,
+//! the transition that led to it: `o_{k-1} --action--> o_k` with its reward and terminal flag.
+//! A stack for entry `j` is frames `j-3..=j`, with zeros before an episode's first frame (as
+//! ALE's frame stack does). Streams carry their game, so one batch can mix games.
+
+use rand::Rng;
+use rayon::prelude::*;
+
+use crate::env::{FRAME_PIXELS, OBS_BYTES, STACK};
+
+/// A batch ready for the learner. States are f32 in [0, 1], `[B, 4, 84, 84]` flattened.
+#[derive(Debug, Clone, Default)]
+pub struct Batch {
+    pub states: Vec<f32>,
+    pub next_states: Vec<f32>,
+    /// Head index of the action taken.
+    pub actions: Vec<i64>,
+    /// n-step discounted (clipped) reward.
+    pub rewards: Vec<f32>,
+    /// `gamma^m` for a bootstrapped target, 0 where the episode terminated.
+    pub discounts: Vec<f32>,
+    /// Game index of each sample (selects its action mask).
+    pub games: Vec<u16>,
+    /// Importance-sampling weights (all 1 for uniform sampling).
+    pub weights: Vec<f32>,
+    /// Memory indices, for priority updates.
+    pub indices: Vec<usize>,
+}
+
+impl Batch {
+    pub fn len(&self) -> usize {
+        self.actions.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.actions.is_empty()
+    }
+}
+
+struct Stream {
+    game: u16,
+    frames: Vec<u8>,
+    action: Vec<u8>,
+    reward: Vec<f32>,
+    terminal: Vec<bool>,
+    start: Vec<bool>,
+    /// Entries ever written; slot of entry `e` is `e % cap`.
+    written: u64,
+}
+
+/// The replay memory.
+pub struct Replay {
+    streams: Vec<Stream>,
+    cap: usize,
+    tree: Option<SumTree>,
+    max_priority: f64,
+    alpha: f32,
+    gamma: f32,
+    n_step: usize,
+}
+
+impl Replay {
+    /// `capacity` transitions shared evenly by one stream per entry of `stream_games`.
+    pub fn new(capacity: usize, stream_games: &[u16], prioritized: bool, alpha: f32, gamma: f32, n_step: usize) -> Self {
+        let cap = (capacity / stream_games.len().max(1)).max(STACK + n_step + 1);
+        let streams = stream_games
+            .iter()
+            .map(|&game| Stream {
+                game,
+                frames: vec![0; cap * FRAME_PIXELS],
+                action: vec![0; cap],
+                reward: vec![0.0; cap],
+                terminal: vec![false; cap],
+                start: vec![true; cap],
+                written: 0,
+            })
+            .collect();
+        Self {
+            streams,
+            cap,
+            tree: prioritized.then(|| SumTree::new(cap * stream_games.len())),
+            max_priority: 1.0,
+            alpha,
+            gamma,
+            n_step,
+        }
+    }
+
+    pub fn num_streams(&self) -> usize {
+        self.streams.len()
+    }
+
+    /// Transitions that can be sampled.
+    pub fn len(&self) -> usize {
+        self.streams.iter().map(|s| (s.written as usize).min(self.cap).saturating_sub(STACK)).sum()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Bytes held by the memory's buffers.
+    pub fn bytes(&self) -> usize {
+        let per_slot = FRAME_PIXELS + 1 + 4 + 2;
+        self.streams.len() * self.cap * per_slot + self.tree.as_ref().map_or(0, |t| t.nodes.len() * 8)
+    }
+
+    fn write(&mut self, stream: usize, obs: &[u8], start: bool, action: u8, reward: f32, terminal: bool) {
+        let cap = self.cap;
+        let s = &mut self.streams[stream];
+        let slot = (s.written % cap as u64) as usize;
+        // Newest frame of the stacked observation.
+        s.frames[slot * FRAME_PIXELS..(slot + 1) * FRAME_PIXELS].copy_from_slice(&obs[(STACK - 1) * FRAME_PIXELS..OBS_BYTES]);
+        s.start[slot] = start;
+        s.action[slot] = action;
+        s.reward[slot] = reward;
+        s.terminal[slot] = terminal;
+        s.written += 1;
+        if let Some(tree) = &mut self.tree {
+            tree.set(stream * cap + slot, if start { 0.0 } else { self.max_priority });
+        }
+    }
+
+    /// Records `obs` (one env's stacked observation) as the first of an episode.
+    pub fn push_start(&mut self, stream: usize, obs: &[u8]) {
+        self.write(stream, obs, true, 0, 0.0, false);
+    }
+
+    /// Records the transition that led to `obs`.
+    pub fn push_step(&mut self, stream: usize, obs: &[u8], action: u8, reward: f32, terminal: bool) {
+        self.write(stream, obs, false, action, reward, terminal);
+    }
+
+    /// Whether entry `e` of stream `s` (absolute count) can be sampled as a transition.
+    fn valid(&self, s: &Stream, e: u64) -> bool {
+        let oldest = s.written.saturating_sub(self.cap as u64);
+        // The state's stack reaches back STACK-1 entries before e-1.
+        e < s.written && e >= oldest + STACK as u64 && !s.start[(e % self.cap as u64) as usize]
+    }
+
+    /// Writes the stack ending at entry `e` into `out` as f32 in [0, 1].
+    fn stack_into(&self, s: &Stream, e: u64, out: &mut [f32]) {
+        let cap = self.cap as u64;
+        let mut present = true;
+        for t in 0..STACK {
+            let dst = &mut out[(STACK - 1 - t) * FRAME_PIXELS..(STACK - t) * FRAME_PIXELS];
+            let idx = e - t as u64;
+            if present {
+                let slot = (idx % cap) as usize;
+                let src = &s.frames[slot * FRAME_PIXELS..(slot + 1) * FRAME_PIXELS];
+                for (d, &p) in dst.iter_mut().zip(src) {
+                    *d = p as f32 * (1.0 / 255.0);
+                }
+                present = !s.start[slot];
+            } else {
+                dst.fill(0.0);
+            }
+        }
+    }
+
+    /// Stream and absolute entry number living at a memory index, if written.
+    fn locate(&self, index: usize) -> Option<(usize, u64)> {
+        let (stream, slot) = (index / self.cap, (index % self.cap) as u64);
+        let w = self.streams[stream].written;
+        let last = w.checked_sub(1)?;
+        let cap = self.cap as u64;
+        let back = (last % cap + cap - slot) % cap;
+        Some((stream, last.checked_sub(back)?))
+    }
+
+    /// Samples `batch` transitions, uniformly or by priority.
+    pub fn sample(&self, batch: usize, beta: f32, rng: &mut impl Rng) -> Option<Batch> {
+        if self.len() < batch {
+            return None;
+        }
+        let total = self.streams.len() * self.cap;
+        let mut picks: Vec<(usize, f32)> = Vec::with_capacity(batch);
+        let mut tries = 0;
+        while picks.len() < batch {
+            tries += 1;
+            if tries > batch * 1000 {
+                return None;
+            }
+            let (index, prob) = match &self.tree {
+                Some(tree) => {
+                    let seg = tree.total() / batch as f64;
+                    let k = picks.len() as f64;
+                    let u = (k + rng.random::<f64>()) * seg;
+                    let i = tree.find(u);
+                    (i, (tree.get(i) / tree.total()) as f32)
+                }
+                None => (rng.random_range(0..total), 1.0 / total as f32),
+            };
+            if let Some((stream, e)) = self.locate(index)
+                && self.valid(&self.streams[stream], e)
+            {
+                picks.push((index, prob));
+            }
+        }
+        let n = self.len() as f32;
+        let mut weights: Vec<f32> = if self.tree.is_some() {
+            picks.iter().map(|&(_, p)| (n * p.max(1e-12)).powf(-beta)).collect()
+        } else {
+            vec![1.0; batch]
+        };
+        let wmax = weights.iter().cloned().fold(0.0f32, f32::max).max(1e-12);
+        weights.iter_mut().for_each(|w| *w /= wmax);
+
+        let mut out = Batch {
+            states: vec![0.0; batch * OBS_BYTES],
+            next_states: vec![0.0; batch * OBS_BYTES],
+            actions: Vec::with_capacity(batch),
+            rewards: Vec::with_capacity(batch),
+            discounts: Vec::with_capacity(batch),
+            games: Vec::with_capacity(batch),
+            weights,
+            indices: picks.iter().map(|p| p.0).collect(),
+        };
+        let mut nexts = Vec::with_capacity(batch);
+        for &(index, _) in &picks {
+            let (stream, e) = self.locate(index).expect("picked entries are written");
+            let s = &self.streams[stream];
+            let cap = self.cap as u64;
+            let (mut ret, mut disc, mut last) = (0.0f32, 1.0f32, e);
+            for j in 0..self.n_step as u64 {
+                let slot = ((e + j) % cap) as usize;
+                ret += disc * s.reward[slot];
+                disc *= self.gamma;
+                last = e + j;
+                if s.terminal[slot] {
+                    disc = 0.0;
+                    break;
+                }
+                let next = e + j + 1;
+                if next >= s.written || s.start[(next % cap) as usize] {
+                    break;
+                }
+            }
+            out.actions.push(s.action[(e % cap) as usize] as i64);
+            out.rewards.push(ret);
+            out.discounts.push(disc);
+            out.games.push(s.game);
+            nexts.push((stream, e - 1, last));
+        }
+        out.states.par_chunks_mut(OBS_BYTES).zip(out.next_states.par_chunks_mut(OBS_BYTES)).zip(nexts.par_iter()).for_each(
+            |((st, nx), &(stream, prev, last))| {
+                let s = &self.streams[stream];
+                self.stack_into(s, prev, st);
+                self.stack_into(s, last, nx);
+            },
+        );
+        Some(out)
+    }
+
+    /// Sets priorities from the batch's TD errors.
+    pub fn update_priorities(&mut self, indices: &[usize], td_errors: &[f32], eps: f32) {
+        if let Some(tree) = &mut self.tree {
+            for (&i, &td) in indices.iter().zip(td_errors) {
+                let p = ((td.abs() + eps) as f64).powf(self.alpha as f64);
+                self.max_priority = self.max_priority.max(p);
+                tree.set(i, p);
+            }
+        }
+    }
+}
+
+/// Binary sum tree over leaf priorities: O(log n) update and prefix-sum search.
+pub struct SumTree {
+    leaves: usize,
+    nodes: Vec<f64>,
+}
+
+impl SumTree {
+    pub fn new(n: usize) -> Self {
+        let leaves = n.next_power_of_two().max(1);
+        Self { leaves, nodes: vec![0.0; 2 * leaves] }
+    }
+    pub fn total(&self) -> f64 {
+        self.nodes[1]
+    }
+    pub fn get(&self, i: usize) -> f64 {
+        self.nodes[self.leaves + i]
+    }
+    pub fn set(&mut self, i: usize, p: f64) {
+        let mut k = self.leaves + i;
+        let delta = p - self.nodes[k];
+        while k >= 1 {
+            self.nodes[k] += delta;
+            k /= 2;
+        }
+    }
+    /// Leaf whose cumulative range contains `u` (0 <= u < total).
+    pub fn find(&self, mut u: f64) -> usize {
+        let mut k = 1;
+        while k < self.leaves {
+            let left = self.nodes[2 * k];
+            if u < left || self.nodes[2 * k + 1] <= 0.0 {
+                k *= 2;
+            } else {
+                u -= left;
+                k = 2 * k + 1;
+            }
+        }
+        k - self.leaves
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn sum_tree_samples_in_proportion_to_priority() {
+        let mut t = SumTree::new(5);
+        let p = [1.0, 2.0, 0.0, 3.0, 4.0];
+        for (i, &v) in p.iter().enumerate() {
+            t.set(i, v);
+        }
+        assert_eq!(t.total(), 10.0);
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(1);
+        let mut counts = [0usize; 5];
+        let draws = 200_000;
+        for _ in 0..draws {
+            counts[t.find(rng.random::<f64>() * t.total())] += 1;
+        }
+        for i in 0..5 {
+            let freq = counts[i] as f64 / draws as f64;
+            assert!((freq - p[i] / 10.0).abs() < 0.01, "leaf {i}: {freq} vs {}", p[i] / 10.0);
+        }
+    }
+
+    fn obs_with(v: u8) -> Vec<u8> {
+        let mut o = vec![0u8; OBS_BYTES];
+        o[(STACK - 1) * FRAME_PIXELS..].fill(v);
+        o
+    }
+
+    #[test]
+    fn stacks_never_cross_episode_starts() {
+        let mut r = Replay::new(64, &[0], false, 0.6, 0.99, 1);
+        // Episode A: frames 10, 11, 12 (terminal). Episode B: frames 20, 21, 22, 23.
+        r.push_start(0, &obs_with(10));
+        r.push_step(0, &obs_with(11), 1, 1.0, false);
+        r.push_step(0, &obs_with(12), 2, 1.0, true);
+        r.push_start(0, &obs_with(20));
+        for (v, a) in [(21, 3), (22, 4), (23, 5)] {
+            r.push_step(0, &obs_with(v), a, 0.0, false);
+        }
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(0);
+        let b = r.sample(32, 1.0, &mut rng).unwrap();
+        for i in 0..b.len() {
+            let frame = |s: &[f32], k: usize| (s[i * OBS_BYTES + k * FRAME_PIXELS] * 255.0).round() as u8;
+            let state: Vec<u8> = (0..STACK).map(|k| frame(&b.states, k)).collect();
+            let next: Vec<u8> = (0..STACK).map(|k| frame(&b.next_states, k)).collect();
+            // Frames of one stack all come from one episode, zeros before its start.
+            for st in [&state, &next] {
+                let nonzero: Vec<u8> = st.iter().copied().filter(|&f| f != 0).collect();
+                assert!(nonzero.iter().all(|&f| f / 10 == nonzero[0] / 10), "mixed episodes in {st:?}");
+                assert!(nonzero.windows(2).all(|w| w[1] == w[0] + 1), "not consecutive: {st:?}");
+            }
+            assert_eq!(next[3], state[3] + 1);
+            assert_eq!(b.actions[i] as u8, if next[3] < 20 { next[3] - 10 } else { next[3] - 18 });
+            if next[3] == 12 {
+                assert_eq!(b.discounts[i], 0.0);
+            } else {
+                assert!((b.discounts[i] - 0.99).abs() < 1e-6);
+            }
+        }
+    }
+}

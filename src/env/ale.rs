@@ -1,0 +1,362 @@
+//! Atari games through ale-py. This is the only module that touches Python (pyo3).
+//!
+//! The step loop drives ale-py's native C++ vector interface (`ALEVectorInterface`, the engine
+//! behind `AtariVectorEnv`): emulation, frame skip, max-pooling, resizing, grayscale and frame
+//! stacking run in its C++ threads. Per batched step Rust makes two Python calls (`send`,
+//! `recv`) and copies each returned array once into its own buffers; nothing per env or per
+//! pixel goes through Python. Rewards come back unclipped, so raw game scores are exact; the
+//! learner clips on the Rust side.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::{Mutex, OnceLock};
+
+use pyo3::buffer::PyBuffer;
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList};
+
+use super::actions::{ActionSet, canonical_id};
+use super::games::{GameKind, GameSpec, display_name};
+use super::{EnvConfig, EpisodeCounters, EpisodeEnd, OBS_BYTES, StepView, VecEnv};
+use crate::{Error, Result};
+
+/// The ale-py release uga is built and tested against.
+pub const ALE_PY_VERSION: &str = "0.12.1";
+
+/// The Python interpreter pyo3 was linked against; pip must install for this one.
+const PYTHON: &str = env!("UGA_PYTHON");
+
+type Notice = Box<dyn Fn(&str) + Send + Sync>;
+static NOTICE: OnceLock<Notice> = OnceLock::new();
+static READY: OnceLock<std::result::Result<(), String>> = OnceLock::new();
+static SPECS: OnceLock<Mutex<HashMap<String, GameSpec>>> = OnceLock::new();
+static ROM_IDS: OnceLock<Vec<String>> = OnceLock::new();
+
+/// Lets the application say something when ale-py is installed on first use (the library
+/// itself never prints).
+pub fn set_notice_handler(f: impl Fn(&str) + Send + Sync + 'static) {
+    let _ = NOTICE.set(Box::new(f));
+}
+
+/// Where uga keeps its own Python packages: `$UGA_HOME/python`, by default `.uga/python` in the
+/// project directory.
+pub fn python_dir() -> PathBuf {
+    crate::uga_home().join("python")
+}
+
+fn install_command(dir: &std::path::Path) -> String {
+    format!("{PYTHON} -m pip install --target {} ale-py=={ALE_PY_VERSION}", dir.display())
+}
+
+/// Installs the pinned ale-py into [`python_dir`] unless it is there, then puts that directory
+/// first on the embedded interpreter's `sys.path`.
+pub fn ensure_ready() -> Result<()> {
+    let dir = python_dir();
+    READY
+        .get_or_init(|| {
+            let marker = dir.join(format!("ale_py-{ALE_PY_VERSION}.dist-info"));
+            if !marker.exists() {
+                if let Some(n) = NOTICE.get() {
+                    n(&format!("installing ale-py {ALE_PY_VERSION} into {} (first use only)", dir.display()));
+                }
+                let out = std::process::Command::new(PYTHON)
+                    .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check", "--no-warn-script-location"])
+                    .arg("--target")
+                    .arg(&dir)
+                    .arg(format!("ale-py=={ALE_PY_VERSION}"))
+                    .output();
+                match out {
+                    Err(e) => return Err(format!("could not run {PYTHON}: {e}")),
+                    Ok(o) if !o.status.success() => {
+                        return Err(format!("pip failed:\n{}", String::from_utf8_lossy(&o.stderr).trim()));
+                    }
+                    Ok(_) if !marker.exists() => return Err(format!("pip ran but {} is missing", marker.display())),
+                    Ok(_) => {}
+                }
+            }
+            Python::attach(|py| -> PyResult<()> {
+                let sys = py.import("sys")?;
+                let path = sys.getattr("path")?.cast_into::<PyList>()?;
+                path.insert(0, dir.to_string_lossy().as_ref())?;
+                let ale = py.import("ale_py")?;
+                ale.getattr("ALEInterface")?.call_method1("setLoggerMode", (ale.getattr("LoggerMode")?.getattr("Error")?,))?;
+                Ok(())
+            })
+            .map_err(|e| Python::attach(|py| format_py_err(py, &e)))
+        })
+        .clone()
+        .map_err(|reason| Error::AleSetup { reason, command: install_command(&dir) })
+}
+
+fn format_py_err(py: Python<'_>, err: &PyErr) -> String {
+    let tb = err.traceback(py).and_then(|t| t.format().ok()).unwrap_or_default();
+    format!("{tb}{err}")
+}
+
+fn py_err(context: impl Into<String>) -> impl FnOnce(PyErr) -> Error {
+    let context = context.into();
+    move |e| Error::Python { context, message: Python::attach(|py| format_py_err(py, &e)) }
+}
+
+/// Every ROM id ale-py ships, snake_case.
+pub fn rom_ids() -> Result<Vec<String>> {
+    if let Some(ids) = ROM_IDS.get() {
+        return Ok(ids.clone());
+    }
+    ensure_ready()?;
+    let ids: Vec<String> = Python::attach(|py| {
+        py.import("ale_py.roms")?.call_method0("get_all_rom_ids")?.extract()
+    })
+    .map_err(py_err("listing ROMs"))?;
+    Ok(ROM_IDS.get_or_init(|| ids).clone())
+}
+
+/// Loads a ROM once to read its minimal action set, modes and difficulties.
+pub fn game_spec(id: &str) -> Result<GameSpec> {
+    let cache = SPECS.get_or_init(|| Mutex::new(HashMap::new()));
+    if let Some(s) = cache.lock().unwrap().get(id) {
+        return Ok(s.clone());
+    }
+    ensure_ready()?;
+    let spec = Python::attach(|py| -> PyResult<Option<GameSpec>> {
+        let ale_py = py.import("ale_py")?;
+        let path = py.import("ale_py.roms")?.call_method1("get_rom_path", (id,))?;
+        let ale = ale_py.getattr("ALEInterface")?.call0()?;
+        // Loading an unsupported ROM makes ALE exit the process; ask first.
+        if !ale.call_method1("isSupportedROM", (&path,))?.is_truthy()? {
+            return Ok(None);
+        }
+        ale.call_method1("loadROM", (&path,))?;
+        let mut actions = Vec::new();
+        for a in ale.call_method0("getMinimalActionSet")?.try_iter()? {
+            let name: String = a?.getattr("name")?.extract()?;
+            actions.push(canonical_id(&name).unwrap_or(0));
+        }
+        Ok(Some(GameSpec {
+            id: id.to_string(),
+            name: display_name(id),
+            kind: GameKind::Atari,
+            actions: ActionSet::new(actions),
+            modes: ale.call_method0("getAvailableModes")?.extract()?,
+            difficulties: ale.call_method0("getAvailableDifficulties")?.extract()?,
+        }))
+    })
+    .map_err(py_err(format!("loading the ROM of {}", display_name(id))))?
+    .ok_or_else(|| Error::Invalid(format!("{} ships with ale-py but ALE cannot run it (unsupported ROM)", display_name(id))))?;
+    cache.lock().unwrap().insert(id.to_string(), spec.clone());
+    Ok(spec)
+}
+
+/// Every playable Atari game, cached on disk after the first listing (loading 100 ROMs takes a
+/// while).
+pub fn catalog() -> Result<Vec<GameSpec>> {
+    let cache = crate::uga_home().join(format!("catalog-ale-{ALE_PY_VERSION}.json"));
+    if let Ok(text) = std::fs::read_to_string(&cache)
+        && let Ok(specs) = serde_json::from_str::<Vec<GameSpec>>(&text)
+    {
+        return Ok(specs);
+    }
+    let mut specs = Vec::new();
+    for id in rom_ids()? {
+        if let Ok(s) = game_spec(&id) {
+            specs.push(s);
+        }
+    }
+    if let Ok(text) = serde_json::to_string(&specs) {
+        let _ = crate::fsutil::write_atomic(&cache, text.as_bytes());
+    }
+    Ok(specs)
+}
+
+/// `n` Atari games of one ROM stepped by ale-py's C++ vector interface.
+pub struct AleVecEnv {
+    spec: GameSpec,
+    env: Py<PyAny>,
+    actions_np: Py<PyAny>,
+    paddle_np: Py<PyAny>,
+    n: usize,
+    max_frames: u64,
+    obs: Vec<u8>,
+    raw_rewards: Vec<i32>,
+    flags: Vec<u8>,
+    rewards: Vec<f32>,
+    terminated: Vec<bool>,
+    truncated: Vec<bool>,
+    life_lost: Vec<bool>,
+    reset_flags: Vec<bool>,
+    needs_reset: Vec<bool>,
+    lives: Vec<i32>,
+    new_lives: Vec<i32>,
+    episode_frames: Vec<i32>,
+    finished: Vec<EpisodeEnd>,
+    counters: EpisodeCounters,
+}
+
+impl AleVecEnv {
+    pub fn new(spec: &GameSpec, config: &EnvConfig) -> Result<Self> {
+        ensure_ready()?;
+        if config.mode.is_some_and(|m| Some(&m) != spec.modes.first())
+            || config.difficulty.is_some_and(|d| Some(&d) != spec.difficulties.first())
+        {
+            return Err(Error::Invalid(format!(
+                "{}: ale-py {ALE_PY_VERSION}'s vector env runs only a game's default mode ({:?}) and difficulty ({:?}); \
+                 other flavours need the ALEInterface path, which uga does not have yet",
+                spec.name,
+                spec.modes.first(),
+                spec.difficulties.first()
+            )));
+        }
+        let n = config.num_envs;
+        let (env, actions_np, paddle_np) = Python::attach(|py| -> PyResult<_> {
+            let np = py.import("numpy")?;
+            let path = py.import("ale_py.roms")?.call_method1("get_rom_path", (spec.id.as_str(),))?;
+            let kw = PyDict::new(py);
+            kw.set_item("rom_path", path)?;
+            kw.set_item("num_envs", n)?;
+            kw.set_item("frame_skip", config.frame_skip)?;
+            kw.set_item("stack_num", super::STACK)?;
+            kw.set_item("img_height", super::FRAME_SIDE)?;
+            kw.set_item("img_width", super::FRAME_SIDE)?;
+            kw.set_item("grayscale", true)?;
+            kw.set_item("maxpool", true)?;
+            kw.set_item("noop_max", config.noop_max)?;
+            kw.set_item("use_fire_reset", config.fire_on_reset)?;
+            kw.set_item("episodic_life", false)?;
+            kw.set_item("life_loss_info", false)?;
+            kw.set_item("reward_clipping", false)?;
+            kw.set_item("max_episode_steps", config.max_episode_frames)?;
+            kw.set_item("repeat_action_probability", config.repeat_action_probability)?;
+            kw.set_item("full_action_space", config.full_action_space)?;
+            kw.set_item("batch_size", 0)?;
+            kw.set_item("num_threads", config.num_threads)?;
+            kw.set_item("thread_affinity_offset", -1)?;
+            kw.set_item("autoreset_mode", "NextStep")?;
+            let env = py.import("ale_py._ale_py")?.getattr("ALEVectorInterface")?.call((), Some(&kw))?;
+            let actions = np.call_method1("zeros", (n, np.getattr("int32")?))?;
+            let paddle = np.call_method1("ones", (n, np.getattr("float32")?))?;
+            Ok((env.unbind(), actions.unbind(), paddle.unbind()))
+        })
+        .map_err(py_err(format!("starting {} environments of {}", n, spec.name)))?;
+        let mut spec = spec.clone();
+        if config.full_action_space {
+            spec.actions = ActionSet::full();
+        }
+        Ok(Self {
+            spec,
+            env,
+            actions_np,
+            paddle_np,
+            n,
+            max_frames: config.max_episode_frames as u64,
+            obs: vec![0; n * OBS_BYTES],
+            raw_rewards: vec![0; n],
+            flags: vec![0; n],
+            rewards: vec![0.0; n],
+            terminated: vec![false; n],
+            truncated: vec![false; n],
+            life_lost: vec![false; n],
+            reset_flags: vec![false; n],
+            needs_reset: vec![false; n],
+            lives: vec![0; n],
+            new_lives: vec![0; n],
+            episode_frames: vec![0; n],
+            finished: Vec::new(),
+            counters: EpisodeCounters::new(n),
+        })
+    }
+}
+
+fn copy_into<T: pyo3::buffer::Element + Copy>(obj: &Bound<'_, PyAny>, out: &mut [T]) -> PyResult<()> {
+    PyBuffer::<T>::get(obj)?.copy_to_slice(obj.py(), out)
+}
+
+impl VecEnv for AleVecEnv {
+    fn spec(&self) -> &GameSpec {
+        &self.spec
+    }
+    fn num_envs(&self) -> usize {
+        self.n
+    }
+
+    fn reset(&mut self, seed: u64) -> Result<&[u8]> {
+        let n = self.n;
+        Python::attach(|py| -> PyResult<()> {
+            let np = py.import("numpy")?;
+            let idx = np.call_method1("arange", (n, np.getattr("int32")?))?;
+            // ALE seeds are C ints.
+            let seed = (seed % (i32::MAX as u64 / 2)) as i64;
+            let seeds = np.call_method1("arange", (seed, seed + n as i64, 1, np.getattr("int32")?))?;
+            let res = self.env.bind(py).call_method1("reset", (idx, seeds))?;
+            copy_into(&res.get_item(0)?, &mut self.obs)?;
+            copy_into(&res.get_item(1)?.get_item("lives")?, &mut self.lives)?;
+            Ok(())
+        })
+        .map_err(py_err(format!("resetting {}", self.spec.name)))?;
+        self.needs_reset.fill(false);
+        self.counters = EpisodeCounters::new(n);
+        Ok(&self.obs)
+    }
+
+    fn send(&mut self, actions: &[u32]) -> Result<()> {
+        if actions.len() != self.n {
+            return Err(Error::Invalid(format!("{} actions sent to {} environments of {}", actions.len(), self.n, self.spec.name)));
+        }
+        let limit = self.spec.actions.len() as u32;
+        let acts: Vec<i32> = actions.iter().map(|&a| a.min(limit - 1) as i32).collect();
+        Python::attach(|py| -> PyResult<()> {
+            let a = self.actions_np.bind(py);
+            PyBuffer::<i32>::get(a)?.copy_from_slice(py, &acts)?;
+            self.env.bind(py).call_method1("send", (a, self.paddle_np.bind(py)))?;
+            Ok(())
+        })
+        .map_err(py_err(format!("stepping {}", self.spec.name)))
+    }
+
+    fn recv(&mut self) -> Result<StepView<'_>> {
+        Python::attach(|py| -> PyResult<()> {
+            let res = self.env.bind(py).call_method0("recv")?;
+            copy_into(&res.get_item(0)?, &mut self.obs)?;
+            copy_into(&res.get_item(1)?, &mut self.raw_rewards)?;
+            let u8_type = py.import("numpy")?.getattr("uint8")?;
+            copy_into(&res.get_item(2)?.call_method1("view", (&u8_type,))?, &mut self.flags)?;
+            self.terminated.iter_mut().zip(&self.flags).for_each(|(t, &f)| *t = f != 0);
+            copy_into(&res.get_item(3)?.call_method1("view", (&u8_type,))?, &mut self.flags)?;
+            self.truncated.iter_mut().zip(&self.flags).for_each(|(t, &f)| *t = f != 0);
+            let info = res.get_item(4)?;
+            copy_into(&info.get_item("lives")?, &mut self.new_lives)?;
+            copy_into(&info.get_item("episode_frame_number")?, &mut self.episode_frames)?;
+            Ok(())
+        })
+        .map_err(py_err(format!("stepping {}", self.spec.name)))?;
+        self.finished.clear();
+        for i in 0..self.n {
+            self.rewards[i] = self.raw_rewards[i] as f32;
+            self.reset_flags[i] = std::mem::take(&mut self.needs_reset[i]);
+            if self.reset_flags[i] {
+                self.life_lost[i] = false;
+                self.lives[i] = self.new_lives[i];
+                continue;
+            }
+            self.life_lost[i] = self.new_lives[i] < self.lives[i];
+            self.lives[i] = self.new_lives[i];
+            self.counters.add(i, self.rewards[i]);
+            let frames = self.episode_frames[i] as u64;
+            // ALE flags the cap as truncation; a cap hit on the game's last frame counts as both.
+            let truncated = self.truncated[i] || (!self.terminated[i] && frames >= self.max_frames);
+            self.truncated[i] = truncated && !self.terminated[i];
+            if self.terminated[i] || self.truncated[i] {
+                self.needs_reset[i] = true;
+                self.finished.push(self.counters.finish(i, frames, self.truncated[i]));
+            }
+        }
+        Ok(StepView {
+            obs: &self.obs,
+            rewards: &self.rewards,
+            terminated: &self.terminated,
+            truncated: &self.truncated,
+            life_lost: &self.life_lost,
+            reset: &self.reset_flags,
+            finished: &self.finished,
+        })
+    }
+}

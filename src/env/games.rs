@@ -1,0 +1,160 @@
+//! Game names as users type them, resolved to a [`GameSpec`]: toy games by table, Atari games
+//! by asking ale-py which ROMs it ships.
+
+use serde::{Deserialize, Serialize};
+
+use super::actions::ActionSet;
+use super::toy::ToyGame;
+use crate::{Error, Result};
+
+/// Where a game runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum GameKind {
+    /// ale-py's emulator.
+    Atari,
+    /// A pure-Rust toy game.
+    Toy(ToyGame),
+}
+
+/// Everything uga knows about a game before it starts one.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GameSpec {
+    /// Canonical snake_case id: `space_invaders`, `toy_catch`.
+    pub id: String,
+    /// CamelCase display name: `SpaceInvaders`, `ToyCatch`.
+    pub name: String,
+    pub kind: GameKind,
+    /// Minimal action set, mapped into ALE's 18 canonical actions.
+    pub actions: ActionSet,
+    pub modes: Vec<u32>,
+    pub difficulties: Vec<u32>,
+}
+
+impl GameSpec {
+    /// Refuses a mode or difficulty the game lacks, listing what it has.
+    pub fn check_flavour(&self, mode: Option<u32>, difficulty: Option<u32>) -> Result<()> {
+        if let Some(m) = mode
+            && !self.modes.contains(&m)
+        {
+            return Err(Error::UnknownMode { game: self.name.clone(), mode: m, available: self.modes.clone() });
+        }
+        if let Some(d) = difficulty
+            && !self.difficulties.contains(&d)
+        {
+            return Err(Error::UnknownDifficulty {
+                game: self.name.clone(),
+                difficulty: d,
+                available: self.difficulties.clone(),
+            });
+        }
+        Ok(())
+    }
+    pub fn is_toy(&self) -> bool {
+        matches!(self.kind, GameKind::Toy(_))
+    }
+}
+
+/// `ALE/SpaceInvaders-v5`, `SpaceInvadersNoFrameskip-v4`, `space_invaders`, `spaceinvaders`
+/// all become `spaceinvaders`: the key names are compared by.
+pub fn name_key(name: &str) -> String {
+    let mut s = name.trim();
+    if let Some(rest) = s.strip_prefix("ALE/").or_else(|| s.strip_prefix("ale/")) {
+        s = rest;
+    }
+    // Gym version suffix: `-v0`, `-v4`, `-v5`.
+    if let Some(pos) = s.rfind("-v")
+        && s[pos + 2..].chars().all(|c| c.is_ascii_digit())
+        && pos + 2 < s.len()
+    {
+        s = &s[..pos];
+    }
+    let mut key: String = s.chars().filter(|c| c.is_ascii_alphanumeric()).collect::<String>().to_ascii_lowercase();
+    for suffix in ["noframeskip", "deterministic"] {
+        if let Some(k) = key.strip_suffix(suffix) {
+            key = k.to_string();
+        }
+    }
+    key
+}
+
+/// `space_invaders` -> `SpaceInvaders`.
+pub fn display_name(id: &str) -> String {
+    id.split('_')
+        .map(|w| {
+            let mut c = w.chars();
+            match c.next() {
+                Some(f) => f.to_ascii_uppercase().to_string() + c.as_str(),
+                None => String::new(),
+            }
+        })
+        .collect()
+}
+
+/// Resolves what a user typed to a game, toy or Atari. Atari names need ale-py (installed on
+/// first use).
+pub fn resolve(name: &str) -> Result<GameSpec> {
+    let key = name_key(name);
+    if let Some(game) = ToyGame::ALL.iter().find(|g| name_key(g.id()) == key) {
+        return Ok(game.spec());
+    }
+    let roms = super::ale::rom_ids()?;
+    match roms.iter().find(|id| name_key(id) == key) {
+        Some(id) => super::ale::game_spec(id),
+        None => {
+            let mut candidates: Vec<String> = roms.clone();
+            candidates.extend(ToyGame::ALL.iter().map(|g| g.id().to_string()));
+            Err(unknown_game(name, &candidates))
+        }
+    }
+}
+
+/// The error for an unknown name, with the closest known names.
+pub fn unknown_game(name: &str, known_ids: &[String]) -> Error {
+    let key = name_key(name);
+    let mut scored: Vec<(usize, &String)> =
+        known_ids.iter().map(|id| (edit_distance(&key, &name_key(id)), id)).collect();
+    scored.sort();
+    let close: Vec<String> = scored
+        .iter()
+        .take(3)
+        .filter(|(d, _)| *d <= key.len().max(3) / 2 + 1)
+        .map(|(_, id)| display_name(id))
+        .collect();
+    let suggestions = if close.is_empty() { String::new() } else { format!("; did you mean {}?", close.join(", ")) };
+    Error::UnknownGame { name: name.to_string(), suggestions }
+}
+
+fn edit_distance(a: &str, b: &str) -> usize {
+    let b: Vec<char> = b.chars().collect();
+    let mut prev: Vec<usize> = (0..=b.len()).collect();
+    for (i, ca) in a.chars().enumerate() {
+        let mut cur = vec![i + 1; b.len() + 1];
+        for (j, &cb) in b.iter().enumerate() {
+            cur[j + 1] = (prev[j] + usize::from(ca != cb)).min(prev[j + 1] + 1).min(cur[j] + 1);
+        }
+        prev = cur;
+    }
+    prev[b.len()]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_users_type_share_one_key() {
+        for n in ["SpaceInvaders", "ALE/SpaceInvaders-v5", "space_invaders", "SPACE-INVADERS", "SpaceInvadersNoFrameskip-v4"] {
+            assert_eq!(name_key(n), "spaceinvaders", "{n}");
+        }
+        assert_eq!(display_name("demon_attack"), "DemonAttack");
+    }
+
+    #[test]
+    fn unknown_names_suggest_close_ones() {
+        let known = vec!["space_invaders".to_string(), "demon_attack".to_string(), "pong".to_string()];
+        let msg = unknown_game("SpaceInvader", &known).to_string();
+        assert!(msg.contains("did you mean SpaceInvaders"), "{msg}");
+        let msg = unknown_game("zzzzzzzzzzzz", &known).to_string();
+        assert!(!msg.contains("did you mean"), "{msg}");
+    }
+}

@@ -1,0 +1,165 @@
+//! Environments: real Atari games through ale-py's native vector env ([`ale`]) and a family of
+//! pure-Rust toy games ([`toy`]) behind one batched interface, [`VecEnv`].
+//!
+//! Every environment emits 84x84 grayscale frames stacked four deep (`[n, 4, 84, 84]` u8) and
+//! takes actions as indices into its game's minimal action set. Autoreset follows ALE's
+//! `NextStep` mode: the step after an episode ends returns the next episode's first observation
+//! with `reset` set and no reward, and the action sent for that env is ignored.
+
+pub mod actions;
+pub mod ale;
+pub mod games;
+pub mod toy;
+
+use serde::{Deserialize, Serialize};
+
+pub use actions::{ActionSet, NUM_CANONICAL};
+pub use games::{GameKind, GameSpec};
+
+/// Side of a preprocessed frame.
+pub const FRAME_SIDE: usize = 84;
+/// Pixels in one preprocessed frame.
+pub const FRAME_PIXELS: usize = FRAME_SIDE * FRAME_SIDE;
+/// Frames stacked into one observation.
+pub const STACK: usize = 4;
+/// Bytes in one stacked observation.
+pub const OBS_BYTES: usize = STACK * FRAME_PIXELS;
+
+/// How an environment is built: the Machado et al. (2018) protocol knobs plus the game flavour.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvConfig {
+    /// Parallel environments stepped together.
+    pub num_envs: usize,
+    /// C++ threads ale-py uses to step them (0: one per core).
+    pub num_threads: usize,
+    /// Sticky actions: probability that the previous action repeats (ALE v5: 0.25; the paper: 0).
+    pub repeat_action_probability: f32,
+    /// Game mode (`None`: the game's default). Within-game transfer moves between modes.
+    pub mode: Option<u32>,
+    /// Game difficulty (`None`: the game's default).
+    pub difficulty: Option<u32>,
+    /// Emulator frames per agent step; the last two are max-pooled.
+    pub frame_skip: u32,
+    /// Up to this many no-op steps at the start of each episode.
+    pub noop_max: u32,
+    /// Press FIRE on reset in games that need it to start.
+    pub fire_on_reset: bool,
+    /// Learner sees a life loss as terminal (the episode itself goes on).
+    pub terminal_on_life_loss: bool,
+    /// Episodes are truncated after this many emulator frames.
+    pub max_episode_frames: u32,
+    /// Act over all 18 ALE actions instead of the game's minimal set.
+    pub full_action_space: bool,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        Self {
+            num_envs: 8,
+            num_threads: 0,
+            repeat_action_probability: 0.25,
+            mode: None,
+            difficulty: None,
+            frame_skip: 4,
+            noop_max: 30,
+            fire_on_reset: true,
+            terminal_on_life_loss: false,
+            max_episode_frames: 108_000,
+            full_action_space: false,
+        }
+    }
+}
+
+/// One finished episode, with its raw (unclipped) game score.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeEnd {
+    pub env: usize,
+    pub raw_return: f64,
+    pub clipped_return: f64,
+    /// Agent steps (decisions) taken in the episode.
+    pub steps: u64,
+    /// Emulator frames the episode lasted.
+    pub frames: u64,
+    /// Ended by the frame cap rather than by game over.
+    pub truncated: bool,
+}
+
+/// What one batched step returned; borrowed from the environment's own buffers.
+#[derive(Debug)]
+pub struct StepView<'a> {
+    /// `[n, 4, 84, 84]` stacked observations after the step.
+    pub obs: &'a [u8],
+    /// Raw game reward of the step (clip it for learning).
+    pub rewards: &'a [f32],
+    /// The episode ended by game over.
+    pub terminated: &'a [bool],
+    /// The episode was cut by the frame cap.
+    pub truncated: &'a [bool],
+    /// A life was lost this step (the episode may go on).
+    pub life_lost: &'a [bool],
+    /// The env was reset: `obs` is a new episode's first observation and no transition happened.
+    pub reset: &'a [bool],
+    /// Episodes that ended this step.
+    pub finished: &'a [EpisodeEnd],
+}
+
+/// A batch of environments of one game, stepped together.
+pub trait VecEnv {
+    fn spec(&self) -> &GameSpec;
+    fn num_envs(&self) -> usize;
+    /// Resets every env (seeded) and returns the first `[n, 4, 84, 84]` observations.
+    fn reset(&mut self, seed: u64) -> crate::Result<&[u8]>;
+    /// Starts a step; `actions` index the game's minimal action set. Lets the caller work while
+    /// the emulators run.
+    fn send(&mut self, actions: &[u32]) -> crate::Result<()>;
+    /// Waits for the step started by [`VecEnv::send`].
+    fn recv(&mut self) -> crate::Result<StepView<'_>>;
+    /// `send` then `recv`.
+    fn step(&mut self, actions: &[u32]) -> crate::Result<StepView<'_>> {
+        self.send(actions)?;
+        self.recv()
+    }
+}
+
+/// Builds the environments for a game, toy or Atari.
+pub fn make(spec: &GameSpec, config: &EnvConfig) -> crate::Result<Box<dyn VecEnv>> {
+    spec.check_flavour(config.mode, config.difficulty)?;
+    Ok(match spec.kind {
+        GameKind::Toy(game) => Box::new(toy::ToyVecEnv::new(game, spec.clone(), config)),
+        GameKind::Atari => Box::new(ale::AleVecEnv::new(spec, config)?),
+    })
+}
+
+/// Per-env episode bookkeeping shared by every environment.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct EpisodeCounters {
+    pub(crate) raw: Vec<f64>,
+    pub(crate) clipped: Vec<f64>,
+    pub(crate) steps: Vec<u64>,
+}
+
+impl EpisodeCounters {
+    pub(crate) fn new(n: usize) -> Self {
+        Self { raw: vec![0.0; n], clipped: vec![0.0; n], steps: vec![0; n] }
+    }
+    pub(crate) fn add(&mut self, env: usize, reward: f32) {
+        self.raw[env] += reward as f64;
+        self.clipped[env] += reward.clamp(-1.0, 1.0) as f64;
+        self.steps[env] += 1;
+    }
+    pub(crate) fn finish(&mut self, env: usize, frames: u64, truncated: bool) -> EpisodeEnd {
+        let end = EpisodeEnd {
+            env,
+            raw_return: self.raw[env],
+            clipped_return: self.clipped[env],
+            steps: self.steps[env],
+            frames,
+            truncated,
+        };
+        self.raw[env] = 0.0;
+        self.clipped[env] = 0.0;
+        self.steps[env] = 0;
+        end
+    }
+}

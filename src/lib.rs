@@ -1,0 +1,37 @@
+//! # uga: universal game agent
+//!
+//! Deep Q-network agents on real Atari games (through ale-py) and on pure-Rust toy games,
+//! built on Burn, made for reusing what an agent learned: train a shared pixel encoder across
+//! a curriculum of games, play an unseen game zero-shot, or transfer within and across games.
+//!
+//! Where things live:
+//! - [`env`]: environments (ALE vector env, toy games), game names, action sets.
+//! - [`model`]: the Q-network (`encoder`, `head`) and parameters by name.
+//! - [`agent`]: the DQN agent: config and presets, replay memory, learner, optimizer.
+//! - [`checkpoint`]: saving, resuming and partial loading (transfer), encoder export.
+//! - [`curriculum`]: the TOML format, its validation into a plan, and the training run.
+//! - [`evaluation`]: playing an agent for scores, human-normalized scores.
+//! - [`reporting`]: episode logs, tables and transfer metrics.
+
+pub mod agent;
+pub mod checkpoint;
+pub mod curriculum;
+pub mod env;
+pub mod error;
+pub mod evaluation;
+pub(crate) mod fsutil;
+pub mod model;
+pub mod reporting;
+
+pub use error::{Error, Result};
+
+use std::path::PathBuf;
+
+/// Where uga keeps what it installs and caches: `$UGA_HOME`, else `.uga` in the project
+/// directory uga was built from.
+pub fn uga_home() -> PathBuf {
+    match std::env::var_os("UGA_HOME") {
+        Some(p) if !p.is_empty() => PathBuf::from(p),
+        _ => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".uga"),
+    }
+}

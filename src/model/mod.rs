@@ -1,0 +1,176 @@
+//! The paper's Q-network, split into named parts so that transfer loads, freezes and replaces
+//! by name: `encoder` (three convolutions) and `head` (two linear layers).
+//!
+//! The code is device-agnostic (tensor ops only): the same network runs on flex (CPU, the
+//! default), cuda and wgpu.
+
+pub mod params;
+
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{Linear, LinearConfig};
+use burn::prelude::*;
+use burn::tensor::activation::relu;
+
+use crate::env::{FRAME_PIXELS, FRAME_SIDE, NUM_CANONICAL, STACK};
+
+/// Shape of the Q-network. The defaults are the paper's (and Nature DQN's) network.
+#[derive(Config, Debug, PartialEq)]
+pub struct QNetworkConfig {
+    /// Q-values the head emits: 18 for the canonical ALE actions (masked per game), or the
+    /// size of one game's minimal action set.
+    #[config(default = 18)]
+    pub num_actions: usize,
+    /// Output channels of the three convolutions (8x8 s4, 4x4 s2, 3x3 s1).
+    #[config(default = "[32, 64, 64]")]
+    pub channels: [usize; 3],
+    /// Width of the head's hidden layer.
+    #[config(default = 512)]
+    pub hidden: usize,
+    /// Dueling head: Q = V + A - mean(A).
+    #[config(default = false)]
+    pub dueling: bool,
+    /// The paper's frame-difference input: frames 1..3 replaced by their differences to the
+    /// previous frame, so motion is explicit.
+    #[config(default = false)]
+    pub frame_difference: bool,
+}
+
+/// Features the encoder emits for an 84x84 input: channels[2] x 7 x 7 (3136 for the paper's).
+pub fn encoder_features(channels: [usize; 3]) -> usize {
+    channels[2] * 7 * 7
+}
+
+/// Pixel encoder: conv 8x8 s4, conv 4x4 s2, conv 3x3 s1, each followed by ReLU.
+#[derive(Module, Debug)]
+pub struct Encoder {
+    pub conv1: Conv2d,
+    pub conv2: Conv2d,
+    pub conv3: Conv2d,
+}
+
+/// Q-value head: features -> hidden (ReLU) -> actions; with a value stream when dueling.
+#[derive(Module, Debug)]
+pub struct Head {
+    pub fc: Linear,
+    pub out: Linear,
+    pub value: Option<Linear>,
+}
+
+/// The whole Q-network.
+#[derive(Module, Debug)]
+pub struct QNetwork {
+    pub encoder: Encoder,
+    pub head: Head,
+    #[module(skip)]
+    frame_difference: bool,
+}
+
+impl QNetworkConfig {
+    /// The shared 18-action network.
+    pub fn canonical() -> Self {
+        Self::new()
+    }
+
+    pub fn init(&self, device: &Device) -> QNetwork {
+        let [c1, c2, c3] = self.channels;
+        let features = encoder_features(self.channels);
+        QNetwork {
+            encoder: Encoder {
+                conv1: Conv2dConfig::new([STACK, c1], [8, 8]).with_stride([4, 4]).init(device),
+                conv2: Conv2dConfig::new([c1, c2], [4, 4]).with_stride([2, 2]).init(device),
+                conv3: Conv2dConfig::new([c2, c3], [3, 3]).init(device),
+            },
+            head: Head {
+                fc: LinearConfig::new(features, self.hidden).init(device),
+                out: LinearConfig::new(self.hidden, self.num_actions).init(device),
+                value: self.dueling.then(|| LinearConfig::new(self.hidden, 1).init(device)),
+            },
+            frame_difference: self.frame_difference,
+        }
+    }
+}
+
+impl Encoder {
+    /// `[B, 4, 84, 84]` in [0, 1] -> `[B, features]`.
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
+        let x = relu(self.conv1.forward(x));
+        let x = relu(self.conv2.forward(x));
+        let x = relu(self.conv3.forward(x));
+        x.flatten(1, 3)
+    }
+}
+
+impl Head {
+    pub fn forward(&self, features: Tensor<2>) -> Tensor<2> {
+        let h = relu(self.fc.forward(features));
+        let a = self.out.forward(h.clone());
+        match &self.value {
+            Some(v) => {
+                let mean = a.clone().mean_dim(1);
+                v.forward(h) + a - mean
+            }
+            None => a,
+        }
+    }
+    pub fn num_actions(&self) -> usize {
+        self.out.weight.dims()[1]
+    }
+}
+
+impl QNetwork {
+    /// Q-values for a batch of `[B, 4, 84, 84]` observations scaled to [0, 1].
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
+        let x = if self.frame_difference { frame_difference(x) } else { x };
+        self.head.forward(self.encoder.forward(x))
+    }
+
+    /// Q-values for raw u8 observations (`[B, 4, 84, 84]`, flattened).
+    pub fn q_values(&self, obs: &[u8], device: &Device) -> Tensor<2> {
+        self.forward(obs_tensor(obs, device))
+    }
+
+    pub fn num_actions(&self) -> usize {
+        self.head.num_actions()
+    }
+}
+
+/// `[f0, f1, f2, f3]` -> `[f0, f1 - f0, f2 - f1, f3 - f2]`.
+fn frame_difference(x: Tensor<4>) -> Tensor<4> {
+    let first = x.clone().narrow(1, 0, 1);
+    let prev = x.clone().narrow(1, 0, STACK - 1);
+    let next = x.narrow(1, 1, STACK - 1);
+    Tensor::cat(vec![first, next - prev], 1)
+}
+
+/// u8 frames -> f32 tensor in [0, 1].
+pub fn obs_tensor(obs: &[u8], device: &Device) -> Tensor<4> {
+    let b = obs.len() / (STACK * FRAME_PIXELS);
+    let data: Vec<f32> = obs.iter().map(|&p| p as f32 * (1.0 / 255.0)).collect();
+    Tensor::from_data(TensorData::new(data, [b, STACK, FRAME_SIDE, FRAME_SIDE]), device)
+}
+
+/// Additive mask: 0 for legal actions, a large negative number for illegal ones, `[B, A]`.
+pub fn mask_bias(masks: &[bool], num_actions: usize, device: &Device) -> Tensor<2> {
+    let b = masks.len() / num_actions;
+    let data: Vec<f32> = masks.iter().map(|&m| if m { 0.0 } else { -1e9 }).collect();
+    Tensor::from_data(TensorData::new(data, [b, num_actions]), device)
+}
+
+/// Greedy legal action per row of host Q-values.
+pub fn greedy(q: &[f32], masks: &[bool], num_actions: usize) -> Vec<usize> {
+    q.chunks(num_actions)
+        .zip(masks.chunks(num_actions))
+        .map(|(row, mask)| {
+            let mut best = usize::MAX;
+            for (i, (&v, &m)) in row.iter().zip(mask).enumerate() {
+                if m && (best == usize::MAX || v > row[best]) {
+                    best = i;
+                }
+            }
+            best
+        })
+        .collect()
+}
+
+/// The canonical head's width.
+pub const CANONICAL_ACTIONS: usize = NUM_CANONICAL;
