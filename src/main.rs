@@ -1,1 +1,259 @@
-fn main() {}
+//! The `uga` command line: parses arguments, calls the library, reports.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use uga::curriculum::{self, run};
+use uga::env::games;
+use uga::evaluation::EvalResult;
+use uga::reporting::EpisodeRecord;
+
+#[derive(Parser)]
+#[command(name = "uga", version, about = "Universal game agent: DQN transfer across Atari games")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Train one agent across a curriculum of games.
+    Train {
+        curriculum: PathBuf,
+        /// Multiply every stage budget (e.g. 0.001 for a smoke run).
+        #[arg(long, default_value_t = 1.0)]
+        scale: f64,
+        /// Run directory (default: checkpoints/<name>-<date>-s<seed>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Override the curriculum's seed.
+        #[arg(long)]
+        seed: Option<u64>,
+    },
+    /// Evaluate the latest trained agent (or --checkpoint) on a game it never saw.
+    ZeroShot {
+        game: String,
+        #[arg(long)]
+        checkpoint: Option<PathBuf>,
+        #[arg(long, default_value_t = 10)]
+        episodes: usize,
+        #[arg(long, default_value_t = 0.05)]
+        epsilon: f32,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+    /// Evaluate a checkpoint on a game.
+    Eval {
+        checkpoint: PathBuf,
+        game: String,
+        #[arg(long, default_value_t = 10)]
+        episodes: usize,
+        #[arg(long, default_value_t = 0.05)]
+        epsilon: f32,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+    /// Continue a run from its newest checkpoint.
+    Resume { run_dir: PathBuf },
+    /// List every game: toy games and the ROMs ale-py ships.
+    Games,
+    /// Validate a curriculum and print the resolved plan.
+    Check {
+        curriculum: PathBuf,
+        #[arg(long, default_value_t = 1.0)]
+        scale: f64,
+    },
+    /// Print the report of one or more runs (tables from their episode logs).
+    Report { run_dirs: Vec<PathBuf> },
+    /// Write a checkpoint's encoder as safetensors with PyTorch names.
+    ExportEncoder { checkpoint: PathBuf, out: PathBuf },
+}
+
+static STOP: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    STOP.store(true, Ordering::Relaxed);
+}
+
+fn install_signal_handlers() {
+    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    unsafe {
+        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
+    }
+}
+
+/// Progress bars and episode lines on the terminal.
+struct Terminal {
+    bar: Option<ProgressBar>,
+}
+
+impl run::Observer for Terminal {
+    fn stage_started(&mut self, index: usize, stage: &curriculum::StagePlan) {
+        let bar = ProgressBar::new(1000);
+        bar.set_style(
+            ProgressStyle::with_template("{prefix} [{bar:30}] {percent:>3}% eta {eta} {msg}")
+                .unwrap()
+                .progress_chars("=> "),
+        );
+        let games: Vec<&str> = stage.games.iter().map(|g| g.name.as_str()).collect();
+        bar.set_prefix(format!("stage {} {} ({})", index + 1, stage.name, games.join("+")));
+        self.bar = Some(bar);
+    }
+    fn progress(&mut self, p: &run::Progress) {
+        if let Some(bar) = &self.bar {
+            bar.set_position((p.done * 1000.0) as u64);
+            let ret = p.mean_return.map(|r| format!("{r:.1}")).unwrap_or("-".into());
+            let loss = p.loss.map(|l| format!("{l:.4}")).unwrap_or("-".into());
+            bar.set_message(format!(
+                "frames {} ep {} {:.0} steps/s return(100) {ret} eps {:.3} loss {loss}",
+                p.frames, p.episodes, p.steps_per_s, p.epsilon
+            ));
+        }
+    }
+    fn episode(&mut self, _r: &EpisodeRecord) {}
+    fn stage_finished(&mut self, index: usize, checkpoint: &Path) {
+        if let Some(bar) = self.bar.take() {
+            bar.finish();
+        }
+        eprintln!("stage {} done: {}", index + 1, checkpoint.display());
+    }
+    fn evaluated(&mut self, r: &EvalResult) {
+        print_eval(r);
+    }
+    fn notice(&mut self, message: &str) {
+        eprintln!("{message}");
+    }
+}
+
+fn print_eval(r: &EvalResult) {
+    let hns = match r.human_normalized {
+        Some(h) => format!("human-normalized {h:.3}"),
+        None => "no random/human reference for this game".into(),
+    };
+    println!(
+        "{}: mean raw score {:.1} ± {:.1} over {} episodes (epsilon {}), {hns}",
+        r.game, r.mean, r.std, r.episodes, r.epsilon
+    );
+}
+
+fn checkpoints_root() -> PathBuf {
+    PathBuf::from("checkpoints")
+}
+
+fn finish_run(result: uga::Result<run::RunSummary>, run_dir: &Path) -> anyhow::Result<ExitCode> {
+    match result {
+        Ok(s) => {
+            println!("run finished: {}", s.run_dir.display());
+            Ok(ExitCode::SUCCESS)
+        }
+        Err(uga::Error::Interrupted) => {
+            eprintln!("interrupted; checkpoint written. Continue with:\n  uga resume {}", run_dir.display());
+            Ok(ExitCode::from(130))
+        }
+        Err(e) => Err(e.into()),
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    uga::env::ale::set_notice_handler(|m| eprintln!("uga: {m}"));
+    match real_main(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            let usage = matches!(e.downcast_ref::<uga::Error>(), Some(uga::Error::Config { .. } | uga::Error::UnknownGame { .. } | uga::Error::UnknownMode { .. } | uga::Error::UnknownDifficulty { .. }));
+            ExitCode::from(if usage { 2 } else { 1 })
+        }
+    }
+}
+
+fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
+    match cli.command {
+        Command::Train { curriculum, scale, out, seed } => {
+            let mut plan = curriculum::load(&curriculum, scale)?;
+            if let Some(s) = seed {
+                plan.seed = s;
+            }
+            let run_dir = match out {
+                Some(p) => run::RunDir::create_at(&p, &plan)?,
+                None => run::RunDir::create(&checkpoints_root(), &plan)?,
+            };
+            println!("run `{}` seed {} -> {}", plan.name, plan.seed, run_dir.path.display());
+            print!("{}", plan.describe());
+            install_signal_handlers();
+            let result = run::train(&plan, &run_dir, &mut Terminal { bar: None }, &STOP);
+            finish_run(result, &run_dir.path)
+        }
+        Command::Resume { run_dir } => {
+            let (dir, plan) = run::RunDir::open(&run_dir)?;
+            println!("resuming run `{}` seed {} in {}", plan.name, plan.seed, dir.path.display());
+            install_signal_handlers();
+            let result = run::resume(&dir, &mut Terminal { bar: None }, &STOP);
+            finish_run(result, &dir.path)
+        }
+        Command::ZeroShot { game, checkpoint, episodes, epsilon, seed } => {
+            let checkpoint = match checkpoint {
+                Some(c) => c,
+                None => {
+                    let root = checkpoints_root();
+                    let run = run::latest_run(&root).with_context(|| {
+                        format!("no trained agent under {}/; train one first: uga train curricula/shooters.toml", root.display())
+                    })?;
+                    run::RunDir { path: run.clone() }.latest().with_context(|| format!("{} has no checkpoint yet", run.display()))?
+                }
+            };
+            eprintln!("agent: {}", checkpoint.display());
+            evaluate(&checkpoint, &game, episodes, epsilon, seed)
+        }
+        Command::Eval { checkpoint, game, episodes, epsilon, seed } => evaluate(&checkpoint, &game, episodes, epsilon, seed),
+        Command::Games => {
+            let toys: Vec<uga::env::GameSpec> = uga::env::toy::ToyGame::ALL.iter().map(|g| g.spec()).collect();
+            let atari = uga::env::ale::catalog()?;
+            println!("{:<22} {:>7}  {:<28} actions", "game", "actions", "modes / difficulties");
+            for g in toys.iter().chain(&atari) {
+                let flavours = format!("{:?} / {:?}", g.modes, g.difficulties);
+                let flavours = if flavours.len() > 28 { format!("{} modes / {} difficulties", g.modes.len(), g.difficulties.len()) } else { flavours };
+                println!("{:<22} {:>7}  {:<28} {}", g.name, g.actions.len(), flavours, g.actions.names().join(" "));
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Check { curriculum, scale } => {
+            let plan = curriculum::load(&curriculum, scale)?;
+            println!("{}: ok", curriculum.display());
+            print!("{}", plan.describe());
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Report { run_dirs } => {
+            anyhow::ensure!(!run_dirs.is_empty(), "name at least one run directory");
+            for dir in run_dirs {
+                let records = uga::reporting::read_log(&dir.join("episodes.jsonl"))?;
+                println!("# {}\n", dir.display());
+                println!("{}", uga::reporting::reward_table(&records, &[10, 50, 100, 200, 300, 400, 500]));
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::ExportEncoder { checkpoint, out } => {
+            uga::checkpoint::export_encoder(&checkpoint, &out)?;
+            println!("encoder written to {}", out.display());
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn evaluate(checkpoint: &Path, game: &str, episodes: usize, epsilon: f32, seed: u64) -> anyhow::Result<ExitCode> {
+    anyhow::ensure!(episodes > 0, "--episodes must be at least 1");
+    let spec = games::resolve(game)?;
+    let ck = uga::checkpoint::Checkpoint::read(checkpoint)?;
+    let device = uga::agent::device("flex")?;
+    let mut agent = ck.restore(&device)?;
+    let config = uga::env::EnvConfig { num_envs: episodes.min(8), ..Default::default() };
+    let r = uga::evaluation::evaluate(&mut agent, &spec, &config, episodes, epsilon, seed)?;
+    print_eval(&r);
+    Ok(ExitCode::SUCCESS)
+}

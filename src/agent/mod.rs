@@ -80,6 +80,19 @@ pub fn device(name: &str) -> Result<Device> {
     }
 }
 
+/// glibc returns the learner's large per-update buffers to the kernel and page-faults them in
+/// again every update; keeping them (no trimming, a high mmap threshold) made updates about
+/// 1.8x faster at batch 128 on flex (shared/design/cpu-fast-path.md).
+fn tune_allocator() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    ONCE.call_once(|| unsafe {
+        libc::mallopt(libc::M_TRIM_THRESHOLD, -1);
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TOP_PAD, 64 << 20);
+    });
+}
+
 /// A DQN agent.
 pub struct Agent {
     pub net: QNetworkConfig,
@@ -100,6 +113,7 @@ pub struct Agent {
 
 impl Agent {
     pub fn new(net: QNetworkConfig, dqn: DqnConfig, device: &Device, seed: u64) -> Self {
+        tune_allocator();
         let train_device = device.clone().autodiff();
         // Burn's initialisers draw from the device's seeded generator.
         device.seed(seed);

@@ -282,10 +282,11 @@ impl VecEnv for AleVecEnv {
         let n = self.n;
         Python::attach(|py| -> PyResult<()> {
             let np = py.import("numpy")?;
-            let idx = np.call_method1("arange", (n, np.getattr("int32")?))?;
+            let int32 = np.getattr("int32")?;
+            let idx = np.call_method1("arange", (n,))?.call_method1("astype", (&int32,))?;
             // ALE seeds are C ints.
             let seed = (seed % (i32::MAX as u64 / 2)) as i64;
-            let seeds = np.call_method1("arange", (seed, seed + n as i64, 1, np.getattr("int32")?))?;
+            let seeds = np.call_method1("arange", (seed, seed + n as i64))?.call_method1("astype", (&int32,))?;
             let res = self.env.bind(py).call_method1("reset", (idx, seeds))?;
             copy_into(&res.get_item(0)?, &mut self.obs)?;
             copy_into(&res.get_item(1)?.get_item("lives")?, &mut self.lives)?;

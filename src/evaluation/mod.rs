@@ -1,1 +1,102 @@
-//! placeholder
+//! Playing an agent for scores: raw game scores over whole episodes, and human-normalized
+//! scores where a random/human reference exists. docs/evaluation.md gives the protocol.
+
+use serde::{Deserialize, Serialize};
+
+use crate::agent::{Agent, GameHead};
+use crate::env::{self, EnvConfig, GameSpec};
+use crate::Result;
+
+/// Random-agent and human scores (DQN Zoo's table, the one the DQN literature uses).
+const BASELINES: &str = include_str!("../../data/atari-baselines.csv");
+
+/// `(random, human)` scores of a game, where published.
+pub fn baseline(game_id: &str) -> Option<(f64, f64)> {
+    BASELINES.lines().skip(1).find_map(|l| {
+        let mut f = l.split(',');
+        let (g, r, h) = (f.next()?, f.next()?, f.next()?);
+        (g == game_id).then(|| Some((r.parse().ok()?, h.parse().ok()?))).flatten()
+    })
+}
+
+/// Human-normalized score: 0 is random play, 1 is human play.
+pub fn human_normalized(game_id: &str, score: f64) -> Option<f64> {
+    baseline(game_id).map(|(r, h)| (score - r) / (h - r))
+}
+
+/// Scores of an evaluation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalResult {
+    pub game: String,
+    pub game_id: String,
+    pub episodes: usize,
+    pub epsilon: f32,
+    pub scores: Vec<f64>,
+    pub lengths: Vec<u64>,
+    pub mean: f64,
+    pub std: f64,
+    /// `None` where no random/human reference exists.
+    pub human_normalized: Option<f64>,
+}
+
+/// Mean and (population) standard deviation.
+pub fn mean_std(x: &[f64]) -> (f64, f64) {
+    if x.is_empty() {
+        return (0.0, 0.0);
+    }
+    let m = x.iter().sum::<f64>() / x.len() as f64;
+    (m, (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / x.len() as f64).sqrt())
+}
+
+/// Plays `episodes` whole episodes of `spec` epsilon-greedily and reports raw scores. Each of
+/// the parallel envs plays its share of episodes, so short episodes are not over-counted.
+pub fn evaluate(agent: &mut Agent, spec: &GameSpec, config: &EnvConfig, episodes: usize, epsilon: f32, seed: u64) -> Result<EvalResult> {
+    let mut config = config.clone();
+    config.num_envs = config.num_envs.clamp(1, episodes.max(1));
+    let n = config.num_envs;
+    let head = GameHead::new(spec, agent.online.num_actions())?;
+    let mut env = env::make(spec, &config)?;
+    let quota: Vec<usize> = (0..n).map(|i| episodes / n + usize::from(i < episodes % n)).collect();
+    let mut done = vec![0usize; n];
+    let mut scores = Vec::with_capacity(episodes);
+    let mut lengths = Vec::with_capacity(episodes);
+    let mut obs = env.reset(seed)?.to_vec();
+    while scores.len() < episodes {
+        let picks = agent.act(&obs, &head, epsilon);
+        let actions: Vec<u32> = picks.iter().map(|&a| head.to_env[a].unwrap_or(0)).collect();
+        let step = env.step(&actions)?;
+        for e in step.finished {
+            if done[e.env] < quota[e.env] {
+                done[e.env] += 1;
+                scores.push(e.raw_return);
+                lengths.push(e.frames);
+            }
+        }
+        obs.copy_from_slice(step.obs);
+    }
+    let (mean, std) = mean_std(&scores);
+    Ok(EvalResult {
+        game: spec.name.clone(),
+        game_id: spec.id.clone(),
+        episodes,
+        epsilon,
+        scores,
+        lengths,
+        mean,
+        std,
+        human_normalized: human_normalized(&spec.id, mean),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn human_normalized_scores_use_the_reference_table() {
+        assert_eq!(baseline("space_invaders"), Some((148.0, 1668.7)));
+        let hns = human_normalized("breakout", 30.5).unwrap();
+        assert!((hns - 1.0).abs() < 1e-9);
+        assert_eq!(human_normalized("journey_escape", 100.0), None);
+    }
+}

@@ -1,1 +1,200 @@
-//! placeholder
+//! What a run leaves to look at: the per-episode log (JSONL, append-only with recovery),
+//! moving averages, the paper's reward-at-episode tables and transfer metrics.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::{Error, Result};
+
+/// One line of `episodes.jsonl`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeRecord {
+    /// `train` for training episodes, `eval` for evaluation episodes.
+    pub kind: String,
+    pub stage: String,
+    pub game: String,
+    /// Episode number within the stage, from 1.
+    pub episode: u64,
+    /// Agent steps of the whole run when the episode ended.
+    pub agent_steps: u64,
+    /// Emulator frames of the whole run when the episode ended.
+    pub frames: u64,
+    pub raw_return: f64,
+    pub clipped_return: f64,
+    /// Episode length in agent steps and in frames.
+    pub length_steps: u64,
+    pub length_frames: u64,
+    pub truncated: bool,
+    /// Mean loss of the updates since the previous episode (None before learning starts).
+    pub mean_loss: Option<f32>,
+    pub epsilon: f32,
+    /// Seconds since the run (or resume) started.
+    pub wall_s: f64,
+    /// Agent steps per second over the stage so far.
+    pub steps_per_s: f64,
+}
+
+/// Append-only episode log. A torn last line (a crash mid-write) is dropped on open.
+pub struct EpisodeLog {
+    path: PathBuf,
+    file: std::fs::File,
+    count: u64,
+}
+
+impl EpisodeLog {
+    /// Opens (or creates) the log, keeping only its first `keep` records when given (a resume
+    /// drops what came after its checkpoint).
+    pub fn open(path: &Path, keep: Option<u64>) -> Result<Self> {
+        let mut records = if path.exists() { read_log(path)? } else { Vec::new() };
+        if let Some(k) = keep {
+            records.truncate(k as usize);
+        }
+        let mut text = String::new();
+        for r in &records {
+            text.push_str(&serde_json::to_string(r).expect("record serializes"));
+            text.push('\n');
+        }
+        crate::fsutil::write_atomic(path, text.as_bytes())?;
+        let file = std::fs::OpenOptions::new().append(true).open(path).map_err(|e| Error::io(path, e))?;
+        Ok(Self { path: path.to_path_buf(), file, count: records.len() as u64 })
+    }
+    pub fn append(&mut self, r: &EpisodeRecord) -> Result<()> {
+        let mut line = serde_json::to_string(r).expect("record serializes");
+        line.push('\n');
+        self.file.write_all(line.as_bytes()).map_err(|e| Error::io(&self.path, e))?;
+        self.count += 1;
+        Ok(())
+    }
+    pub fn flush(&mut self) -> Result<()> {
+        self.file.sync_data().map_err(|e| Error::io(&self.path, e))
+    }
+    /// Records written so far.
+    pub fn count(&self) -> u64 {
+        self.count
+    }
+}
+
+/// Reads an episode log, skipping a torn final line.
+pub fn read_log(path: &Path) -> Result<Vec<EpisodeRecord>> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let lines: Vec<&str> = text.lines().collect();
+    let mut out = Vec::with_capacity(lines.len());
+    for (i, l) in lines.iter().enumerate() {
+        match serde_json::from_str(l) {
+            Ok(r) => out.push(r),
+            Err(_) if i + 1 == lines.len() => break,
+            Err(e) => return Err(Error::Invalid(format!("{}:{}: not an episode record: {e}", path.display(), i + 1))),
+        }
+    }
+    Ok(out)
+}
+
+/// Trailing moving average over `window` values (shorter windows at the start).
+pub fn moving_average(x: &[f64], window: usize) -> Vec<f64> {
+    let mut out = Vec::with_capacity(x.len());
+    let mut sum = 0.0;
+    for i in 0..x.len() {
+        sum += x[i];
+        if i >= window {
+            sum -= x[i - window];
+        }
+        out.push(sum / (i + 1).min(window) as f64);
+    }
+    out
+}
+
+/// Transfer metrics of a transfer run against its scratch baseline (Taylor and Stone 2009).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TransferMetrics {
+    /// Mean return of the first `window` episodes, transfer minus scratch.
+    pub jumpstart: f64,
+    /// Mean return of the last `window` episodes, transfer minus scratch.
+    pub asymptotic_gain: f64,
+    /// Area under the transfer curve over area under the scratch curve (common length).
+    pub total_reward_ratio: f64,
+    /// Episodes scratch needs to reach `threshold` (moving average) over those transfer
+    /// needs; `None` if either never reaches it.
+    pub time_to_threshold_speedup: Option<f64>,
+}
+
+/// Computes [`TransferMetrics`] from two per-episode return curves.
+pub fn transfer_metrics(transfer: &[f64], scratch: &[f64], window: usize, threshold: f64) -> TransferMetrics {
+    let n = transfer.len().min(scratch.len());
+    let mean = |x: &[f64]| if x.is_empty() { 0.0 } else { x.iter().sum::<f64>() / x.len() as f64 };
+    let w = window.min(n).max(1);
+    let first = |x: &[f64]| mean(&x[..w.min(x.len())]);
+    let last = |x: &[f64]| mean(&x[n.saturating_sub(w)..n]);
+    let (t, s) = (&transfer[..n], &scratch[..n]);
+    let area_s: f64 = s.iter().sum();
+    let reach = |x: &[f64]| moving_average(x, w).iter().position(|&v| v >= threshold).map(|i| i + 1);
+    TransferMetrics {
+        jumpstart: first(t) - first(s),
+        asymptotic_gain: last(t) - last(s),
+        total_reward_ratio: if area_s != 0.0 { t.iter().sum::<f64>() / area_s } else { f64::NAN },
+        time_to_threshold_speedup: match (reach(t), reach(s)) {
+            (Some(a), Some(b)) => Some(b as f64 / a as f64),
+            _ => None,
+        },
+    }
+}
+
+/// The paper's table: moving-average (100) reward at chosen episodes, per stage, as markdown.
+pub fn reward_table(records: &[EpisodeRecord], at: &[usize]) -> String {
+    let mut stages: Vec<(String, String)> = Vec::new();
+    for r in records.iter().filter(|r| r.kind == "train") {
+        let key = (r.stage.clone(), r.game.clone());
+        if !stages.contains(&key) {
+            stages.push(key);
+        }
+    }
+    let mut s = String::from("| stage | game |");
+    for e in at {
+        s.push_str(&format!(" ep {e} |"));
+    }
+    s.push_str("\n|---|---|");
+    s.push_str(&"---|".repeat(at.len()));
+    s.push('\n');
+    for (stage, game) in stages {
+        let returns: Vec<f64> = records.iter().filter(|r| r.kind == "train" && r.stage == stage && r.game == game).map(|r| r.raw_return).collect();
+        let ma = moving_average(&returns, 100);
+        s.push_str(&format!("| {stage} | {game} |"));
+        for &e in at {
+            match ma.get(e.saturating_sub(1)) {
+                Some(v) => s.push_str(&format!(" {v:.2} |")),
+                None => s.push_str(" - |"),
+            }
+        }
+        s.push('\n');
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn moving_average_matches_a_direct_computation() {
+        let x: Vec<f64> = (0..250).map(|i| ((i * 37) % 11) as f64).collect();
+        let ma = moving_average(&x, 100);
+        for i in [0usize, 5, 99, 100, 180, 249] {
+            let lo = i.saturating_sub(99);
+            let direct = x[lo..=i].iter().sum::<f64>() / (i - lo + 1) as f64;
+            assert!((ma[i] - direct).abs() < 1e-9, "at {i}");
+        }
+    }
+
+    #[test]
+    fn transfer_metrics_on_hand_made_curves() {
+        let scratch: Vec<f64> = (0..100).map(|i| i as f64).collect();
+        let transfer: Vec<f64> = (0..100).map(|i| i as f64 + 10.0).collect();
+        let m = transfer_metrics(&transfer, &scratch, 10, 50.0);
+        assert!((m.jumpstart - 10.0).abs() < 1e-9);
+        assert!((m.asymptotic_gain - 10.0).abs() < 1e-9);
+        assert!((m.total_reward_ratio - (4950.0 + 1000.0) / 4950.0).abs() < 1e-9);
+        // Moving average (10) reaches 50 at episode 55 for scratch, 45 for transfer.
+        assert!((m.time_to_threshold_speedup.unwrap() - 55.0 / 45.0).abs() < 1e-9);
+    }
+}
