@@ -28,7 +28,6 @@ fn states(data: Vec<f32>, b: usize, device: &Device) -> Tensor<4> {
 impl Agent {
     /// One gradient step on `batch`; `heads[g]` gives game `g`'s legal actions.
     pub fn update(&mut self, batch: Batch, heads: &[GameHead]) -> UpdateStats {
-        let t0 = std::time::Instant::now();
         let b = batch.len();
         let a = self.online.num_actions();
         let device = self.device().clone();
@@ -60,15 +59,11 @@ impl Agent {
         let td_errors: Vec<f32> = td.inner().into_data().convert::<f32>().try_into_vec().expect("f32");
         let mean_q: f32 = q.inner().mean().into_data().convert::<f32>().try_into_vec::<f32>().expect("f32")[0];
 
-        let t_fwd = std::time::Instant::now();
         let grads = loss.backward();
-        let t_bwd = std::time::Instant::now();
         let (online, grad_norm) = self.optim.step(self.online.clone(), &grads, &self.dqn);
         self.online = online;
-        let t_opt = std::time::Instant::now();
         self.counters.updates += 1;
         self.follow_target();
-        if std::env::var_os("UGA_PROFILE").is_some() { eprintln!("fwd {:?} bwd {:?} opt {:?} target {:?}", t_fwd - t0, t_bwd - t_fwd, t_opt - t_bwd, t_opt.elapsed()); }
         self.recent_losses.push(loss_value);
         if self.recent_losses.len() > 10 {
             self.recent_losses.remove(0);

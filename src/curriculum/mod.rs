@@ -165,7 +165,7 @@ pub struct CurriculumFile {
     #[serde(default)]
     pub network: NetworkFile,
     pub env: Option<toml::Table>,
-    #[serde(rename = "stage")]
+    #[serde(rename = "stage", default)]
     pub stages: Vec<StageFile>,
     pub evaluate: Option<EvaluateFile>,
 }
@@ -263,8 +263,15 @@ pub fn load(path: &Path, scale: f64) -> Result<Plan> {
 pub fn parse(source: &str, path: &Path, scale: f64) -> Result<Plan> {
     let ctx = Ctx { path, source };
     let file: CurriculumFile = toml::from_str(source).map_err(|e| {
-        let location = e.span().map(|s| format!(":{}", source[..s.start].lines().count().max(1))).unwrap_or_default();
-        Error::Config { path: path.to_path_buf(), location, message: e.message().to_string() }
+        let (location, at) = match e.span() {
+            Some(s) => {
+                let line = source[..s.start].matches('\n').count() + 1;
+                let text = source.lines().nth(line - 1).unwrap_or("").trim();
+                (format!(":{line}"), if text.is_empty() { String::new() } else { format!(" (at `{text}`)") })
+            }
+            None => (String::new(), String::new()),
+        };
+        Error::Config { path: path.to_path_buf(), location, message: format!("{}{at}", e.message().trim()) }
     })?;
     if !(scale > 0.0 && scale.is_finite()) {
         return Err(ctx.err(&[], format!("--scale must be a positive number, not {scale}")));

@@ -1,0 +1,117 @@
+//! The learner: checkpoints round-trip exactly, frozen parts stay put, encoders transfer by name.
+
+use uga::agent::{Agent, DqnConfig, GameHead, Preset, Replay};
+use uga::checkpoint::{self, Checkpoint};
+use uga::env::{self, toy::ToyGame, EnvConfig, OBS_BYTES};
+use uga::model::{params, QNetworkConfig};
+
+fn small_dqn() -> DqnConfig {
+    DqnConfig { batch_size: 8, ..DqnConfig::preset(Preset::Paper) }
+}
+
+/// A replay with a few hundred real toy transitions.
+fn filled_replay(game: ToyGame) -> (Replay, Vec<u8>) {
+    let spec = game.spec();
+    let mut e = env::make(&spec, &EnvConfig { num_envs: 4, ..Default::default() }).unwrap();
+    let obs = e.reset(0).unwrap().to_vec();
+    let mut r = Replay::new(2000, &[0; 4], true, 0.6, 0.99, 1);
+    for i in 0..4 {
+        r.push_start(i, &obs[i * OBS_BYTES..(i + 1) * OBS_BYTES]);
+    }
+    let mut last = obs.clone();
+    for t in 0..60u32 {
+        let a: Vec<u32> = (0..4).map(|i| (t + i) % 6).collect();
+        let s = e.step(&a).unwrap();
+        for i in 0..4 {
+            let o = &s.obs[i * OBS_BYTES..(i + 1) * OBS_BYTES];
+            if s.reset[i] { r.push_start(i, o) } else { r.push_step(i, o, spec.actions.canonical(a[i] as usize), s.rewards[i], s.terminated[i]) }
+        }
+        last.copy_from_slice(s.obs);
+    }
+    (r, last)
+}
+
+fn train_a_little(agent: &mut Agent, replay: &Replay, heads: &[GameHead], updates: usize) {
+    let mut rng = rand_pcg::Pcg64::new(1, 1);
+    for _ in 0..updates {
+        let b = replay.sample(agent.dqn.batch_size, 0.4, &mut rng).unwrap();
+        let s = agent.update(b, heads);
+        assert!(s.loss.is_finite());
+    }
+}
+
+#[test]
+fn a_checkpoint_round_trip_gives_identical_q_values_and_counters() {
+    let device = uga::agent::device("flex").unwrap();
+    let mut agent = Agent::new(QNetworkConfig::new(), small_dqn(), &device, 3);
+    let (replay, obs) = filled_replay(ToyGame::Catch);
+    let heads = [GameHead::new(&ToyGame::Catch.spec(), 18).unwrap()];
+    train_a_little(&mut agent, &replay, &heads, 3);
+    agent.counters.agent_steps = 1234;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("a.safetensors");
+    checkpoint::save(&agent, serde_json::json!({"stage": 0}), &path).unwrap();
+    let restored = Checkpoint::read(&path).unwrap().restore(&device).unwrap();
+    assert_eq!(agent.q_values(&obs), restored.q_values(&obs), "bit-identical Q-values");
+    assert_eq!(restored.counters, agent.counters);
+    assert_eq!(restored.optim, agent.optim, "optimizer moments survive");
+    assert_eq!(params::collect(&restored.target), params::collect(&agent.target));
+    // A truncated file is a clear error naming it, not a panic.
+    let bytes = std::fs::read(&path).unwrap();
+    std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+    let err = Checkpoint::read(&path).err().unwrap().to_string();
+    assert!(err.contains("a.safetensors") && err.contains("truncated"), "{err}");
+}
+
+#[test]
+fn a_frozen_encoder_is_bit_identical_after_training() {
+    let device = uga::agent::device("flex").unwrap();
+    let mut agent = Agent::new(QNetworkConfig::new(), small_dqn(), &device, 4);
+    agent.freeze(3, false);
+    let before = params::collect(&agent.online);
+    let (replay, _) = filled_replay(ToyGame::Dodge);
+    let heads = [GameHead::new(&ToyGame::Dodge.spec(), 18).unwrap()];
+    train_a_little(&mut agent, &replay, &heads, 3);
+    let after = params::collect(&agent.online);
+    for (k, v) in &before {
+        if k.starts_with("encoder.") {
+            assert_eq!(v, &after[k], "{k} moved");
+        } else {
+            assert_ne!(v, &after[k], "{k} did not train");
+        }
+    }
+    assert!(agent.optim.moments.keys().all(|k| k.starts_with("head.")), "no optimizer state for frozen parameters");
+}
+
+#[test]
+fn an_encoder_loads_into_a_network_with_another_action_count() {
+    let device = uga::agent::device("flex").unwrap();
+    let source = Agent::new(QNetworkConfig::new().with_num_actions(6), small_dqn(), &device, 5);
+    let target = Agent::new(QNetworkConfig::new().with_num_actions(4), small_dqn(), &device, 6);
+    let src = params::collect(&source.online);
+    let (net, loaded) = params::load_matching(target.online, &src, &["encoder"]).unwrap();
+    assert_eq!(loaded.len(), 6);
+    let got = params::collect(&net);
+    assert_eq!(got["encoder.conv2.weight"], src["encoder.conv2.weight"]);
+    assert_eq!(got["head.out.weight"].shape, vec![512, 4]);
+    // The head does not fit, and says why.
+    let err = params::load_matching(net, &src, &["head"]).unwrap_err();
+    assert!(err.contains("head.out"), "{err}");
+}
+
+#[test]
+fn the_encoder_exports_under_pytorch_names_and_imports_back() {
+    let device = uga::agent::device("flex").unwrap();
+    let agent = Agent::new(QNetworkConfig::new(), small_dqn(), &device, 7);
+    let dir = tempfile::tempdir().unwrap();
+    let ck = dir.path().join("c.safetensors");
+    checkpoint::save(&agent, serde_json::Value::Null, &ck).unwrap();
+    let out = dir.path().join("enc.safetensors");
+    checkpoint::export_encoder(&ck, &out).unwrap();
+    let imported = checkpoint::import_encoder(&out).unwrap();
+    let own = params::collect(&agent.online);
+    for k in ["encoder.conv1.weight", "encoder.conv1.bias", "encoder.conv3.weight"] {
+        assert_eq!(imported[k], own[k], "{k}");
+    }
+    assert_eq!(imported["encoder.conv1.weight"].shape, vec![32, 4, 8, 8], "PyTorch's [out, in, kh, kw]");
+}

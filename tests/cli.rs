@@ -1,0 +1,71 @@
+//! The binary end to end on a toy curriculum: train writes its run directory, zero-shot reads
+//! the checkpoint, resume continues.
+
+use std::process::Command;
+
+fn uga() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_uga"))
+}
+
+const CURRICULUM: &str = r#"
+name = "tiny"
+seed = 2
+schedule = "interleaved"
+preset = "nature"
+[agent]
+batch_size = 16
+learning_starts = 100
+update_every = 16
+replay_capacity = 4000
+epsilon_decay_steps = 500
+target_update = { kind = "hard", every = 10 }
+[env]
+num_envs = 4
+[[stage]]
+name = "source"
+games = ["ToyCatch", "ToyDodge"]
+budget = { steps = 1600 }
+[[stage]]
+name = "shoot"
+games = ["ToyShoot"]
+budget = { episodes = 2 }
+init = { from = "previous", encoder = "load+freeze", head = "fresh" }
+[evaluate]
+games = ["ToyShoot"]
+episodes = 4
+"#;
+
+#[test]
+fn train_then_zero_shot_then_resume() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("tiny.toml");
+    std::fs::write(&file, CURRICULUM).unwrap();
+    let run = dir.path().join("run");
+    let out = uga().arg("train").arg(&file).arg("--out").arg(&run).output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("seed 2"), "{stdout}");
+    assert!(stdout.contains("ToyShoot: mean raw score"), "{stdout}");
+    for f in ["plan.json", "curriculum.toml", "episodes.jsonl", "stage-1.safetensors", "stage-2.safetensors", "latest", "zero_shot.json", "report.md"] {
+        assert!(run.join(f).exists(), "{f} missing");
+    }
+    let records = uga::reporting::read_log(&run.join("episodes.jsonl")).unwrap();
+    assert!(records.iter().any(|r| r.game == "ToyCatch") && records.iter().any(|r| r.game == "ToyDodge"));
+    assert_eq!(records.iter().filter(|r| r.stage == "shoot").count(), 2, "the episode budget is exact");
+    let zs: Vec<uga::evaluation::EvalResult> = serde_json::from_str(&std::fs::read_to_string(run.join("zero_shot.json")).unwrap()).unwrap();
+    assert_eq!(zs[0].scores.len(), 4);
+
+    let out = uga().args(["eval"]).arg(run.join("stage-1.safetensors")).args(["ToyShoot", "--episodes", "3"]).output().unwrap();
+    assert!(out.status.success());
+    assert!(String::from_utf8_lossy(&out.stdout).contains("over 3 episodes"));
+
+    // Resuming a finished run re-evaluates and keeps the log as it was.
+    let out = uga().arg("resume").arg(&run).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(uga::reporting::read_log(&run.join("episodes.jsonl")).unwrap(), records);
+
+    // A missing checkpoint is a clear error.
+    let out = uga().args(["eval", "nope.safetensors", "ToyShoot"]).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("nope.safetensors"));
+}

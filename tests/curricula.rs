@@ -1,0 +1,94 @@
+//! Curriculum files: every shipped one validates; bad input is refused before any work, with
+//! the file, the line and the key.
+
+use std::path::Path;
+
+use uga::curriculum::{self, PartInit, Source};
+use uga::Error;
+
+#[test]
+fn every_shipped_curriculum_validates() {
+    let mut n = 0;
+    for entry in std::fs::read_dir("curricula").unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            curriculum::load(&path, 1.0).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            n += 1;
+        }
+    }
+    assert!(n >= 10, "only {n} curricula");
+}
+
+#[test]
+fn shooters_is_the_universal_agent() {
+    let plan = curriculum::load(Path::new("curricula/shooters.toml"), 0.001).unwrap();
+    let games: Vec<&str> = plan.stages.iter().map(|s| s.games[0].name.as_str()).collect();
+    assert_eq!(games, ["SpaceInvaders", "JourneyEscape", "Phoenix"]);
+    assert_eq!(plan.network.num_actions, 18);
+    // Sequential: each game continues from the one before; --scale shrinks the budgets.
+    assert_eq!(plan.stages[1].source, Source::Stage(0));
+    assert_eq!(plan.stages[1].encoder, PartInit::Load);
+    assert_eq!(plan.stages[0].budget.episodes, Some(1));
+    assert_eq!(plan.evaluate.as_ref().unwrap().games[0].name, "DemonAttack");
+    assert_eq!(plan.stages[0].dqn.batch_size, 128);
+    let inter = curriculum::load(Path::new("curricula/shooters_interleaved.toml"), 1.0).unwrap();
+    assert_eq!(inter.stages.len(), 1);
+    assert_eq!(inter.stages[0].games.len(), 3);
+}
+
+#[test]
+fn within_game_transfer_freezes_the_encoder() {
+    let plan = curriculum::load(Path::new("curricula/within_breakout.toml"), 1.0).unwrap();
+    let s = &plan.stages[1];
+    assert_eq!((s.encoder, s.head, s.freeze_layers), (PartInit::LoadFreeze, PartInit::Fresh, 3));
+    assert!(plan.describe().contains("encoder load+freeze, head fresh"));
+}
+
+fn bad(text: &str) -> Error {
+    curriculum::parse(text, Path::new("bad.toml"), 1.0).expect_err("should be refused")
+}
+
+const OK_STAGE: &str = "[[stage]]\nname = \"a\"\ngames = [\"ToyCatch\"]\nbudget = { steps = 100 }\n";
+
+#[test]
+fn malformed_curricula_name_the_file_line_and_key() {
+    let cases: &[(&str, &str)] = &[
+        (&format!("sed = 1\n{OK_STAGE}"), "unknown field `sed`"),
+        (&format!("seed = \"one\"\n{OK_STAGE}"), "seed"),
+        ("[[stage]]\ngames = [\"ToyCatch\"]\nbudget = { steps = 0 }\n", "positive"),
+        ("[[stage]]\ngames = [\"ToyCatch\"]\nbudget = { steps = 10, episodes = 3 }\n", "exactly one"),
+        ("[[stage]]\ngames = [\"ToyCatch\"]\nbudget = { hours = 3 }\n", "unknown field `hours`"),
+        ("[[stage]]\ngames = [\"ToyCatchh\"]\nbudget = { steps = 10 }\n", "did you mean ToyCatch"),
+        (&format!("[agent]\nbatch_sise = 3\n{OK_STAGE}"), "batch_sise"),
+        (&format!("[agent]\nbatch_size = 0\n{OK_STAGE}"), "batch_size"),
+        (&format!("[env]\nnum_envs = 0\n{OK_STAGE}"), "num_envs"),
+        ("[[stage]]\ngames = [\"ToyCatch\"]\nbudget = { steps = 10 }\ninit = { from = \"missing.safetensors\", encoder = \"load\" }\n", "does not exist"),
+        ("[[stage]]\ngames = [\"ToyCatch\"]\nbudget = { steps = 10 }\ninit = { encoder = \"load+freeze\" }\n", "names nothing to load"),
+        ("[[stage]]\ngames = [\"ToyCatch\"]\nbudget = { steps = 10 }\ninit = { from = \"previous\", encoder = \"load\" }\n", "no previous stage"),
+        (&format!("{OK_STAGE}[[stage]]\nname = \"b\"\ngames = [\"ToyDodge\"]\nbudget = {{ steps = 10 }}\ninit = {{ from = \"previous\", encoder = \"load\", freeze_layers = 2 }}\n"), "freeze_layers"),
+        (&format!("{OK_STAGE}[[stage]]\nname = \"a\"\ngames = [\"ToyDodge\"]\nbudget = {{ steps = 10 }}\n"), "unique"),
+        ("", "at least one [[stage]]"),
+    ];
+    for (text, want) in cases {
+        let e = bad(text);
+        let msg = e.to_string();
+        assert!(matches!(e, Error::Config { .. }), "{msg}");
+        assert!(msg.starts_with("bad.toml"), "message names the file: {msg}");
+        assert!(msg.contains(want), "expected `{want}` in: {msg}\n--- for:\n{text}");
+    }
+    // Parse errors carry the line.
+    let msg = bad(&format!("{OK_STAGE}\n\nbogus = 1\n")).to_string();
+    assert!(msg.starts_with("bad.toml:"), "{msg}");
+}
+
+#[test]
+fn the_binary_refuses_a_bad_curriculum_with_exit_status_2() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("typo.toml");
+    std::fs::write(&path, format!("seeed = 3\n{OK_STAGE}")).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_uga")).arg("train").arg(&path).arg("--out").arg(dir.path().join("run")).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("typo.toml") && err.contains("seeed"), "{err}");
+    assert!(!dir.path().join("run").exists(), "nothing is written before validation passes");
+}
