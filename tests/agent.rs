@@ -115,3 +115,27 @@ fn the_encoder_exports_under_pytorch_names_and_imports_back() {
     }
     assert_eq!(imported["encoder.conv1.weight"].shape, vec![32, 4, 8, 8], "PyTorch's [out, in, kh, kw]");
 }
+
+#[test]
+fn updates_move_q_values_towards_their_targets() {
+    // A bandit: reward 1 for action 3, 0 for action 5, no bootstrapping. After some updates
+    // Q(s, 3) must be near 1 and above Q(s, 5).
+    let device = uga::agent::device("flex").unwrap();
+    let dqn = DqnConfig { batch_size: 16, learning_rate: 1e-3, grad_clip_value: None, ..DqnConfig::preset(Preset::Nature) };
+    let mut agent = Agent::new(QNetworkConfig::new(), dqn, &device, 8);
+    let (replay, obs) = filled_replay(ToyGame::Catch);
+    let mut rng = rand_pcg::Pcg64::new(2, 2);
+    let heads = [GameHead::new(&ToyGame::Catch.spec(), 18).unwrap()];
+    for _ in 0..60 {
+        let mut b = replay.sample(16, 1.0, &mut rng).unwrap();
+        for i in 0..b.len() {
+            b.actions[i] = if i % 2 == 0 { 3 } else { 11 };
+            b.rewards[i] = if i % 2 == 0 { 1.0 } else { 0.0 };
+            b.discounts[i] = 0.0;
+        }
+        agent.update(b, &heads);
+    }
+    let q = agent.q_values(&obs[..OBS_BYTES]);
+    assert!((q[3] - 1.0).abs() < 0.15, "Q(s, RIGHT) = {}", q[3]);
+    assert!(q[11].abs() < 0.15, "Q(s, RIGHTFIRE) = {}", q[11]);
+}

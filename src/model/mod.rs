@@ -4,6 +4,7 @@
 //! The code is device-agnostic (tensor ops only): the same network runs on flex (CPU, the
 //! default), cuda and wgpu.
 
+pub mod im2col;
 pub mod params;
 
 use burn::nn::conv::{Conv2d, Conv2dConfig};
@@ -126,7 +127,19 @@ impl QNetwork {
 
     /// Q-values for raw u8 observations (`[B, 4, 84, 84]`, flattened).
     pub fn q_values(&self, obs: &[u8], device: &Device) -> Tensor<2> {
-        self.forward(obs_tensor(obs, device))
+        self.forward_input(Input::from_u8(obs, self.frame_difference, device))
+    }
+
+    /// Q-values for an input built by [`Input`].
+    pub fn forward_input(&self, input: Input) -> Tensor<2> {
+        match input {
+            Input::Frames(x) => self.forward(x),
+            Input::Patches { patches, batch } => self.forward_patches(patches, batch),
+        }
+    }
+
+    pub fn frame_difference(&self) -> bool {
+        self.frame_difference
     }
 
     pub fn num_actions(&self) -> usize {
@@ -140,6 +153,56 @@ fn frame_difference(x: Tensor<4>) -> Tensor<4> {
     let prev = x.clone().narrow(1, 0, STACK - 1);
     let next = x.narrow(1, 1, STACK - 1);
     Tensor::cat(vec![first, next - prev], 1)
+}
+
+/// A batch of observations as the network takes it: on CPU (flex) conv1's patch matrix built
+/// on the host (the fast path), elsewhere the frames themselves.
+pub enum Input {
+    Frames(Tensor<4>),
+    Patches { patches: Tensor<2>, batch: usize },
+}
+
+/// Whether `device` runs the host-im2col fast path.
+pub fn uses_patches(device: &Device) -> bool {
+    format!("{device:?}").to_ascii_lowercase().contains("flex")
+}
+
+impl Input {
+    /// From stacked u8 observations.
+    pub fn from_u8(obs: &[u8], frame_difference: bool, device: &Device) -> Self {
+        let f: Vec<f32> = obs.iter().map(|&p| p as f32 * (1.0 / 255.0)).collect();
+        Self::from_f32(f, frame_difference, device)
+    }
+
+    /// From stacked observations already scaled to [0, 1].
+    pub fn from_f32(mut obs: Vec<f32>, frame_difference: bool, device: &Device) -> Self {
+        let b = obs.len() / (STACK * FRAME_PIXELS);
+        if uses_patches(device) {
+            if frame_difference {
+                difference_in_place(&mut obs);
+            }
+            let patches = im2col::conv1_patches(&obs, b, |p| p);
+            let n = patches.len() / b;
+            let rows = n / (STACK * 64);
+            Input::Patches { patches: Tensor::from_data(TensorData::new(patches, [b * rows, STACK * 64]), device), batch: b }
+        } else {
+            // frame_difference is applied by the network on this path.
+            Input::Frames(Tensor::from_data(TensorData::new(obs, [b, STACK, FRAME_SIDE, FRAME_SIDE]), device))
+        }
+    }
+}
+
+/// `[f0, f1, f2, f3]` -> `[f0, f1 - f0, f2 - f1, f3 - f2]` per observation, on the host.
+fn difference_in_place(obs: &mut [f32]) {
+    for o in obs.chunks_mut(STACK * FRAME_PIXELS) {
+        for k in (1..STACK).rev() {
+            let (prev, next) = o.split_at_mut(k * FRAME_PIXELS);
+            let prev = &prev[(k - 1) * FRAME_PIXELS..];
+            for (n, p) in next[..FRAME_PIXELS].iter_mut().zip(prev) {
+                *n -= p;
+            }
+        }
+    }
 }
 
 /// u8 frames -> f32 tensor in [0, 1].

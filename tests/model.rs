@@ -1,0 +1,55 @@
+//! The im2col fast path computes what burn's `Conv2d` computes, forward and backward.
+
+use burn::prelude::*;
+use uga::model::{im2col, QNetworkConfig};
+
+fn random_obs(b: usize, seed: u64) -> Vec<f32> {
+    let mut s = seed;
+    (0..b * 4 * 84 * 84)
+        .map(|_| {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (s >> 40) as f32 / (1u64 << 24) as f32
+        })
+        .collect()
+}
+
+fn rel_err(a: &[f32], b: &[f32]) -> f32 {
+    let scale = a.iter().chain(b).fold(0.0f32, |m, x| m.max(x.abs())).max(1e-12);
+    a.iter().zip(b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs())) / scale
+}
+
+#[test]
+fn im2col_path_matches_conv2d_forward_and_gradients() {
+    let base = Device::flex();
+    assert!(uga::model::uses_patches(&base) && uga::model::uses_patches(&base.clone().autodiff()));
+    let device = base.autodiff();
+    let net = QNetworkConfig::new().init(&device);
+    let b = 3;
+    let obs = random_obs(b, 1);
+    let x = Tensor::<4>::from_data(TensorData::new(obs.clone(), [b, 4, 84, 84]), &device);
+    let patches = im2col::conv1_patches(&obs, b, |p| p);
+    let p = Tensor::<2>::from_data(TensorData::new(patches, [b * 400, 256]), &device);
+
+    let q_ref = net.forward(x);
+    let q_fast = net.forward_patches(p, b);
+    let (r, f): (Vec<f32>, Vec<f32>) = (q_ref.clone().into_data().to_vec().unwrap(), q_fast.clone().into_data().to_vec().unwrap());
+    assert!(rel_err(&r, &f) < 1e-5, "Q-values differ: {}", rel_err(&r, &f));
+
+    let g_ref = (q_ref.clone() * q_ref).sum().backward();
+    let g_fast = (q_fast.clone() * q_fast).sum().backward();
+    let grads = |g: &burn::tensor::Gradients| -> Vec<(String, Vec<f32>)> {
+        let mut out = Vec::new();
+        for (path, w) in [
+            ("conv1", net.encoder.conv1.weight.val()),
+            ("conv2", net.encoder.conv2.weight.val()),
+            ("conv3", net.encoder.conv3.weight.val()),
+        ] {
+            out.push((path.to_string(), w.grad(g).unwrap().into_data().to_vec().unwrap()));
+        }
+        out
+    };
+    for ((name, a), (_, b)) in grads(&g_ref).iter().zip(grads(&g_fast).iter()) {
+        let e = rel_err(a, b);
+        assert!(e < 1e-5, "{name} weight gradients differ: {e}");
+    }
+}
