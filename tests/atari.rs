@@ -105,8 +105,46 @@ fn a_random_episode_reports_its_raw_unclipped_score() {
 }
 
 #[test]
-fn flavours_other_than_the_default_are_refused_clearly() {
+fn the_flavour_path_matches_the_vector_env_in_the_default_mode() {
+    // Same game, same actions, no randomness (no sticky actions, no no-op starts): the
+    // ALEInterface path with Rust-side preprocessing must see what the C++ vector env sees.
+    let spec = games::resolve("Breakout").unwrap();
+    let cfg = EnvConfig { repeat_action_probability: 0.0, noop_max: 0, ..config(2) };
+    let mut vector = env::make(&spec, &cfg).unwrap();
+    let mut flavour = env::ale::AleFlavourEnv::new(&spec, &cfg).unwrap();
+    use uga::env::VecEnv;
+    let a = vector.reset(5).unwrap().to_vec();
+    let b = flavour.reset(5).unwrap().to_vec();
+    assert_eq!(a, b, "first observations differ");
+    let mut total = [0.0f32; 2];
+    for t in 0..300u32 {
+        let actions = [t % 4, (t / 7) % 4];
+        let sa = vector.step(&actions).unwrap();
+        let (oa, ra, ta) = (sa.obs.to_vec(), sa.rewards.to_vec(), sa.terminated.to_vec());
+        let sb = flavour.step(&actions).unwrap();
+        let differing = oa.iter().zip(sb.obs).filter(|(x, y)| x != y).count();
+        assert_eq!(differing, 0, "step {t}: {differing} pixels differ");
+        assert_eq!(ra, sb.rewards, "step {t}");
+        assert_eq!(ta, sb.terminated, "step {t}");
+        total[0] += ra[0];
+        total[1] += ra[1];
+    }
+}
+
+#[test]
+fn another_mode_runs_and_differs_from_the_default() {
     let spec = games::resolve("SpaceInvaders").unwrap();
-    let err = env::make(&spec, &EnvConfig { mode: Some(2), ..config(1) }).err().unwrap().to_string();
-    assert!(err.contains("mode"), "{err}");
+    let cfg = EnvConfig { repeat_action_probability: 0.0, noop_max: 0, ..config(1) };
+    let mut default = env::ale::AleFlavourEnv::new(&spec, &cfg).unwrap();
+    let mut mode = env::make(&spec, &EnvConfig { mode: Some(1), difficulty: Some(1), ..cfg.clone() }).unwrap();
+    use uga::env::VecEnv;
+    default.reset(0).unwrap();
+    mode.reset(0).unwrap();
+    let mut differ = false;
+    for _ in 0..50 {
+        let a = default.step(&[1]).unwrap().obs.to_vec();
+        let b = mode.step(&[1]).unwrap().obs.to_vec();
+        differ |= a != b;
+    }
+    assert!(differ, "mode 1 / difficulty 1 plays like the default");
 }

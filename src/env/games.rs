@@ -49,6 +49,12 @@ impl GameSpec {
         }
         Ok(())
     }
+    /// Whether a mode and difficulty are the game's defaults (ALE's first of each), which
+    /// ale-py's vector env runs.
+    pub fn is_default_flavour(&self, mode: Option<u32>, difficulty: Option<u32>) -> bool {
+        mode.is_none_or(|m| Some(&m) == self.modes.first()) && difficulty.is_none_or(|d| Some(&d) == self.difficulties.first())
+    }
+
     pub fn is_toy(&self) -> bool {
         matches!(self.kind, GameKind::Toy(_))
     }

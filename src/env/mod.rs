@@ -9,6 +9,7 @@
 pub mod actions;
 pub mod ale;
 pub mod games;
+pub mod resize;
 pub mod toy;
 
 use serde::{Deserialize, Serialize};
@@ -127,7 +128,8 @@ pub fn make(spec: &GameSpec, config: &EnvConfig) -> crate::Result<Box<dyn VecEnv
     spec.check_flavour(config.mode, config.difficulty)?;
     Ok(match spec.kind {
         GameKind::Toy(game) => Box::new(toy::ToyVecEnv::new(game, spec.clone(), config)),
-        GameKind::Atari => Box::new(ale::AleVecEnv::new(spec, config)?),
+        GameKind::Atari if spec.is_default_flavour(config.mode, config.difficulty) => Box::new(ale::AleVecEnv::new(spec, config)?),
+        GameKind::Atari => Box::new(ale::AleFlavourEnv::new(spec, config)?),
     })
 }
 
