@@ -14,6 +14,7 @@
 //! - [`reporting`]: episode logs, tables and transfer metrics.
 
 pub mod agent;
+pub mod bench;
 pub mod checkpoint;
 pub mod curriculum;
 pub mod env;

@@ -70,6 +70,24 @@ enum Command {
     },
     /// Print the report of one or more runs (tables from their episode logs).
     Report { run_dirs: Vec<PathBuf> },
+    /// Measure update, acting, replay and environment speed (ratios against ale-py in the same run).
+    Bench {
+        /// Repeats per timing.
+        #[arg(long, default_value_t = 10)]
+        iters: usize,
+        #[arg(long, default_value = "SpaceInvaders")]
+        game: String,
+        #[arg(long, default_value_t = 32)]
+        envs: usize,
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        /// Seconds per throughput measurement.
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+        /// Skip the Atari environment benchmark.
+        #[arg(long)]
+        no_atari: bool,
+    },
     /// Write a checkpoint's encoder as safetensors with PyTorch names.
     ExportEncoder { checkpoint: PathBuf, out: PathBuf },
 }
@@ -236,6 +254,11 @@ fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
                 println!("# {}\n", dir.display());
                 println!("{}", uga::reporting::reward_table(&records, &[10, 50, 100, 200, 300, 400, 500]));
             }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench { iters, game, envs, threads, seconds, no_atari } => {
+            let cfg = uga::bench::BenchConfig { iters, game, envs, threads, seconds, skip_atari: no_atari, ..Default::default() };
+            uga::bench::run(&cfg, |f| println!("{}", f.line()))?;
             Ok(ExitCode::SUCCESS)
         }
         Command::ExportEncoder { checkpoint, out } => {

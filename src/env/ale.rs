@@ -584,3 +584,46 @@ impl VecEnv for AleFlavourEnv {
         })
     }
 }
+
+/// ale-py's own `AtariVectorEnv` stepped with random actions from Python for `seconds`:
+/// frames per second, the reference [`AleVecEnv`] is measured against. Installs gymnasium
+/// (which `AtariVectorEnv` imports) beside ale-py if it is missing.
+pub fn reference_vector_env_fps(game_id: &str, num_envs: usize, num_threads: usize, seconds: f64) -> Result<f64> {
+    ensure_ready()?;
+    let dir = python_dir();
+    if !dir.join("gymnasium").exists() {
+        let out = std::process::Command::new(PYTHON)
+            .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check", "--target"])
+            .arg(&dir)
+            .arg("gymnasium")
+            .output()
+            .map_err(|e| Error::AleSetup { reason: e.to_string(), command: format!("{PYTHON} -m pip install --target {} gymnasium", dir.display()) })?;
+        if !out.status.success() {
+            return Err(Error::AleSetup {
+                reason: String::from_utf8_lossy(&out.stderr).into_owned(),
+                command: format!("{PYTHON} -m pip install --target {} gymnasium", dir.display()),
+            });
+        }
+    }
+    Python::attach(|py| -> PyResult<f64> {
+        let code = std::ffi::CString::new(format!(
+            "import time, numpy as np\n\
+             from ale_py.vector_env import AtariVectorEnv\n\
+             env = AtariVectorEnv('{game_id}', {num_envs}, num_threads={num_threads}, repeat_action_probability=0.25, reward_clipping=False)\n\
+             env.reset(seed=0)\n\
+             rng = np.random.default_rng(0)\n\
+             n = env.single_action_space.n\n\
+             for _ in range(20): env.step(rng.integers(0, n, {num_envs}))\n\
+             t0 = time.perf_counter(); steps = 0\n\
+             while time.perf_counter() - t0 < {seconds}:\n\
+             \x20   env.step(rng.integers(0, n, {num_envs})); steps += 1\n\
+             fps = steps * {num_envs} * 4 / (time.perf_counter() - t0)\n\
+             env.close()\n"
+        ))
+        .expect("no NUL in code");
+        let locals = PyDict::new(py);
+        py.run(&code, None, Some(&locals))?;
+        locals.get_item("fps")?.expect("fps set").extract()
+    })
+    .map_err(py_err("benchmarking ale-py's AtariVectorEnv"))
+}

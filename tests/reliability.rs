@@ -1,0 +1,121 @@
+//! Training survives interrupts and kills, and the same seed gives the same run.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use uga::curriculum::{self, run};
+use uga::reporting::read_log;
+
+const CURRICULUM: &str = r#"
+name = "rely"
+seed = 4
+preset = "nature"
+checkpoint_every = 200
+[agent]
+batch_size = 16
+learning_starts = 64
+update_every = 16
+replay_capacity = 4000
+epsilon_decay_steps = 500
+target_update = { kind = "hard", every = 10 }
+[env]
+num_envs = 4
+[[stage]]
+name = "dodge"
+games = ["ToyDodge"]
+budget = { steps = 2400 }
+"#;
+
+fn write_curriculum(dir: &Path) -> std::path::PathBuf {
+    let p = dir.join("rely.toml");
+    std::fs::write(&p, CURRICULUM).unwrap();
+    p
+}
+
+fn wait_for_checkpoint(run: &Path, child: &mut std::process::Child) {
+    let t = Instant::now();
+    while !run.join("in-progress.safetensors").exists() {
+        assert!(child.try_wait().unwrap().is_none(), "training ended before its first checkpoint");
+        assert!(t.elapsed() < Duration::from_secs(120), "no checkpoint after 2 minutes");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+}
+
+fn assert_log_is_whole(run: &Path) {
+    let records = read_log(&run.join("episodes.jsonl")).unwrap();
+    let episodes: Vec<u64> = records.iter().map(|r| r.episode).collect();
+    let expected: Vec<u64> = (1..=episodes.len() as u64).collect();
+    assert_eq!(episodes, expected, "episodes duplicated or missing");
+    assert!(records.windows(2).all(|w| w[0].agent_steps <= w[1].agent_steps));
+}
+
+#[test]
+fn interrupt_writes_a_checkpoint_and_resume_finishes() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = write_curriculum(dir.path());
+    let run = dir.path().join("run");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_uga")).arg("train").arg(&file).arg("--out").arg(&run).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    wait_for_checkpoint(&run, &mut child);
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(130), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("uga resume"));
+    let out = Command::new(env!("CARGO_BIN_EXE_uga")).arg("resume").arg(&run).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(run.join("stage-1.safetensors").exists());
+    assert_log_is_whole(&run);
+}
+
+#[test]
+fn kill_9_then_resume_continues_from_the_last_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = write_curriculum(dir.path());
+    let run = dir.path().join("run");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_uga")).arg("train").arg(&file).arg("--out").arg(&run).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    wait_for_checkpoint(&run, &mut child);
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let ck = uga::checkpoint::Checkpoint::read(&run.join("in-progress.safetensors")).unwrap();
+    let steps_at_checkpoint = ck.meta.counters.agent_steps;
+    assert!(steps_at_checkpoint > 0);
+    let out = Command::new(env!("CARGO_BIN_EXE_uga")).arg("resume").arg(&run).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("resuming from"));
+    let done = uga::checkpoint::Checkpoint::read(&run.join("stage-1.safetensors")).unwrap();
+    assert!(done.meta.counters.agent_steps >= 2400, "resumed counters continue: {}", done.meta.counters.agent_steps);
+    assert!(done.meta.counters.agent_steps < 2400 + 16, "no steps counted twice");
+    assert_log_is_whole(&run);
+}
+
+#[test]
+fn the_same_seed_gives_the_same_returns_and_losses() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = write_curriculum(dir.path());
+    let plan = curriculum::load(&file, 0.5).unwrap();
+    let mut runs = Vec::new();
+    for k in 0..2 {
+        let rd = run::RunDir::create_at(&dir.path().join(format!("r{k}")), &plan).unwrap();
+        run::train(&plan, &rd, &mut run::Quiet, &std::sync::atomic::AtomicBool::new(false)).unwrap();
+        runs.push(read_log(&rd.episodes_log()).unwrap());
+    }
+    let key = |r: &uga::reporting::EpisodeRecord| (r.raw_return, r.length_steps, r.mean_loss, r.agent_steps);
+    assert!(runs[0].len() >= 4);
+    assert_eq!(runs[0].iter().map(key).collect::<Vec<_>>(), runs[1].iter().map(key).collect::<Vec<_>>());
+    assert!(runs[0].iter().any(|r| r.mean_loss.is_some()), "learning happened");
+}
+
+#[test]
+fn an_unwritable_run_directory_is_a_clear_error() {
+    // Tests run as root here, which ignores permission bits; a file standing where the run
+    // directory should go fails the same way a read-only disk does.
+    let dir = tempfile::tempdir().unwrap();
+    let file = write_curriculum(dir.path());
+    let blocker = dir.path().join("blocked");
+    std::fs::write(&blocker, "not a directory").unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_uga")).arg("train").arg(&file).arg("--out").arg(blocker.join("run")).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("blocked/run") && !err.contains("panicked"), "{err}");
+}
