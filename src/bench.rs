@@ -139,24 +139,26 @@ pub fn run(cfg: &BenchConfig, mut report: impl FnMut(&Figure)) -> Result<()> {
     if !cfg.skip_atari {
         let spec = env::games::resolve(&cfg.game)?;
         let config = EnvConfig { num_envs: cfg.envs, num_threads: cfg.threads, ..Default::default() };
-        let ours = {
-            let mut e = env::make(&spec, &config)?;
-            e.reset(0)?;
-            let k = spec.actions.len() as u32;
-            for _ in 0..20 {
-                let a: Vec<u32> = (0..cfg.envs).map(|_| rng.random_range(0..k)).collect();
-                e.step(&a)?;
-            }
+        // Alternate the two sides so that drifting machine load hits both alike.
+        let mut e = env::make(&spec, &config)?;
+        e.reset(0)?;
+        let k = spec.actions.len() as u32;
+        let mut ours_runs = Vec::new();
+        let mut ref_runs = Vec::new();
+        let rounds = 3;
+        for _ in 0..rounds {
             let t = Instant::now();
             let mut steps = 0;
-            while t.elapsed().as_secs_f64() < cfg.seconds {
+            while t.elapsed().as_secs_f64() < cfg.seconds / rounds as f64 {
                 let a: Vec<u32> = (0..cfg.envs).map(|_| rng.random_range(0..k)).collect();
                 e.step(&a)?;
                 steps += cfg.envs;
             }
-            steps as f64 * 4.0 / t.elapsed().as_secs_f64()
-        };
-        let reference = env::ale::reference_vector_env_fps(&spec.id, cfg.envs, cfg.threads, cfg.seconds)?;
+            ours_runs.push(steps as f64 * 4.0 / t.elapsed().as_secs_f64());
+            ref_runs.push(env::ale::reference_vector_env_fps(&spec.id, cfg.envs, cfg.threads, cfg.seconds / rounds as f64)?);
+        }
+        let (ours, _) = median_min(ours_runs);
+        let (reference, _) = median_min(ref_runs);
         report(&Figure::new(
             "env_fps",
             &[

@@ -34,6 +34,9 @@ enum Command {
         /// Override the curriculum's seed.
         #[arg(long)]
         seed: Option<u64>,
+        /// Override a key of the file: `--set agent.batch_size=32 --set stage.*.env.num_envs=2`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
     },
     /// Evaluate the latest trained agent (or --checkpoint) on a game it never saw.
     ZeroShot {
@@ -193,8 +196,8 @@ fn main() -> ExitCode {
 
 fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
-        Command::Train { curriculum, scale, out, seed } => {
-            let mut plan = curriculum::load(&curriculum, scale)?;
+        Command::Train { curriculum, scale, out, seed, overrides } => {
+            let mut plan = curriculum::load_with(&curriculum, scale, &overrides)?;
             if let Some(s) = seed {
                 plan.seed = s;
             }

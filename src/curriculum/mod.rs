@@ -255,8 +255,63 @@ fn overlay<T: Serialize + for<'de> Deserialize<'de>>(base: &T, over: Option<&tom
 
 /// Reads and validates a curriculum file. `scale` multiplies every budget.
 pub fn load(path: &Path, scale: f64) -> Result<Plan> {
+    load_with(path, scale, &[])
+}
+
+/// [`load`] with `KEY=VALUE` overrides applied to the file first (`agent.batch_size=32`,
+/// `env.num_envs=2`, `stage.*.budget.episodes=1`; `*` means every stage). Values are TOML
+/// (`true`, `3`, `"text"`); a bare word is taken as a string.
+pub fn load_with(path: &Path, scale: f64, overrides: &[String]) -> Result<Plan> {
     let source = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-    parse(&source, path, scale)
+    if overrides.is_empty() {
+        return parse(&source, path, scale);
+    }
+    let mut doc: toml::Table = toml::from_str(&source).map_err(|e| Error::Config {
+        path: path.to_path_buf(),
+        location: String::new(),
+        message: e.message().to_string(),
+    })?;
+    for o in overrides {
+        apply_override(&mut doc, o).map_err(|m| Error::Config { path: path.to_path_buf(), location: String::new(), message: format!("--set {o}: {m}") })?;
+    }
+    parse(&toml::to_string(&doc).expect("a TOML table serializes"), path, scale)
+}
+
+fn apply_override(doc: &mut toml::Table, spec: &str) -> std::result::Result<(), String> {
+    let (key, value) = spec.split_once('=').ok_or("expected KEY=VALUE")?;
+    let value: toml::Value = toml::from_str::<toml::Table>(&format!("v = {value}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(value.to_string()));
+    let parts: Vec<&str> = key.trim().split('.').collect();
+    fn set(table: &mut toml::Table, parts: &[&str], value: &toml::Value) -> std::result::Result<(), String> {
+        let (head, rest) = parts.split_first().ok_or("empty key")?;
+        if rest.is_empty() {
+            table.insert(head.to_string(), value.clone());
+            return Ok(());
+        }
+        let entry = table.entry(head.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        match entry {
+            toml::Value::Table(t) => set(t, rest, value),
+            toml::Value::Array(items) => {
+                let (sel, rest) = rest.split_first().ok_or("an array needs an index or *")?;
+                let picked: Vec<usize> = if *sel == "*" {
+                    (0..items.len()).collect()
+                } else {
+                    vec![sel.parse::<usize>().map_err(|_| format!("`{sel}` is not an index or *"))?]
+                };
+                for i in picked {
+                    match items.get_mut(i) {
+                        Some(toml::Value::Table(t)) => set(t, rest, value)?,
+                        _ => return Err(format!("`{head}` has no table at {i}")),
+                    }
+                }
+                Ok(())
+            }
+            _ => Err(format!("`{head}` is not a table")),
+        }
+    }
+    set(doc, &parts, &value)
 }
 
 /// Validates curriculum text (errors name `path`).

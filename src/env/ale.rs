@@ -607,7 +607,8 @@ pub fn reference_vector_env_fps(game_id: &str, num_envs: usize, num_threads: usi
     }
     Python::attach(|py| -> PyResult<f64> {
         let code = std::ffi::CString::new(format!(
-            "import time, numpy as np\n\
+            "import time, numpy as np, ale_py, ale_py._ale_py\n\
+             ale_py.ALEVectorInterface = ale_py._ale_py.ALEVectorInterface\n\
              from ale_py.vector_env import AtariVectorEnv\n\
              env = AtariVectorEnv('{game_id}', {num_envs}, num_threads={num_threads}, repeat_action_probability=0.25, reward_clipping=False)\n\
              env.reset(seed=0)\n\

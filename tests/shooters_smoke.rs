@@ -1,0 +1,37 @@
+//! A short real-ALE run of the universal agent's curriculum (`curricula/shooters.toml`,
+//! scaled to one episode per game, fewer envs and updates), then `uga zero-shot DemonAttack`
+//! reading the checkpoint it left, as a user would.
+
+use std::process::Command;
+
+#[test]
+fn shooters_smoke_run_then_zero_shot_demon_attack() {
+    let dir = tempfile::tempdir().unwrap();
+    let curriculum = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("curricula/shooters.toml");
+    let out = Command::new(env!("CARGO_BIN_EXE_uga"))
+        .current_dir(dir.path())
+        .arg("train")
+        .arg(&curriculum)
+        .args(["--scale", "0.001"])
+        .args(["--set", "agent.batch_size=32", "--set", "agent.update_every=32", "--set", "env.num_envs=2", "--set", "evaluate.episodes=2"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    for game in ["SpaceInvaders", "JourneyEscape", "Phoenix"] {
+        assert!(stdout.contains(game), "{stdout}");
+    }
+    assert!(stdout.contains("DemonAttack: mean raw score"), "{stdout}");
+    assert!(stdout.contains("human-normalized"), "{stdout}");
+    let latest = std::fs::read_to_string(dir.path().join("checkpoints/LATEST")).unwrap();
+    let run = dir.path().join("checkpoints").join(latest.trim());
+    let records = uga::reporting::read_log(&run.join("episodes.jsonl")).unwrap();
+    let games: Vec<&str> = records.iter().map(|r| r.game.as_str()).collect();
+    assert!(games.contains(&"SpaceInvaders") && games.contains(&"JourneyEscape") && games.contains(&"Phoenix"));
+    assert!(records.iter().all(|r| r.raw_return.fract() == 0.0), "Atari scores are whole points");
+
+    let out = Command::new(env!("CARGO_BIN_EXE_uga")).current_dir(dir.path()).args(["zero-shot", "DemonAttack", "--episodes", "2"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("stage-3.safetensors"), "zero-shot uses the latest agent");
+    assert!(String::from_utf8_lossy(&out.stdout).contains("DemonAttack: mean raw score"));
+}
