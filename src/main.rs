@@ -71,8 +71,14 @@ enum Command {
         #[arg(long, default_value_t = 1.0)]
         scale: f64,
     },
-    /// Print the report of one or more runs (tables from their episode logs).
-    Report { run_dirs: Vec<PathBuf> },
+    /// Plots, tables and transfer metrics of one or more runs, from their episode logs
+    /// (several runs on one game are laid side by side; the first scratch curve is the baseline).
+    Report {
+        run_dirs: Vec<PathBuf>,
+        /// Where to write (default: RUN_DIR/report of the first run).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Measure update, acting, replay and environment speed (ratios against ale-py in the same run).
     Bench {
         /// Repeats per timing.
@@ -90,6 +96,20 @@ enum Command {
         /// Skip the Atari environment benchmark.
         #[arg(long)]
         no_atari: bool,
+    },
+    /// Record a GIF of an agent playing one episode, with the score.
+    Record {
+        checkpoint: PathBuf,
+        game: String,
+        #[arg(long, default_value = "play.gif")]
+        out: PathBuf,
+        #[arg(long, default_value_t = 0.05)]
+        epsilon: f32,
+        /// Stop after this many agent steps.
+        #[arg(long, default_value_t = 2000)]
+        max_steps: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
     },
     /// Write a checkpoint's encoder as safetensors with PyTorch names.
     ExportEncoder { checkpoint: PathBuf, out: PathBuf },
@@ -250,18 +270,24 @@ fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
             print!("{}", plan.describe());
             Ok(ExitCode::SUCCESS)
         }
-        Command::Report { run_dirs } => {
+        Command::Report { run_dirs, out } => {
             anyhow::ensure!(!run_dirs.is_empty(), "name at least one run directory");
-            for dir in run_dirs {
-                let records = uga::reporting::read_log(&dir.join("episodes.jsonl"))?;
-                println!("# {}\n", dir.display());
-                println!("{}", uga::reporting::reward_table(&records, &[10, 50, 100, 200, 300, 400, 500]));
-            }
+            let out = out.unwrap_or_else(|| run_dirs[0].join("report"));
+            let md = uga::reporting::write_report(&run_dirs, &out)?;
+            println!("{md}");
+            eprintln!("written to {}", out.display());
             Ok(ExitCode::SUCCESS)
         }
         Command::Bench { iters, game, envs, threads, seconds, no_atari } => {
             let cfg = uga::bench::BenchConfig { iters, game, envs, threads, seconds, skip_atari: no_atari, ..Default::default() };
             uga::bench::run(&cfg, |f| println!("{}", f.line()))?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Record { checkpoint, game, out, epsilon, max_steps, seed } => {
+            let spec = games::resolve(&game)?;
+            let mut agent = uga::checkpoint::Checkpoint::read(&checkpoint)?.restore(&uga::agent::device("flex")?)?;
+            let score = uga::evaluation::record::record(&mut agent, &spec, &uga::env::EnvConfig::default(), epsilon, max_steps, seed, &out)?;
+            println!("{}: score {score:.0}, recorded to {}", spec.name, out.display());
             Ok(ExitCode::SUCCESS)
         }
         Command::ExportEncoder { checkpoint, out } => {

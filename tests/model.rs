@@ -32,7 +32,7 @@ fn im2col_path_matches_conv2d_forward_and_gradients() {
 
     let q_ref = net.forward(x);
     let q_fast = net.forward_patches(p, b);
-    let (r, f): (Vec<f32>, Vec<f32>) = (q_ref.clone().into_data().to_vec().unwrap(), q_fast.clone().into_data().to_vec().unwrap());
+    let (r, f): (Vec<f32>, Vec<f32>) = (q_ref.clone().into_data().try_to_vec::<f32>().unwrap(), q_fast.clone().into_data().try_to_vec::<f32>().unwrap());
     assert!(rel_err(&r, &f) < 1e-5, "Q-values differ: {}", rel_err(&r, &f));
 
     let g_ref = (q_ref.clone() * q_ref).sum().backward();
@@ -44,7 +44,7 @@ fn im2col_path_matches_conv2d_forward_and_gradients() {
             ("conv2", net.encoder.conv2.weight.val()),
             ("conv3", net.encoder.conv3.weight.val()),
         ] {
-            out.push((path.to_string(), w.grad(g).unwrap().into_data().to_vec().unwrap()));
+            out.push((path.to_string(), w.grad(g).unwrap().into_data().try_to_vec::<f32>().unwrap()));
         }
         out
     };

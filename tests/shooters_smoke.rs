@@ -34,4 +34,12 @@ fn shooters_smoke_run_then_zero_shot_demon_attack() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(String::from_utf8_lossy(&out.stderr).contains("stage-3.safetensors"), "zero-shot uses the latest agent");
     assert!(String::from_utf8_lossy(&out.stdout).contains("DemonAttack: mean raw score"));
+
+    // A recording from ALE's RGB screen.
+    let gif = dir.path().join("demon.gif");
+    let out = Command::new(env!("CARGO_BIN_EXE_uga")).arg("record").arg(run.join("stage-3.safetensors")).args(["DemonAttack", "--max-steps", "30", "--out"]).arg(&gif).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let bytes = std::fs::read(&gif).unwrap();
+    assert!(bytes.starts_with(b"GIF89a"));
+    assert_eq!(u16::from_le_bytes([bytes[6], bytes[7]]), 160, "ALE's screen is 160 wide");
 }

@@ -92,9 +92,10 @@ impl Replay {
         self.streams.len()
     }
 
-    /// Transitions that can be sampled.
+    /// Transitions held (an upper bound on what can be sampled: entries that start an
+    /// episode are skipped when drawn).
     pub fn len(&self) -> usize {
-        self.streams.iter().map(|s| (s.written as usize).min(self.cap).saturating_sub(STACK)).sum()
+        self.streams.iter().map(|s| (s.written as usize).min(self.cap).saturating_sub(1)).sum()
     }
     pub fn is_empty(&self) -> bool {
         self.len() == 0
@@ -132,11 +133,26 @@ impl Replay {
         self.write(stream, obs, false, action, reward, terminal);
     }
 
-    /// Whether entry `e` of stream `s` (absolute count) can be sampled as a transition.
+    /// Whether entry `e` of stream `s` (absolute count) can be sampled as a transition: it is
+    /// written, is not an episode start, and the state's stack does not reach back past the
+    /// oldest entry still held.
     fn valid(&self, s: &Stream, e: u64) -> bool {
-        let oldest = s.written.saturating_sub(self.cap as u64);
-        // The state's stack reaches back STACK-1 entries before e-1.
-        e < s.written && e >= oldest + STACK as u64 && !s.start[(e % self.cap as u64) as usize]
+        let cap = self.cap as u64;
+        let oldest = s.written.saturating_sub(cap);
+        if e >= s.written || e <= oldest || s.start[(e % cap) as usize] {
+            return false;
+        }
+        let mut j = e - 1;
+        for _ in 1..STACK {
+            if s.start[(j % cap) as usize] {
+                return true;
+            }
+            if j == oldest {
+                return false;
+            }
+            j -= 1;
+        }
+        true
     }
 
     /// Writes the stack ending at entry `e` into `out` as f32 in [0, 1].
@@ -145,9 +161,8 @@ impl Replay {
         let mut present = true;
         for t in 0..STACK {
             let dst = &mut out[(STACK - 1 - t) * FRAME_PIXELS..(STACK - t) * FRAME_PIXELS];
-            let idx = e - t as u64;
             if present {
-                let slot = (idx % cap) as usize;
+                let slot = ((e - t as u64) % cap) as usize;
                 let src = &s.frames[slot * FRAME_PIXELS..(slot + 1) * FRAME_PIXELS];
                 for (d, &p) in dst.iter_mut().zip(src) {
                     *d = p as f32 * (1.0 / 255.0);
@@ -349,7 +364,9 @@ mod tests {
             r.push_step(0, &obs_with(v), a, 0.0, false);
         }
         let mut rng = rand_pcg::Pcg64::seed_from_u64(0);
-        let b = r.sample(32, 1.0, &mut rng).unwrap();
+        let mut seen = std::collections::BTreeSet::new();
+        for _ in 0..40 {
+        let b = r.sample(4, 1.0, &mut rng).unwrap();
         for i in 0..b.len() {
             let frame = |s: &[f32], k: usize| (s[i * OBS_BYTES + k * FRAME_PIXELS] * 255.0).round() as u8;
             let state: Vec<u8> = (0..STACK).map(|k| frame(&b.states, k)).collect();
@@ -367,6 +384,9 @@ mod tests {
             } else {
                 assert!((b.discounts[i] - 0.99).abs() < 1e-6);
             }
+            seen.insert(next[3]);
         }
+        }
+        assert_eq!(seen.into_iter().collect::<Vec<_>>(), vec![11, 12, 21, 22, 23], "every transition, and only those, is drawn");
     }
 }

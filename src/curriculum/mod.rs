@@ -161,6 +161,15 @@ pub struct CurriculumFile {
     /// Checkpoint every this many agent steps within a stage (0: only at stage ends).
     #[serde(default)]
     pub checkpoint_every: u64,
+    /// Evaluate on the stage's games every this many agent steps (0: never), logged as `eval`.
+    #[serde(default)]
+    pub eval_every: u64,
+    /// Episodes per evaluation during training.
+    #[serde(default = "default_eval_episodes")]
+    pub eval_episodes: usize,
+    /// Epsilon of evaluations during training.
+    #[serde(default = "default_eval_epsilon")]
+    pub eval_epsilon: f32,
     pub agent: Option<toml::Table>,
     #[serde(default)]
     pub network: NetworkFile,
@@ -168,6 +177,13 @@ pub struct CurriculumFile {
     #[serde(rename = "stage", default)]
     pub stages: Vec<StageFile>,
     pub evaluate: Option<EvaluateFile>,
+}
+
+fn default_eval_episodes() -> usize {
+    8
+}
+fn default_eval_epsilon() -> f32 {
+    0.05
 }
 
 /// Where a stage's network comes from, resolved.
@@ -216,6 +232,10 @@ pub struct Plan {
     pub device: String,
     pub network: QNetworkConfig,
     pub checkpoint_every: u64,
+    /// Evaluations during training: every this many agent steps (0: none).
+    pub eval_every: u64,
+    pub eval_episodes: usize,
+    pub eval_epsilon: f32,
     pub stages: Vec<StagePlan>,
     pub evaluate: Option<EvaluatePlan>,
     /// The file it came from.
@@ -525,6 +545,9 @@ pub fn parse(source: &str, path: &Path, scale: f64) -> Result<Plan> {
         device,
         network,
         checkpoint_every: file.checkpoint_every,
+        eval_every: file.eval_every,
+        eval_episodes: file.eval_episodes.max(1),
+        eval_epsilon: file.eval_epsilon,
         stages,
         evaluate,
         source_file: Some(path.to_path_buf()),

@@ -17,7 +17,7 @@ use crate::env::{self, OBS_BYTES, VecEnv};
 use crate::evaluation::{self, EvalResult};
 use crate::model::params;
 use burn::module::Module;
-use crate::reporting::{EpisodeLog, EpisodeRecord, moving_average};
+use crate::reporting::{EpisodeLog, EpisodeRecord};
 use crate::{Error, Result};
 
 /// Hooks for whoever runs training (the CLI draws progress bars; the library never prints).
@@ -335,6 +335,7 @@ impl<'a> Trainer<'a> {
         let mut last_loss = None;
         let mut pending_updates = 0.0f64;
         let mut since_checkpoint = 0u64;
+        let mut since_eval = 0u64;
 
         while self.budget_done(stage) < 1.0 {
             if stop.load(Ordering::Relaxed) {
@@ -367,6 +368,7 @@ impl<'a> Trainer<'a> {
                 self.state.run_steps += n as u64;
                 self.state.run_frames += n as u64 * frame_skip;
                 since_checkpoint += n as u64;
+                since_eval += n as u64;
                 pending_updates += n as f64 / dqn.update_every as f64;
                 let finished: Vec<env::EpisodeEnd> = step.finished.to_vec();
                 for e in finished {
@@ -433,6 +435,10 @@ impl<'a> Trainer<'a> {
                 epsilon: agent.epsilon(),
                 loss: last_loss,
             });
+            if self.plan.eval_every > 0 && since_eval >= self.plan.eval_every {
+                since_eval = 0;
+                self.evaluate_during(index, &mut agent, observer)?;
+            }
             if self.plan.checkpoint_every > 0 && since_checkpoint >= self.plan.checkpoint_every {
                 since_checkpoint = 0;
                 let p = self.run.progress_checkpoint();
@@ -442,20 +448,45 @@ impl<'a> Trainer<'a> {
         Ok(agent)
     }
 
-    fn write_report(&mut self) -> Result<()> {
-        self.log.flush()?;
-        let records = crate::reporting::read_log(&self.run.episodes_log())?;
-        let mut text = format!("# Run `{}`\n\n## Moving-average (100) raw return at episode\n\n", self.plan.name);
-        text.push_str(&crate::reporting::reward_table(&records, &[10, 50, 100, 200, 300, 400, 500]));
-        text.push_str("\n## Last 100 episodes per stage\n\n| stage | game | episodes | mean raw return |\n|---|---|---|---|\n");
-        for st in &self.plan.stages {
-            for g in &st.games {
-                let r: Vec<f64> = records.iter().filter(|r| r.kind == "train" && r.stage == st.name && r.game == g.name).map(|r| r.raw_return).collect();
-                if let Some(m) = moving_average(&r, 100).last() {
-                    text.push_str(&format!("| {} | {} | {} | {m:.2} |\n", st.name, g.name, r.len()));
-                }
+    /// Evaluates the agent on the stage's games (fresh envs, evaluation epsilon) and logs each
+    /// episode as `eval`; exploration and learning state are left as they were.
+    fn evaluate_during(&mut self, index: usize, agent: &mut Agent, observer: &mut dyn Observer) -> Result<()> {
+        let stage = &self.plan.stages[index];
+        let rng = agent.rng.clone();
+        for (g, game) in stage.games.iter().enumerate() {
+            let seed = self.plan.seed.wrapping_add(77_777 + self.state.stage_steps + g as u64);
+            let r = evaluation::evaluate(agent, game, &stage.env, self.plan.eval_episodes, self.plan.eval_epsilon, seed)?;
+            for (k, ((&score, &clipped), &frames)) in r.scores.iter().zip(&r.clipped_scores).zip(&r.lengths).enumerate() {
+                let record = EpisodeRecord {
+                    kind: "eval".into(),
+                    stage: stage.name.clone(),
+                    game: game.name.clone(),
+                    episode: k as u64 + 1,
+                    agent_steps: self.state.run_steps,
+                    frames: self.state.run_frames,
+                    raw_return: score,
+                    clipped_return: clipped,
+                    length_steps: frames / stage.env.frame_skip.max(1) as u64,
+                    length_frames: frames,
+                    truncated: false,
+                    mean_loss: None,
+                    epsilon: self.plan.eval_epsilon,
+                    wall_s: self.started.elapsed().as_secs_f64(),
+                    steps_per_s: 0.0,
+                };
+                self.log.append(&record)?;
+                observer.episode(&record);
             }
         }
+        agent.rng = rng;
+        Ok(())
+    }
+
+    /// Plots and tables into `report/`, and `report.md` with the zero-shot results.
+    fn write_report(&mut self) -> Result<()> {
+        self.log.flush()?;
+        let body = crate::reporting::write_report(std::slice::from_ref(&self.run.path), &self.run.path.join("report"))?;
+        let mut text = format!("# Run `{}`\n\nFigures: `report/*.svg`; table as CSV: `report/rewards.csv`.\n\n{body}", self.plan.name);
         let zs = self.run.path.join("zero_shot.json");
         if let Ok(t) = std::fs::read_to_string(&zs)
             && let Ok(results) = serde_json::from_str::<Vec<EvalResult>>(&t)

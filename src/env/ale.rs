@@ -516,6 +516,17 @@ impl VecEnv for AleFlavourEnv {
         Ok(&self.obs)
     }
 
+    fn rgb_frame(&self, i: usize) -> Result<(usize, usize, Vec<u8>)> {
+        Python::attach(|py| -> PyResult<(usize, usize, Vec<u8>)> {
+            let rgb = self.envs[i].bind(py).call_method0("getScreenRGB")?;
+            let shape: Vec<usize> = rgb.getattr("shape")?.extract()?;
+            let mut out = vec![0u8; shape.iter().product()];
+            copy_into(&rgb, &mut out)?;
+            Ok((shape[1], shape[0], out))
+        })
+        .map_err(py_err(format!("reading the screen of {}", self.spec.name)))
+    }
+
     fn send(&mut self, actions: &[u32]) -> Result<()> {
         if actions.len() != self.envs.len() {
             return Err(Error::Invalid(format!("{} actions sent to {} environments of {}", actions.len(), self.envs.len(), self.spec.name)));

@@ -116,6 +116,11 @@ pub trait VecEnv {
     fn send(&mut self, actions: &[u32]) -> crate::Result<()>;
     /// Waits for the step started by [`VecEnv::send`].
     fn recv(&mut self) -> crate::Result<StepView<'_>>;
+    /// Env `i`'s current screen as RGB (`width, height, bytes`), for recordings.
+    fn rgb_frame(&self, i: usize) -> crate::Result<(usize, usize, Vec<u8>)> {
+        let _ = i;
+        Err(crate::Error::Invalid(format!("{} cannot show its RGB screen", self.spec().name)))
+    }
     /// `send` then `recv`.
     fn step(&mut self, actions: &[u32]) -> crate::Result<StepView<'_>> {
         self.send(actions)?;

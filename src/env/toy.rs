@@ -311,6 +311,20 @@ impl VecEnv for ToyVecEnv {
         self.states.len()
     }
 
+    fn rgb_frame(&self, i: usize) -> crate::Result<(usize, usize, Vec<u8>)> {
+        // The newest stacked frame, 2x larger, gray.
+        let f = &self.obs[i * OBS_BYTES + (STACK - 1) * FRAME_PIXELS..(i + 1) * OBS_BYTES];
+        let side = FRAME_SIDE * 2;
+        let mut rgb = vec![0u8; side * side * 3];
+        for y in 0..side {
+            for x in 0..side {
+                let p = f[(y / 2) * FRAME_SIDE + x / 2];
+                rgb[(y * side + x) * 3..(y * side + x) * 3 + 3].fill(p);
+            }
+        }
+        Ok((side, side, rgb))
+    }
+
     fn reset(&mut self, seed: u64) -> crate::Result<&[u8]> {
         self.rng = Pcg32::seed_from_u64(seed ^ 0x5eed_0f_70e5);
         for i in 0..self.states.len() {

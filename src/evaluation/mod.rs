@@ -1,6 +1,8 @@
 //! Playing an agent for scores: raw game scores over whole episodes, and human-normalized
 //! scores where a random/human reference exists. docs/evaluation.md gives the protocol.
 
+pub mod record;
+
 use serde::{Deserialize, Serialize};
 
 use crate::agent::{Agent, GameHead};
@@ -32,6 +34,9 @@ pub struct EvalResult {
     pub episodes: usize,
     pub epsilon: f32,
     pub scores: Vec<f64>,
+    /// The same episodes' returns with rewards clipped to [-1, 1].
+    pub clipped_scores: Vec<f64>,
+    /// Episode lengths in emulator frames.
     pub lengths: Vec<u64>,
     pub mean: f64,
     pub std: f64,
@@ -60,6 +65,7 @@ pub fn evaluate(agent: &mut Agent, spec: &GameSpec, config: &EnvConfig, episodes
     let mut done = vec![0usize; n];
     let mut scores = Vec::with_capacity(episodes);
     let mut lengths = Vec::with_capacity(episodes);
+    let mut clipped = Vec::with_capacity(episodes);
     let mut obs = env.reset(seed)?.to_vec();
     while scores.len() < episodes {
         let picks = agent.act(&obs, &head, epsilon);
@@ -69,6 +75,7 @@ pub fn evaluate(agent: &mut Agent, spec: &GameSpec, config: &EnvConfig, episodes
             if done[e.env] < quota[e.env] {
                 done[e.env] += 1;
                 scores.push(e.raw_return);
+                clipped.push(e.clipped_return);
                 lengths.push(e.frames);
             }
         }
@@ -81,6 +88,7 @@ pub fn evaluate(agent: &mut Agent, spec: &GameSpec, config: &EnvConfig, episodes
         episodes,
         epsilon,
         scores,
+        clipped_scores: clipped,
         lengths,
         mean,
         std,

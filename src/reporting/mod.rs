@@ -194,7 +194,140 @@ mod tests {
         assert!((m.jumpstart - 10.0).abs() < 1e-9);
         assert!((m.asymptotic_gain - 10.0).abs() < 1e-9);
         assert!((m.total_reward_ratio - (4950.0 + 1000.0) / 4950.0).abs() < 1e-9);
-        // Moving average (10) reaches 50 at episode 55 for scratch, 45 for transfer.
-        assert!((m.time_to_threshold_speedup.unwrap() - 55.0 / 45.0).abs() < 1e-9);
+        // Moving average (10) of episode i (from 0) is i - 4.5 for scratch, i + 5.5 for
+        // transfer: it first reaches 50 at episode 56 (i = 55) and 46 (i = 45).
+        assert!((m.time_to_threshold_speedup.unwrap() - 56.0 / 46.0).abs() < 1e-9);
     }
+}
+
+pub mod plot;
+
+/// One learning curve: a stage's training episodes on one game.
+#[derive(Debug, Clone)]
+pub struct Curve {
+    pub run: String,
+    pub stage: String,
+    pub game: String,
+    /// The stage trained from scratch (nothing loaded): the baseline transfer is measured against.
+    pub scratch: bool,
+    pub returns: Vec<f64>,
+    pub lengths: Vec<f64>,
+    pub losses: Vec<f64>,
+}
+
+/// Curves of a run directory, with whether each stage started from scratch.
+pub fn curves(run_dir: &Path) -> Result<Vec<Curve>> {
+    let records = read_log(&run_dir.join("episodes.jsonl"))?;
+    let plan: Option<crate::curriculum::Plan> =
+        std::fs::read_to_string(run_dir.join("plan.json")).ok().and_then(|t| serde_json::from_str(&t).ok());
+    let run = run_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let mut out: Vec<Curve> = Vec::new();
+    for r in records.iter().filter(|r| r.kind == "train") {
+        let i = match out.iter().position(|c| c.stage == r.stage && c.game == r.game) {
+            Some(i) => i,
+            None => {
+                let scratch = plan.as_ref().and_then(|p| p.stages.iter().find(|s| s.name == r.stage)).is_some_and(|s| {
+                    s.source == crate::curriculum::Source::Fresh && s.import_encoder.is_none()
+                });
+                out.push(Curve { run: run.clone(), stage: r.stage.clone(), game: r.game.clone(), scratch, returns: vec![], lengths: vec![], losses: vec![] });
+                out.len() - 1
+            }
+        };
+        let c = &mut out[i];
+        c.returns.push(r.raw_return);
+        c.lengths.push(r.length_steps as f64);
+        c.losses.push(r.mean_loss.map_or(f64::NAN, |l| l as f64));
+    }
+    Ok(out)
+}
+
+fn slug(s: &str) -> String {
+    s.chars().map(|c| if c.is_ascii_alphanumeric() { c.to_ascii_lowercase() } else { '_' }).collect()
+}
+
+/// Writes the plots, tables and transfer metrics of `run_dirs` into `out` and returns the
+/// markdown summary. Paper-style figures per stage and game (reward, duration, loss with the
+/// 100-episode moving average), one figure per game laying all its curves side by side, the
+/// reward-at-episode table (markdown and CSV), and transfer metrics of every curve against the
+/// first scratch curve of the same game.
+pub fn write_report(run_dirs: &[PathBuf], out: &Path) -> Result<String> {
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    let mut all = Vec::new();
+    for d in run_dirs {
+        all.extend(curves(d)?);
+    }
+    let at = [100usize, 200, 300, 400, 500];
+    let mut md = String::from("## Moving-average (100) raw return at episode\n\n| run | stage | game |");
+    let mut csv = String::from("run,stage,game");
+    for e in at {
+        md.push_str(&format!(" ep {e} |"));
+        csv.push_str(&format!(",ep{e}"));
+    }
+    md.push_str(" last |\n|---|---|---|");
+    md.push_str(&"---|".repeat(at.len() + 1));
+    md.push('\n');
+    csv.push_str(",last\n");
+    for c in &all {
+        let ma = moving_average(&c.returns, 100);
+        md.push_str(&format!("| {} | {} | {} |", c.run, c.stage, c.game));
+        csv.push_str(&format!("{},{},{}", c.run, c.stage, c.game));
+        for e in at.iter().map(|e| ma.get(e - 1)).chain([ma.last()]) {
+            md.push_str(&e.map_or(" - |".into(), |v| format!(" {v:.2} |")));
+            csv.push_str(&e.map_or(",".into(), |v| format!(",{v:.4}")));
+        }
+        md.push('\n');
+        csv.push('\n');
+        let base = format!("{}_{}", slug(&c.stage), slug(&c.game));
+        for (what, values, label) in [("reward", &c.returns, "raw return"), ("duration", &c.lengths, "agent steps"), ("loss", &c.losses, "mean loss")] {
+            let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
+            let ma = moving_average(&finite, 100);
+            let svg = plot::line_plot(
+                &format!("{}: {} ({})", c.game, what, c.stage),
+                "episode",
+                label,
+                &[
+                    plot::Series { label: what.into(), values: finite, colour: plot::PALETTE[0].into(), faint: true },
+                    plot::Series { label: "moving average (100)".into(), values: ma, colour: plot::PALETTE[1].into(), faint: false },
+                ],
+            );
+            crate::fsutil::write_atomic(&out.join(format!("{base}_{what}.svg")), svg.as_bytes())?;
+        }
+    }
+    crate::fsutil::write_atomic(&out.join("rewards.csv"), csv.as_bytes())?;
+
+    let mut games: Vec<&str> = all.iter().map(|c| c.game.as_str()).collect();
+    games.dedup();
+    games.sort();
+    games.dedup();
+    md.push_str("\n## Transfer against scratch (Taylor and Stone 2009)\n\n| game | curve | baseline | jumpstart | asymptotic gain | total-reward ratio | time-to-threshold speed-up |\n|---|---|---|---|---|---|---|\n");
+    for game in games {
+        let same: Vec<&Curve> = all.iter().filter(|c| c.game == game).collect();
+        if same.len() > 1 {
+            let series: Vec<plot::Series> = same
+                .iter()
+                .enumerate()
+                .map(|(k, c)| plot::Series {
+                    label: format!("{} / {}", c.run, c.stage),
+                    values: moving_average(&c.returns, 100),
+                    colour: plot::PALETTE[k % plot::PALETTE.len()].into(),
+                    faint: false,
+                })
+                .collect();
+            let svg = plot::line_plot(&format!("{game}: moving-average (100) return"), "episode", "raw return", &series);
+            crate::fsutil::write_atomic(&out.join(format!("compare_{}.svg", slug(game))), svg.as_bytes())?;
+        }
+        let Some(scratch) = same.iter().find(|c| c.scratch) else { continue };
+        for c in same.iter().filter(|c| !std::ptr::eq(**c, *scratch)) {
+            let window = 100.min(scratch.returns.len().min(c.returns.len()) / 4).max(1);
+            let threshold = moving_average(&scratch.returns, window).last().copied().unwrap_or(0.0);
+            let m = transfer_metrics(&c.returns, &scratch.returns, window, threshold);
+            let speed = m.time_to_threshold_speedup.map_or("never reached".into(), |s| format!("{s:.2}x"));
+            md.push_str(&format!(
+                "| {game} | {} / {} | {} | {:+.2} | {:+.2} | {:.3} | {speed} |\n",
+                c.run, c.stage, scratch.stage, m.jumpstart, m.asymptotic_gain, m.total_reward_ratio
+            ));
+        }
+    }
+    crate::fsutil::write_atomic(&out.join("report.md"), md.as_bytes())?;
+    Ok(md)
 }
