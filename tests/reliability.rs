@@ -119,3 +119,58 @@ fn an_unwritable_run_directory_is_a_clear_error() {
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(err.contains("blocked/run") && !err.contains("panicked"), "{err}");
 }
+
+#[test]
+fn a_diverging_loss_stops_with_a_diagnostic_and_keeps_the_last_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = write_curriculum(dir.path());
+    let run = dir.path().join("run");
+    // A learning rate this large blows the network up within a few updates.
+    let out = Command::new(env!("CARGO_BIN_EXE_uga"))
+        .arg("train")
+        .arg(&file)
+        .arg("--out")
+        .arg(&run)
+        .args(["--set", "agent.learning_rate=1e30", "--set", "checkpoint_every=64", "--set", "agent.learning_starts=256"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("diverged in stage `dodge`") && err.contains("last losses"), "{err}");
+    let kept = uga::checkpoint::Checkpoint::read(&run.join("in-progress.safetensors")).unwrap();
+    let q = kept.online().values().flat_map(|t| t.data.iter().copied()).all(f32::is_finite);
+    assert!(q, "the checkpoint kept is from before the divergence");
+}
+
+#[test]
+fn the_same_seed_gives_the_same_atari_run() {
+    let text = r#"
+name = "si_det"
+seed = 9
+preset = "nature"
+[agent]
+batch_size = 16
+learning_starts = 64
+update_every = 8
+replay_capacity = 2000
+[env]
+num_envs = 2
+max_episode_frames = 400
+[[stage]]
+name = "si"
+games = ["SpaceInvaders"]
+budget = { steps = 480 }
+"#;
+    let dir = tempfile::tempdir().unwrap();
+    let plan = curriculum::parse(text, Path::new("si_det.toml"), 1.0).unwrap();
+    let mut logs = Vec::new();
+    for k in 0..2 {
+        let rd = run::RunDir::create_at(&dir.path().join(format!("r{k}")), &plan).unwrap();
+        run::train(&plan, &rd, &mut run::Quiet, &std::sync::atomic::AtomicBool::new(false)).unwrap();
+        logs.push(read_log(&rd.episodes_log()).unwrap());
+    }
+    let key = |r: &uga::reporting::EpisodeRecord| (r.raw_return, r.length_frames, r.mean_loss, r.agent_steps);
+    assert!(logs[0].len() >= 4, "episodes were truncated at 400 frames");
+    assert!(logs[0].iter().any(|r| r.mean_loss.is_some()));
+    assert_eq!(logs[0].iter().map(key).collect::<Vec<_>>(), logs[1].iter().map(key).collect::<Vec<_>>());
+}
