@@ -92,3 +92,20 @@ fn the_binary_refuses_a_bad_curriculum_with_exit_status_2() {
     assert!(err.contains("typo.toml") && err.contains("seeed"), "{err}");
     assert!(!dir.path().join("run").exists(), "nothing is written before validation passes");
 }
+
+#[test]
+fn a_checkpoint_that_does_not_fit_is_refused_before_training() {
+    let dir = tempfile::tempdir().unwrap();
+    let device = uga::agent::device("flex").unwrap();
+    let small = uga::agent::Agent::new(uga::model::QNetworkConfig::new().with_channels([32, 32, 32]), Default::default(), &device, 0);
+    uga::checkpoint::save(&small, serde_json::Value::Null, &dir.path().join("small.safetensors")).unwrap();
+    let text = "[[stage]]\nname = \"t\"\ngames = [\"ToyShoot\"]\nbudget = { steps = 10 }\ninit = { from = \"small.safetensors\", encoder = \"load\" }\n";
+    let path = dir.path().join("t.toml");
+    std::fs::write(&path, text).unwrap();
+    let msg = curriculum::load(&path, 1.0).unwrap_err().to_string();
+    assert!(msg.contains("small.safetensors") && msg.contains("encoder.conv2.") && msg.contains("shape"), "{msg}");
+    // A checkpoint with the right shapes passes.
+    let fits = uga::agent::Agent::new(uga::model::QNetworkConfig::new(), Default::default(), &device, 0);
+    uga::checkpoint::save(&fits, serde_json::Value::Null, &dir.path().join("small.safetensors")).unwrap();
+    curriculum::load(&path, 1.0).unwrap();
+}

@@ -174,3 +174,29 @@ budget = { steps = 480 }
     assert!(logs[0].iter().any(|r| r.mean_loss.is_some()));
     assert_eq!(logs[0].iter().map(key).collect::<Vec<_>>(), logs[1].iter().map(key).collect::<Vec<_>>());
 }
+
+#[test]
+fn with_save_replay_a_resume_gets_its_memory_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = write_curriculum(dir.path());
+    let run = dir.path().join("run");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_uga"))
+        .arg("train")
+        .arg(&file)
+        .arg("--out")
+        .arg(&run)
+        .args(["--set", "save_replay=true"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_for_checkpoint(&run, &mut child);
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert!(run.join("in-progress.safetensors.replay").exists());
+    let out = Command::new(env!("CARGO_BIN_EXE_uga")).arg("resume").arg(&run).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("replay memory restored"), "{err}");
+    assert_log_is_whole(&run);
+}

@@ -161,6 +161,9 @@ pub struct CurriculumFile {
     /// Checkpoint every this many agent steps within a stage (0: only at stage ends).
     #[serde(default)]
     pub checkpoint_every: u64,
+    /// Save the replay memory with every checkpoint, so a resume continues exactly.
+    #[serde(default)]
+    pub save_replay: bool,
     /// Evaluate on the stage's games every this many agent steps (0: never), logged as `eval`.
     #[serde(default)]
     pub eval_every: u64,
@@ -232,6 +235,7 @@ pub struct Plan {
     pub device: String,
     pub network: QNetworkConfig,
     pub checkpoint_every: u64,
+    pub save_replay: bool,
     /// Evaluations during training: every this many agent steps (0: none).
     pub eval_every: u64,
     pub eval_episodes: usize,
@@ -507,6 +511,30 @@ pub fn parse(source: &str, path: &Path, scale: f64) -> Result<Plan> {
             .with_dueling(n.dueling)
             .with_frame_difference(n.frame_difference)
     };
+    // Loads from checkpoint files must fit the network, checked now rather than mid-run.
+    for s in &stages {
+        let Source::Checkpoint(p) = &s.source else { continue };
+        let num_actions = if network.num_actions == crate::env::NUM_CANONICAL { network.num_actions } else { s.games[0].actions.len() };
+        let want = crate::model::params::shapes(&network.clone().with_num_actions(num_actions).init(&burn::prelude::Device::flex()));
+        let ck = crate::checkpoint::Checkpoint::read(p).map_err(|e| ctx.err(&[&p.to_string_lossy()], format!("`{}`: {e}", s.name)))?;
+        let have = ck.online();
+        let mut parts = Vec::new();
+        if s.encoder != PartInit::Fresh && s.import_encoder.is_none() {
+            parts.push("encoder.");
+        }
+        if s.head != PartInit::Fresh && s.on_head_mismatch == OnHeadMismatch::Error {
+            parts.push("head.");
+        }
+        for (name, shape) in want.iter().filter(|(n, _)| parts.iter().any(|p| n.starts_with(p))) {
+            match have.get(name) {
+                Some(t) if &t.shape == shape => {}
+                Some(t) => {
+                    return Err(ctx.err(&["from"], format!("`{}`: {} has `{name}` of shape {:?}, this curriculum's network needs {:?}", s.name, p.display(), t.shape, shape)));
+                }
+                None => return Err(ctx.err(&["from"], format!("`{}`: {} has no `{name}`", s.name, p.display()))),
+            }
+        }
+    }
     // A minimal head fits only games with the same action count, unless the stage re-inits it.
     for s in &stages {
         for g in &s.games {
@@ -545,6 +573,7 @@ pub fn parse(source: &str, path: &Path, scale: f64) -> Result<Plan> {
         device,
         network,
         checkpoint_every: file.checkpoint_every,
+        save_replay: file.save_replay,
         eval_every: file.eval_every,
         eval_episodes: file.eval_episodes.max(1),
         eval_epsilon: file.eval_epsilon,

@@ -185,7 +185,12 @@ pub fn resume(run: &RunDir, observer: &mut dyn Observer, stop: &AtomicBool) -> R
     if state.stage_finished {
         start = TrainerState { stage: state.stage + 1, stage_finished: false, stage_steps: 0, stage_frames: 0, stage_episodes: 0, ..state };
     }
-    Trainer::new(&plan, run, log, start).run(agent, observer, stop)
+    let mut trainer = Trainer::new(&plan, run, log, start);
+    let replay = replay_path(&latest);
+    if !state.stage_finished && replay.exists() {
+        trainer.resume_replay = Some(replay);
+    }
+    trainer.run(agent, observer, stop)
 }
 
 struct Trainer<'a> {
@@ -194,11 +199,19 @@ struct Trainer<'a> {
     log: EpisodeLog,
     state: TrainerState,
     started: Instant,
+    /// Replay memory saved with the checkpoint a resume starts from.
+    resume_replay: Option<PathBuf>,
+}
+
+fn replay_path(checkpoint: &Path) -> PathBuf {
+    let mut p = checkpoint.as_os_str().to_owned();
+    p.push(".replay");
+    PathBuf::from(p)
 }
 
 impl<'a> Trainer<'a> {
     fn new(plan: &'a Plan, run: &'a RunDir, log: EpisodeLog, state: TrainerState) -> Self {
-        Self { plan, run, log, state, started: Instant::now() }
+        Self { plan, run, log, state, started: Instant::now(), resume_replay: None }
     }
 
     fn run(mut self, mut resumed: Option<Agent>, observer: &mut dyn Observer, stop: &AtomicBool) -> Result<RunSummary> {
@@ -215,7 +228,7 @@ impl<'a> Trainer<'a> {
             let a = self.train_stage(index, a, observer, stop)?;
             let path = self.run.stage_checkpoint(index);
             self.state.stage_finished = true;
-            self.save(&a, &path)?;
+            self.save(&a, &path, &[])?;
             checkpoints.push(path.clone());
             observer.stage_finished(index, &path);
             self.write_report()?;
@@ -282,11 +295,30 @@ impl<'a> Trainer<'a> {
         Ok(agent)
     }
 
-    fn save(&mut self, agent: &Agent, path: &Path) -> Result<()> {
+    fn save(&mut self, agent: &Agent, path: &Path, replays: &[Replay]) -> Result<()> {
         self.log.flush()?;
         self.state.episodes_logged = self.log.count();
+        if self.plan.save_replay && !replays.is_empty() {
+            // Written first: a checkpoint never points at a memory from another moment.
+            crate::fsutil::write_atomic_with(&replay_path(path), |w| {
+                w.write_all(&(replays.len() as u64).to_le_bytes())?;
+                replays.iter().try_for_each(|r| r.write_to(w))
+            })?;
+        }
         checkpoint::save(agent, serde_json::to_value(&self.state).expect("state serializes"), path)?;
         self.run.set_latest(path)
+    }
+
+    fn load_replays(path: &Path, games: usize) -> Result<Vec<Replay>> {
+        let f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+        let mut r = std::io::BufReader::with_capacity(1 << 22, f);
+        let mut n = [0u8; 8];
+        std::io::Read::read_exact(&mut r, &mut n).map_err(|e| Error::io(path, e))?;
+        let n = u64::from_le_bytes(n) as usize;
+        if n != games {
+            return Err(Error::checkpoint(path, format!("holds {n} memories, the stage has {games} games")));
+        }
+        (0..n).map(|_| Replay::read_from(&mut r).map_err(|e| Error::checkpoint(path, format!("unreadable replay memory: {e}")))).collect()
     }
 
     fn budget_done(&self, stage: &StagePlan) -> f64 {
@@ -325,6 +357,16 @@ impl<'a> Trainer<'a> {
             replays.push(r);
             obs.push(first);
         }
+        if let Some(p) = self.resume_replay.take() {
+            replays = Self::load_replays(&p, stage.games.len())?;
+            observer.notice(&format!("replay memory restored from {}", p.display()));
+            // The environments restarted: their first frames start new episodes.
+            for (g, r) in replays.iter_mut().enumerate() {
+                for i in 0..envs[g].num_envs() {
+                    r.push_start(i, &obs[g][i * OBS_BYTES..(i + 1) * OBS_BYTES]);
+                }
+            }
+        }
         let sizes = batch_shares(dqn.batch_size, &stage.weights);
         let frame_skip = stage.env.frame_skip.max(1) as u64;
 
@@ -340,7 +382,7 @@ impl<'a> Trainer<'a> {
         while self.budget_done(stage) < 1.0 {
             if stop.load(Ordering::Relaxed) {
                 let p = self.run.progress_checkpoint();
-                self.save(&agent, &p)?;
+                self.save(&agent, &p, &replays)?;
                 return Err(Error::Interrupted);
             }
             // Act and step every game of the stage once.
@@ -442,7 +484,7 @@ impl<'a> Trainer<'a> {
             if self.plan.checkpoint_every > 0 && since_checkpoint >= self.plan.checkpoint_every {
                 since_checkpoint = 0;
                 let p = self.run.progress_checkpoint();
-                self.save(&agent, &p)?;
+                self.save(&agent, &p, &replays)?;
             }
         }
         Ok(agent)
