@@ -53,3 +53,37 @@ fn im2col_path_matches_conv2d_forward_and_gradients() {
         assert!(e < 1e-5, "{name} weight gradients differ: {e}");
     }
 }
+
+#[test]
+fn frame_difference_is_the_same_on_both_paths() {
+    let device = Device::flex();
+    let net = QNetworkConfig::new().with_frame_difference(true).init(&device);
+    let b = 2;
+    let obs = random_obs(b, 5);
+    let reference = net.forward(Tensor::<4>::from_data(TensorData::new(obs.clone(), [b, 4, 84, 84]), &device));
+    let fast = net.forward_input(uga::model::Input::from_f32(obs.clone(), true, &device));
+    let plain = net.forward_input(uga::model::Input::from_f32(obs, false, &device));
+    let (r, f, p): (Vec<f32>, Vec<f32>, Vec<f32>) = (
+        reference.into_data().try_to_vec().unwrap(),
+        fast.into_data().try_to_vec().unwrap(),
+        plain.into_data().try_to_vec().unwrap(),
+    );
+    assert!(rel_err(&r, &f) < 1e-5, "{}", rel_err(&r, &f));
+    assert!(rel_err(&r, &p) > 1e-3, "the difference input changes the output");
+}
+
+#[test]
+fn a_dueling_head_centres_its_advantages() {
+    let device = Device::flex();
+    let net = QNetworkConfig::new().with_dueling(true).init(&device);
+    assert!(net.head.value.is_some());
+    let obs = random_obs(3, 6);
+    let features = net.encoder.forward(Tensor::<4>::from_data(TensorData::new(obs, [3, 4, 84, 84]), &device));
+    let q: Vec<f32> = net.head.forward(features.clone()).into_data().try_to_vec().unwrap();
+    let h = burn::tensor::activation::relu(net.head.fc.forward(features));
+    let v: Vec<f32> = net.head.value.as_ref().unwrap().forward(h).into_data().try_to_vec().unwrap();
+    for i in 0..3 {
+        let mean: f32 = q[i * 18..(i + 1) * 18].iter().sum::<f32>() / 18.0;
+        assert!((mean - v[i]).abs() < 1e-5, "mean Q {mean} is V {}", v[i]);
+    }
+}
