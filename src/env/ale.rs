@@ -17,7 +17,7 @@ use pyo3::types::{PyDict, PyList};
 
 use super::actions::{ActionSet, canonical_id};
 use super::games::{GameKind, GameSpec, display_name};
-use super::{EnvConfig, EpisodeCounters, EpisodeEnd, OBS_BYTES, StepView, VecEnv};
+use super::{EnvConfig, EpisodeCounters, StepBuffers, OBS_BYTES, StepView, VecEnv};
 use crate::{Error, Result};
 
 /// The ale-py release uga is built and tested against.
@@ -176,20 +176,12 @@ pub struct AleVecEnv {
     paddle_np: Py<PyAny>,
     n: usize,
     max_frames: u64,
-    obs: Vec<u8>,
     raw_rewards: Vec<i32>,
     flags: Vec<u8>,
-    rewards: Vec<f32>,
-    terminated: Vec<bool>,
-    truncated: Vec<bool>,
-    life_lost: Vec<bool>,
-    reset_flags: Vec<bool>,
-    needs_reset: Vec<bool>,
     lives: Vec<i32>,
     new_lives: Vec<i32>,
     episode_frames: Vec<i32>,
-    finished: Vec<EpisodeEnd>,
-    counters: EpisodeCounters,
+    b: StepBuffers,
 }
 
 impl AleVecEnv {
@@ -237,20 +229,12 @@ impl AleVecEnv {
             paddle_np,
             n,
             max_frames: config.max_episode_frames as u64,
-            obs: vec![0; n * OBS_BYTES],
             raw_rewards: vec![0; n],
             flags: vec![0; n],
-            rewards: vec![0.0; n],
-            terminated: vec![false; n],
-            truncated: vec![false; n],
-            life_lost: vec![false; n],
-            reset_flags: vec![false; n],
-            needs_reset: vec![false; n],
             lives: vec![0; n],
             new_lives: vec![0; n],
             episode_frames: vec![0; n],
-            finished: Vec::new(),
-            counters: EpisodeCounters::new(n),
+            b: StepBuffers::new(n),
         })
     }
 }
@@ -277,14 +261,14 @@ impl VecEnv for AleVecEnv {
             let seed = (seed % (i32::MAX as u64 / 2)) as i64;
             let seeds = np.call_method1("arange", (seed, seed + n as i64))?.call_method1("astype", (&int32,))?;
             let res = self.env.bind(py).call_method1("reset", (idx, seeds))?;
-            copy_into(&res.get_item(0)?, &mut self.obs)?;
+            copy_into(&res.get_item(0)?, &mut self.b.obs)?;
             copy_into(&res.get_item(1)?.get_item("lives")?, &mut self.lives)?;
             Ok(())
         })
         .map_err(py_err(format!("resetting {}", self.spec.name)))?;
-        self.needs_reset.fill(false);
-        self.counters = EpisodeCounters::new(n);
-        Ok(&self.obs)
+        self.b.needs_reset.fill(false);
+        self.b.counters = EpisodeCounters::new(n);
+        Ok(&self.b.obs)
     }
 
     fn send(&mut self, actions: &[u32]) -> Result<()> {
@@ -305,49 +289,41 @@ impl VecEnv for AleVecEnv {
     fn recv(&mut self) -> Result<StepView<'_>> {
         Python::attach(|py| -> PyResult<()> {
             let res = self.env.bind(py).call_method0("recv")?;
-            copy_into(&res.get_item(0)?, &mut self.obs)?;
+            copy_into(&res.get_item(0)?, &mut self.b.obs)?;
             copy_into(&res.get_item(1)?, &mut self.raw_rewards)?;
             let u8_type = py.import("numpy")?.getattr("uint8")?;
             copy_into(&res.get_item(2)?.call_method1("view", (&u8_type,))?, &mut self.flags)?;
-            self.terminated.iter_mut().zip(&self.flags).for_each(|(t, &f)| *t = f != 0);
+            self.b.terminated.iter_mut().zip(&self.flags).for_each(|(t, &f)| *t = f != 0);
             copy_into(&res.get_item(3)?.call_method1("view", (&u8_type,))?, &mut self.flags)?;
-            self.truncated.iter_mut().zip(&self.flags).for_each(|(t, &f)| *t = f != 0);
+            self.b.truncated.iter_mut().zip(&self.flags).for_each(|(t, &f)| *t = f != 0);
             let info = res.get_item(4)?;
             copy_into(&info.get_item("lives")?, &mut self.new_lives)?;
             copy_into(&info.get_item("episode_frame_number")?, &mut self.episode_frames)?;
             Ok(())
         })
         .map_err(py_err(format!("stepping {}", self.spec.name)))?;
-        self.finished.clear();
+        self.b.finished.clear();
         for i in 0..self.n {
-            self.rewards[i] = self.raw_rewards[i] as f32;
-            self.reset_flags[i] = std::mem::take(&mut self.needs_reset[i]);
-            if self.reset_flags[i] {
-                self.life_lost[i] = false;
+            self.b.rewards[i] = self.raw_rewards[i] as f32;
+            self.b.reset_flags[i] = std::mem::take(&mut self.b.needs_reset[i]);
+            if self.b.reset_flags[i] {
+                self.b.life_lost[i] = false;
                 self.lives[i] = self.new_lives[i];
                 continue;
             }
-            self.life_lost[i] = self.new_lives[i] < self.lives[i];
+            self.b.life_lost[i] = self.new_lives[i] < self.lives[i];
             self.lives[i] = self.new_lives[i];
-            self.counters.add(i, self.rewards[i]);
+            self.b.counters.add(i, self.b.rewards[i]);
             let frames = self.episode_frames[i] as u64;
             // ALE flags the cap as truncation; a cap hit on the game's last frame counts as both.
-            let truncated = self.truncated[i] || (!self.terminated[i] && frames >= self.max_frames);
-            self.truncated[i] = truncated && !self.terminated[i];
-            if self.terminated[i] || self.truncated[i] {
-                self.needs_reset[i] = true;
-                self.finished.push(self.counters.finish(i, frames, self.truncated[i]));
+            let truncated = self.b.truncated[i] || (!self.b.terminated[i] && frames >= self.max_frames);
+            self.b.truncated[i] = truncated && !self.b.terminated[i];
+            if self.b.terminated[i] || self.b.truncated[i] {
+                self.b.needs_reset[i] = true;
+                self.b.finished.push(self.b.counters.finish(i, frames, self.b.truncated[i]));
             }
         }
-        Ok(StepView {
-            obs: &self.obs,
-            rewards: &self.rewards,
-            terminated: &self.terminated,
-            truncated: &self.truncated,
-            life_lost: &self.life_lost,
-            reset: &self.reset_flags,
-            finished: &self.finished,
-        })
+        Ok(self.b.view())
     }
 }
 
@@ -368,18 +344,10 @@ pub struct AleFlavourEnv {
     raw: Vec<[Vec<u8>; 2]>,
     resize: super::resize::AreaResize,
     rng: rand_pcg::Pcg32,
-    obs: Vec<u8>,
     elapsed: Vec<u64>,
     pending: Vec<u32>,
-    rewards: Vec<f32>,
-    terminated: Vec<bool>,
-    truncated: Vec<bool>,
-    life_lost: Vec<bool>,
-    reset_flags: Vec<bool>,
-    needs_reset: Vec<bool>,
     lives: Vec<i32>,
-    finished: Vec<EpisodeEnd>,
-    counters: EpisodeCounters,
+    b: StepBuffers,
 }
 
 impl AleFlavourEnv {
@@ -423,18 +391,10 @@ impl AleFlavourEnv {
             raw: (0..n).map(|_| [vec![0; h * w], vec![0; h * w]]).collect(),
             resize: super::resize::AreaResize::new(h, w, super::FRAME_SIDE, super::FRAME_SIDE),
             rng: rand::SeedableRng::seed_from_u64(0),
-            obs: vec![0; n * OBS_BYTES],
             elapsed: vec![0; n],
             pending: vec![0; n],
-            rewards: vec![0.0; n],
-            terminated: vec![false; n],
-            truncated: vec![false; n],
-            life_lost: vec![false; n],
-            reset_flags: vec![false; n],
-            needs_reset: vec![false; n],
             lives: vec![0; n],
-            finished: Vec::new(),
-            counters: EpisodeCounters::new(n),
+            b: StepBuffers::new(n),
         })
     }
 
@@ -448,7 +408,7 @@ impl AleFlavourEnv {
     fn push_frame(&mut self, i: usize) {
         let [a, b] = &mut self.raw[i];
         a.iter_mut().zip(b.iter()).for_each(|(x, &y)| *x = (*x).max(y));
-        let obs = &mut self.obs[i * OBS_BYTES..(i + 1) * OBS_BYTES];
+        let obs = &mut self.b.obs[i * OBS_BYTES..(i + 1) * OBS_BYTES];
         obs.copy_within(super::FRAME_PIXELS.., 0);
         self.resize.apply(a, &mut obs[(super::STACK - 1) * super::FRAME_PIXELS..]);
     }
@@ -470,7 +430,7 @@ impl AleFlavourEnv {
             }
             noops -= 1;
         }
-        self.obs[i * OBS_BYTES..(i + 1) * OBS_BYTES].fill(0);
+        self.b.obs[i * OBS_BYTES..(i + 1) * OBS_BYTES].fill(0);
         self.grab(py, i, 0)?;
         self.raw[i][1].fill(0);
         self.push_frame(i);
@@ -511,9 +471,9 @@ impl VecEnv for AleFlavourEnv {
             Ok(())
         })
         .map_err(py_err(format!("resetting {}", self.spec.name)))?;
-        self.needs_reset.fill(false);
-        self.counters = EpisodeCounters::new(n);
-        Ok(&self.obs)
+        self.b.needs_reset.fill(false);
+        self.b.counters = EpisodeCounters::new(n);
+        Ok(&self.b.obs)
     }
 
     fn rgb_frame(&self, i: usize) -> Result<(usize, usize, Vec<u8>)> {
@@ -536,18 +496,18 @@ impl VecEnv for AleFlavourEnv {
     }
 
     fn recv(&mut self) -> Result<StepView<'_>> {
-        self.finished.clear();
+        self.b.finished.clear();
         let n = self.envs.len();
         let skip = self.config.frame_skip.max(1) as usize;
         let max_frames = self.config.max_episode_frames as u64;
         Python::attach(|py| -> PyResult<()> {
             for i in 0..n {
-                self.reset_flags[i] = std::mem::take(&mut self.needs_reset[i]);
-                self.rewards[i] = 0.0;
-                self.terminated[i] = false;
-                self.truncated[i] = false;
-                self.life_lost[i] = false;
-                if self.reset_flags[i] {
+                self.b.reset_flags[i] = std::mem::take(&mut self.b.needs_reset[i]);
+                self.b.rewards[i] = 0.0;
+                self.b.terminated[i] = false;
+                self.b.truncated[i] = false;
+                self.b.life_lost[i] = false;
+                if self.b.reset_flags[i] {
                     self.start_episode(py, i)?;
                     continue;
                 }
@@ -569,30 +529,22 @@ impl VecEnv for AleFlavourEnv {
                 }
                 self.push_frame(i);
                 let lives: i32 = ale.call_method0("lives")?.extract()?;
-                self.life_lost[i] = lives < self.lives[i];
+                self.b.life_lost[i] = lives < self.lives[i];
                 self.lives[i] = lives;
-                self.rewards[i] = reward as f32;
-                self.counters.add(i, self.rewards[i]);
-                self.terminated[i] = over;
-                self.truncated[i] = !over && self.elapsed[i] >= max_frames;
-                if over || self.truncated[i] {
-                    self.needs_reset[i] = true;
+                self.b.rewards[i] = reward as f32;
+                self.b.counters.add(i, self.b.rewards[i]);
+                self.b.terminated[i] = over;
+                self.b.truncated[i] = !over && self.elapsed[i] >= max_frames;
+                if over || self.b.truncated[i] {
+                    self.b.needs_reset[i] = true;
                     let frames: u64 = ale.call_method0("getEpisodeFrameNumber")?.extract()?;
-                    self.finished.push(self.counters.finish(i, frames, self.truncated[i]));
+                    self.b.finished.push(self.b.counters.finish(i, frames, self.b.truncated[i]));
                 }
             }
             Ok(())
         })
         .map_err(py_err(format!("stepping {}", self.spec.name)))?;
-        Ok(StepView {
-            obs: &self.obs,
-            rewards: &self.rewards,
-            terminated: &self.terminated,
-            truncated: &self.truncated,
-            life_lost: &self.life_lost,
-            reset: &self.reset_flags,
-            finished: &self.finished,
-        })
+        Ok(self.b.view())
     }
 }
 

@@ -138,6 +138,49 @@ pub fn make(spec: &GameSpec, config: &EnvConfig) -> crate::Result<Box<dyn VecEnv
     })
 }
 
+/// The buffers every environment steps into and lends out as a [`StepView`].
+#[derive(Debug, Clone, Default)]
+pub(crate) struct StepBuffers {
+    pub(crate) obs: Vec<u8>,
+    pub(crate) rewards: Vec<f32>,
+    pub(crate) terminated: Vec<bool>,
+    pub(crate) truncated: Vec<bool>,
+    pub(crate) life_lost: Vec<bool>,
+    pub(crate) reset_flags: Vec<bool>,
+    /// The episode ended last step: the next step resets (ALE's NextStep autoreset).
+    pub(crate) needs_reset: Vec<bool>,
+    pub(crate) finished: Vec<EpisodeEnd>,
+    pub(crate) counters: EpisodeCounters,
+}
+
+impl StepBuffers {
+    pub(crate) fn new(n: usize) -> Self {
+        Self {
+            obs: vec![0; n * OBS_BYTES],
+            rewards: vec![0.0; n],
+            terminated: vec![false; n],
+            truncated: vec![false; n],
+            life_lost: vec![false; n],
+            reset_flags: vec![false; n],
+            needs_reset: vec![false; n],
+            finished: Vec::new(),
+            counters: EpisodeCounters::new(n),
+        }
+    }
+
+    pub(crate) fn view(&self) -> StepView<'_> {
+        StepView {
+            obs: &self.obs,
+            rewards: &self.rewards,
+            terminated: &self.terminated,
+            truncated: &self.truncated,
+            life_lost: &self.life_lost,
+            reset: &self.reset_flags,
+            finished: &self.finished,
+        }
+    }
+}
+
 /// Per-env episode bookkeeping shared by every environment.
 #[derive(Debug, Clone, Default)]
 pub(crate) struct EpisodeCounters {

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use super::actions::{ActionSet, SHOOTER_LAYOUT};
 use super::games::{GameKind, GameSpec};
-use super::{EnvConfig, EpisodeCounters, EpisodeEnd, FRAME_PIXELS, FRAME_SIDE, OBS_BYTES, STACK, StepView, VecEnv};
+use super::{EnvConfig, EpisodeCounters, StepBuffers, FRAME_PIXELS, FRAME_SIDE, OBS_BYTES, STACK, StepView, VecEnv};
 
 /// The toy games.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -259,17 +259,9 @@ pub struct ToyVecEnv {
     config: EnvConfig,
     states: Vec<ToyState>,
     rng: Pcg32,
-    obs: Vec<u8>,
-    rewards: Vec<f32>,
-    terminated: Vec<bool>,
-    truncated: Vec<bool>,
-    life_lost: Vec<bool>,
-    reset_flags: Vec<bool>,
-    needs_reset: Vec<bool>,
     prev_action: Vec<u32>,
     pending: Vec<u32>,
-    finished: Vec<EpisodeEnd>,
-    counters: EpisodeCounters,
+    b: StepBuffers,
 }
 
 impl ToyVecEnv {
@@ -281,23 +273,15 @@ impl ToyVecEnv {
             config: config.clone(),
             states: (0..n).map(|i| ToyState::new(game, i as u64)).collect(),
             rng: Pcg32::seed_from_u64(0),
-            obs: vec![0; n * OBS_BYTES],
-            rewards: vec![0.0; n],
-            terminated: vec![false; n],
-            truncated: vec![false; n],
-            life_lost: vec![false; n],
-            reset_flags: vec![false; n],
-            needs_reset: vec![false; n],
             prev_action: vec![0; n],
             pending: vec![0; n],
-            finished: Vec::new(),
-            counters: EpisodeCounters::new(n),
+            b: StepBuffers::new(n),
         }
     }
 
     /// Clears env `i`'s stack and draws its first frame (earlier stack slots are zero, as in ALE).
     fn start_episode(&mut self, i: usize) {
-        let obs = &mut self.obs[i * OBS_BYTES..(i + 1) * OBS_BYTES];
+        let obs = &mut self.b.obs[i * OBS_BYTES..(i + 1) * OBS_BYTES];
         obs.fill(0);
         self.states[i].render(&mut obs[(STACK - 1) * FRAME_PIXELS..]);
     }
@@ -313,7 +297,7 @@ impl VecEnv for ToyVecEnv {
 
     fn rgb_frame(&self, i: usize) -> crate::Result<(usize, usize, Vec<u8>)> {
         // The newest stacked frame, 2x larger, gray.
-        let f = &self.obs[i * OBS_BYTES + (STACK - 1) * FRAME_PIXELS..(i + 1) * OBS_BYTES];
+        let f = &self.b.obs[i * OBS_BYTES + (STACK - 1) * FRAME_PIXELS..(i + 1) * OBS_BYTES];
         let side = FRAME_SIDE * 2;
         let mut rgb = vec![0u8; side * side * 3];
         for y in 0..side {
@@ -330,11 +314,11 @@ impl VecEnv for ToyVecEnv {
         for i in 0..self.states.len() {
             self.states[i] = ToyState::new(self.game, seed.wrapping_add(i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
             self.start_episode(i);
-            self.needs_reset[i] = false;
+            self.b.needs_reset[i] = false;
             self.prev_action[i] = 0;
         }
-        self.counters = EpisodeCounters::new(self.states.len());
-        Ok(&self.obs)
+        self.b.counters = EpisodeCounters::new(self.states.len());
+        Ok(&self.b.obs)
     }
 
     fn send(&mut self, actions: &[u32]) -> crate::Result<()> {
@@ -351,19 +335,19 @@ impl VecEnv for ToyVecEnv {
     }
 
     fn recv(&mut self) -> crate::Result<StepView<'_>> {
-        self.finished.clear();
+        self.b.finished.clear();
         let frame_skip = self.config.frame_skip.max(1) as u64;
         for i in 0..self.states.len() {
-            self.rewards[i] = 0.0;
-            self.terminated[i] = false;
-            self.truncated[i] = false;
-            self.life_lost[i] = false;
-            self.reset_flags[i] = false;
-            if self.needs_reset[i] {
-                self.needs_reset[i] = false;
+            self.b.rewards[i] = 0.0;
+            self.b.terminated[i] = false;
+            self.b.truncated[i] = false;
+            self.b.life_lost[i] = false;
+            self.b.reset_flags[i] = false;
+            if self.b.needs_reset[i] {
+                self.b.needs_reset[i] = false;
                 self.states[i].reset();
                 self.start_episode(i);
-                self.reset_flags[i] = true;
+                self.b.reset_flags[i] = true;
                 self.prev_action[i] = 0;
                 continue;
             }
@@ -374,29 +358,21 @@ impl VecEnv for ToyVecEnv {
             }
             self.prev_action[i] = action;
             let out = self.states[i].step(action);
-            self.counters.add(i, out.reward);
-            let frames = self.counters.steps[i] * frame_skip;
+            self.b.counters.add(i, out.reward);
+            let frames = self.b.counters.steps[i] * frame_skip;
             let truncated = !out.terminated && frames >= self.config.max_episode_frames as u64;
-            self.rewards[i] = out.reward;
-            self.terminated[i] = out.terminated;
-            self.truncated[i] = truncated;
-            self.life_lost[i] = out.life_lost;
-            let obs = &mut self.obs[i * OBS_BYTES..(i + 1) * OBS_BYTES];
+            self.b.rewards[i] = out.reward;
+            self.b.terminated[i] = out.terminated;
+            self.b.truncated[i] = truncated;
+            self.b.life_lost[i] = out.life_lost;
+            let obs = &mut self.b.obs[i * OBS_BYTES..(i + 1) * OBS_BYTES];
             obs.copy_within(FRAME_PIXELS.., 0);
             self.states[i].render(&mut obs[(STACK - 1) * FRAME_PIXELS..]);
             if out.terminated || truncated {
-                self.needs_reset[i] = true;
-                self.finished.push(self.counters.finish(i, frames, truncated));
+                self.b.needs_reset[i] = true;
+                self.b.finished.push(self.b.counters.finish(i, frames, truncated));
             }
         }
-        Ok(StepView {
-            obs: &self.obs,
-            rewards: &self.rewards,
-            terminated: &self.terminated,
-            truncated: &self.truncated,
-            life_lost: &self.life_lost,
-            reset: &self.reset_flags,
-            finished: &self.finished,
-        })
+        Ok(self.b.view())
     }
 }
