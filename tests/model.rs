@@ -87,3 +87,14 @@ fn a_dueling_head_centres_its_advantages() {
         assert!((mean - v[i]).abs() < 1e-5, "mean Q {mean} is V {}", v[i]);
     }
 }
+
+#[test]
+fn u8_and_f32_inputs_give_the_same_q_values() {
+    let device = Device::flex();
+    let net = QNetworkConfig::new().init(&device);
+    let obs: Vec<u8> = (0..2 * 4 * 84 * 84).map(|i| ((i * 7919) % 251) as u8).collect();
+    let f: Vec<f32> = obs.iter().map(|&p| p as f32 * (1.0 / 255.0)).collect();
+    let a: Vec<f32> = net.forward_input(uga::model::Input::from_u8(&obs, false, &device)).into_data().try_to_vec().unwrap();
+    let b: Vec<f32> = net.forward_input(uga::model::Input::from_f32(f, false, &device)).into_data().try_to_vec().unwrap();
+    assert_eq!(a, b);
+}

@@ -20,8 +20,8 @@ pub struct UpdateStats {
     pub mean_q: f32,
 }
 
-fn states(data: Vec<f32>, frame_difference: bool, device: &Device) -> Input {
-    Input::from_f32(data, frame_difference, device)
+fn states(data: &[u8], frame_difference: bool, device: &Device) -> Input {
+    Input::from_u8(data, frame_difference, device)
 }
 
 impl Agent {
@@ -36,9 +36,9 @@ impl Agent {
 
         // Target: r + gamma^m * Q_target(s', argmax over legal actions).
         let fd = self.online.frame_difference();
-        let q_next_target = self.target.forward_input(states(batch.next_states.clone(), fd, &device)) + bias.clone();
+        let q_next_target = self.target.forward_input(states(&batch.next_states, fd, &device)) + bias.clone();
         let q_next = if self.dqn.double_dqn {
-            let pick = (self.online.valid().forward_input(states(batch.next_states, fd, &device)) + bias).argmax(1);
+            let pick = (self.online.valid().forward_input(states(&batch.next_states, fd, &device)) + bias).argmax(1);
             q_next_target.gather(1, pick)
         } else {
             q_next_target.max_dim(1)
@@ -47,7 +47,7 @@ impl Agent {
         let y: Vec<f32> = (0..b).map(|i| batch.rewards[i] + batch.discounts[i] * q_next[i]).collect();
         let y = Tensor::<2>::from_data(TensorData::new(y, [b, 1]), &train_device);
 
-        let q = self.online.forward_input(states(batch.states, fd, &train_device));
+        let q = self.online.forward_input(states(&batch.states, fd, &train_device));
         let actions = Tensor::<2, Int>::from_data(TensorData::new(batch.actions, [b, 1]), &train_device);
         let q_sa = q.clone().gather(1, actions);
         let td = q_sa - y;

@@ -11,11 +11,12 @@ use rayon::prelude::*;
 
 use crate::env::{FRAME_PIXELS, OBS_BYTES, STACK};
 
-/// A batch ready for the learner. States are f32 in [0, 1], `[B, 4, 84, 84]` flattened.
+/// A batch ready for the learner. States are raw u8 stacks, `[B, 4, 84, 84]` flattened: the
+/// network scales them while it builds its input, so no f32 copy of the batch is made here.
 #[derive(Debug, Clone, Default)]
 pub struct Batch {
-    pub states: Vec<f32>,
-    pub next_states: Vec<f32>,
+    pub states: Vec<u8>,
+    pub next_states: Vec<u8>,
     /// Head index of the action taken.
     pub actions: Vec<i64>,
     /// n-step discounted (clipped) reward.
@@ -155,21 +156,18 @@ impl Replay {
         true
     }
 
-    /// Writes the stack ending at entry `e` into `out` as f32 in [0, 1].
-    fn stack_into(&self, s: &Stream, e: u64, out: &mut [f32]) {
+    /// Writes the stack ending at entry `e` into `out`.
+    fn stack_into(&self, s: &Stream, e: u64, out: &mut [u8]) {
         let cap = self.cap as u64;
         let mut present = true;
         for t in 0..STACK {
             let dst = &mut out[(STACK - 1 - t) * FRAME_PIXELS..(STACK - t) * FRAME_PIXELS];
             if present {
                 let slot = ((e - t as u64) % cap) as usize;
-                let src = &s.frames[slot * FRAME_PIXELS..(slot + 1) * FRAME_PIXELS];
-                for (d, &p) in dst.iter_mut().zip(src) {
-                    *d = p as f32 * (1.0 / 255.0);
-                }
+                dst.copy_from_slice(&s.frames[slot * FRAME_PIXELS..(slot + 1) * FRAME_PIXELS]);
                 present = !s.start[slot];
             } else {
-                dst.fill(0.0);
+                dst.fill(0);
             }
         }
     }
@@ -223,8 +221,8 @@ impl Replay {
         weights.iter_mut().for_each(|w| *w /= wmax);
 
         let mut out = Batch {
-            states: vec![0.0; batch * OBS_BYTES],
-            next_states: vec![0.0; batch * OBS_BYTES],
+            states: vec![0; batch * OBS_BYTES],
+            next_states: vec![0; batch * OBS_BYTES],
             actions: Vec::with_capacity(batch),
             rewards: Vec::with_capacity(batch),
             discounts: Vec::with_capacity(batch),
@@ -470,7 +468,7 @@ mod tests {
         for _ in 0..40 {
         let b = r.sample(4, 1.0, &mut rng).unwrap();
         for i in 0..b.len() {
-            let frame = |s: &[f32], k: usize| (s[i * OBS_BYTES + k * FRAME_PIXELS] * 255.0).round() as u8;
+            let frame = |s: &[u8], k: usize| s[i * OBS_BYTES + k * FRAME_PIXELS];
             let state: Vec<u8> = (0..STACK).map(|k| frame(&b.states, k)).collect();
             let next: Vec<u8> = (0..STACK).map(|k| frame(&b.next_states, k)).collect();
             // Frames of one stack all come from one episode, zeros before its start.

@@ -168,8 +168,14 @@ pub fn uses_patches(device: &Device) -> bool {
 }
 
 impl Input {
-    /// From stacked u8 observations.
+    /// From stacked u8 observations, scaled to [0, 1] while conv1's patches are gathered.
     pub fn from_u8(obs: &[u8], frame_difference: bool, device: &Device) -> Self {
+        if uses_patches(device) && !frame_difference {
+            let b = obs.len() / (STACK * FRAME_PIXELS);
+            let patches = im2col::conv1_patches(obs, b, |p| p as f32 * (1.0 / 255.0));
+            let rows = patches.len() / (STACK * 64);
+            return Input::Patches { patches: Tensor::from_data(TensorData::new(patches, [rows, STACK * 64]), device), batch: b };
+        }
         let f: Vec<f32> = obs.iter().map(|&p| p as f32 * (1.0 / 255.0)).collect();
         Self::from_f32(f, frame_difference, device)
     }
