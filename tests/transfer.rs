@@ -1,0 +1,36 @@
+//! Transfer on the toy family beats scratch at equal budget: an encoder learned on ToyDodge and
+//! ToyShoot, under a fresh head, learns ToyCatch faster than a network from scratch
+//! (`curricula/toy_transfer.toml`, 3,200 ToyCatch steps each). Measured on the 2-core dev
+//! machine, greedy over 32 episodes: scratch -3.9 +- 2.2, transferred encoder -0.8 +- 3.0
+//! (margin 3.1, about 4.7 standard errors); keeping the source head as well gave -7.8 +- 2.0,
+//! since ToyDodge's head learned to avoid what ToyCatch must catch. The test asks for half the
+//! measured margin.
+
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+
+use uga::curriculum::{self, run};
+use uga::evaluation::evaluate;
+
+#[test]
+fn a_transferred_encoder_beats_scratch_at_equal_budget() {
+    let plan = curriculum::load(Path::new("curricula/toy_transfer.toml"), 1.0).unwrap();
+    let names: Vec<&str> = plan.stages.iter().map(|s| s.name.as_str()).collect();
+    assert_eq!(names, ["source", "catch_scratch", "catch_encoder", "catch_encoder_head"]);
+    assert_eq!(plan.stages[1].budget, plan.stages[2].budget, "equal budgets");
+    let dir = tempfile::tempdir().unwrap();
+    let rd = run::RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
+    let summary = run::train(&plan, &rd, &mut run::Quiet, &AtomicBool::new(false)).unwrap();
+    let device = uga::agent::device("flex").unwrap();
+    let catch = uga::env::toy::ToyGame::Catch.spec();
+    let score = |stage: usize| {
+        let mut agent = uga::checkpoint::Checkpoint::read(&summary.stage_checkpoints[stage]).unwrap().restore(&device).unwrap();
+        evaluate(&mut agent, &catch, &plan.stages[stage].env, 32, 0.0, 1234).unwrap()
+    };
+    let (scratch, transfer) = (score(1), score(2));
+    eprintln!("scratch {:.2} +- {:.2}, transferred encoder {:.2} +- {:.2}", scratch.mean, scratch.std, transfer.mean, transfer.std);
+    assert!(transfer.mean > scratch.mean + 1.5, "transfer {:.2} vs scratch {:.2}", transfer.mean, scratch.mean);
+    // The report measures the same against the scratch curve.
+    let report = std::fs::read_to_string(rd.path.join("report.md")).unwrap();
+    assert!(report.contains("| ToyCatch | run / catch_encoder | catch_scratch |"), "{report}");
+}
