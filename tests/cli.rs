@@ -52,7 +52,7 @@ fn train_then_zero_shot_then_resume() {
     assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
     assert!(stdout.contains("seed 2"), "{stdout}");
     assert!(stdout.contains("ToyShoot: mean raw score"), "{stdout}");
-    for f in ["plan.json", "curriculum.toml", "episodes.jsonl", "stage-1.safetensors", "stage-2.safetensors", "stage-3.safetensors", "latest", "zero_shot.json", "report.md", "report/rewards.csv", "report/shoot_toyshoot_reward.svg", "report/shoot_toyshoot_loss.svg", "report/source_toycatch_duration.svg", "report/compare_toyshoot.svg"] {
+    for f in ["plan.json", "curriculum.toml", "episodes.jsonl", "stage-1.safetensors", "stage-2.safetensors", "stage-3.safetensors", "latest", "zero_shot.json", "report.md", "report/rewards.csv", "report/shoot_toyshoot_reward.svg", "report/shoot_toyshoot_loss.svg", "report/source_toycatch_duration.svg", "report/compare_toyshoot.svg", "report/compare_toyshoot.png", "report/shoot_toyshoot_reward.png"] {
         assert!(run.join(f).exists(), "{f} missing");
     }
     let records = uga::reporting::read_log(&run.join("episodes.jsonl")).unwrap();
@@ -66,6 +66,8 @@ fn train_then_zero_shot_then_resume() {
     assert!(report.contains("## Zero-shot") && report.contains("no reference"), "{report}");
     let svg = std::fs::read_to_string(run.join("report/shoot_toyshoot_reward.svg")).unwrap();
     assert!(svg.contains("<polyline") && svg.contains("moving average (100)"));
+    let png = std::fs::read(run.join("report/shoot_toyshoot_reward.png")).unwrap();
+    assert!(png.starts_with(b"\x89PNG\r\n\x1a\n"), "a PNG file");
     let zs: Vec<uga::evaluation::EvalResult> = serde_json::from_str(&std::fs::read_to_string(run.join("zero_shot.json")).unwrap()).unwrap();
     assert_eq!(zs[0].scores.len(), 4);
 

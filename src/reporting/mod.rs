@@ -281,16 +281,14 @@ pub fn write_report(run_dirs: &[PathBuf], out: &Path) -> Result<String> {
         for (what, values, label) in [("reward", &c.returns, "raw return"), ("duration", &c.lengths, "agent steps"), ("loss", &c.losses, "mean loss")] {
             let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
             let ma = moving_average(&finite, 100);
-            let svg = plot::line_plot(
-                &format!("{}: {} ({})", c.game, what, c.stage),
-                "episode",
-                label,
-                &[
-                    plot::Series { label: what.into(), values: finite, colour: plot::PALETTE[0].into(), faint: true },
-                    plot::Series { label: "moving average (100)".into(), values: ma, colour: plot::PALETTE[1].into(), faint: false },
-                ],
-            );
+            let series = [
+                plot::Series { label: what.into(), values: finite, colour: plot::PALETTE[0].into(), faint: true },
+                plot::Series { label: "moving average (100)".into(), values: ma, colour: plot::PALETTE[1].into(), faint: false },
+            ];
+            let svg = plot::line_plot(&format!("{}: {} ({})", c.game, what, c.stage), "episode", label, &series);
             crate::fsutil::write_atomic(&out.join(format!("{base}_{what}.svg")), svg.as_bytes())?;
+            let png = plot::line_plot_png(&format!("{}: {} ({})", c.game, what, c.stage), "episode", label, &series);
+            crate::fsutil::write_atomic(&out.join(format!("{base}_{what}.png")), &png)?;
         }
     }
     crate::fsutil::write_atomic(&out.join("rewards.csv"), csv.as_bytes())?;
@@ -313,8 +311,11 @@ pub fn write_report(run_dirs: &[PathBuf], out: &Path) -> Result<String> {
                     faint: false,
                 })
                 .collect();
-            let svg = plot::line_plot(&format!("{game}: moving-average (100) return"), "episode", "raw return", &series);
+            let title = format!("{game}: moving-average (100) return");
+            let svg = plot::line_plot(&title, "episode", "raw return", &series);
             crate::fsutil::write_atomic(&out.join(format!("compare_{}.svg", slug(game))), svg.as_bytes())?;
+            let png = plot::line_plot_png(&title, "episode", "raw return", &series);
+            crate::fsutil::write_atomic(&out.join(format!("compare_{}.png", slug(game))), &png)?;
         }
         let Some(scratch) = same.iter().find(|c| c.scratch) else { continue };
         for c in same.iter().filter(|c| !std::ptr::eq(**c, *scratch)) {
