@@ -239,6 +239,8 @@ fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
             finish_run(result, &dir.path)
         }
         Command::ZeroShot { game, checkpoint, episodes, epsilon, seed } => {
+            // A mistyped game is reported before anything else.
+            games::resolve(&game)?;
             let checkpoint = match checkpoint {
                 Some(c) => c,
                 None => {
