@@ -89,10 +89,6 @@ impl Replay {
         }
     }
 
-    pub fn num_streams(&self) -> usize {
-        self.streams.len()
-    }
-
     /// Transitions held (an upper bound on what can be sampled: entries that start an
     /// episode are skipped when drawn).
     pub fn len(&self) -> usize {

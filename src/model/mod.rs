@@ -12,7 +12,7 @@ use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::relu;
 
-use crate::env::{FRAME_PIXELS, FRAME_SIDE, NUM_CANONICAL, STACK};
+use crate::env::{FRAME_PIXELS, FRAME_SIDE, STACK};
 
 /// Shape of the Q-network. The defaults are the paper's (and Nature DQN's) network.
 #[derive(Config, Debug, PartialEq)]
@@ -211,13 +211,6 @@ fn difference_in_place(obs: &mut [f32]) {
     }
 }
 
-/// u8 frames -> f32 tensor in [0, 1].
-pub fn obs_tensor(obs: &[u8], device: &Device) -> Tensor<4> {
-    let b = obs.len() / (STACK * FRAME_PIXELS);
-    let data: Vec<f32> = obs.iter().map(|&p| p as f32 * (1.0 / 255.0)).collect();
-    Tensor::from_data(TensorData::new(data, [b, STACK, FRAME_SIDE, FRAME_SIDE]), device)
-}
-
 /// Additive mask: 0 for legal actions, a large negative number for illegal ones, `[B, A]`.
 pub fn mask_bias(masks: &[bool], num_actions: usize, device: &Device) -> Tensor<2> {
     let b = masks.len() / num_actions;
@@ -240,6 +233,3 @@ pub fn greedy(q: &[f32], masks: &[bool], num_actions: usize) -> Vec<usize> {
         })
         .collect()
 }
-
-/// The canonical head's width.
-pub const CANONICAL_ACTIONS: usize = NUM_CANONICAL;

@@ -140,37 +140,6 @@ pub fn transfer_metrics(transfer: &[f64], scratch: &[f64], window: usize, thresh
     }
 }
 
-/// The paper's table: moving-average (100) reward at chosen episodes, per stage, as markdown.
-pub fn reward_table(records: &[EpisodeRecord], at: &[usize]) -> String {
-    let mut stages: Vec<(String, String)> = Vec::new();
-    for r in records.iter().filter(|r| r.kind == "train") {
-        let key = (r.stage.clone(), r.game.clone());
-        if !stages.contains(&key) {
-            stages.push(key);
-        }
-    }
-    let mut s = String::from("| stage | game |");
-    for e in at {
-        s.push_str(&format!(" ep {e} |"));
-    }
-    s.push_str("\n|---|---|");
-    s.push_str(&"---|".repeat(at.len()));
-    s.push('\n');
-    for (stage, game) in stages {
-        let returns: Vec<f64> = records.iter().filter(|r| r.kind == "train" && r.stage == stage && r.game == game).map(|r| r.raw_return).collect();
-        let ma = moving_average(&returns, 100);
-        s.push_str(&format!("| {stage} | {game} |"));
-        for &e in at {
-            match ma.get(e.saturating_sub(1)) {
-                Some(v) => s.push_str(&format!(" {v:.2} |")),
-                None => s.push_str(" - |"),
-            }
-        }
-        s.push('\n');
-    }
-    s
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
