@@ -43,23 +43,15 @@ enum Command {
         game: String,
         #[arg(long)]
         checkpoint: Option<PathBuf>,
-        #[arg(long, default_value_t = 10)]
-        episodes: usize,
-        #[arg(long, default_value_t = 0.05)]
-        epsilon: f32,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
+        #[command(flatten)]
+        play: PlayArgs,
     },
     /// Evaluate a checkpoint on a game.
     Eval {
         checkpoint: PathBuf,
         game: String,
-        #[arg(long, default_value_t = 10)]
-        episodes: usize,
-        #[arg(long, default_value_t = 0.05)]
-        epsilon: f32,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
+        #[command(flatten)]
+        play: PlayArgs,
     },
     /// Continue a run from its newest checkpoint.
     Resume { run_dir: PathBuf },
@@ -113,6 +105,18 @@ enum Command {
     },
     /// Write a checkpoint's encoder as safetensors with PyTorch names.
     ExportEncoder { checkpoint: PathBuf, out: PathBuf },
+}
+
+/// How an evaluation plays.
+#[derive(clap::Args)]
+#[derive(Clone, Copy)]
+struct PlayArgs {
+    #[arg(long, default_value_t = 10)]
+    episodes: usize,
+    #[arg(long, default_value_t = 0.05)]
+    epsilon: f32,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
 }
 
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -238,7 +242,7 @@ fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
             let result = run::resume(&dir, &mut Terminal { bar: None }, &STOP);
             finish_run(result, &dir.path)
         }
-        Command::ZeroShot { game, checkpoint, episodes, epsilon, seed } => {
+        Command::ZeroShot { game, checkpoint, play } => {
             // A mistyped game is reported before anything else.
             games::resolve(&game)?;
             let checkpoint = match checkpoint {
@@ -252,9 +256,9 @@ fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
                 }
             };
             eprintln!("agent: {}", checkpoint.display());
-            evaluate(&checkpoint, &game, episodes, epsilon, seed)
+            evaluate(&checkpoint, &game, &play)
         }
-        Command::Eval { checkpoint, game, episodes, epsilon, seed } => evaluate(&checkpoint, &game, episodes, epsilon, seed),
+        Command::Eval { checkpoint, game, play } => evaluate(&checkpoint, &game, &play),
         Command::Games => {
             let toys: Vec<uga::env::GameSpec> = uga::env::toy::ToyGame::ALL.iter().map(|g| g.spec()).collect();
             let atari = uga::env::ale::catalog()?;
@@ -300,7 +304,8 @@ fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
     }
 }
 
-fn evaluate(checkpoint: &Path, game: &str, episodes: usize, epsilon: f32, seed: u64) -> anyhow::Result<ExitCode> {
+fn evaluate(checkpoint: &Path, game: &str, play: &PlayArgs) -> anyhow::Result<ExitCode> {
+    let PlayArgs { episodes, epsilon, seed } = *play;
     anyhow::ensure!(episodes > 0, "--episodes must be at least 1");
     let spec = games::resolve(game)?;
     let ck = uga::checkpoint::Checkpoint::read(checkpoint)?;

@@ -36,9 +36,10 @@ impl Agent {
 
         // Target: r + gamma^m * Q_target(s', argmax over legal actions).
         let fd = self.online.frame_difference();
-        let q_next_target = self.target.forward_input(states(&batch.next_states, fd, &device)) + bias.clone();
+        let next = states(&batch.next_states, fd, &device);
+        let q_next_target = self.target.forward_input(next.clone()) + bias.clone();
         let q_next = if self.dqn.double_dqn {
-            let pick = (self.online.valid().forward_input(states(&batch.next_states, fd, &device)) + bias).argmax(1);
+            let pick = (self.online.valid().forward_input(next) + bias).argmax(1);
             q_next_target.gather(1, pick)
         } else {
             q_next_target.max_dim(1)

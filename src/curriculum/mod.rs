@@ -603,11 +603,10 @@ impl Plan {
                 Source::Stage(j) => format!("stage `{}`", self.stages[*j].name),
                 Source::Checkpoint(p) => p.display().to_string(),
             };
-            let part = |p: PartInit, frozen: bool| match p {
-                PartInit::Fresh => "fresh".to_string(),
-                PartInit::Load => "load".to_string(),
-                PartInit::LoadFreeze if frozen => "load+freeze".to_string(),
-                PartInit::LoadFreeze => "load+freeze".to_string(),
+            let part = |p: PartInit| match p {
+                PartInit::Fresh => "fresh",
+                PartInit::Load => "load",
+                PartInit::LoadFreeze => "load+freeze",
             };
             let freeze = if st.freeze_layers > 0 && st.freeze_layers < 3 { format!(" (first {} conv frozen)", st.freeze_layers) } else { String::new() };
             let flavour = match (st.env.mode, st.env.difficulty) {
@@ -615,7 +614,7 @@ impl Plan {
                 (m, d) => format!("  mode {:?} difficulty {:?}", m, d),
             };
             let _ = writeln!(s, "  {}. {:<28} {:<40} {:>16}  from {}: encoder {}{}, head {}  envs {} sticky {}{}",
-                i + 1, st.name, games.join(" + "), budget, from, part(st.encoder, true), freeze, part(st.head, false), st.env.num_envs, st.env.repeat_action_probability, flavour);
+                i + 1, st.name, games.join(" + "), budget, from, part(st.encoder), freeze, part(st.head), st.env.num_envs, st.env.repeat_action_probability, flavour);
         }
         if let Some(e) = &self.evaluate {
             let games: Vec<&str> = e.games.iter().map(|g| g.name.as_str()).collect();

@@ -450,13 +450,14 @@ impl<'a> Trainer<'a> {
                     continue;
                 }
                 let beta = dqn.priority_beta(agent.counters.agent_steps);
-                let Some((batch, spans)) = sample_mixed(&replays, &sizes, beta, &mut agent.rng) else { continue };
-                let stats = agent.update(batch.clone(), &heads);
+                let Some((mut batch, spans)) = sample_mixed(&replays, &sizes, beta, &mut agent.rng) else { continue };
+                let indices = std::mem::take(&mut batch.indices);
+                let stats = agent.update(batch, &heads);
                 if !stats.loss.is_finite() {
                     return Err(Error::Diverged { stage: stage.name.clone(), step: self.state.stage_steps, loss: stats.loss, recent: agent.recent_losses().to_vec() });
                 }
                 for (g, (lo, hi)) in spans.iter().enumerate() {
-                    replays[g].update_priorities(&batch.indices[*lo..*hi], &stats.td_errors[*lo..*hi], dqn.priority_eps);
+                    replays[g].update_priorities(&indices[*lo..*hi], &stats.td_errors[*lo..*hi], dqn.priority_eps);
                 }
                 loss_sum += stats.loss as f64;
                 loss_n += 1;
@@ -559,6 +560,12 @@ fn batch_shares(total: usize, weights: &[f32]) -> Vec<usize> {
 
 /// One batch mixing the games' memories by their shares; returns each game's span in it.
 fn sample_mixed(replays: &[Replay], sizes: &[usize], beta: f32, rng: &mut impl rand::Rng) -> Option<(Batch, Vec<(usize, usize)>)> {
+    if let [replay] = replays {
+        // One game: its batch as sampled, no second copy.
+        let batch = replay.sample(sizes[0], beta, rng)?;
+        let n = batch.len();
+        return Some((batch, vec![(0, n)]));
+    }
     let mut out = Batch::default();
     let mut spans = Vec::with_capacity(replays.len());
     for (r, &b) in replays.iter().zip(sizes) {

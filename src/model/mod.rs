@@ -156,7 +156,8 @@ fn frame_difference(x: Tensor<4>) -> Tensor<4> {
 }
 
 /// A batch of observations as the network takes it: on CPU (flex) conv1's patch matrix built
-/// on the host (the fast path), elsewhere the frames themselves.
+/// on the host (the fast path), elsewhere the frames themselves. Cloning shares the tensor.
+#[derive(Clone)]
 pub enum Input {
     Frames(Tensor<4>),
     Patches { patches: Tensor<2>, batch: usize },
