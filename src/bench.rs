@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use rand::{Rng, SeedableRng};
 
-use crate::agent::{Agent, DqnConfig, GameHead, Preset, Replay};
+use crate::agent::{Agent, DqnConfig, GameHead, LearnerKind, Preset, Replay};
 use crate::env::{self, EnvConfig, OBS_BYTES, toy::ToyGame};
 use crate::model::QNetworkConfig;
 use crate::Result;
@@ -48,11 +48,29 @@ pub struct BenchConfig {
     pub threads: usize,
     pub seconds: f64,
     pub skip_atari: bool,
+    /// Agent steps of the whole-training comparison (`train_sps`); 0 skips it.
+    pub train_steps: u64,
+    /// Run the PyTorch reference scripts (bench/torch/) in the same sitting; torch is
+    /// installed into `.uga/torch` on first use (a few GB).
+    pub torch: bool,
+    /// Also time Burn's autodiff learner (the GPU path) on this CPU.
+    pub autodiff: bool,
 }
 
 impl Default for BenchConfig {
     fn default() -> Self {
-        Self { iters: 10, batches: vec![32, 128], game: "SpaceInvaders".into(), envs: 32, threads: 2, seconds: 5.0, skip_atari: false }
+        Self {
+            iters: 10,
+            batches: vec![32, 128],
+            game: "SpaceInvaders".into(),
+            envs: 32,
+            threads: 2,
+            seconds: 5.0,
+            skip_atari: false,
+            train_steps: 4000,
+            torch: false,
+            autodiff: false,
+        }
     }
 }
 
@@ -81,20 +99,34 @@ pub fn run(cfg: &BenchConfig, mut report: impl FnMut(&Figure)) -> Result<()> {
         obs.copy_from_slice(s.obs);
     }
 
+    let torch = if cfg.torch { Some(torch_update(cfg)?) } else { None };
+    let mut learners = vec![LearnerKind::Host];
+    if cfg.autodiff {
+        learners.push(LearnerKind::Autodiff);
+    }
     for &batch in &cfg.batches {
-        let dqn = DqnConfig { batch_size: batch, ..DqnConfig::preset(Preset::Paper) };
-        let mut agent = Agent::new(QNetworkConfig::new(), dqn, &device, 0);
-        let mut times = Vec::new();
-        for i in 0..cfg.iters + 2 {
-            let b = replay.sample(batch, 0.4, &mut rng).expect("replay holds enough");
-            let t = Instant::now();
-            agent.update(b, std::slice::from_ref(&head));
-            if i >= 2 {
-                times.push(t.elapsed().as_secs_f64() * 1e3);
+        for &learner in &learners {
+            let dqn = DqnConfig { batch_size: batch, ..DqnConfig::preset(Preset::Paper) };
+            let mut agent = Agent::with_learner(QNetworkConfig::new(), dqn, &device, 0, learner);
+            let mut times = Vec::new();
+            for i in 0..cfg.iters + 2 {
+                let b = replay.sample(batch, 0.4, &mut rng).expect("replay holds enough");
+                let t = Instant::now();
+                agent.update(b, std::slice::from_ref(&head));
+                if i >= 2 {
+                    times.push(t.elapsed().as_secs_f64() * 1e3);
+                }
             }
+            let (med, min) = median_min(times);
+            let mut fields = vec![("batch", batch.to_string()), ("learner", learner_name(learner).into()), ("median", format!("{med:.1}")), ("min", format!("{min:.1}"))];
+            if let (Some(t), LearnerKind::Host) = (&torch, learner)
+                && let Some(&(tm, _, _)) = t.get(&batch)
+            {
+                fields.push(("torch_median", format!("{tm:.1}")));
+                fields.push(("ratio", format!("{:.2}", med / tm)));
+            }
+            report(&Figure::new("update_ms", &fields));
         }
-        let (med, min) = median_min(times);
-        report(&Figure::new("update_ms", &[("batch", batch.to_string()), ("median", format!("{med:.1}")), ("min", format!("{min:.1}"))]));
         let mut times = Vec::new();
         for _ in 0..cfg.iters {
             let t = Instant::now();
@@ -115,7 +147,12 @@ pub fn run(cfg: &BenchConfig, mut report: impl FnMut(&Figure)) -> Result<()> {
         }
     }
     let (med, min) = median_min(times);
-    report(&Figure::new("act16_ms", &[("median", format!("{med:.1}")), ("min", format!("{min:.1}"))]));
+    let mut fields = vec![("median", format!("{med:.2}")), ("min", format!("{min:.2}"))];
+    if let Some(&(_, _, act)) = torch.as_ref().and_then(|t| t.values().next()) {
+        fields.push(("torch_median", format!("{act:.2}")));
+        fields.push(("ratio", format!("{:.2}", med / act)));
+    }
+    report(&Figure::new("act16_ms", &fields));
 
     let r = Replay::new(1_000_000, &[0; 8], false, 0.6, 0.99, 1);
     report(&Figure::new("replay_bytes", &[("transitions", "1000000".into()), ("bytes", r.bytes().to_string()), ("gb", format!("{:.2}", r.bytes() as f64 / 1e9))]));
@@ -134,6 +171,18 @@ pub fn run(cfg: &BenchConfig, mut report: impl FnMut(&Figure)) -> Result<()> {
         }
         let fps = steps as f64 * 4.0 / t.elapsed().as_secs_f64();
         report(&Figure::new("toy_fps", &[("game", game.id().into()), ("envs", n.to_string()), ("threads", "1".into()), ("fps", format!("{fps:.0}"))]));
+    }
+
+    if !cfg.skip_atari && cfg.train_steps > 0 {
+        let spec = env::games::resolve(&cfg.game)?;
+        let ours = train_sps(&spec.name, cfg.train_steps)?;
+        let mut fields = vec![("game", spec.id.clone()), ("envs", "8".into()), ("steps", cfg.train_steps.to_string()), ("preset", "paper".into()), ("uga", format!("{ours:.1}"))];
+        if cfg.torch {
+            let theirs = torch_train_sps(&spec.id, cfg.train_steps, cfg.threads)?;
+            fields.push(("torch", format!("{theirs:.1}")));
+            fields.push(("ratio", format!("{:.2}", ours / theirs)));
+        }
+        report(&Figure::new("train_sps", &fields));
     }
 
     if !cfg.skip_atari {
@@ -172,4 +221,91 @@ pub fn run(cfg: &BenchConfig, mut report: impl FnMut(&Figure)) -> Result<()> {
         ));
     }
     Ok(())
+}
+
+fn learner_name(l: LearnerKind) -> &'static str {
+    match l {
+        LearnerKind::Host => "host",
+        LearnerKind::Autodiff => "autodiff",
+    }
+}
+
+/// Agent steps per second of the whole training loop (acting, env steps, memory, updates) with
+/// the `paper` preset on 8 envs, one update per vector step and learning from step 1,000: the
+/// settings of bench/torch/torch_dqn_train.py.
+pub fn train_sps(game: &str, steps: u64) -> Result<f64> {
+    use crate::curriculum::{self, run};
+    let toml = format!(
+        "name = \"bench_train\"\npreset = \"paper\"\n[agent]\nupdate_every = 8\nlearning_starts = 1000\nreplay_capacity = 50000\n\
+         [env]\nnum_envs = 8\nrepeat_action_probability = 0.0\n[[stage]]\nname = \"train\"\ngames = [\"{game}\"]\nbudget = {{ steps = {steps} }}\n"
+    );
+    let plan = curriculum::parse(&toml, std::path::Path::new("<bench>"), 1.0)?;
+    let dir = std::env::temp_dir().join(format!("uga-bench-train-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let run_dir = run::RunDir::create_at(&dir, &plan)?;
+    struct Quiet;
+    impl run::Observer for Quiet {}
+    let t = Instant::now();
+    let result = run::train(&plan, &run_dir, &mut Quiet, &std::sync::atomic::AtomicBool::new(false));
+    let elapsed = t.elapsed().as_secs_f64();
+    let _ = std::fs::remove_dir_all(&dir);
+    result?;
+    Ok(steps as f64 / elapsed)
+}
+
+/// The PyTorch reference scripts, shipped in bench/torch/.
+fn torch_script(name: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("bench").join("torch").join(name)
+}
+
+/// Runs a reference script with torch (installed into `.uga/torch` if missing) and ale-py.
+fn run_torch(script: &str, args: &[String]) -> Result<String> {
+    use crate::env::ale;
+    ale::ensure_gymnasium()?;
+    let torch_dir = crate::uga_home().join("torch");
+    let path = std::env::join_paths([torch_dir.clone(), ale::python_dir()]).map_err(|e| crate::Error::Invalid(e.to_string()))?;
+    let python = ale::python_executable();
+    let has_torch = std::process::Command::new(python).args(["-c", "import torch"]).env("PYTHONPATH", &path).output().is_ok_and(|o| o.status.success());
+    if !has_torch {
+        ale::pip_install(&torch_dir, "torch")?;
+    }
+    let out = std::process::Command::new(python)
+        .arg(torch_script(script))
+        .args(args)
+        .env("PYTHONPATH", &path)
+        .output()
+        .map_err(|e| crate::Error::io(&torch_script(script), e))?;
+    if !out.status.success() {
+        return Err(crate::Error::Invalid(format!("{script} failed:\n{}", String::from_utf8_lossy(&out.stderr))));
+    }
+    Ok(String::from_utf8_lossy(&out.stdout).into_owned())
+}
+
+fn field(line: &str, key: &str) -> Option<f64> {
+    line.split_whitespace().find_map(|w| w.strip_prefix(key)?.strip_prefix('=')?.parse().ok())
+}
+
+/// PyTorch's update (median, min) and act16 median in ms, by batch size.
+fn torch_update(cfg: &BenchConfig) -> Result<std::collections::BTreeMap<usize, (f64, f64, f64)>> {
+    let mut args = vec!["--threads".to_string(), cfg.threads.to_string(), "--iters".into(), cfg.iters.max(10).to_string(), "--batch".into()];
+    args.extend(cfg.batches.iter().map(|b| b.to_string()));
+    let out = run_torch("torch_dqn_update.py", &args)?;
+    let mut m = std::collections::BTreeMap::new();
+    for line in out.lines().filter(|l| l.starts_with("torch update_ms")) {
+        let (upd, act) = line.split_once('|').unwrap_or((line, ""));
+        if let (Some(b), Some(med), Some(min), Some(a)) = (field(upd, "batch"), field(upd, "median"), field(upd, "min"), field(act, "median")) {
+            m.insert(b as usize, (med, min, a));
+        }
+    }
+    Ok(m)
+}
+
+fn torch_train_sps(game_id: &str, steps: u64, threads: usize) -> Result<f64> {
+    let args = ["--game", game_id, "--envs", "8", "--steps", &steps.to_string(), "--preset", "paper", "--threads", &threads.to_string()].map(String::from);
+    let out = run_torch("torch_dqn_train.py", &args)?;
+    out.lines()
+        .rev()
+        .find(|l| l.starts_with("torch_dqn_train"))
+        .and_then(|l| field(l, "sps"))
+        .ok_or_else(|| crate::Error::Invalid(format!("torch_dqn_train.py printed no result:\n{out}")))
 }

@@ -58,7 +58,7 @@ fn serialize(tensors: &[(String, HostTensor)], metadata: Option<HashMap<String, 
 /// Saves `agent` to `path` atomically.
 pub fn save(agent: &Agent, trainer: serde_json::Value, path: &Path) -> Result<()> {
     let mut tensors: Vec<(String, HostTensor)> = Vec::new();
-    for (prefix, net) in [("online", params::collect(&agent.online)), ("target", params::collect(&agent.target))] {
+    for (prefix, net) in [("online", agent.online_params()), ("target", agent.target_params())] {
         tensors.extend(net.into_iter().map(|(k, v)| (format!("{prefix}.{k}"), v)));
     }
     for (path, m) in &agent.optim.moments {
@@ -131,10 +131,9 @@ impl Checkpoint {
     pub fn restore(&self, device: &burn::prelude::Device) -> Result<Agent> {
         let mut agent = Agent::new(self.meta.net.clone(), self.meta.dqn.clone(), device, 0);
         let err = |m: String| Error::checkpoint(&self.path, m);
-        let (online, _) = params::load_matching(agent.online, &self.online(), &["encoder", "head"]).map_err(err)?;
-        let (target, _) = params::load_matching(agent.target, &self.prefixed("target."), &["encoder", "head"]).map_err(err)?;
-        agent.online = online;
-        agent.target = target;
+        let (online, _) = params::load_matching(agent.online(), &self.online(), &["encoder", "head"]).map_err(err)?;
+        let (target, _) = params::load_matching(agent.target(), &self.prefixed("target."), &["encoder", "head"]).map_err(err)?;
+        agent.set_networks(online, target);
         agent.freeze(self.meta.frozen_conv_layers, self.meta.frozen_head);
         agent.counters = self.meta.counters;
         agent.rng = self.meta.rng.clone();

@@ -23,6 +23,7 @@ pub mod evaluation;
 pub(crate) mod fsutil;
 pub mod model;
 pub mod reporting;
+mod simd;
 
 pub use error::{Error, Result};
 

@@ -88,6 +88,16 @@ enum Command {
         /// Skip the Atari environment benchmark.
         #[arg(long)]
         no_atari: bool,
+        /// Agent steps of the whole-training comparison (train_sps); 0 skips it.
+        #[arg(long, default_value_t = 4000)]
+        train_steps: u64,
+        /// Run the PyTorch reference (bench/torch/) in the same sitting; installs torch into
+        /// .uga/torch on first use (a few GB).
+        #[arg(long)]
+        torch: bool,
+        /// Also time Burn's autodiff learner (the GPU path) on this CPU.
+        #[arg(long)]
+        autodiff: bool,
     },
     /// Record a GIF of an agent playing one episode, with the score.
     Record {
@@ -284,8 +294,8 @@ fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
             eprintln!("written to {}", out.display());
             Ok(ExitCode::SUCCESS)
         }
-        Command::Bench { iters, game, envs, threads, seconds, no_atari } => {
-            let cfg = uga::bench::BenchConfig { iters, game, envs, threads, seconds, skip_atari: no_atari, ..Default::default() };
+        Command::Bench { iters, game, envs, threads, seconds, no_atari, train_steps, torch, autodiff } => {
+            let cfg = uga::bench::BenchConfig { iters, game, envs, threads, seconds, skip_atari: no_atari, train_steps, torch, autodiff, ..Default::default() };
             uga::bench::run(&cfg, |f| println!("{}", f.line()))?;
             Ok(ExitCode::SUCCESS)
         }

@@ -1,6 +1,7 @@
-//! The learner: checkpoints round-trip exactly, frozen parts stay put, encoders transfer by name.
+//! The learner: checkpoints round-trip exactly, frozen parts stay put, encoders transfer by name,
+//! and the CPU host learner computes what Burn's autodiff computes.
 
-use uga::agent::{Agent, DqnConfig, GameHead, Preset, Replay};
+use uga::agent::{Agent, DqnConfig, GameHead, LearnerKind, Preset, Replay, TargetUpdate};
 use uga::checkpoint::{self, Checkpoint};
 use uga::env::{self, toy::ToyGame, EnvConfig, OBS_BYTES};
 use uga::model::{params, QNetworkConfig};
@@ -55,7 +56,7 @@ fn a_checkpoint_round_trip_gives_identical_q_values_and_counters() {
     assert_eq!(agent.q_values(&obs), restored.q_values(&obs), "bit-identical Q-values");
     assert_eq!(restored.counters, agent.counters);
     assert_eq!(restored.optim, agent.optim, "optimizer moments survive");
-    assert_eq!(params::collect(&restored.target), params::collect(&agent.target));
+    assert_eq!(restored.target_params(), agent.target_params());
     // A truncated file is a clear error naming it, not a panic.
     let bytes = std::fs::read(&path).unwrap();
     std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
@@ -68,11 +69,11 @@ fn a_frozen_encoder_is_bit_identical_after_training() {
     let device = uga::agent::device("flex").unwrap();
     let mut agent = Agent::new(QNetworkConfig::new(), small_dqn(), &device, 4);
     agent.freeze(3, false);
-    let before = params::collect(&agent.online);
+    let before = agent.online_params();
     let (replay, _) = filled_replay(ToyGame::Dodge);
     let heads = [GameHead::new(&ToyGame::Dodge.spec(), 18).unwrap()];
     train_a_little(&mut agent, &replay, &heads, 3);
-    let after = params::collect(&agent.online);
+    let after = agent.online_params();
     for (k, v) in &before {
         if k.starts_with("encoder.") {
             assert_eq!(v, &after[k], "{k} moved");
@@ -88,8 +89,8 @@ fn an_encoder_loads_into_a_network_with_another_action_count() {
     let device = uga::agent::device("flex").unwrap();
     let source = Agent::new(QNetworkConfig::new().with_num_actions(6), small_dqn(), &device, 5);
     let target = Agent::new(QNetworkConfig::new().with_num_actions(4), small_dqn(), &device, 6);
-    let src = params::collect(&source.online);
-    let (net, loaded) = params::load_matching(target.online, &src, &["encoder"]).unwrap();
+    let src = source.online_params();
+    let (net, loaded) = params::load_matching(target.online(), &src, &["encoder"]).unwrap();
     assert_eq!(loaded.len(), 6);
     let got = params::collect(&net);
     assert_eq!(got["encoder.conv2.weight"], src["encoder.conv2.weight"]);
@@ -109,7 +110,7 @@ fn the_encoder_exports_under_pytorch_names_and_imports_back() {
     let out = dir.path().join("enc.safetensors");
     checkpoint::export_encoder(&ck, &out).unwrap();
     let imported = checkpoint::import_encoder(&out).unwrap();
-    let own = params::collect(&agent.online);
+    let own = agent.online_params();
     for k in ["encoder.conv1.weight", "encoder.conv1.bias", "encoder.conv3.weight"] {
         assert_eq!(imported[k], own[k], "{k}");
     }
@@ -138,4 +139,81 @@ fn updates_move_q_values_towards_their_targets() {
     let q = agent.q_values(&obs[..OBS_BYTES]);
     assert!((q[3] - 1.0).abs() < 0.15, "Q(s, RIGHT) = {}", q[3]);
     assert!(q[11].abs() < 0.15, "Q(s, RIGHTFIRE) = {}", q[11]);
+}
+
+fn max_abs_diff(a: &params::NamedParams, b: &params::NamedParams) -> (String, f32) {
+    let mut worst = (String::new(), 0.0f32);
+    for (k, x) in a {
+        let y = &b[k];
+        assert_eq!(x.shape, y.shape, "{k}");
+        let d = x.data.iter().zip(&y.data).fold(0.0f32, |m, (p, q)| m.max((p - q).abs()));
+        if d > worst.1 {
+            worst = (k.clone(), d);
+        }
+    }
+    worst
+}
+
+/// Trains the same agent with both learners on the same batches; online and target
+/// parameters, optimizer moments and losses must agree to float rounding.
+fn learners_agree(net: QNetworkConfig, dqn: DqnConfig, freeze: (usize, bool), game: ToyGame) {
+    let device = uga::agent::device("flex").unwrap();
+    let mut host = Agent::with_learner(net.clone(), dqn.clone(), &device, 11, LearnerKind::Host);
+    let mut auto = Agent::with_learner(net, dqn, &device, 11, LearnerKind::Autodiff);
+    assert_eq!((host.learner(), auto.learner()), (LearnerKind::Host, LearnerKind::Autodiff));
+    // Burn's initialisers share one generator per device with the tests running beside this one.
+    host.set_networks(auto.online(), auto.target());
+    assert!(host.online_params() == auto.online_params(), "same initial weights");
+    host.freeze(freeze.0, freeze.1);
+    auto.freeze(freeze.0, freeze.1);
+    let (replay, obs) = filled_replay(game);
+    let heads = [GameHead::new(&game.spec(), host.num_actions()).unwrap()];
+    let mut rng = rand_pcg::Pcg64::new(3, 3);
+    for step in 0..4 {
+        let b = replay.sample(host.dqn.batch_size, 0.4, &mut rng).unwrap();
+        let (sh, sa) = (host.update(b.clone(), &heads), auto.update(b, &heads));
+        assert!((sh.loss - sa.loss).abs() <= 1e-5 * sa.loss.abs().max(1e-3), "step {step}: loss {} vs {}", sh.loss, sa.loss);
+        assert!((sh.grad_norm - sa.grad_norm).abs() <= 1e-4 * sa.grad_norm.max(1e-3), "step {step}: grad norm {} vs {}", sh.grad_norm, sa.grad_norm);
+        for (x, y) in sh.td_errors.iter().zip(&sa.td_errors) {
+            assert!((x - y).abs() <= 1e-4 * y.abs().max(1e-2), "step {step}: TD error {x} vs {y}");
+        }
+    }
+    // Adam divides by the gradient's own scale, so a weight whose gradient is float noise on
+    // both sides may step by up to the learning rate either way: compare against that.
+    let tolerance = 0.02 * host.dqn.learning_rate;
+    let (k, d) = max_abs_diff(&host.online_params(), &auto.online_params());
+    assert!(d < tolerance, "online `{k}` differs by {d}");
+    let (k, d) = max_abs_diff(&host.target_params(), &auto.target_params());
+    assert!(d < tolerance, "target `{k}` differs by {d}");
+    assert_eq!(host.optim.moments.keys().collect::<Vec<_>>(), auto.optim.moments.keys().collect::<Vec<_>>(), "moments for the same parameters");
+    let (qh, qa) = (host.q_values(&obs), auto.q_values(&obs));
+    for (x, y) in qh.iter().zip(&qa) {
+        assert!((x - y).abs() <= 1e-4 * y.abs().max(1e-2), "Q {x} vs {y}");
+    }
+}
+
+#[test]
+fn the_host_learner_matches_autodiff_with_the_paper_preset() {
+    // AdamW + AMSGrad, gradient value clipping, soft target update, prioritized weights.
+    learners_agree(QNetworkConfig::new(), DqnConfig { batch_size: 6, ..DqnConfig::preset(Preset::Paper) }, (0, false), ToyGame::Catch);
+}
+
+#[test]
+fn the_host_learner_matches_autodiff_with_double_dqn_dueling_and_frame_differences() {
+    let dqn = DqnConfig {
+        batch_size: 5,
+        double_dqn: true,
+        grad_clip_norm: Some(0.5),
+        target_update: TargetUpdate::Hard { every: 2 },
+        ..DqnConfig::preset(Preset::Nature)
+    };
+    let net = QNetworkConfig::new().with_dueling(true).with_frame_difference(true).with_channels([8, 16, 16]).with_hidden(32);
+    learners_agree(net, dqn, (0, false), ToyGame::Shoot);
+}
+
+#[test]
+fn the_host_learner_matches_autodiff_with_frozen_parts() {
+    let dqn = DqnConfig { batch_size: 4, ..DqnConfig::preset(Preset::Paper) };
+    learners_agree(QNetworkConfig::new().with_hidden(64), dqn.clone(), (2, false), ToyGame::Dodge);
+    learners_agree(QNetworkConfig::new().with_hidden(64), dqn, (1, true), ToyGame::Dodge);
 }

@@ -1,4 +1,5 @@
-//! The im2col fast path computes what burn's `Conv2d` computes, forward and backward.
+//! The fast paths (Burn im2col, the host learner) compute what burn's `Conv2d` computes,
+//! forward and backward.
 
 use burn::prelude::*;
 use uga::model::{im2col, QNetworkConfig};
@@ -97,4 +98,65 @@ fn u8_and_f32_inputs_give_the_same_q_values() {
     let a: Vec<f32> = net.forward_input(uga::model::Input::from_u8(&obs, false, &device)).into_data().try_to_vec().unwrap();
     let b: Vec<f32> = net.forward_input(uga::model::Input::from_f32(f, false, &device)).into_data().try_to_vec().unwrap();
     assert_eq!(a, b);
+}
+
+/// The host network against burn's `Conv2d`/`Linear` modules: Q-values and every parameter's
+/// gradient of `sum(Q^2)`.
+fn host_matches_burn(config: QNetworkConfig) {
+    use uga::model::host::{Frozen, Net, Workspace};
+    let device = Device::flex().autodiff();
+    device.seed(21);
+    let net = config.init(&device);
+    let b = 5;
+    let obs: Vec<u8> = (0..b * 4 * 84 * 84).map(|i| ((i * 7919 + i / 7) % 253) as u8).collect();
+    let f: Vec<f32> = obs.iter().map(|&p| p as f32 / 255.0).collect();
+    let q_ref = net.forward(Tensor::<4>::from_data(TensorData::new(f, [b, 4, 84, 84]), &device));
+    let g_ref = (q_ref.clone() * q_ref.clone()).sum().backward();
+    let q_ref: Vec<f32> = q_ref.into_data().try_to_vec().unwrap();
+
+    let p = uga::model::params::collect(&net);
+    let host = Net::new(&p, &config);
+    let mut ws = Workspace::default();
+    let q_fwd = host.forward(&mut ws, &obs, b);
+    assert!(rel_err(&q_ref, &q_fwd) < 1e-5, "forward Q-values differ: {}", rel_err(&q_ref, &q_fwd));
+    let (q, grads) = host.forward_backward(&mut ws, &obs, b, Frozen::default(), |_, q, dq| {
+        for (d, &x) in dq.iter_mut().zip(q) {
+            *d = 2.0 * x;
+        }
+    });
+    assert_eq!(q, q_fwd, "forward_backward's Q-values are forward's");
+    struct Grads<'a> {
+        g: &'a burn::tensor::Gradients,
+        stack: Vec<String>,
+        out: Vec<(String, Vec<f32>)>,
+    }
+    impl burn::module::ModuleVisitor for Grads<'_> {
+        fn enter_module(&mut self, name: &str, _: &str) {
+            self.stack.push(name.to_string());
+        }
+        fn exit_module(&mut self, _: &str, _: &str) {
+            self.stack.pop();
+        }
+        fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+            let g = param.val().grad(self.g).expect("a gradient");
+            self.out.push((self.stack.join("."), g.into_data().try_to_vec::<f32>().unwrap()));
+        }
+    }
+    let mut v = Grads { g: &g_ref, stack: Vec::new(), out: Vec::new() };
+    burn::module::Module::visit(&net, &mut v);
+    assert_eq!(v.out.len(), grads.len(), "a gradient for every parameter");
+    for (path, want) in &v.out {
+        let e = rel_err(want, &grads[path].data);
+        assert!(e < 1e-5, "{path} gradients differ: {e}");
+    }
+}
+
+#[test]
+fn the_host_network_matches_conv2d_forward_and_gradients() {
+    host_matches_burn(QNetworkConfig::new());
+}
+
+#[test]
+fn the_host_network_matches_with_a_dueling_head_frame_differences_and_other_widths() {
+    host_matches_burn(QNetworkConfig::new().with_dueling(true).with_frame_difference(true).with_channels([16, 32, 24]).with_hidden(48).with_num_actions(7));
 }

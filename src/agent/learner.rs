@@ -6,8 +6,9 @@ use burn::prelude::*;
 
 use super::config::TargetUpdate;
 use super::replay::Batch;
-use super::{Agent, GameHead};
-use crate::model::{Input, mask_bias, params};
+use super::{Agent, GameHead, Networks};
+use crate::model::{Input, greedy, host, mask_bias, params};
+use crate::simd::multiversion;
 
 /// What one update measured.
 #[derive(Debug, Clone, PartialEq)]
@@ -27,19 +28,66 @@ fn states(data: &[u8], frame_difference: bool, device: &Device) -> Input {
 impl Agent {
     /// One gradient step on `batch`; `heads[g]` gives game `g`'s legal actions.
     pub fn update(&mut self, batch: Batch, heads: &[GameHead]) -> UpdateStats {
-        let b = batch.len();
-        let a = self.online.num_actions();
-        let device = self.device().clone();
-        let train_device = device.clone().autodiff();
         let masks: Vec<bool> = batch.games.iter().flat_map(|&g| heads[g as usize].mask.iter().copied()).collect();
-        let bias = mask_bias(&masks, a, &device);
+        let stats = match self.nets {
+            Networks::Modules { .. } => self.update_modules(batch, &masks),
+            Networks::Host { .. } => self.update_host(batch, &masks),
+        };
+        self.counters.updates += 1;
+        self.follow_target();
+        self.recent_losses.push(stats.loss);
+        if self.recent_losses.len() > 10 {
+            self.recent_losses.remove(0);
+        }
+        stats
+    }
+
+    /// The CPU learner: the network's own forward and backward on host memory.
+    fn update_host(&mut self, batch: Batch, masks: &[bool]) -> UpdateStats {
+        let Networks::Host { online, target } = &mut self.nets else { unreachable!("host networks") };
+        let ws = &mut *self.workspace.lock().unwrap_or_else(|e| e.into_inner());
+        let (b, a) = (batch.len(), self.net.num_actions);
+        let frozen = host::Frozen { conv_layers: self.frozen_conv_layers, head: self.frozen_head };
 
         // Target: r + gamma^m * Q_target(s', argmax over legal actions).
-        let fd = self.online.frame_difference();
+        let (q_next_target, pick) = {
+            let qt = host::Net::new(target, &self.net).forward(ws, &batch.next_states, b);
+            let pick = if self.dqn.double_dqn {
+                greedy(&host::Net::new(online, &self.net).forward(ws, &batch.next_states, b), masks, a)
+            } else {
+                greedy(&qt, masks, a)
+            };
+            (qt, pick)
+        };
+        let y: Vec<f32> = (0..b).map(|i| batch.rewards[i] + batch.discounts[i] * q_next_target[i * a + pick[i]]).collect();
+
+        let delta = self.dqn.huber_delta;
+        let (q, grads) = host::Net::new(online, &self.net).forward_backward(ws, &batch.states, b, frozen, |i, q, dq| {
+            let td = q[batch.actions[i] as usize] - y[i];
+            dq[batch.actions[i] as usize] = batch.weights[i] * td.clamp(-delta, delta) / b as f32;
+        });
+        let td_errors: Vec<f32> = (0..b).map(|i| q[i * a + batch.actions[i] as usize] - y[i]).collect();
+        let loss = td_errors.iter().zip(&batch.weights).map(|(&td, &w)| w * huber_value(td, delta)).sum::<f32>() / b as f32;
+        let mean_q = q.iter().sum::<f32>() / q.len() as f32;
+        let grad_norm = self.optim.step_host(online, grads, &self.dqn);
+        UpdateStats { loss, td_errors, grad_norm, mean_q }
+    }
+
+    /// Burn's autodiff on Burn modules (any backend).
+    fn update_modules(&mut self, batch: Batch, masks: &[bool]) -> UpdateStats {
+        let Networks::Modules { online, target } = &mut self.nets else { unreachable!("module networks") };
+        let b = batch.len();
+        let a = online.num_actions();
+        let device = self.device.clone();
+        let train_device = device.clone().autodiff();
+        let bias = mask_bias(masks, a, &device);
+
+        // Target: r + gamma^m * Q_target(s', argmax over legal actions).
+        let fd = online.frame_difference();
         let next = states(&batch.next_states, fd, &device);
-        let q_next_target = self.target.forward_input(next.clone()) + bias.clone();
+        let q_next_target = target.forward_input(next.clone()) + bias.clone();
         let q_next = if self.dqn.double_dqn {
-            let pick = (self.online.valid().forward_input(next) + bias).argmax(1);
+            let pick = (online.valid().forward_input(next) + bias).argmax(1);
             q_next_target.gather(1, pick)
         } else {
             q_next_target.max_dim(1)
@@ -48,7 +96,7 @@ impl Agent {
         let y: Vec<f32> = (0..b).map(|i| batch.rewards[i] + batch.discounts[i] * q_next[i]).collect();
         let y = Tensor::<2>::from_data(TensorData::new(y, [b, 1]), &train_device);
 
-        let q = self.online.forward_input(states(&batch.states, fd, &train_device));
+        let q = online.forward_input(states(&batch.states, fd, &train_device));
         let actions = Tensor::<2, Int>::from_data(TensorData::new(batch.actions, [b, 1]), &train_device);
         let q_sa = q.clone().gather(1, actions);
         let td = q_sa - y;
@@ -60,33 +108,44 @@ impl Agent {
         let mean_q: f32 = q.inner().mean().into_data().convert::<f32>().try_into_vec::<f32>().expect("f32")[0];
 
         let grads = loss.backward();
-        let (online, grad_norm) = self.optim.step(self.online.clone(), &grads, &self.dqn);
-        self.online = online;
-        self.counters.updates += 1;
-        self.follow_target();
-        self.recent_losses.push(loss_value);
-        if self.recent_losses.len() > 10 {
-            self.recent_losses.remove(0);
-        }
+        let (new_online, grad_norm) = self.optim.step(online.clone(), &grads, &self.dqn);
+        *online = new_online;
         UpdateStats { loss: loss_value, td_errors, grad_norm, mean_q }
     }
 
     fn follow_target(&mut self) {
-        match self.dqn.target_update {
-            TargetUpdate::Soft { tau } => {
-                let online = params::tensors(&self.online.valid());
-                let target = std::mem::replace(&mut self.target, self.online.valid());
-                self.target = params::map_params(target, |path, t| {
-                    online.get(path).map(|o| t.mul_scalar(1.0 - tau) + o.clone().mul_scalar(tau))
-                });
+        let hard_copy = match self.dqn.target_update {
+            TargetUpdate::Soft { .. } => false,
+            TargetUpdate::Hard { every } => self.counters.updates.is_multiple_of(every),
+        };
+        match (&mut self.nets, self.dqn.target_update) {
+            (Networks::Modules { online, target }, TargetUpdate::Soft { tau }) => {
+                let online = params::tensors(&online.valid());
+                *target = params::map_params(target.clone(), |path, t| online.get(path).map(|o| t.mul_scalar(1.0 - tau) + o.clone().mul_scalar(tau)));
             }
-            TargetUpdate::Hard { every } => {
-                if self.counters.updates.is_multiple_of(every) {
-                    self.target = self.online.valid();
+            (Networks::Host { online, target }, TargetUpdate::Soft { tau }) => {
+                for (path, t) in target.iter_mut() {
+                    soft_update(&mut t.data, &online[path].data, tau);
                 }
             }
+            (Networks::Modules { online, target }, TargetUpdate::Hard { .. }) if hard_copy => *target = online.valid(),
+            (Networks::Host { online, target }, TargetUpdate::Hard { .. }) if hard_copy => target.clone_from(online),
+            _ => {}
         }
     }
+}
+
+multiversion! {
+    /// `target = (1 - tau) target + tau online`, elementwise.
+    fn soft_update(target: &mut [f32], online: &[f32], tau: f32) {
+        target.iter_mut().zip(online).for_each(|(t, &o)| *t = *t * (1.0 - tau) + o * tau);
+    }
+}
+
+fn huber_value(x: f32, delta: f32) -> f32 {
+    let abs = x.abs();
+    let quad = abs.min(delta);
+    0.5 * quad * quad + (abs - quad) * delta
 }
 
 /// Huber loss per element: quadratic within `delta`, linear beyond.

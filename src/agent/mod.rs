@@ -16,7 +16,8 @@ pub use learner::UpdateStats;
 pub use replay::{Batch, Replay};
 
 use crate::env::{GameSpec, NUM_CANONICAL};
-use crate::model::{QNetwork, QNetworkConfig, greedy};
+use crate::model::params::{self, NamedParams};
+use crate::model::{QNetwork, QNetworkConfig, greedy, host, uses_patches};
 use crate::{Error, Result};
 
 /// How a head's outputs map onto one game's actions.
@@ -93,14 +94,34 @@ fn tune_allocator() {
     });
 }
 
+/// Which code trains the networks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LearnerKind {
+    /// Burn's autodiff on Burn modules: any backend (the GPU path).
+    Autodiff,
+    /// The network's forward and backward written out on host memory ([`host`]): the fast
+    /// path on CPU, the default on flex.
+    Host,
+}
+
+impl LearnerKind {
+    /// The default for a device: [`LearnerKind::Host`] on flex, autodiff elsewhere.
+    pub fn for_device(device: &Device) -> Self {
+        if uses_patches(device) { Self::Host } else { Self::Autodiff }
+    }
+}
+
+/// The online and target networks, where their learner keeps them.
+enum Networks {
+    Modules { online: QNetwork, target: QNetwork },
+    Host { online: NamedParams, target: NamedParams },
+}
+
 /// A DQN agent.
 pub struct Agent {
     pub net: QNetworkConfig,
     pub dqn: DqnConfig,
-    /// Trained network (on the autodiff device).
-    pub online: QNetwork,
-    /// Target network (no autodiff).
-    pub target: QNetwork,
+    nets: Networks,
     pub optim: optim::Adam,
     pub counters: Counters,
     pub rng: Pcg64,
@@ -109,21 +130,34 @@ pub struct Agent {
     pub frozen_head: bool,
     device: Device,
     recent_losses: Vec<f32>,
+    /// The host learner's buffers, kept between updates and acting steps.
+    workspace: std::sync::Mutex<host::Workspace>,
 }
 
 impl Agent {
+    /// A fresh agent trained by the device's default learner ([`LearnerKind::for_device`]).
     pub fn new(net: QNetworkConfig, dqn: DqnConfig, device: &Device, seed: u64) -> Self {
+        Self::with_learner(net, dqn, device, seed, LearnerKind::for_device(device))
+    }
+
+    /// A fresh agent; both learners start from the same weights for the same seed.
+    pub fn with_learner(net: QNetworkConfig, dqn: DqnConfig, device: &Device, seed: u64, learner: LearnerKind) -> Self {
         tune_allocator();
         let train_device = device.clone().autodiff();
         // Burn's initialisers draw from the device's seeded generator.
         device.seed(seed);
         let online = net.init(&train_device);
-        let target = online.valid();
+        let nets = match learner {
+            LearnerKind::Autodiff => Networks::Modules { target: online.valid(), online },
+            LearnerKind::Host => {
+                let p = params::collect(&online);
+                Networks::Host { target: p.clone(), online: p }
+            }
+        };
         Self {
             net,
             dqn,
-            online,
-            target,
+            nets,
             optim: optim::Adam::default(),
             counters: Counters::default(),
             rng: Pcg64::seed_from_u64(seed),
@@ -131,6 +165,7 @@ impl Agent {
             frozen_head: false,
             device: device.clone(),
             recent_losses: Vec::new(),
+            workspace: Default::default(),
         }
     }
 
@@ -139,24 +174,81 @@ impl Agent {
         &self.device
     }
 
+    pub fn learner(&self) -> LearnerKind {
+        match self.nets {
+            Networks::Modules { .. } => LearnerKind::Autodiff,
+            Networks::Host { .. } => LearnerKind::Host,
+        }
+    }
+
+    /// Q-values the head emits.
+    pub fn num_actions(&self) -> usize {
+        self.net.num_actions
+    }
+
+    fn module_from(&self, p: &NamedParams) -> QNetwork {
+        let fresh = self.net.init(&self.device.clone().autodiff());
+        params::load_matching(fresh, p, &["encoder", "head"]).expect("the agent's own parameters fit its network").0
+    }
+
+    /// The online network as a Burn module (on the autodiff device).
+    pub fn online(&self) -> QNetwork {
+        match &self.nets {
+            Networks::Modules { online, .. } => online.clone(),
+            Networks::Host { online, .. } => self.module_from(online),
+        }
+    }
+
+    /// The target network as a Burn module (no autodiff).
+    pub fn target(&self) -> QNetwork {
+        match &self.nets {
+            Networks::Modules { target, .. } => target.clone(),
+            Networks::Host { target, .. } => self.module_from(target).valid(),
+        }
+    }
+
+    /// The online network's parameters by path.
+    pub fn online_params(&self) -> NamedParams {
+        match &self.nets {
+            Networks::Modules { online, .. } => params::collect(online),
+            Networks::Host { online, .. } => online.clone(),
+        }
+    }
+
+    /// The target network's parameters by path.
+    pub fn target_params(&self) -> NamedParams {
+        match &self.nets {
+            Networks::Modules { target, .. } => params::collect(target),
+            Networks::Host { target, .. } => target.clone(),
+        }
+    }
+
+    /// Replaces both networks (their shapes must be this agent's); call [`Agent::freeze`] after.
+    pub fn set_networks(&mut self, online: QNetwork, target: QNetwork) {
+        self.nets = match self.nets {
+            Networks::Modules { .. } => Networks::Modules { online, target: target.valid() },
+            Networks::Host { .. } => Networks::Host { online: params::collect(&online), target: params::collect(&target) },
+        };
+    }
+
     /// Stops gradients into the first `layers` convolutions (3 freezes the whole encoder) and,
     /// if `head`, into the head.
     pub fn freeze(&mut self, layers: usize, head: bool) {
-        let mut online = self.online.clone();
-        let e = &mut online.encoder;
-        if layers >= 1 {
-            e.conv1 = e.conv1.clone().no_grad();
+        if let Networks::Modules { online, .. } = &mut self.nets {
+            let e = &mut online.encoder;
+            if layers >= 1 {
+                e.conv1 = e.conv1.clone().no_grad();
+            }
+            if layers >= 2 {
+                e.conv2 = e.conv2.clone().no_grad();
+            }
+            if layers >= 3 {
+                e.conv3 = e.conv3.clone().no_grad();
+            }
+            if head {
+                online.head = online.head.clone().no_grad();
+            }
         }
-        if layers >= 2 {
-            e.conv2 = e.conv2.clone().no_grad();
-        }
-        if layers >= 3 {
-            e.conv3 = e.conv3.clone().no_grad();
-        }
-        if head {
-            online.head = online.head.clone().no_grad();
-        }
-        self.online = online;
         self.frozen_conv_layers = layers.min(3);
         self.frozen_head = head;
     }
@@ -168,7 +260,15 @@ impl Agent {
 
     /// Greedy Q-values of a batch of `[n, 4, 84, 84]` observations.
     pub fn q_values(&self, obs: &[u8]) -> Vec<f32> {
-        self.online.valid().q_values(obs, &self.device).into_data().convert::<f32>().try_into_vec::<f32>().expect("f32 Q-values")
+        match &self.nets {
+            Networks::Modules { online, .. } => {
+                online.valid().q_values(obs, &self.device).into_data().convert::<f32>().try_into_vec::<f32>().expect("f32 Q-values")
+            }
+            Networks::Host { online, .. } => {
+                let mut ws = self.workspace.lock().unwrap_or_else(|e| e.into_inner());
+                host::Net::new(online, &self.net).forward(&mut ws, obs, obs.len() / crate::env::OBS_BYTES)
+            }
+        }
     }
 
     /// Epsilon-greedy actions for a batch of one game's observations: one forward for the batch.

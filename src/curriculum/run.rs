@@ -272,7 +272,7 @@ impl<'a> Trainer<'a> {
             }
             Source::Checkpoint(p) => Some((p.clone(), Checkpoint::read(p)?.online())),
         };
-        let mut online = agent.online.clone();
+        let mut online = agent.online();
         if let Some(p) = &stage.import_encoder {
             let enc = checkpoint::import_encoder(p)?;
             online = params::load_matching(online, &enc, &["encoder"]).map_err(|m| Error::checkpoint(p, m))?.0;
@@ -289,8 +289,7 @@ impl<'a> Trainer<'a> {
                 }
             }
         }
-        agent.target = online.valid();
-        agent.online = online;
+        agent.set_networks(online.clone(), online.valid());
         agent.freeze(stage.freeze_layers, false);
         Ok(agent)
     }
@@ -336,7 +335,7 @@ impl<'a> Trainer<'a> {
     fn train_stage(&mut self, index: usize, mut agent: Agent, observer: &mut dyn Observer, stop: &AtomicBool) -> Result<Agent> {
         let stage = &self.plan.stages[index];
         let dqn = stage.dqn.clone();
-        let num_actions = agent.online.num_actions();
+        let num_actions = agent.num_actions();
         let heads: Vec<GameHead> = stage.games.iter().map(|g| GameHead::new(g, num_actions)).collect::<Result<_>>()?;
 
         // Environments and a memory per game; the stage's capacity is split by batch share.
@@ -373,7 +372,6 @@ impl<'a> Trainer<'a> {
         let stage_start = Instant::now();
         let start_steps = self.state.stage_steps;
         let mut returns: Vec<f64> = Vec::new();
-        let (mut loss_sum, mut loss_n) = (0.0f64, 0u64);
         let mut last_loss = None;
         let mut pending_updates = 0.0f64;
         let mut since_checkpoint = 0u64;
@@ -385,13 +383,49 @@ impl<'a> Trainer<'a> {
                 self.save(&agent, &p, &replays)?;
                 return Err(Error::Interrupted);
             }
-            // Act and step every game of the stage once.
+            // Act in every game, and let the environments step (their own C++ threads) while
+            // the learner works: the updates below see the memory up to the previous step.
+            let mut picks = Vec::with_capacity(envs.len());
+            let mut epsilons = Vec::with_capacity(envs.len());
             for g in 0..envs.len() {
                 let epsilon = agent.epsilon();
-                let picks = agent.act(&obs[g], &heads[g], epsilon);
-                let actions: Vec<u32> = picks.iter().map(|&a| heads[g].to_env[a].unwrap_or(0)).collect();
-                let step = envs[g].step(&actions)?;
-                let n = actions.len();
+                let p = agent.act(&obs[g], &heads[g], epsilon);
+                let actions: Vec<u32> = p.iter().map(|&a| heads[g].to_env[a].unwrap_or(0)).collect();
+                envs[g].send(&actions)?;
+                pending_updates += actions.len() as f64 / dqn.update_every as f64;
+                picks.push(p);
+                epsilons.push(epsilon);
+            }
+
+            let (mut loss_sum, mut loss_n) = (0.0f64, 0u64);
+            // Learn: `update_every` agent steps per update, once the memory holds enough.
+            let ready = agent.counters.agent_steps >= dqn.learning_starts
+                && replays.iter().zip(&sizes).all(|(r, &b)| b == 0 || r.len() >= b.max(1));
+            while pending_updates >= 1.0 {
+                pending_updates -= 1.0;
+                if !ready {
+                    continue;
+                }
+                let beta = dqn.priority_beta(agent.counters.agent_steps);
+                let Some((mut batch, spans)) = sample_mixed(&replays, &sizes, beta, &mut agent.rng) else { continue };
+                let indices = std::mem::take(&mut batch.indices);
+                let stats = agent.update(batch, &heads);
+                if !stats.loss.is_finite() {
+                    return Err(Error::Diverged { stage: stage.name.clone(), step: self.state.stage_steps, loss: stats.loss, recent: agent.recent_losses().to_vec() });
+                }
+                for (g, (lo, hi)) in spans.iter().enumerate() {
+                    replays[g].update_priorities(&indices[*lo..*hi], &stats.td_errors[*lo..*hi], dqn.priority_eps);
+                }
+                loss_sum += stats.loss as f64;
+                loss_n += 1;
+                last_loss = Some(stats.loss);
+            }
+
+            // The environments' steps into memory.
+            for g in 0..envs.len() {
+                let (picks, epsilon) = (&picks[g], epsilons[g]);
+                let step = envs[g].recv()?;
+                let n = picks.len();
                 for i in 0..n {
                     let o = &step.obs[i * OBS_BYTES..(i + 1) * OBS_BYTES];
                     if step.reset[i] {
@@ -411,7 +445,6 @@ impl<'a> Trainer<'a> {
                 self.state.run_frames += n as u64 * frame_skip;
                 since_checkpoint += n as u64;
                 since_eval += n as u64;
-                pending_updates += n as f64 / dqn.update_every as f64;
                 let finished: Vec<env::EpisodeEnd> = step.finished.to_vec();
                 for e in finished {
                     self.state.stage_episodes += 1;
@@ -438,30 +471,6 @@ impl<'a> Trainer<'a> {
                     self.log.append(&record)?;
                     observer.episode(&record);
                 }
-            }
-
-            (loss_sum, loss_n) = (0.0, 0);
-            // Learn: `update_every` agent steps per update, once the memory holds enough.
-            let ready = agent.counters.agent_steps >= dqn.learning_starts
-                && replays.iter().zip(&sizes).all(|(r, &b)| b == 0 || r.len() >= b.max(1));
-            while pending_updates >= 1.0 {
-                pending_updates -= 1.0;
-                if !ready {
-                    continue;
-                }
-                let beta = dqn.priority_beta(agent.counters.agent_steps);
-                let Some((mut batch, spans)) = sample_mixed(&replays, &sizes, beta, &mut agent.rng) else { continue };
-                let indices = std::mem::take(&mut batch.indices);
-                let stats = agent.update(batch, &heads);
-                if !stats.loss.is_finite() {
-                    return Err(Error::Diverged { stage: stage.name.clone(), step: self.state.stage_steps, loss: stats.loss, recent: agent.recent_losses().to_vec() });
-                }
-                for (g, (lo, hi)) in spans.iter().enumerate() {
-                    replays[g].update_priorities(&indices[*lo..*hi], &stats.td_errors[*lo..*hi], dqn.priority_eps);
-                }
-                loss_sum += stats.loss as f64;
-                loss_n += 1;
-                last_loss = Some(stats.loss);
             }
 
             let elapsed = stage_start.elapsed().as_secs_f64().max(1e-9);

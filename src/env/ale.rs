@@ -8,7 +8,7 @@
 //! learner clips on the Rust side.
 
 use std::collections::HashMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::{Mutex, OnceLock};
 
 use pyo3::buffer::PyBuffer;
@@ -551,23 +551,38 @@ impl VecEnv for AleFlavourEnv {
 /// ale-py's own `AtariVectorEnv` stepped with random actions from Python for `seconds`:
 /// frames per second, the reference [`AleVecEnv`] is measured against. Installs gymnasium
 /// (which `AtariVectorEnv` imports) beside ale-py if it is missing.
-pub fn reference_vector_env_fps(game_id: &str, num_envs: usize, num_threads: usize, seconds: f64) -> Result<f64> {
+/// ale-py's Python `AtariVectorEnv` (the reference side of the benchmarks) needs gymnasium.
+pub fn ensure_gymnasium() -> Result<()> {
     ensure_ready()?;
     let dir = python_dir();
     if !dir.join("gymnasium").exists() {
-        let out = std::process::Command::new(PYTHON)
-            .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check", "--target"])
-            .arg(&dir)
-            .arg("gymnasium")
-            .output()
-            .map_err(|e| Error::AleSetup { reason: e.to_string(), command: format!("{PYTHON} -m pip install --target {} gymnasium", dir.display()) })?;
-        if !out.status.success() {
-            return Err(Error::AleSetup {
-                reason: String::from_utf8_lossy(&out.stderr).into_owned(),
-                command: format!("{PYTHON} -m pip install --target {} gymnasium", dir.display()),
-            });
-        }
+        pip_install(&dir, "gymnasium")?;
     }
+    Ok(())
+}
+
+/// `python -m pip install --target DIR SPEC` with uga's interpreter.
+pub fn pip_install(dir: &Path, spec: &str) -> Result<()> {
+    let command = format!("{PYTHON} -m pip install --target {} {spec}", dir.display());
+    let out = std::process::Command::new(PYTHON)
+        .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check", "--no-warn-script-location", "--target"])
+        .arg(dir)
+        .arg(spec)
+        .output()
+        .map_err(|e| Error::AleSetup { reason: e.to_string(), command: command.clone() })?;
+    if !out.status.success() {
+        return Err(Error::AleSetup { reason: String::from_utf8_lossy(&out.stderr).into_owned(), command });
+    }
+    Ok(())
+}
+
+/// The Python interpreter uga runs ale-py in.
+pub fn python_executable() -> &'static str {
+    PYTHON
+}
+
+pub fn reference_vector_env_fps(game_id: &str, num_envs: usize, num_threads: usize, seconds: f64) -> Result<f64> {
+    ensure_gymnasium()?;
     Python::attach(|py| -> PyResult<f64> {
         let code = std::ffi::CString::new(format!(
             "import time, numpy as np, ale_py, ale_py._ale_py\n\

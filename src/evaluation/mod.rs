@@ -59,7 +59,7 @@ pub fn evaluate(agent: &mut Agent, spec: &GameSpec, config: &EnvConfig, episodes
     let mut config = config.clone();
     config.num_envs = config.num_envs.clamp(1, episodes.max(1));
     let n = config.num_envs;
-    let head = GameHead::new(spec, agent.online.num_actions())?;
+    let head = GameHead::new(spec, agent.num_actions())?;
     let mut env = env::make(spec, &config)?;
     let quota: Vec<usize> = (0..n).map(|i| episodes / n + usize::from(i < episodes % n)).collect();
     let mut done = vec![0usize; n];

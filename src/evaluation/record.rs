@@ -56,7 +56,7 @@ pub fn record(agent: &mut Agent, spec: &GameSpec, config: &EnvConfig, epsilon: f
     } else {
         Box::new(env::ale::AleFlavourEnv::new(spec, &config)?)
     };
-    let head = GameHead::new(spec, agent.online.num_actions())?;
+    let head = GameHead::new(spec, agent.num_actions())?;
     let mut obs = env.reset(seed)?.to_vec();
     let file = std::fs::File::create(out).map_err(|e| Error::io(out, e))?;
     let (w, h, _) = env.rgb_frame(0)?;

@@ -1,11 +1,21 @@
-//! The network's convolutions as one matrix product each, channels-last.
+//! The network's convolutions as one matrix product each, channels-last, by space-to-depth.
 //!
 //! burn-flex's `Conv2d` is several times slower than a GEMM of the same work on this network
-//! (docs/performance.md). Here conv1's patches are gathered on the host while the batch is
-//! assembled (its input needs no gradient), and conv2's and conv3's by one row `select` each,
-//! whose backward is one scatter-add. Weights keep PyTorch's `[out, in, kh, kw]` layout, so
-//! checkpoints, transfer and export see the same parameters on either path; the outputs match
-//! `Conv2d` to float rounding (tested).
+//! (docs/performance.md). The layout follows shared/design/cpu-fast-path.md:
+//! - conv1 (8x8 stride 4 over 84x84) reads 8-pixel runs: its patch matrix is built on the host
+//!   while the batch is assembled (the input needs no gradient), straight from u8 frames;
+//! - its rows are ordered `(b, Y, X, dy, dx)` for output pixel `(2Y + dy, 2X + dx)`, so conv1's
+//!   output reshaped to `[B * 100, 4 * C1]` *is* the 2x2 space-to-depth of its 20x20 map, on
+//!   which conv2 (4x4 stride 2) is a 2x2 stride-1 convolution: one row `select` of 100 wide rows
+//!   per sample instead of 1,296 narrow ones;
+//! - conv3's patches are one row `select` too; a select's backward is one scatter-add.
+//!
+//! Weights keep PyTorch's `[out, in, kh, kw]` layout (permuted per forward, a few microseconds),
+//! so checkpoints, transfer and export see the same parameters on either path; outputs and
+//! gradients match `Conv2d` to float rounding (tests/model.rs).
+
+use std::cell::RefCell;
+use std::collections::HashMap;
 
 use burn::prelude::*;
 use burn::tensor::activation::relu;
@@ -14,31 +24,34 @@ use rayon::prelude::*;
 use super::{Encoder, QNetwork};
 use crate::env::{FRAME_PIXELS, FRAME_SIDE, STACK};
 
-const K1: usize = 8;
-const S1: usize = 4;
 /// conv1's output side: (84 - 8) / 4 + 1.
 const O1: usize = 20;
 /// conv2's output side: (20 - 4) / 2 + 1.
 const O2: usize = 9;
 /// conv3's output side: 9 - 3 + 1.
 const O3: usize = 7;
+/// Columns of conv1's patch matrix: 4 frames x 8 x 8.
+pub const CONV1_COLUMNS: usize = STACK * 64;
 
-/// conv1's patch matrix `[B * 400, 4 * 8 * 8]`, rows `(b, y, x)`, columns `(c, ky, kx)`,
-/// built from stacked observations by `pixel(i)` (u8 or f32 input).
+/// conv1's patch matrix `[B * 400, 256]`: rows `(b, Y, X, dy, dx)` for output pixel
+/// `(2Y + dy, 2X + dx)`, columns `(sy, c, dy4, kx)` for kernel row `4 sy + dy4` and column
+/// `kx`, so that every copy is one run of 8 input pixels. `pixel` scales u8 or f32 input.
 pub fn conv1_patches<T: Copy + Sync>(obs: &[T], batch: usize, pixel: impl Fn(T) -> f32 + Sync) -> Vec<f32> {
-    let row = STACK * K1 * K1;
-    let mut out = vec![0.0f32; batch * O1 * O1 * row];
-    out.par_chunks_mut(O1 * O1 * row).enumerate().for_each(|(b, dst)| {
+    let per_sample = O1 * O1 * CONV1_COLUMNS;
+    let mut out = vec![0.0f32; batch * per_sample];
+    out.par_chunks_mut(per_sample).enumerate().for_each(|(b, dst)| {
         let src = &obs[b * STACK * FRAME_PIXELS..(b + 1) * STACK * FRAME_PIXELS];
-        for oy in 0..O1 {
-            for ox in 0..O1 {
-                let r = &mut dst[(oy * O1 + ox) * row..(oy * O1 + ox + 1) * row];
+        for (row, r) in dst.chunks_exact_mut(CONV1_COLUMNS).enumerate() {
+            let (block, sub) = (row / 4, row % 4);
+            let oy = 2 * (block / 10) + sub / 2;
+            let ox = 2 * (block % 10) + sub % 2;
+            for sy in 0..2 {
                 for c in 0..STACK {
-                    for ky in 0..K1 {
-                        let s = c * FRAME_PIXELS + (S1 * oy + ky) * FRAME_SIDE + S1 * ox;
-                        let d = (c * K1 + ky) * K1;
-                        for kx in 0..K1 {
-                            r[d + kx] = pixel(src[s + kx]);
+                    for dy4 in 0..4 {
+                        let s = c * FRAME_PIXELS + (4 * (oy + sy) + dy4) * FRAME_SIDE + 4 * ox;
+                        let d = sy * 128 + c * 32 + dy4 * 8;
+                        for (o, &p) in r[d..d + 8].iter_mut().zip(&src[s..s + 8]) {
+                            *o = pixel(p);
                         }
                     }
                 }
@@ -48,29 +61,71 @@ pub fn conv1_patches<T: Copy + Sync>(obs: &[T], batch: usize, pixel: impl Fn(T) 
     out
 }
 
-/// Row indices that gather a `k x k`, stride `s` convolution's patches from a channels-last
-/// map `[B * side * side, C]`: output rows `(b, oy, ox)`, each `k * k` input rows `(ky, kx)`.
-fn patch_rows(batch: usize, side: usize, k: usize, s: usize, out_side: usize, device: &Device) -> Tensor<1, Int> {
-    let mut idx = Vec::with_capacity(batch * out_side * out_side * k * k);
-    for b in 0..batch {
-        for oy in 0..out_side {
-            for ox in 0..out_side {
-                for ky in 0..k {
-                    for kx in 0..k {
-                        idx.push((b * side * side + (s * oy + ky) * side + s * ox + kx) as i64);
+/// Row-gather indices for a batch, cached: building them costs about as much as the gather.
+#[derive(Clone)]
+struct PatchRows {
+    /// conv2 on the space-to-depth map `[B * 100, 4 C1]` -> `[B * 81 * 4, 4 C1]`, rows
+    /// `(b, py, px, ty, tx)`.
+    conv2: Tensor<1, Int>,
+    /// conv3 on `[B * 81, C2]` -> `[B * 49 * 9, C2]`, rows `(b, oy, ox, ky, kx)`.
+    conv3: Tensor<1, Int>,
+}
+
+thread_local! {
+    static PATCH_ROWS: RefCell<HashMap<(usize, String), PatchRows>> = RefCell::new(HashMap::new());
+}
+
+impl PatchRows {
+    fn get(batch: usize, device: &Device) -> Self {
+        PATCH_ROWS.with(|cache| {
+            let mut cache = cache.borrow_mut();
+            if cache.len() > 16 {
+                cache.clear();
+            }
+            cache.entry((batch, format!("{device:?}"))).or_insert_with(|| Self::new(batch, device)).clone()
+        })
+    }
+    fn new(batch: usize, device: &Device) -> Self {
+        let rows = |side: usize, k: usize, out: usize| {
+            let mut idx = Vec::with_capacity(batch * out * out * k * k);
+            for b in 0..batch {
+                for oy in 0..out {
+                    for ox in 0..out {
+                        for ky in 0..k {
+                            for kx in 0..k {
+                                idx.push((b * side * side + (oy + ky) * side + ox + kx) as i64);
+                            }
+                        }
                     }
                 }
             }
-        }
+            let n = idx.len();
+            Tensor::<1, Int>::from_data(TensorData::new(idx, [n]), device)
+        };
+        Self { conv2: rows(O1 / 2, 2, O2), conv3: rows(O2, 3, O3) }
     }
-    let n = idx.len();
-    Tensor::from_data(TensorData::new(idx, [n]), device)
+}
+
+/// conv1's `[out, c, 8, 8]` -> `[256, out]`, rows matching the patch columns `(sy, c, dy4, kx)`.
+fn conv1_weight(w: Tensor<4>) -> Tensor<2> {
+    let [o, c, _, _] = w.dims();
+    // [o, c, (sy, dy4, kx)] -> [sy, c, (dy4, kx), o]
+    let w: Tensor<4> = w.reshape([o, c, 2, 32]);
+    w.permute([2, 1, 3, 0]).reshape([c * 64, o])
+}
+
+/// conv2's `[out, c, 4, 4]` -> `[16 c, out]`, rows `(ty, tx, dy, dx, c)` for kernel offset
+/// `(2 ty + dy, 2 tx + dx)`: a 2x2 kernel over the space-to-depth map.
+fn conv2_weight(w: Tensor<4>) -> Tensor<2> {
+    let [o, c, _, _] = w.dims();
+    let w: Tensor<6> = w.reshape([o, c, 2, 2, 2, 2]);
+    w.permute([2, 4, 3, 5, 1, 0]).reshape([c * 16, o])
 }
 
 /// `[out, in, kh, kw]` -> `[kh * kw * in, out]`, matching patch columns `(ky, kx, c)`.
-fn gemm_weight_hwc(w: Tensor<4>) -> Tensor<2> {
+fn conv3_weight(w: Tensor<4>) -> Tensor<2> {
     let [o, i, kh, kw] = w.dims();
-    w.permute([0, 2, 3, 1]).reshape([o, kh * kw * i]).transpose()
+    w.permute([2, 3, 1, 0]).reshape([kh * kw * i, o])
 }
 
 fn bias_row(conv: &burn::nn::conv::Conv2d) -> Tensor<2> {
@@ -83,21 +138,19 @@ impl Encoder {
     /// The encoder on conv1's patch matrix (see [`conv1_patches`]); `[B, features]` in
     /// PyTorch's flatten order `(c, y, x)`, as [`Encoder::forward`].
     pub fn forward_patches(&self, patches: Tensor<2>, batch: usize) -> Tensor<2> {
-        let device = patches.device();
-        let w1 = self.conv1.weight.val();
-        let [c1, _, _, _] = w1.dims();
-        let w1 = w1.reshape([c1, STACK * K1 * K1]).transpose();
+        let rows = PatchRows::get(batch, &patches.device());
+        let w1 = conv1_weight(self.conv1.weight.val());
+        let c1 = w1.dims()[1];
         let h1 = relu(patches.matmul(w1) + bias_row(&self.conv1)); // [B*400, c1]
 
-        let w2 = self.conv2.weight.val();
-        let [c2, _, k2, _] = w2.dims();
-        let cols2 = h1.select(0, patch_rows(batch, O1, k2, 2, O2, &device)).reshape([batch * O2 * O2, k2 * k2 * c1]);
-        let h2 = relu(cols2.matmul(gemm_weight_hwc(w2)) + bias_row(&self.conv2)); // [B*81, c2]
+        let h1 = h1.reshape([batch * (O1 / 2) * (O1 / 2), 4 * c1]);
+        let cols2 = h1.select(0, rows.conv2).reshape([batch * O2 * O2, 16 * c1]);
+        let h2 = relu(cols2.matmul(conv2_weight(self.conv2.weight.val())) + bias_row(&self.conv2)); // [B*81, c2]
 
-        let w3 = self.conv3.weight.val();
-        let [c3, _, k3, _] = w3.dims();
-        let cols3 = h2.select(0, patch_rows(batch, O2, k3, 1, O3, &device)).reshape([batch * O3 * O3, k3 * k3 * c2]);
-        let h3 = relu(cols3.matmul(gemm_weight_hwc(w3)) + bias_row(&self.conv3)); // [B*49, c3]
+        let w3 = conv3_weight(self.conv3.weight.val());
+        let [k3c2, c3] = w3.dims();
+        let cols3 = h2.select(0, rows.conv3).reshape([batch * O3 * O3, k3c2]);
+        let h3 = relu(cols3.matmul(w3) + bias_row(&self.conv3)); // [B*49, c3]
 
         h3.reshape([batch, O3 * O3, c3]).swap_dims(1, 2).reshape([batch, c3 * O3 * O3])
     }

@@ -4,6 +4,7 @@
 //! The code is device-agnostic (tensor ops only): the same network runs on flex (CPU, the
 //! default), cuda and wgpu.
 
+pub mod host;
 pub mod im2col;
 pub mod params;
 
@@ -174,11 +175,15 @@ impl Input {
         if uses_patches(device) && !frame_difference {
             let b = obs.len() / (STACK * FRAME_PIXELS);
             let patches = im2col::conv1_patches(obs, b, |p| p as f32 * (1.0 / 255.0));
-            let rows = patches.len() / (STACK * 64);
-            return Input::Patches { patches: Tensor::from_data(TensorData::new(patches, [rows, STACK * 64]), device), batch: b };
+            return Self::patches(patches, b, device);
         }
         let f: Vec<f32> = obs.iter().map(|&p| p as f32 * (1.0 / 255.0)).collect();
         Self::from_f32(f, frame_difference, device)
+    }
+
+    fn patches(patches: Vec<f32>, batch: usize, device: &Device) -> Self {
+        let rows = patches.len() / im2col::CONV1_COLUMNS;
+        Input::Patches { patches: Tensor::from_data(TensorData::new(patches, [rows, im2col::CONV1_COLUMNS]), device), batch }
     }
 
     /// From stacked observations already scaled to [0, 1].
@@ -188,10 +193,7 @@ impl Input {
             if frame_difference {
                 difference_in_place(&mut obs);
             }
-            let patches = im2col::conv1_patches(&obs, b, |p| p);
-            let n = patches.len() / b;
-            let rows = n / (STACK * 64);
-            Input::Patches { patches: Tensor::from_data(TensorData::new(patches, [b * rows, STACK * 64]), device), batch: b }
+            Self::patches(im2col::conv1_patches(&obs, b, |p| p), b, device)
         } else {
             // frame_difference is applied by the network on this path.
             Input::Frames(Tensor::from_data(TensorData::new(obs, [b, STACK, FRAME_SIDE, FRAME_SIDE]), device))

@@ -1,0 +1,569 @@
+//! The Q-network's forward and backward written out on host memory: the CPU learner.
+//!
+//! On a CPU, Burn's autodiff graph, per-op allocations and gemm's own threading cost more than
+//! the arithmetic (docs/performance.md). Here each core takes a contiguous share of the batch
+//! and runs the whole network on it (forward, loss gradient, backward) with single-threaded
+//! GEMMs on its own buffers; the shares' weight gradients are summed at the end. The layers are
+//! the ones of [`super::im2col`]: conv1 by host patches in 8-pixel runs whose rows are ordered
+//! so that its output is conv2's space-to-depth input, conv2 and conv3 by row gathers, every
+//! layer one GEMM. Parameters stay in the Burn modules' layout and names ([`NamedParams`]), so
+//! checkpoints, transfer and the optimizer are shared with the Burn path; both paths are tested
+//! equal (tests/model.rs, tests/agent.rs).
+
+use rayon::prelude::*;
+
+use super::QNetworkConfig;
+use super::params::{HostTensor, NamedParams};
+use crate::env::{FRAME_PIXELS, FRAME_SIDE, STACK};
+use crate::simd::multiversion;
+
+const O1: usize = 20;
+const B1: usize = 10; // conv1's output in 2x2 blocks: 10 x 10
+const O2: usize = 9;
+const O3: usize = 7;
+const P1: usize = STACK * 64; // conv1 patch width
+
+/// `C[m, n] (+)= A[m, k] B[k, n]`; `a_t`: A is stored as `[k, m]`; `b_t`: B is stored as `[n, k]`.
+#[allow(clippy::too_many_arguments)]
+fn gemm(m: usize, n: usize, k: usize, c: &mut [f32], accumulate: bool, a: &[f32], a_t: bool, b: &[f32], b_t: bool) {
+    assert!(c.len() >= m * n && a.len() >= m * k && b.len() >= k * n, "gemm operands too small");
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            c[..m * n].fill(0.0);
+        }
+        return;
+    }
+    let (a_rs, a_cs) = if a_t { (1, m as isize) } else { (k as isize, 1) };
+    let (b_rs, b_cs) = if b_t { (1, k as isize) } else { (n as isize, 1) };
+    // SAFETY: the strides above address exactly the m*k, k*n and m*n elements checked above.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            c.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            a.as_ptr(),
+            a_cs,
+            a_rs,
+            b.as_ptr(),
+            b_cs,
+            b_rs,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        )
+    }
+}
+
+/// Which parameters get gradients.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Frozen {
+    /// Leading convolutions without gradient (0..=3).
+    pub conv_layers: usize,
+    pub head: bool,
+}
+
+/// The network's weights arranged for GEMMs, borrowed from [`NamedParams`] where the layout
+/// already fits (the head) and copied where it does not (the convolutions, ~80K floats).
+pub struct Net<'a> {
+    c: [usize; 3],
+    hidden: usize,
+    actions: usize,
+    frame_difference: bool,
+    w1: Vec<f32>, // [256, c1], rows (sy, c, dy4, kx)
+    w2: Vec<f32>, // [16 c1, c2], rows (ty, tx, dy, dx, c)
+    w3: Vec<f32>, // [9 c2, c3], rows (ky, kx, c)
+    b: [&'a [f32]; 3],
+    fc_w: &'a [f32], // [3136, hidden], rows (c, y, x) as PyTorch flattens
+    fc_b: &'a [f32],
+    out_w: &'a [f32], // [hidden, A]
+    out_b: &'a [f32],
+    value: Option<(&'a [f32], &'a [f32])>,
+}
+
+fn get<'a>(p: &'a NamedParams, path: &str) -> &'a [f32] {
+    &p.get(path).unwrap_or_else(|| panic!("network parameters lack `{path}`")).data
+}
+
+/// Index of conv1's `[o, c, ky, kx]` weight in the GEMM layout `(sy, c, dy4, kx) x o`.
+fn w1_index(o: usize, c: usize, ky: usize, kx: usize, c1: usize) -> usize {
+    ((ky / 4) * 128 + c * 32 + (ky % 4) * 8 + kx) * c1 + o
+}
+/// Index of conv2's `[o, c, ky, kx]` weight in `(ty, tx, dy, dx, c) x o`.
+fn w2_index(o: usize, c: usize, ky: usize, kx: usize, c1: usize, c2: usize) -> usize {
+    ((((ky / 2) * 2 + kx / 2) * 4 + (ky % 2) * 2 + kx % 2) * c1 + c) * c2 + o
+}
+/// Index of conv3's `[o, c, ky, kx]` weight in `(ky, kx, c) x o`.
+fn w3_index(o: usize, c: usize, ky: usize, kx: usize, c2: usize, c3: usize) -> usize {
+    ((ky * 3 + kx) * c2 + c) * c3 + o
+}
+
+/// Visits every `[o, c, k, k]` weight index: `f(torch index, o, c, ky, kx)`.
+fn each_conv_weight(o: usize, c: usize, k: usize, mut f: impl FnMut(usize, usize, usize, usize, usize)) {
+    let mut i = 0;
+    for oo in 0..o {
+        for cc in 0..c {
+            for ky in 0..k {
+                for kx in 0..k {
+                    f(i, oo, cc, ky, kx);
+                    i += 1;
+                }
+            }
+        }
+    }
+}
+
+multiversion! {
+    fn add_bias_relu(x: &mut [f32], bias: &[f32]) {
+        for row in x.chunks_exact_mut(bias.len()) {
+            for (v, &b) in row.iter_mut().zip(bias) {
+                *v = (*v + b).max(0.0);
+            }
+        }
+    }
+}
+fn add_bias(x: &mut [f32], bias: &[f32]) {
+    for row in x.chunks_exact_mut(bias.len()) {
+        for (v, &b) in row.iter_mut().zip(bias) {
+            *v += b;
+        }
+    }
+}
+multiversion! {
+    /// `dz = dh * (h > 0)` in place, and the bias gradient `sum over rows`.
+    fn relu_back(dh: &mut [f32], h: &[f32], db: &mut [f32]) {
+        let n = db.len();
+        for (drow, hrow) in dh.chunks_exact_mut(n).zip(h.chunks_exact(n)) {
+            for ((d, &hv), g) in drow.iter_mut().zip(hrow).zip(db.iter_mut()) {
+                if hv <= 0.0 {
+                    *d = 0.0;
+                }
+                *g += *d;
+            }
+        }
+    }
+}
+fn col_sums(d: &[f32], db: &mut [f32]) {
+    let n = db.len();
+    for row in d.chunks_exact(n) {
+        for (g, &v) in db.iter_mut().zip(row) {
+            *g += v;
+        }
+    }
+}
+
+/// conv1's patches for `n` observations (see [`super::im2col::conv1_patches`]: same layout).
+#[inline(always)]
+fn patches<T: Copy>(obs: &[T], n: usize, pixel: &impl Fn(T) -> f32, out: &mut [f32]) {
+    for b in 0..n {
+        let src = &obs[b * STACK * FRAME_PIXELS..(b + 1) * STACK * FRAME_PIXELS];
+        let dst = &mut out[b * O1 * O1 * P1..(b + 1) * O1 * O1 * P1];
+        for (row, r) in dst.chunks_exact_mut(P1).enumerate() {
+            let (block, sub) = (row / 4, row % 4);
+            let oy = 2 * (block / B1) + sub / 2;
+            let ox = 2 * (block % B1) + sub % 2;
+            for sy in 0..2 {
+                for c in 0..STACK {
+                    for dy4 in 0..4 {
+                        let s = c * FRAME_PIXELS + (4 * (oy + sy) + dy4) * FRAME_SIDE + 4 * ox;
+                        let d = sy * 128 + c * 32 + dy4 * 8;
+                        for (o, &p) in r[d..d + 8].iter_mut().zip(&src[s..s + 8]) {
+                            *o = pixel(p);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+multiversion! {
+    fn patches_u8(obs: &[u8], n: usize, out: &mut [f32]) {
+        patches(obs, n, &|p: u8| p as f32 * (1.0 / 255.0), out)
+    }
+}
+
+/// `[n * side^2, ch]` -> `[n * out^2, k*k*ch]` patches of a `k x k` stride-1 convolution.
+fn gather(x: &[f32], n: usize, side: usize, k: usize, out: usize, ch: usize, dst: &mut [f32]) {
+    let w = k * k * ch;
+    for b in 0..n {
+        for oy in 0..out {
+            for ox in 0..out {
+                let d = &mut dst[((b * out + oy) * out + ox) * w..][..w];
+                for ky in 0..k {
+                    for kx in 0..k {
+                        let s = (b * side + oy + ky) * side + ox + kx;
+                        d[(ky * k + kx) * ch..][..ch].copy_from_slice(&x[s * ch..(s + 1) * ch]);
+                    }
+                }
+            }
+        }
+    }
+}
+/// The adjoint of [`gather`]: adds patch gradients back onto the map.
+fn scatter_add(dcols: &[f32], n: usize, side: usize, k: usize, out: usize, ch: usize, dx: &mut [f32]) {
+    let w = k * k * ch;
+    for b in 0..n {
+        for oy in 0..out {
+            for ox in 0..out {
+                let s = &dcols[((b * out + oy) * out + ox) * w..][..w];
+                for ky in 0..k {
+                    for kx in 0..k {
+                        let d = (b * side + oy + ky) * side + ox + kx;
+                        for (v, &g) in dx[d * ch..(d + 1) * ch].iter_mut().zip(&s[(ky * k + kx) * ch..][..ch]) {
+                            *v += g;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The network's sizes, per sample.
+#[derive(Clone, Copy)]
+struct Dims {
+    c: [usize; 3],
+    hidden: usize,
+    actions: usize,
+}
+
+macro_rules! workspace {
+    ($($name:ident: $per:expr;)*) => {
+        /// Activation and gradient buffers for a batch, kept between updates: fresh buffers of
+        /// this size would be zeroed and page-faulted in on every update.
+        #[derive(Default)]
+        pub struct Workspace {
+            $($name: Vec<f32>,)*
+        }
+
+        /// One thread's rows of every buffer.
+        struct Share<'w> {
+            from: usize,
+            n: usize,
+            $($name: &'w mut [f32],)*
+        }
+
+        impl Workspace {
+            /// Disjoint per-share views of buffers sized for `ranges`' batch.
+            fn shares(&mut self, d: Dims, ranges: &[(usize, usize)]) -> Vec<Share<'_>> {
+                let batch = ranges.last().map_or(0, |r| r.1);
+                $(
+                    let per: usize = $per(d);
+                    if self.$name.len() < batch * per {
+                        self.$name.resize(batch * per, 0.0);
+                    }
+                    let mut rest: &mut [f32] = &mut self.$name[..batch * per];
+                    let mut $name = Vec::with_capacity(ranges.len());
+                    for &(lo, hi) in ranges {
+                        let (part, tail) = std::mem::take(&mut rest).split_at_mut((hi - lo) * per);
+                        $name.push(part);
+                        rest = tail;
+                    }
+                    let mut $name = $name.into_iter();
+                )*
+                ranges.iter().map(|&(lo, hi)| Share { from: lo, n: hi - lo, $($name: $name.next().expect("one view per share"),)* }).collect()
+            }
+        }
+    };
+}
+
+workspace! {
+    p1: |_: Dims| O1 * O1 * P1;
+    h1: |d: Dims| O1 * O1 * d.c[0];
+    x2: |d: Dims| O2 * O2 * 16 * d.c[0];
+    h2: |d: Dims| O2 * O2 * d.c[1];
+    x3: |d: Dims| O3 * O3 * 9 * d.c[1];
+    h3: |d: Dims| O3 * O3 * d.c[2];
+    x4: |d: Dims| O3 * O3 * d.c[2];
+    h4: |d: Dims| d.hidden;
+    q: |d: Dims| d.actions;
+    da: |d: Dims| d.actions;
+    dv: |_: Dims| 1;
+    dh4: |d: Dims| d.hidden;
+    dx4: |d: Dims| O3 * O3 * d.c[2];
+    dh3: |d: Dims| O3 * O3 * d.c[2];
+    dx3: |d: Dims| O3 * O3 * 9 * d.c[1];
+    dh2: |d: Dims| O2 * O2 * d.c[1];
+    dx2: |d: Dims| O2 * O2 * 16 * d.c[0];
+    dh1: |d: Dims| O1 * O1 * d.c[0];
+}
+
+/// One share's gradients of the convolutions (GEMM layout) and of the head's biases.
+#[derive(Default)]
+struct ShareGrads {
+    w: [Vec<f32>; 3],
+    b: [Vec<f32>; 3],
+    fc_b: Vec<f32>,
+}
+
+/// Splits `batch` samples into one contiguous share per worker thread.
+fn shares(batch: usize) -> Vec<(usize, usize)> {
+    let k = rayon::current_num_threads().clamp(1, batch.max(1));
+    (0..k).map(|i| (i * batch / k, (i + 1) * batch / k)).filter(|(a, b)| b > a).collect()
+}
+
+/// Observations as the network reads them: raw u8, or f32 frame differences.
+enum Obs<'a> {
+    U8(&'a [u8]),
+    F32(Vec<f32>),
+}
+
+impl Obs<'_> {
+    fn new(obs: &[u8], frame_difference: bool) -> Obs<'_> {
+        if !frame_difference {
+            return Obs::U8(obs);
+        }
+        let mut f: Vec<f32> = obs.iter().map(|&p| p as f32 * (1.0 / 255.0)).collect();
+        for o in f.chunks_mut(STACK * FRAME_PIXELS) {
+            for k in (1..STACK).rev() {
+                let (prev, next) = o.split_at_mut(k * FRAME_PIXELS);
+                for (n, p) in next[..FRAME_PIXELS].iter_mut().zip(&prev[(k - 1) * FRAME_PIXELS..]) {
+                    *n -= p;
+                }
+            }
+        }
+        Obs::F32(f)
+    }
+    fn patches(&self, from: usize, n: usize, out: &mut [f32]) {
+        let o = from * STACK * FRAME_PIXELS;
+        match self {
+            Obs::U8(x) => patches_u8(&x[o..], n, out),
+            Obs::F32(x) => patches(&x[o..], n, &|p: f32| p, out),
+        }
+    }
+}
+
+impl<'a> Net<'a> {
+    /// Arranges `params` (paths and shapes of [`super::QNetwork`]) for `config`'s network.
+    pub fn new(params: &'a NamedParams, config: &QNetworkConfig) -> Self {
+        let [c1, c2, c3] = config.channels;
+        let (w1t, w2t, w3t) = (get(params, "encoder.conv1.weight"), get(params, "encoder.conv2.weight"), get(params, "encoder.conv3.weight"));
+        let mut w1 = vec![0.0; w1t.len()];
+        each_conv_weight(c1, STACK, 8, |i, o, c, ky, kx| w1[w1_index(o, c, ky, kx, c1)] = w1t[i]);
+        let mut w2 = vec![0.0; w2t.len()];
+        each_conv_weight(c2, c1, 4, |i, o, c, ky, kx| w2[w2_index(o, c, ky, kx, c1, c2)] = w2t[i]);
+        let mut w3 = vec![0.0; w3t.len()];
+        each_conv_weight(c3, c2, 3, |i, o, c, ky, kx| w3[w3_index(o, c, ky, kx, c2, c3)] = w3t[i]);
+        Self {
+            c: config.channels,
+            hidden: config.hidden,
+            actions: config.num_actions,
+            frame_difference: config.frame_difference,
+            w1,
+            w2,
+            w3,
+            b: [get(params, "encoder.conv1.bias"), get(params, "encoder.conv2.bias"), get(params, "encoder.conv3.bias")],
+            fc_w: get(params, "head.fc.weight"),
+            fc_b: get(params, "head.fc.bias"),
+            out_w: get(params, "head.out.weight"),
+            out_b: get(params, "head.out.bias"),
+            value: config.dueling.then(|| (get(params, "head.value.weight"), get(params, "head.value.bias"))),
+        }
+    }
+
+    fn dims(&self) -> Dims {
+        Dims { c: self.c, hidden: self.hidden, actions: self.actions }
+    }
+
+    fn features(&self) -> usize {
+        self.c[2] * O3 * O3
+    }
+
+    fn forward_share(&self, obs: &Obs, s: &mut Share) {
+        let [c1, c2, c3] = self.c;
+        let (h, a, n) = (self.hidden, self.actions, s.n);
+        obs.patches(s.from, n, s.p1);
+        gemm(n * O1 * O1, c1, P1, s.h1, false, s.p1, false, &self.w1, false);
+        add_bias_relu(s.h1, self.b[0]);
+
+        gather(s.h1, n, B1, 2, O2, 4 * c1, s.x2);
+        gemm(n * O2 * O2, c2, 16 * c1, s.h2, false, s.x2, false, &self.w2, false);
+        add_bias_relu(s.h2, self.b[1]);
+
+        gather(s.h2, n, O2, 3, O3, c2, s.x3);
+        gemm(n * O3 * O3, c3, 9 * c2, s.h3, false, s.x3, false, &self.w3, false);
+        add_bias_relu(s.h3, self.b[2]);
+
+        // PyTorch's flatten order (c, y, x): the head's weights are shared with the Burn path.
+        let f = self.features();
+        for b in 0..n {
+            for p in 0..O3 * O3 {
+                for c in 0..c3 {
+                    s.x4[b * f + c * O3 * O3 + p] = s.h3[(b * O3 * O3 + p) * c3 + c];
+                }
+            }
+        }
+        gemm(n, h, f, s.h4, false, s.x4, false, self.fc_w, false);
+        add_bias_relu(s.h4, self.fc_b);
+        gemm(n, a, h, s.q, false, s.h4, false, self.out_w, false);
+        add_bias(s.q, self.out_b);
+        if let Some((vw, vb)) = self.value {
+            for (row, hrow) in s.q.chunks_exact_mut(a).zip(s.h4.chunks_exact(h)) {
+                let v = vb[0] + hrow.iter().zip(vw).map(|(x, w)| x * w).sum::<f32>();
+                let mean = row.iter().sum::<f32>() / a as f32;
+                row.iter_mut().for_each(|x| *x += v - mean);
+            }
+        }
+    }
+
+    /// Backward through one share, from its `da` (and `dv`) to the convolutions' gradients;
+    /// leaves `dh4` (the head's hidden-layer gradient) for the batch-wide head gradients.
+    fn backward_share(&self, s: &mut Share, frozen: Frozen) -> ShareGrads {
+        let [c1, c2, c3] = self.c;
+        let (h, a, f, n) = (self.hidden, self.actions, self.features(), s.n);
+        let mut g = ShareGrads { fc_b: vec![0.0; h], ..Default::default() };
+        gemm(n, h, a, s.dh4, false, s.da, false, self.out_w, true);
+        if let Some((vw, _)) = self.value {
+            for (drow, &v) in s.dh4.chunks_exact_mut(h).zip(s.dv.iter()) {
+                drow.iter_mut().zip(vw).for_each(|(d, &w)| *d += v * w);
+            }
+        }
+        relu_back(s.dh4, s.h4, &mut g.fc_b);
+        if frozen.conv_layers >= 3 {
+            return g;
+        }
+        gemm(n, f, h, s.dx4, false, s.dh4, false, self.fc_w, true);
+        for b in 0..n {
+            for p in 0..O3 * O3 {
+                for c in 0..c3 {
+                    s.dh3[(b * O3 * O3 + p) * c3 + c] = s.dx4[b * f + c * O3 * O3 + p];
+                }
+            }
+        }
+        g.b[2] = vec![0.0; c3];
+        relu_back(s.dh3, s.h3, &mut g.b[2]);
+        g.w[2] = vec![0.0; self.w3.len()];
+        gemm(9 * c2, c3, n * O3 * O3, &mut g.w[2], false, s.x3, true, s.dh3, false);
+        if frozen.conv_layers >= 2 {
+            return g;
+        }
+        gemm(n * O3 * O3, 9 * c2, c3, s.dx3, false, s.dh3, false, &self.w3, true);
+        s.dh2.fill(0.0);
+        scatter_add(s.dx3, n, O2, 3, O3, c2, s.dh2);
+        g.b[1] = vec![0.0; c2];
+        relu_back(s.dh2, s.h2, &mut g.b[1]);
+        g.w[1] = vec![0.0; self.w2.len()];
+        gemm(16 * c1, c2, n * O2 * O2, &mut g.w[1], false, s.x2, true, s.dh2, false);
+        if frozen.conv_layers >= 1 {
+            return g;
+        }
+        gemm(n * O2 * O2, 16 * c1, c2, s.dx2, false, s.dh2, false, &self.w2, true);
+        s.dh1.fill(0.0);
+        scatter_add(s.dx2, n, B1, 2, O2, 4 * c1, s.dh1);
+        g.b[0] = vec![0.0; c1];
+        relu_back(s.dh1, s.h1, &mut g.b[0]);
+        g.w[0] = vec![0.0; self.w1.len()];
+        gemm(P1, c1, n * O1 * O1, &mut g.w[0], false, s.p1, true, s.dh1, false);
+        g
+    }
+
+    /// Q-values `[B, A]` of `batch` stacked u8 observations `[B, 4, 84, 84]`.
+    pub fn forward(&self, ws: &mut Workspace, obs: &[u8], batch: usize) -> Vec<f32> {
+        let obs = Obs::new(obs, self.frame_difference);
+        let ranges = shares(batch);
+        ws.shares(self.dims(), &ranges).par_iter_mut().for_each(|s| self.forward_share(&obs, s));
+        ws.q[..batch * self.actions].to_vec()
+    }
+
+    /// Forward and backward over a batch. `loss_grad(i, q_i, dq_i)` writes sample `i`'s loss
+    /// gradient with respect to its Q-values (the mean over the batch included). Returns the
+    /// Q-values `[B, A]` and the gradient of every parameter that is not frozen, by path, in
+    /// the parameters' own layout.
+    pub fn forward_backward(
+        &self,
+        ws: &mut Workspace,
+        obs: &[u8],
+        batch: usize,
+        frozen: Frozen,
+        loss_grad: impl Fn(usize, &[f32], &mut [f32]) + Sync,
+    ) -> (Vec<f32>, NamedParams) {
+        let (a, h, f) = (self.actions, self.hidden, self.features());
+        let dueling = self.value.is_some();
+        let obs = Obs::new(obs, self.frame_difference);
+        let ranges = shares(batch);
+        let parts: Vec<ShareGrads> = ws
+            .shares(self.dims(), &ranges)
+            .into_par_iter()
+            .map(|mut s| {
+                self.forward_share(&obs, &mut s);
+                s.da.fill(0.0);
+                for (j, (q, d)) in s.q.chunks_exact(a).zip(s.da.chunks_exact_mut(a)).enumerate() {
+                    loss_grad(s.from + j, q, d);
+                }
+                // Dueling: Q = V + A - mean(A), so dA = dQ - mean(dQ) and dV = sum(dQ).
+                for (row, v) in s.da.chunks_exact_mut(a).zip(s.dv.iter_mut()) {
+                    let sum: f32 = row.iter().sum();
+                    *v = sum;
+                    if dueling {
+                        row.iter_mut().for_each(|x| *x -= sum / a as f32);
+                    }
+                }
+                self.backward_share(&mut s, frozen)
+            })
+            .collect();
+
+        let mut grads = NamedParams::new();
+        let mut put = |path: &str, shape: Vec<usize>, data: Vec<f32>| {
+            grads.insert(path.to_string(), HostTensor { shape, data });
+        };
+        // The head's weight gradients over the whole batch at once: one well-shaped GEMM each.
+        if !frozen.head {
+            let par = gemm::Parallelism::Rayon(rayon::current_num_threads());
+            let mut fc_w = vec![0.0; f * h];
+            // SAFETY: as in `gemm`: x4 is [B, f], dh4 [B, h], fc_w [f, h], all row-major.
+            unsafe {
+                gemm::gemm(f, h, batch, fc_w.as_mut_ptr(), 1, h as isize, false, ws.x4.as_ptr(), f as isize, 1, ws.dh4.as_ptr(), 1, h as isize, 1.0, 1.0, false, false, false, par);
+            }
+            put("head.fc.weight", vec![f, h], fc_w);
+            put("head.fc.bias", vec![h], sum_parts(parts.iter().map(|g| &g.fc_b)));
+            let mut out_w = vec![0.0; h * a];
+            gemm(h, a, batch, &mut out_w, false, &ws.h4, true, &ws.da, false);
+            put("head.out.weight", vec![h, a], out_w);
+            let mut out_b = vec![0.0; a];
+            col_sums(&ws.da[..batch * a], &mut out_b);
+            put("head.out.bias", vec![a], out_b);
+            if dueling {
+                let mut vw = vec![0.0; h];
+                for (hrow, &v) in ws.h4.chunks_exact(h).zip(&ws.dv[..batch]) {
+                    vw.iter_mut().zip(hrow).for_each(|(g, &x)| *g += x * v);
+                }
+                put("head.value.weight", vec![h, 1], vw);
+                put("head.value.bias", vec![1], vec![ws.dv[..batch].iter().sum()]);
+            }
+        }
+        let [c1, c2, c3] = self.c;
+        let convs: [(usize, usize, usize); 3] = [(c1, STACK, 8), (c2, c1, 4), (c3, c2, 3)];
+        for (layer, &(o, c, k)) in convs.iter().enumerate().skip(frozen.conv_layers) {
+            let gw = sum_parts(parts.iter().map(|g| &g.w[layer]));
+            let mut w = vec![0.0; gw.len()];
+            each_conv_weight(o, c, k, |i, oo, cc, ky, kx| {
+                w[i] = gw[match layer {
+                    0 => w1_index(oo, cc, ky, kx, c1),
+                    1 => w2_index(oo, cc, ky, kx, c1, c2),
+                    _ => w3_index(oo, cc, ky, kx, c2, c3),
+                }]
+            });
+            put(&format!("encoder.conv{}.weight", layer + 1), vec![o, c, k, k], w);
+            put(&format!("encoder.conv{}.bias", layer + 1), vec![o], sum_parts(parts.iter().map(|g| &g.b[layer])));
+        }
+        (ws.q[..batch * a].to_vec(), grads)
+    }
+}
+
+fn sum_parts<'a>(mut parts: impl Iterator<Item = &'a Vec<f32>>) -> Vec<f32> {
+    let mut out = parts.next().cloned().unwrap_or_default();
+    for p in parts {
+        out.iter_mut().zip(p).for_each(|(o, &x)| *o += x);
+    }
+    out
+}
