@@ -22,10 +22,24 @@ const B1: usize = 10; // conv1's output in 2x2 blocks: 10 x 10
 const O2: usize = 9;
 const O3: usize = 7;
 const P1: usize = STACK * 64; // conv1 patch width
+/// Samples whose conv1 patches are built at a time: 2 x 400 x 256 floats = 800 KB, in L2.
+const PATCH_CHUNK: usize = 2;
 
 /// `C[m, n] (+)= A[m, k] B[k, n]`; `a_t`: A is stored as `[k, m]`; `b_t`: B is stored as `[n, k]`.
 #[allow(clippy::too_many_arguments)]
 fn gemm(m: usize, n: usize, k: usize, c: &mut [f32], accumulate: bool, a: &[f32], a_t: bool, b: &[f32], b_t: bool) {
+    gemm_into(m, n, k, c, false, accumulate, a, a_t, b, b_t)
+}
+
+/// [`gemm`] with C stored as `[n, m]` (column-major): gemm's wide microkernel then runs along
+/// `m`, 1.3-3.5x faster for the backward pass's narrow-output products (measured).
+#[allow(clippy::too_many_arguments)]
+fn gemm_t(m: usize, n: usize, k: usize, c_t: &mut [f32], a: &[f32], a_t: bool, b: &[f32], b_t: bool) {
+    gemm_into(m, n, k, c_t, true, false, a, a_t, b, b_t)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn gemm_into(m: usize, n: usize, k: usize, c: &mut [f32], c_t: bool, accumulate: bool, a: &[f32], a_t: bool, b: &[f32], b_t: bool) {
     assert!(c.len() >= m * n && a.len() >= m * k && b.len() >= k * n, "gemm operands too small");
     if m == 0 || n == 0 {
         return;
@@ -38,6 +52,7 @@ fn gemm(m: usize, n: usize, k: usize, c: &mut [f32], accumulate: bool, a: &[f32]
     }
     let (a_rs, a_cs) = if a_t { (1, m as isize) } else { (k as isize, 1) };
     let (b_rs, b_cs) = if b_t { (1, k as isize) } else { (n as isize, 1) };
+    let (c_rs, c_cs) = if c_t { (1, m as isize) } else { (n as isize, 1) };
     // SAFETY: the strides above address exactly the m*k, k*n and m*n elements checked above.
     unsafe {
         gemm::gemm(
@@ -45,8 +60,8 @@ fn gemm(m: usize, n: usize, k: usize, c: &mut [f32], accumulate: bool, a: &[f32]
             n,
             k,
             c.as_mut_ptr(),
-            1,
-            n as isize,
+            c_cs,
+            c_rs,
             accumulate,
             a.as_ptr(),
             a_cs,
@@ -176,8 +191,10 @@ fn patches<T: Copy>(obs: &[T], n: usize, pixel: &impl Fn(T) -> f32, out: &mut [f
                     for dy4 in 0..4 {
                         let s = c * FRAME_PIXELS + (4 * (oy + sy) + dy4) * FRAME_SIDE + 4 * ox;
                         let d = sy * 128 + c * 32 + dy4 * 8;
-                        for (o, &p) in r[d..d + 8].iter_mut().zip(&src[s..s + 8]) {
-                            *o = pixel(p);
+                        let from: &[T; 8] = src[s..s + 8].try_into().expect("8 pixels");
+                        let to: &mut [f32; 8] = (&mut r[d..d + 8]).try_into().expect("8 columns");
+                        for k in 0..8 {
+                            to[k] = pixel(from[k]);
                         }
                     }
                 }
@@ -278,7 +295,6 @@ macro_rules! workspace {
 }
 
 workspace! {
-    p1: |_: Dims| O1 * O1 * P1;
     h1: |d: Dims| O1 * O1 * d.c[0];
     x2: |d: Dims| O2 * O2 * 16 * d.c[0];
     h2: |d: Dims| O2 * O2 * d.c[1];
@@ -382,8 +398,14 @@ impl<'a> Net<'a> {
     fn forward_share(&self, obs: &Obs, s: &mut Share) {
         let [c1, c2, c3] = self.c;
         let (h, a, n) = (self.hidden, self.actions, s.n);
-        obs.patches(s.from, n, s.p1);
-        gemm(n * O1 * O1, c1, P1, s.h1, false, s.p1, false, &self.w1, false);
+        // conv1 by chunks of samples whose patches stay in cache (they are rebuilt for the
+        // weight gradient rather than kept: a whole share's would be tens of MB).
+        let mut p1 = vec![0.0; PATCH_CHUNK * O1 * O1 * P1];
+        for j in (0..n).step_by(PATCH_CHUNK) {
+            let m = PATCH_CHUNK.min(n - j);
+            obs.patches(s.from + j, m, &mut p1);
+            gemm(m * O1 * O1, c1, P1, &mut s.h1[j * O1 * O1 * c1..], false, &p1, false, &self.w1, false);
+        }
         add_bias_relu(s.h1, self.b[0]);
 
         gather(s.h1, n, B1, 2, O2, 4 * c1, s.x2);
@@ -418,7 +440,7 @@ impl<'a> Net<'a> {
 
     /// Backward through one share, from its `da` (and `dv`) to the convolutions' gradients;
     /// leaves `dh4` (the head's hidden-layer gradient) for the batch-wide head gradients.
-    fn backward_share(&self, s: &mut Share, frozen: Frozen) -> ShareGrads {
+    fn backward_share(&self, obs: &Obs, s: &mut Share, frozen: Frozen) -> ShareGrads {
         let [c1, c2, c3] = self.c;
         let (h, a, f, n) = (self.hidden, self.actions, self.features(), s.n);
         let mut g = ShareGrads { fc_b: vec![0.0; h], ..Default::default() };
@@ -432,18 +454,17 @@ impl<'a> Net<'a> {
         if frozen.conv_layers >= 3 {
             return g;
         }
-        gemm(n, f, h, s.dx4, false, s.dh4, false, self.fc_w, true);
+        gemm_t(n, f, h, s.dx4, s.dh4, false, self.fc_w, true); // dx4 as [f, n]
         for b in 0..n {
             for p in 0..O3 * O3 {
                 for c in 0..c3 {
-                    s.dh3[(b * O3 * O3 + p) * c3 + c] = s.dx4[b * f + c * O3 * O3 + p];
+                    s.dh3[(b * O3 * O3 + p) * c3 + c] = s.dx4[(c * O3 * O3 + p) * n + b];
                 }
             }
         }
         g.b[2] = vec![0.0; c3];
         relu_back(s.dh3, s.h3, &mut g.b[2]);
-        g.w[2] = vec![0.0; self.w3.len()];
-        gemm(9 * c2, c3, n * O3 * O3, &mut g.w[2], false, s.x3, true, s.dh3, false);
+        g.w[2] = weight_grad(9 * c2, c3, n * O3 * O3, s.x3, s.dh3);
         if frozen.conv_layers >= 2 {
             return g;
         }
@@ -452,8 +473,7 @@ impl<'a> Net<'a> {
         scatter_add(s.dx3, n, O2, 3, O3, c2, s.dh2);
         g.b[1] = vec![0.0; c2];
         relu_back(s.dh2, s.h2, &mut g.b[1]);
-        g.w[1] = vec![0.0; self.w2.len()];
-        gemm(16 * c1, c2, n * O2 * O2, &mut g.w[1], false, s.x2, true, s.dh2, false);
+        g.w[1] = weight_grad(16 * c1, c2, n * O2 * O2, s.x2, s.dh2);
         if frozen.conv_layers >= 1 {
             return g;
         }
@@ -462,8 +482,14 @@ impl<'a> Net<'a> {
         scatter_add(s.dx2, n, B1, 2, O2, 4 * c1, s.dh1);
         g.b[0] = vec![0.0; c1];
         relu_back(s.dh1, s.h1, &mut g.b[0]);
-        g.w[0] = vec![0.0; self.w1.len()];
-        gemm(P1, c1, n * O1 * O1, &mut g.w[0], false, s.p1, true, s.dh1, false);
+        let mut t = vec![0.0; P1 * c1];
+        let mut p1 = vec![0.0; PATCH_CHUNK * O1 * O1 * P1];
+        for j in (0..n).step_by(PATCH_CHUNK) {
+            let m = PATCH_CHUNK.min(n - j);
+            obs.patches(s.from + j, m, &mut p1);
+            gemm_into(P1, c1, m * O1 * O1, &mut t, true, j > 0, &p1, true, &s.dh1[j * O1 * O1 * c1..], false);
+        }
+        g.w[0] = transpose(&t, P1, c1);
         g
     }
 
@@ -508,7 +534,7 @@ impl<'a> Net<'a> {
                         row.iter_mut().for_each(|x| *x -= sum / a as f32);
                     }
                 }
-                self.backward_share(&mut s, frozen)
+                self.backward_share(&obs, &mut s, frozen)
             })
             .collect();
 
@@ -558,6 +584,24 @@ impl<'a> Net<'a> {
         }
         (ws.q[..batch * a].to_vec(), grads)
     }
+}
+
+/// `X^T dY` (`X` is `[k, rows]`, `dY` `[k, cols]`) as `[rows, cols]`, computed column-major.
+fn weight_grad(rows: usize, cols: usize, k: usize, x: &[f32], dy: &[f32]) -> Vec<f32> {
+    let mut t = vec![0.0; rows * cols];
+    gemm_t(rows, cols, k, &mut t, x, true, dy, false);
+    transpose(&t, rows, cols)
+}
+
+/// `[cols, rows]` -> `[rows, cols]`.
+fn transpose(t: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    let mut g = vec![0.0; rows * cols];
+    for (c, col) in t.chunks_exact(rows).enumerate() {
+        for (r, &v) in col.iter().enumerate() {
+            g[r * cols + c] = v;
+        }
+    }
+    g
 }
 
 fn sum_parts<'a>(mut parts: impl Iterator<Item = &'a Vec<f32>>) -> Vec<f32> {
