@@ -99,34 +99,70 @@ pub fn run(cfg: &BenchConfig, mut report: impl FnMut(&Figure)) -> Result<()> {
         obs.copy_from_slice(s.obs);
     }
 
-    let torch = if cfg.torch { Some(torch_update(cfg)?) } else { None };
+    // With PyTorch, the two sides alternate in rounds so that drifting machine load hits both
+    // alike; a ratio is the median of the rounds' ratios.
+    let rounds = if cfg.torch { 3 } else { 1 };
     let mut learners = vec![LearnerKind::Host];
     if cfg.autodiff {
         learners.push(LearnerKind::Autodiff);
     }
+    let mut agents: Vec<(usize, LearnerKind, Agent)> = Vec::new();
     for &batch in &cfg.batches {
         for &learner in &learners {
             let dqn = DqnConfig { batch_size: batch, ..DqnConfig::preset(Preset::Paper) };
-            let mut agent = Agent::with_learner(QNetworkConfig::new(), dqn, &device, 0, learner);
+            agents.push((batch, learner, Agent::with_learner(QNetworkConfig::new(), dqn, &device, 0, learner)));
+        }
+    }
+    let mut actor = Agent::new(QNetworkConfig::new(), DqnConfig::default(), &device, 0);
+    let mut ours: Vec<Vec<f64>> = vec![Vec::new(); agents.len()];
+    let mut act_times = Vec::new();
+    let mut ratios: Vec<Vec<f64>> = vec![Vec::new(); agents.len()];
+    let (mut torch_medians, mut act_ratios, mut torch_act): (Vec<Vec<f64>>, Vec<f64>, Vec<f64>) = (vec![Vec::new(); agents.len()], Vec::new(), Vec::new());
+    for _ in 0..rounds {
+        let torch = if cfg.torch { Some(torch_update(cfg)?) } else { None };
+        for (k, (batch, _, agent)) in agents.iter_mut().enumerate() {
             let mut times = Vec::new();
             for i in 0..cfg.iters + 2 {
-                let b = replay.sample(batch, 0.4, &mut rng).expect("replay holds enough");
+                let b = replay.sample(*batch, 0.4, &mut rng).expect("replay holds enough");
                 let t = Instant::now();
                 agent.update(b, std::slice::from_ref(&head));
                 if i >= 2 {
                     times.push(t.elapsed().as_secs_f64() * 1e3);
                 }
             }
-            let (med, min) = median_min(times);
-            let mut fields = vec![("batch", batch.to_string()), ("learner", learner_name(learner).into()), ("median", format!("{med:.1}")), ("min", format!("{min:.1}"))];
-            if let (Some(t), LearnerKind::Host) = (&torch, learner)
-                && let Some(&(tm, _, _)) = t.get(&batch)
-            {
-                fields.push(("torch_median", format!("{tm:.1}")));
-                fields.push(("ratio", format!("{:.2}", med / tm)));
+            let (med, _) = median_min(times.clone());
+            ours[k].extend(times);
+            if let Some(&(tm, _, _)) = torch.as_ref().and_then(|t| t.get(batch)) {
+                ratios[k].push(med / tm);
+                torch_medians[k].push(tm);
             }
-            report(&Figure::new("update_ms", &fields));
         }
+        let mut times = Vec::new();
+        for i in 0..cfg.iters + 2 {
+            let t = Instant::now();
+            actor.act(&obs, &head, 0.0);
+            if i >= 2 {
+                times.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        let (med, _) = median_min(times.clone());
+        act_times.extend(times);
+        if let Some(&(_, _, act)) = torch.as_ref().and_then(|t| t.values().next()) {
+            act_ratios.push(med / act);
+            torch_act.push(act);
+        }
+    }
+    for (k, (batch, learner, _)) in agents.iter().enumerate() {
+        let (med, min) = median_min(ours[k].clone());
+        let mut fields = vec![("batch", batch.to_string()), ("learner", learner_name(*learner).into()), ("median", format!("{med:.1}")), ("min", format!("{min:.1}"))];
+        if *learner == LearnerKind::Host && !ratios[k].is_empty() {
+            fields.push(("torch_median", format!("{:.1}", median_min(torch_medians[k].clone()).0)));
+            fields.push(("ratio", format!("{:.2}", median_min(ratios[k].clone()).0)));
+            fields.push(("rounds", rounds.to_string()));
+        }
+        report(&Figure::new("update_ms", &fields));
+    }
+    for &batch in &cfg.batches {
         let mut times = Vec::new();
         for _ in 0..cfg.iters {
             let t = Instant::now();
@@ -136,21 +172,11 @@ pub fn run(cfg: &BenchConfig, mut report: impl FnMut(&Figure)) -> Result<()> {
         let (med, min) = median_min(times);
         report(&Figure::new("replay_sample_ms", &[("batch", batch.to_string()), ("median", format!("{med:.2}")), ("min", format!("{min:.2}"))]));
     }
-
-    let mut agent = Agent::new(QNetworkConfig::new(), DqnConfig::default(), &device, 0);
-    let mut times = Vec::new();
-    for i in 0..cfg.iters + 2 {
-        let t = Instant::now();
-        agent.act(&obs, &head, 0.0);
-        if i >= 2 {
-            times.push(t.elapsed().as_secs_f64() * 1e3);
-        }
-    }
-    let (med, min) = median_min(times);
+    let (med, min) = median_min(act_times);
     let mut fields = vec![("median", format!("{med:.2}")), ("min", format!("{min:.2}"))];
-    if let Some(&(_, _, act)) = torch.as_ref().and_then(|t| t.values().next()) {
-        fields.push(("torch_median", format!("{act:.2}")));
-        fields.push(("ratio", format!("{:.2}", med / act)));
+    if !act_ratios.is_empty() {
+        fields.push(("torch_median", format!("{:.2}", median_min(torch_act).0)));
+        fields.push(("ratio", format!("{:.2}", median_min(act_ratios).0)));
     }
     report(&Figure::new("act16_ms", &fields));
 
@@ -175,12 +201,20 @@ pub fn run(cfg: &BenchConfig, mut report: impl FnMut(&Figure)) -> Result<()> {
 
     if !cfg.skip_atari && cfg.train_steps > 0 {
         let spec = env::games::resolve(&cfg.game)?;
-        let ours = train_sps(&spec.name, cfg.train_steps)?;
+        let (mut ours, mut theirs, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+        for _ in 0..if cfg.torch { 2 } else { 1 } {
+            ours.push(train_sps(&spec.name, cfg.train_steps)?);
+            if cfg.torch {
+                theirs.push(torch_train_sps(&spec.id, cfg.train_steps, cfg.threads)?);
+                ratios.push(ours[ours.len() - 1] / theirs[theirs.len() - 1]);
+            }
+        }
+        let ours = ours.iter().sum::<f64>() / ours.len() as f64;
         let mut fields = vec![("game", spec.id.clone()), ("envs", "8".into()), ("steps", cfg.train_steps.to_string()), ("preset", "paper".into()), ("uga", format!("{ours:.1}"))];
         if cfg.torch {
-            let theirs = torch_train_sps(&spec.id, cfg.train_steps, cfg.threads)?;
-            fields.push(("torch", format!("{theirs:.1}")));
-            fields.push(("ratio", format!("{:.2}", ours / theirs)));
+            fields.push(("torch", format!("{:.1}", theirs.iter().sum::<f64>() / theirs.len() as f64)));
+            fields.push(("ratio", format!("{:.2}", ratios.iter().sum::<f64>() / ratios.len() as f64)));
+            fields.push(("rounds", ratios.len().to_string()));
         }
         report(&Figure::new("train_sps", &fields));
     }
