@@ -228,7 +228,8 @@ pub fn run(cfg: &BenchConfig, mut report: impl FnMut(&Figure)) -> Result<()> {
         let k = spec.actions.len() as u32;
         let mut ours_runs = Vec::new();
         let mut ref_runs = Vec::new();
-        let rounds = 3;
+        let mut ratios = Vec::new();
+        let rounds = 5;
         for _ in 0..rounds {
             let t = Instant::now();
             let mut steps = 0;
@@ -237,11 +238,15 @@ pub fn run(cfg: &BenchConfig, mut report: impl FnMut(&Figure)) -> Result<()> {
                 e.step(&a)?;
                 steps += cfg.envs;
             }
-            ours_runs.push(steps as f64 * 4.0 / t.elapsed().as_secs_f64());
-            ref_runs.push(env::ale::reference_vector_env_fps(&spec.id, cfg.envs, cfg.threads, cfg.seconds / rounds as f64)?);
+            let ours = steps as f64 * 4.0 / t.elapsed().as_secs_f64();
+            let theirs = env::ale::reference_vector_env_fps(&spec.id, cfg.envs, cfg.threads, cfg.seconds / rounds as f64)?;
+            ours_runs.push(ours);
+            ref_runs.push(theirs);
+            ratios.push(ours / theirs);
         }
         let (ours, _) = median_min(ours_runs);
         let (reference, _) = median_min(ref_runs);
+        let (ratio, _) = median_min(ratios);
         report(&Figure::new(
             "env_fps",
             &[
@@ -250,7 +255,8 @@ pub fn run(cfg: &BenchConfig, mut report: impl FnMut(&Figure)) -> Result<()> {
                 ("threads", cfg.threads.to_string()),
                 ("uga", format!("{ours:.0}")),
                 ("ale", format!("{reference:.0}")),
-                ("ratio", format!("{:.3}", ours / reference)),
+                ("ratio", format!("{ratio:.3}")),
+                ("rounds", rounds.to_string()),
             ],
         ));
     }
@@ -324,6 +330,15 @@ fn torch_update(cfg: &BenchConfig) -> Result<std::collections::BTreeMap<usize, (
     let mut args = vec!["--threads".to_string(), cfg.threads.to_string(), "--iters".into(), cfg.iters.max(10).to_string(), "--batch".into()];
     args.extend(cfg.batches.iter().map(|b| b.to_string()));
     let out = run_torch("torch_dqn_update.py", &args)?;
+    let m = parse_torch_update(&out);
+    if m.len() != cfg.batches.len() {
+        return Err(crate::Error::Invalid(format!("torch_dqn_update.py printed no figure for some batch sizes:\n{out}")));
+    }
+    Ok(m)
+}
+
+/// `torch update_ms batch=32 median=40.6 min=39.8 | act16_ms median=4.6` lines, by batch.
+fn parse_torch_update(out: &str) -> std::collections::BTreeMap<usize, (f64, f64, f64)> {
     let mut m = std::collections::BTreeMap::new();
     for line in out.lines().filter(|l| l.starts_with("torch update_ms")) {
         let (upd, act) = line.split_once('|').unwrap_or((line, ""));
@@ -331,7 +346,7 @@ fn torch_update(cfg: &BenchConfig) -> Result<std::collections::BTreeMap<usize, (
             m.insert(b as usize, (med, min, a));
         }
     }
-    Ok(m)
+    m
 }
 
 fn torch_train_sps(game_id: &str, steps: u64, threads: usize) -> Result<f64> {
@@ -342,4 +357,28 @@ fn torch_train_sps(game_id: &str, steps: u64, threads: usize) -> Result<f64> {
         .find(|l| l.starts_with("torch_dqn_train"))
         .and_then(|l| field(l, "sps"))
         .ok_or_else(|| crate::Error::Invalid(format!("torch_dqn_train.py printed no result:\n{out}")))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_pytorch_scripts_output_is_read_by_field() {
+        let out = "warming up\ntorch update_ms batch=32 median=40.6 min=39.8 | act16_ms median=4.6\ntorch update_ms batch=128 median=90.1 min=85.0 | act16_ms median=4.9\n";
+        let m = parse_torch_update(out);
+        assert_eq!(m.len(), 2);
+        assert_eq!(m[&32], (40.6, 39.8, 4.6));
+        assert_eq!(m[&128], (90.1, 85.0, 4.9));
+        let train = "steps=4000 sps=80.0\ntorch_dqn_train game=space_invaders preset=paper envs=8 steps=4000 sps=88.6 updates=375";
+        let last = train.lines().rev().find(|l| l.starts_with("torch_dqn_train")).unwrap();
+        assert_eq!(field(last, "sps"), Some(88.6));
+        assert_eq!(field(last, "missing"), None);
+    }
+
+    #[test]
+    fn figures_print_as_one_machine_readable_line() {
+        let f = Figure::new("update_ms", &[("batch", "32".into()), ("median", "27.4".into())]);
+        assert_eq!(f.line(), "bench update_ms batch=32 median=27.4");
+    }
 }

@@ -226,18 +226,20 @@ fn gather(x: &[f32], n: usize, side: usize, k: usize, out: usize, ch: usize, dst
         }
     }
 }
-/// The adjoint of [`gather`]: adds patch gradients back onto the map.
-fn scatter_add(dcols: &[f32], n: usize, side: usize, k: usize, out: usize, ch: usize, dx: &mut [f32]) {
-    let w = k * k * ch;
-    for b in 0..n {
-        for oy in 0..out {
-            for ox in 0..out {
-                let s = &dcols[((b * out + oy) * out + ox) * w..][..w];
-                for ky in 0..k {
-                    for kx in 0..k {
-                        let d = (b * side + oy + ky) * side + ox + kx;
-                        for (v, &g) in dx[d * ch..(d + 1) * ch].iter_mut().zip(&s[(ky * k + kx) * ch..][..ch]) {
-                            *v += g;
+multiversion! {
+    /// The adjoint of [`gather`]: adds patch gradients back onto the map.
+    fn scatter_add(dcols: &[f32], n: usize, side: usize, k: usize, out: usize, ch: usize, dx: &mut [f32]) {
+        let w = k * k * ch;
+        for b in 0..n {
+            for oy in 0..out {
+                for ox in 0..out {
+                    let s = &dcols[((b * out + oy) * out + ox) * w..][..w];
+                    for ky in 0..k {
+                        for kx in 0..k {
+                            let d = (b * side + oy + ky) * side + ox + kx;
+                            for (v, &g) in dx[d * ch..(d + 1) * ch].iter_mut().zip(&s[(ky * k + kx) * ch..][..ch]) {
+                                *v += g;
+                            }
                         }
                     }
                 }
