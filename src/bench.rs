@@ -314,7 +314,7 @@ fn run_torch(script: &str, args: &[String]) -> Result<String> {
         .args(args)
         .env("PYTHONPATH", &path)
         .output()
-        .map_err(|e| crate::Error::io(&torch_script(script), e))?;
+        .map_err(|e| crate::Error::io(torch_script(script), e))?;
     if !out.status.success() {
         return Err(crate::Error::Invalid(format!("{script} failed:\n{}", String::from_utf8_lossy(&out.stderr))));
     }

@@ -217,3 +217,37 @@ fn the_host_learner_matches_autodiff_with_frozen_parts() {
     learners_agree(QNetworkConfig::new().with_hidden(64), dqn.clone(), (2, false), ToyGame::Dodge);
     learners_agree(QNetworkConfig::new().with_hidden(64), dqn, (1, true), ToyGame::Dodge);
 }
+
+/// The fused host Adam(W) against burn's AdamW (same betas, epsilon, decay, AMSGrad) over
+/// three steps on the same gradients.
+fn fused_adam_matches_burn(weight_decay: f32, amsgrad: bool) {
+    use burn::optim::{AdamWConfig, GradientsParams, Optimizer};
+    use burn::prelude::*;
+    let device = Device::flex().autodiff();
+    let cfg = QNetworkConfig::new().with_channels([8, 16, 16]).with_hidden(32);
+    let start = cfg.init(&device);
+    let dqn = DqnConfig { learning_rate: 1e-3, adam_eps: 1e-8, weight_decay, amsgrad, grad_clip_value: None, grad_clip_norm: None, ..DqnConfig::preset(Preset::Paper) };
+    let mut burn_adam = AdamWConfig::new().with_epsilon(1e-8).with_weight_decay(weight_decay).with_amsgrad(amsgrad).init();
+    let mut ours = uga::agent::optim::Adam::default();
+    let (mut a, mut b) = (start.clone(), start);
+    for step in 0..3 {
+        let x: Vec<f32> = (0..2 * 4 * 84 * 84).map(|i| ((i * 31 + step * 7) % 97) as f32 / 97.0).collect();
+        let loss = |net: &uga::model::QNetwork| {
+            let q = net.forward(Tensor::<4>::from_data(TensorData::new(x.clone(), [2, 4, 84, 84]), &device));
+            (q.clone() * q).sum()
+        };
+        let ga = loss(&a).backward();
+        a = ours.step(a, &ga, &dqn).0;
+        let gb = loss(&b).backward();
+        let gp = GradientsParams::from_grads(gb, &b);
+        b = burn_adam.step(dqn.learning_rate as f64, b, gp);
+    }
+    let (k, d) = max_abs_diff(&params::collect(&a), &params::collect(&b));
+    assert!(d < 0.02 * dqn.learning_rate, "`{k}` differs from burn's AdamW by {d}");
+}
+
+#[test]
+fn the_fused_adam_matches_burns_adamw() {
+    fused_adam_matches_burn(0.0, false);
+    fused_adam_matches_burn(0.01, true);
+}

@@ -111,7 +111,9 @@ impl LearnerKind {
     }
 }
 
-/// The online and target networks, where their learner keeps them.
+/// The online and target networks, where their learner keeps them (one per agent, so the
+/// variants' size difference does not matter).
+#[allow(clippy::large_enum_variant)]
 enum Networks {
     Modules { online: QNetwork, target: QNetwork },
     Host { online: NamedParams, target: NamedParams },

@@ -374,6 +374,8 @@ impl<'a> Trainer<'a> {
         let mut returns: Vec<f64> = Vec::new();
         let mut last_loss = None;
         let mut pending_updates = 0.0f64;
+        // Losses of the last learning phase, for the episodes that end in the next step.
+        let (mut loss_sum, mut loss_n) = (0.0f64, 0u64);
         let mut since_checkpoint = 0u64;
         let mut since_eval = 0u64;
 
@@ -383,8 +385,7 @@ impl<'a> Trainer<'a> {
                 self.save(&agent, &p, &replays)?;
                 return Err(Error::Interrupted);
             }
-            // Act in every game, and let the environments step (their own C++ threads) while
-            // the learner works: the updates below see the memory up to the previous step.
+            // Act in every game, then let all of them step at once (ale-py's C++ threads).
             let mut picks = Vec::with_capacity(envs.len());
             let mut epsilons = Vec::with_capacity(envs.len());
             for g in 0..envs.len() {
@@ -395,30 +396,6 @@ impl<'a> Trainer<'a> {
                 pending_updates += actions.len() as f64 / dqn.update_every as f64;
                 picks.push(p);
                 epsilons.push(epsilon);
-            }
-
-            let (mut loss_sum, mut loss_n) = (0.0f64, 0u64);
-            // Learn: `update_every` agent steps per update, once the memory holds enough.
-            let ready = agent.counters.agent_steps >= dqn.learning_starts
-                && replays.iter().zip(&sizes).all(|(r, &b)| b == 0 || r.len() >= b.max(1));
-            while pending_updates >= 1.0 {
-                pending_updates -= 1.0;
-                if !ready {
-                    continue;
-                }
-                let beta = dqn.priority_beta(agent.counters.agent_steps);
-                let Some((mut batch, spans)) = sample_mixed(&replays, &sizes, beta, &mut agent.rng) else { continue };
-                let indices = std::mem::take(&mut batch.indices);
-                let stats = agent.update(batch, &heads);
-                if !stats.loss.is_finite() {
-                    return Err(Error::Diverged { stage: stage.name.clone(), step: self.state.stage_steps, loss: stats.loss, recent: agent.recent_losses().to_vec() });
-                }
-                for (g, (lo, hi)) in spans.iter().enumerate() {
-                    replays[g].update_priorities(&indices[*lo..*hi], &stats.td_errors[*lo..*hi], dqn.priority_eps);
-                }
-                loss_sum += stats.loss as f64;
-                loss_n += 1;
-                last_loss = Some(stats.loss);
             }
 
             // The environments' steps into memory.
@@ -471,6 +448,30 @@ impl<'a> Trainer<'a> {
                     self.log.append(&record)?;
                     observer.episode(&record);
                 }
+            }
+
+            (loss_sum, loss_n) = (0.0, 0);
+            // Learn: `update_every` agent steps per update, once the memory holds enough.
+            let ready = agent.counters.agent_steps >= dqn.learning_starts
+                && replays.iter().zip(&sizes).all(|(r, &b)| b == 0 || r.len() >= b.max(1));
+            while pending_updates >= 1.0 {
+                pending_updates -= 1.0;
+                if !ready {
+                    continue;
+                }
+                let beta = dqn.priority_beta(agent.counters.agent_steps);
+                let Some((mut batch, spans)) = sample_mixed(&replays, &sizes, beta, &mut agent.rng) else { continue };
+                let indices = std::mem::take(&mut batch.indices);
+                let stats = agent.update(batch, &heads);
+                if !stats.loss.is_finite() {
+                    return Err(Error::Diverged { stage: stage.name.clone(), step: self.state.stage_steps, loss: stats.loss, recent: agent.recent_losses().to_vec() });
+                }
+                for (g, (lo, hi)) in spans.iter().enumerate() {
+                    replays[g].update_priorities(&indices[*lo..*hi], &stats.td_errors[*lo..*hi], dqn.priority_eps);
+                }
+                loss_sum += stats.loss as f64;
+                loss_n += 1;
+                last_loss = Some(stats.loss);
             }
 
             let elapsed = stage_start.elapsed().as_secs_f64().max(1e-9);
