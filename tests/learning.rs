@@ -2,7 +2,7 @@
 //! +1 a catch, -1 a miss) from pixels, 6,400 agent steps (8 envs, batch 16, one update per 8
 //! steps, 3-step double DQN). Random play scores about -6; the trained greedy agent must beat
 //! it by at least 4 points over 16 episodes (measured on the 2-core dev machine: trained
-//! 7.12 +- 2.23 against random -5.88 +- 3.28, 75 s).
+//! 7.12 +- 2.23 against random -5.88 +- 3.28, 35-75 s).
 
 use std::path::Path;
 use std::sync::atomic::AtomicBool;

@@ -1,8 +1,8 @@
 //! Transfer on the toy family beats scratch at equal budget: an encoder learned on ToyDodge and
 //! ToyShoot, under a fresh head, learns ToyCatch faster than a network from scratch
 //! (`curricula/toy_transfer.toml`, 3,200 ToyCatch steps each). Measured on the 2-core dev
-//! machine, greedy over 32 episodes with this test's seed: scratch -4.06 +- 2.76, transferred
-//! encoder 0.12 +- 3.97 (margin 4.2, about 5 standard errors; 213 s). With `uga eval`'s seed:
+//! machine, greedy over 32 episodes with this test's seed: scratch -4.19 +- 2.75, transferred
+//! encoder -0.50 +- 3.24 (margin 3.7, about 5 standard errors; 94 s with the host learner). With `uga eval`'s seed:
 //! -3.9 +- 2.2 against -0.8 +- 3.0, and keeping the source head as well gave -7.8 +- 2.0, since
 //! ToyDodge's head learned to avoid what ToyCatch must catch. The test asks for a margin of 1.5.
 
