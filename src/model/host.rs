@@ -25,10 +25,10 @@ const P1: usize = STACK * 64; // conv1 patch width
 /// Samples whose conv1 patches are built at a time: 2 x 400 x 256 floats = 800 KB, in L2.
 const PATCH_CHUNK: usize = 2;
 
-/// `C[m, n] (+)= A[m, k] B[k, n]`; `a_t`: A is stored as `[k, m]`; `b_t`: B is stored as `[n, k]`.
+/// `C[m, n] = A[m, k] B[k, n]`; `a_t`: A is stored as `[k, m]`; `b_t`: B is stored as `[n, k]`.
 #[allow(clippy::too_many_arguments)]
-fn gemm(m: usize, n: usize, k: usize, c: &mut [f32], accumulate: bool, a: &[f32], a_t: bool, b: &[f32], b_t: bool) {
-    gemm_into(m, n, k, c, false, accumulate, a, a_t, b, b_t)
+fn gemm(m: usize, n: usize, k: usize, c: &mut [f32], a: &[f32], a_t: bool, b: &[f32], b_t: bool) {
+    gemm_into(m, n, k, c, false, false, a, a_t, b, b_t)
 }
 
 /// [`gemm`] with C stored as `[n, m]` (column-major): gemm's wide microkernel then runs along
@@ -406,16 +406,16 @@ impl<'a> Net<'a> {
         for j in (0..n).step_by(PATCH_CHUNK) {
             let m = PATCH_CHUNK.min(n - j);
             obs.patches(s.from + j, m, &mut p1);
-            gemm(m * O1 * O1, c1, P1, &mut s.h1[j * O1 * O1 * c1..], false, &p1, false, &self.w1, false);
+            gemm(m * O1 * O1, c1, P1, &mut s.h1[j * O1 * O1 * c1..], &p1, false, &self.w1, false);
         }
         add_bias_relu(s.h1, self.b[0]);
 
         gather(s.h1, n, B1, 2, O2, 4 * c1, s.x2);
-        gemm(n * O2 * O2, c2, 16 * c1, s.h2, false, s.x2, false, &self.w2, false);
+        gemm(n * O2 * O2, c2, 16 * c1, s.h2, s.x2, false, &self.w2, false);
         add_bias_relu(s.h2, self.b[1]);
 
         gather(s.h2, n, O2, 3, O3, c2, s.x3);
-        gemm(n * O3 * O3, c3, 9 * c2, s.h3, false, s.x3, false, &self.w3, false);
+        gemm(n * O3 * O3, c3, 9 * c2, s.h3, s.x3, false, &self.w3, false);
         add_bias_relu(s.h3, self.b[2]);
 
         // PyTorch's flatten order (c, y, x): the head's weights are shared with the Burn path.
@@ -427,9 +427,9 @@ impl<'a> Net<'a> {
                 }
             }
         }
-        gemm(n, h, f, s.h4, false, s.x4, false, self.fc_w, false);
+        gemm(n, h, f, s.h4, s.x4, false, self.fc_w, false);
         add_bias_relu(s.h4, self.fc_b);
-        gemm(n, a, h, s.q, false, s.h4, false, self.out_w, false);
+        gemm(n, a, h, s.q, s.h4, false, self.out_w, false);
         add_bias(s.q, self.out_b);
         if let Some((vw, vb)) = self.value {
             for (row, hrow) in s.q.chunks_exact_mut(a).zip(s.h4.chunks_exact(h)) {
@@ -446,7 +446,7 @@ impl<'a> Net<'a> {
         let [c1, c2, c3] = self.c;
         let (h, a, f, n) = (self.hidden, self.actions, self.features(), s.n);
         let mut g = ShareGrads { fc_b: vec![0.0; h], ..Default::default() };
-        gemm(n, h, a, s.dh4, false, s.da, false, self.out_w, true);
+        gemm(n, h, a, s.dh4, s.da, false, self.out_w, true);
         if let Some((vw, _)) = self.value {
             for (drow, &v) in s.dh4.chunks_exact_mut(h).zip(s.dv.iter()) {
                 drow.iter_mut().zip(vw).for_each(|(d, &w)| *d += v * w);
@@ -470,7 +470,7 @@ impl<'a> Net<'a> {
         if frozen.conv_layers >= 2 {
             return g;
         }
-        gemm(n * O3 * O3, 9 * c2, c3, s.dx3, false, s.dh3, false, &self.w3, true);
+        gemm(n * O3 * O3, 9 * c2, c3, s.dx3, s.dh3, false, &self.w3, true);
         s.dh2.fill(0.0);
         scatter_add(s.dx3, n, O2, 3, O3, c2, s.dh2);
         g.b[1] = vec![0.0; c2];
@@ -479,7 +479,7 @@ impl<'a> Net<'a> {
         if frozen.conv_layers >= 1 {
             return g;
         }
-        gemm(n * O2 * O2, 16 * c1, c2, s.dx2, false, s.dh2, false, &self.w2, true);
+        gemm(n * O2 * O2, 16 * c1, c2, s.dx2, s.dh2, false, &self.w2, true);
         s.dh1.fill(0.0);
         scatter_add(s.dx2, n, B1, 2, O2, 4 * c1, s.dh1);
         g.b[0] = vec![0.0; c1];
@@ -555,7 +555,7 @@ impl<'a> Net<'a> {
             put("head.fc.weight", vec![f, h], fc_w);
             put("head.fc.bias", vec![h], sum_parts(parts.iter().map(|g| &g.fc_b)));
             let mut out_w = vec![0.0; h * a];
-            gemm(h, a, batch, &mut out_w, false, &ws.h4, true, &ws.da, false);
+            gemm(h, a, batch, &mut out_w, &ws.h4, true, &ws.da, false);
             put("head.out.weight", vec![h, a], out_w);
             let mut out_b = vec![0.0; a];
             col_sums(&ws.da[..batch * a], &mut out_b);
