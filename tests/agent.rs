@@ -221,7 +221,7 @@ fn the_host_learner_matches_autodiff_with_frozen_parts() {
 /// The fused host Adam(W) against burn's AdamW (same betas, epsilon, decay, AMSGrad) over
 /// three steps on the same gradients.
 fn fused_adam_matches_burn(weight_decay: f32, amsgrad: bool) {
-    use burn::optim::{AdamWConfig, GradientsParams, Optimizer};
+    use burn::optim::{AdamWConfig, GradientsParams};
     use burn::prelude::*;
     let device = Device::flex().autodiff();
     let cfg = QNetworkConfig::new().with_channels([8, 16, 16]).with_hidden(32);

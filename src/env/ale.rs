@@ -59,19 +59,9 @@ pub fn ensure_ready() -> Result<()> {
                 if let Some(n) = NOTICE.get() {
                     n(&format!("installing ale-py {ALE_PY_VERSION} into {} (first use only)", dir.display()));
                 }
-                let out = std::process::Command::new(PYTHON)
-                    .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check", "--no-warn-script-location"])
-                    .arg("--target")
-                    .arg(&dir)
-                    .arg(format!("ale-py=={ALE_PY_VERSION}"))
-                    .output();
-                match out {
-                    Err(e) => return Err(format!("could not run {PYTHON}: {e}")),
-                    Ok(o) if !o.status.success() => {
-                        return Err(format!("pip failed:\n{}", String::from_utf8_lossy(&o.stderr).trim()));
-                    }
-                    Ok(_) if !marker.exists() => return Err(format!("pip ran but {} is missing", marker.display())),
-                    Ok(_) => {}
+                pip(&dir, &format!("ale-py=={ALE_PY_VERSION}"))?;
+                if !marker.exists() {
+                    return Err(format!("pip ran but {} is missing", marker.display()));
                 }
             }
             Python::attach(|py| -> PyResult<()> {
@@ -563,15 +553,18 @@ pub fn ensure_gymnasium() -> Result<()> {
 
 /// `python -m pip install --target DIR SPEC` with uga's interpreter.
 pub fn pip_install(dir: &Path, spec: &str) -> Result<()> {
-    let command = format!("{PYTHON} -m pip install --target {} {spec}", dir.display());
+    pip(dir, spec).map_err(|reason| Error::AleSetup { reason, command: format!("{PYTHON} -m pip install --target {} {spec}", dir.display()) })
+}
+
+fn pip(dir: &Path, spec: &str) -> std::result::Result<(), String> {
     let out = std::process::Command::new(PYTHON)
         .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check", "--no-warn-script-location", "--target"])
         .arg(dir)
         .arg(spec)
         .output()
-        .map_err(|e| Error::AleSetup { reason: e.to_string(), command: command.clone() })?;
+        .map_err(|e| format!("could not run {PYTHON}: {e}"))?;
     if !out.status.success() {
-        return Err(Error::AleSetup { reason: String::from_utf8_lossy(&out.stderr).into_owned(), command });
+        return Err(format!("pip failed:\n{}", String::from_utf8_lossy(&out.stderr).trim()));
     }
     Ok(())
 }

@@ -176,9 +176,10 @@ fn col_sums(d: &[f32], db: &mut [f32]) {
     }
 }
 
-/// conv1's patches for `n` observations (see [`super::im2col::conv1_patches`]: same layout).
+/// conv1's patch rows for `n` observations into `out` (`[n * 400, 256]`), in the layout
+/// [`super::im2col::conv1_patches`] documents; `pixel` scales u8 or f32 input.
 #[inline(always)]
-fn patches<T: Copy>(obs: &[T], n: usize, pixel: &impl Fn(T) -> f32, out: &mut [f32]) {
+pub(crate) fn patches<T: Copy>(obs: &[T], n: usize, pixel: &impl Fn(T) -> f32, out: &mut [f32]) {
     for b in 0..n {
         let src = &obs[b * STACK * FRAME_PIXELS..(b + 1) * STACK * FRAME_PIXELS];
         let dst = &mut out[b * O1 * O1 * P1..(b + 1) * O1 * O1 * P1];
@@ -342,14 +343,7 @@ impl Obs<'_> {
             return Obs::U8(obs);
         }
         let mut f: Vec<f32> = obs.iter().map(|&p| p as f32 * (1.0 / 255.0)).collect();
-        for o in f.chunks_mut(STACK * FRAME_PIXELS) {
-            for k in (1..STACK).rev() {
-                let (prev, next) = o.split_at_mut(k * FRAME_PIXELS);
-                for (n, p) in next[..FRAME_PIXELS].iter_mut().zip(&prev[(k - 1) * FRAME_PIXELS..]) {
-                    *n -= p;
-                }
-            }
-        }
+        super::difference_in_place(&mut f);
         Obs::F32(f)
     }
     fn patches(&self, from: usize, n: usize, out: &mut [f32]) {
@@ -470,20 +464,17 @@ impl<'a> Net<'a> {
         if frozen.conv_layers >= 2 {
             return g;
         }
-        gemm(n * O3 * O3, 9 * c2, c3, s.dx3, s.dh3, false, &self.w3, true);
-        s.dh2.fill(0.0);
-        scatter_add(s.dx3, n, O2, 3, O3, c2, s.dh2);
-        g.b[1] = vec![0.0; c2];
-        relu_back(s.dh2, s.h2, &mut g.b[1]);
+        g.b[1] = input_grad(s.dh3, &self.w3, n, O2, 3, O3, c2, s.dx3, s.dh2, s.h2);
         g.w[1] = weight_grad(16 * c1, c2, n * O2 * O2, s.x2, s.dh2);
         if frozen.conv_layers >= 1 {
             return g;
         }
-        gemm(n * O2 * O2, 16 * c1, c2, s.dx2, s.dh2, false, &self.w2, true);
-        s.dh1.fill(0.0);
-        scatter_add(s.dx2, n, B1, 2, O2, 4 * c1, s.dh1);
-        g.b[0] = vec![0.0; c1];
-        relu_back(s.dh1, s.h1, &mut g.b[0]);
+        // conv1's output gradient as the 4 c1-wide rows of its 2x2 blocks; bias sums per c1.
+        let db = input_grad(s.dh2, &self.w2, n, B1, 2, O2, 4 * c1, s.dx2, s.dh1, s.h1);
+        g.b[0] = db.chunks_exact(c1).fold(vec![0.0; c1], |mut acc, part| {
+            acc.iter_mut().zip(part).for_each(|(a, &x)| *a += x);
+            acc
+        });
         let mut t = vec![0.0; P1 * c1];
         let mut p1 = vec![0.0; PATCH_CHUNK * O1 * O1 * P1];
         for j in (0..n).step_by(PATCH_CHUNK) {
@@ -586,6 +577,21 @@ impl<'a> Net<'a> {
         }
         (ws.q[..batch * a].to_vec(), grads)
     }
+}
+
+/// Backward through a convolution done as gather + GEMM: `dy` (`[n * out^2, cout]`) times its
+/// GEMM weight `w` (`[k*k*ch, cout]`) gives patch gradients `dcols`, scattered back onto the
+/// input map `dx` (`[n * side^2, ch]`) and masked by that map's ReLU `x`. Returns the sums over
+/// rows of `dx`: the bias gradient of the layer that produced `x`.
+#[allow(clippy::too_many_arguments)]
+fn input_grad(dy: &[f32], w: &[f32], n: usize, side: usize, k: usize, out: usize, ch: usize, dcols: &mut [f32], dx: &mut [f32], x: &[f32]) -> Vec<f32> {
+    let cout = dy.len() / (n * out * out);
+    gemm(n * out * out, k * k * ch, cout, dcols, dy, false, w, true);
+    dx.fill(0.0);
+    scatter_add(dcols, n, side, k, out, ch, dx);
+    let mut db = vec![0.0; ch];
+    relu_back(dx, x, &mut db);
+    db
 }
 
 /// `X^T dY` (`X` is `[k, rows]`, `dY` `[k, cols]`) as `[rows, cols]`, computed column-major.

@@ -22,7 +22,7 @@ use burn::tensor::activation::relu;
 use rayon::prelude::*;
 
 use super::{Encoder, QNetwork};
-use crate::env::{FRAME_PIXELS, FRAME_SIDE, STACK};
+use crate::env::{FRAME_PIXELS, STACK};
 
 /// conv1's output side: (84 - 8) / 4 + 1.
 const O1: usize = 20;
@@ -40,23 +40,7 @@ pub fn conv1_patches<T: Copy + Sync>(obs: &[T], batch: usize, pixel: impl Fn(T) 
     let per_sample = O1 * O1 * CONV1_COLUMNS;
     let mut out = vec![0.0f32; batch * per_sample];
     out.par_chunks_mut(per_sample).enumerate().for_each(|(b, dst)| {
-        let src = &obs[b * STACK * FRAME_PIXELS..(b + 1) * STACK * FRAME_PIXELS];
-        for (row, r) in dst.chunks_exact_mut(CONV1_COLUMNS).enumerate() {
-            let (block, sub) = (row / 4, row % 4);
-            let oy = 2 * (block / 10) + sub / 2;
-            let ox = 2 * (block % 10) + sub % 2;
-            for sy in 0..2 {
-                for c in 0..STACK {
-                    for dy4 in 0..4 {
-                        let s = c * FRAME_PIXELS + (4 * (oy + sy) + dy4) * FRAME_SIDE + 4 * ox;
-                        let d = sy * 128 + c * 32 + dy4 * 8;
-                        for (o, &p) in r[d..d + 8].iter_mut().zip(&src[s..s + 8]) {
-                            *o = pixel(p);
-                        }
-                    }
-                }
-            }
-        }
+        super::host::patches(&obs[b * STACK * FRAME_PIXELS..], 1, &pixel, dst);
     });
     out
 }

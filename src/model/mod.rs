@@ -202,7 +202,7 @@ impl Input {
 }
 
 /// `[f0, f1, f2, f3]` -> `[f0, f1 - f0, f2 - f1, f3 - f2]` per observation, on the host.
-fn difference_in_place(obs: &mut [f32]) {
+pub(crate) fn difference_in_place(obs: &mut [f32]) {
     for o in obs.chunks_mut(STACK * FRAME_PIXELS) {
         for k in (1..STACK).rev() {
             let (prev, next) = o.split_at_mut(k * FRAME_PIXELS);
