@@ -49,23 +49,20 @@ impl Agent {
         let (b, a) = (batch.len(), self.net.num_actions);
         let frozen = host::Frozen { conv_layers: self.frozen_conv_layers, head: self.frozen_head };
 
-        // Target: r + gamma^m * Q_target(s', argmax over legal actions).
-        let (q_next_target, pick) = {
-            let qt = host::Net::new(target, &self.net).forward(ws, &batch.next_states, b);
-            let pick = if self.dqn.double_dqn {
-                greedy(&host::Net::new(online, &self.net).forward(ws, &batch.next_states, b), masks, a)
-            } else {
-                greedy(&qt, masks, a)
-            };
-            (qt, pick)
-        };
-        let y: Vec<f32> = (0..b).map(|i| batch.rewards[i] + batch.discounts[i] * q_next_target[i * a + pick[i]]).collect();
-
         let delta = self.dqn.huber_delta;
-        let (q, grads) = host::Net::new(online, &self.net).forward_backward(ws, &batch.states, b, frozen, |i, q, dq| {
-            let td = q[batch.actions[i] as usize] - y[i];
-            dq[batch.actions[i] as usize] = batch.weights[i] * td.clamp(-delta, delta) / b as f32;
-        });
+        let (q, y, grads) = {
+            // The online network's GEMM layout serves the Double DQN pick and the update.
+            let o = host::Net::new(online, &self.net);
+            // Target: r + gamma^m * Q_target(s', argmax over legal actions).
+            let qt = host::Net::new(target, &self.net).forward(ws, &batch.next_states, b);
+            let pick = if self.dqn.double_dqn { greedy(&o.forward(ws, &batch.next_states, b), masks, a) } else { greedy(&qt, masks, a) };
+            let y: Vec<f32> = (0..b).map(|i| batch.rewards[i] + batch.discounts[i] * qt[i * a + pick[i]]).collect();
+            let (q, grads) = o.forward_backward(ws, &batch.states, b, frozen, |i, q, dq| {
+                let td = q[batch.actions[i] as usize] - y[i];
+                dq[batch.actions[i] as usize] = batch.weights[i] * td.clamp(-delta, delta) / b as f32;
+            });
+            (q, y, grads)
+        };
         let td_errors: Vec<f32> = (0..b).map(|i| q[i * a + batch.actions[i] as usize] - y[i]).collect();
         let loss = td_errors.iter().zip(&batch.weights).map(|(&td, &w)| w * huber_value(td, delta)).sum::<f32>() / b as f32;
         let mean_q = q.iter().sum::<f32>() / q.len() as f32;

@@ -119,6 +119,18 @@ enum Networks {
     Host { online: NamedParams, target: NamedParams },
 }
 
+/// A fresh network on `device`'s autodiff device, from `seed` if given. Burn's initialisers
+/// draw from one generator per device, shared by every thread: seeding and drawing hold one
+/// lock, so that agents built at the same time (tests, tools) still get their seed's weights.
+pub(crate) fn init_network(net: &QNetworkConfig, device: &Device, seed: Option<u64>) -> QNetwork {
+    static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _guard = INIT.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(seed) = seed {
+        device.seed(seed);
+    }
+    net.init(&device.clone().autodiff())
+}
+
 /// A DQN agent.
 pub struct Agent {
     pub net: QNetworkConfig,
@@ -145,10 +157,7 @@ impl Agent {
     /// A fresh agent; both learners start from the same weights for the same seed.
     pub fn with_learner(net: QNetworkConfig, dqn: DqnConfig, device: &Device, seed: u64, learner: LearnerKind) -> Self {
         tune_allocator();
-        let train_device = device.clone().autodiff();
-        // Burn's initialisers draw from the device's seeded generator.
-        device.seed(seed);
-        let online = net.init(&train_device);
+        let online = init_network(&net, device, Some(seed));
         let nets = match learner {
             LearnerKind::Autodiff => Networks::Modules { target: online.valid(), online },
             LearnerKind::Host => {
@@ -189,7 +198,7 @@ impl Agent {
     }
 
     fn module_from(&self, p: &NamedParams) -> QNetwork {
-        let fresh = self.net.init(&self.device.clone().autodiff());
+        let fresh = init_network(&self.net, &self.device, None);
         params::load_matching(fresh, p, &["encoder", "head"]).expect("the agent's own parameters fit its network").0
     }
 

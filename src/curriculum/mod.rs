@@ -515,7 +515,7 @@ pub fn parse(source: &str, path: &Path, scale: f64) -> Result<Plan> {
     for s in &stages {
         let Source::Checkpoint(p) = &s.source else { continue };
         let num_actions = if network.num_actions == crate::env::NUM_CANONICAL { network.num_actions } else { s.games[0].actions.len() };
-        let want = crate::model::params::shapes(&network.clone().with_num_actions(num_actions).init(&burn::prelude::Device::flex()));
+        let want = crate::model::params::shapes(&crate::agent::init_network(&network.clone().with_num_actions(num_actions), &burn::prelude::Device::flex(), None));
         let ck = crate::checkpoint::Checkpoint::read(p).map_err(|e| ctx.err(&[&p.to_string_lossy()], format!("`{}`: {e}", s.name)))?;
         let have = ck.online();
         let mut parts = Vec::new();
