@@ -55,6 +55,8 @@ pub struct BenchConfig {
     pub torch: bool,
     /// Also time Burn's autodiff learner (the GPU path) on this CPU.
     pub autodiff: bool,
+    /// Only these parts; empty runs all.
+    pub only: Vec<Part>,
 }
 
 impl Default for BenchConfig {
@@ -70,12 +72,64 @@ impl Default for BenchConfig {
             train_steps: 4000,
             torch: false,
             autodiff: false,
+            only: Vec::new(),
         }
     }
 }
 
-/// Runs every benchmark, calling `report` with each figure as it is measured.
+/// Groups of figures that `uga bench --only` picks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Part {
+    /// `update_ms`, `act16_ms`, `replay_sample_ms` (with PyTorch's, given `torch`).
+    Learner,
+    /// `replay_bytes`.
+    Memory,
+    /// `toy_fps`.
+    Toy,
+    /// `train_sps` (against torch_dqn_train.py, given `torch`).
+    Train,
+    /// `env_fps` against ale-py's `AtariVectorEnv`.
+    Env,
+}
+
+impl std::str::FromStr for Part {
+    type Err = crate::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        Ok(match s {
+            "learner" => Part::Learner,
+            "memory" => Part::Memory,
+            "toy" => Part::Toy,
+            "train" => Part::Train,
+            "env" => Part::Env,
+            other => return Err(crate::Error::Invalid(format!("no benchmark part `{other}`: use learner, memory, toy, train or env"))),
+        })
+    }
+}
+
+/// Runs the benchmarks `cfg` asks for, calling `report` with each figure as it is measured.
 pub fn run(cfg: &BenchConfig, mut report: impl FnMut(&Figure)) -> Result<()> {
+    let wants = |p: Part| cfg.only.is_empty() || cfg.only.contains(&p);
+    if wants(Part::Learner) {
+        learner_figures(cfg, &mut report)?;
+    }
+    if wants(Part::Memory) {
+        let r = Replay::new(1_000_000, &[0; 8], false, 0.6, 0.99, 1);
+        report(&Figure::new("replay_bytes", &[("transitions", "1000000".into()), ("bytes", r.bytes().to_string()), ("gb", format!("{:.2}", r.bytes() as f64 / 1e9))]));
+        drop(r);
+    }
+    if wants(Part::Toy) {
+        toy_figures(cfg, &mut report)?;
+    }
+    if wants(Part::Train) && !cfg.skip_atari && cfg.train_steps > 0 {
+        train_figure(cfg, &mut report)?;
+    }
+    if wants(Part::Env) && !cfg.skip_atari {
+        env_figure(cfg, &mut report)?;
+    }
+    Ok(())
+}
+
+fn learner_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Result<()> {
     let device = crate::agent::device("flex")?;
     let spec = ToyGame::Catch.spec();
     let head = GameHead::new(&spec, 18)?;
@@ -179,11 +233,11 @@ pub fn run(cfg: &BenchConfig, mut report: impl FnMut(&Figure)) -> Result<()> {
         fields.push(("ratio", format!("{:.2}", median_min(act_ratios).0)));
     }
     report(&Figure::new("act16_ms", &fields));
+    Ok(())
+}
 
-    let r = Replay::new(1_000_000, &[0; 8], false, 0.6, 0.99, 1);
-    report(&Figure::new("replay_bytes", &[("transitions", "1000000".into()), ("bytes", r.bytes().to_string()), ("gb", format!("{:.2}", r.bytes() as f64 / 1e9))]));
-    drop(r);
-
+fn toy_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Result<()> {
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(1);
     for game in ToyGame::ALL {
         let n = 32;
         let mut e = env::make(&game.spec(), &EnvConfig { num_envs: n, ..Default::default() })?;
@@ -198,68 +252,83 @@ pub fn run(cfg: &BenchConfig, mut report: impl FnMut(&Figure)) -> Result<()> {
         let fps = steps as f64 * 4.0 / t.elapsed().as_secs_f64();
         report(&Figure::new("toy_fps", &[("game", game.id().into()), ("envs", n.to_string()), ("threads", "1".into()), ("fps", format!("{fps:.0}"))]));
     }
+    Ok(())
+}
 
-    if !cfg.skip_atari && cfg.train_steps > 0 {
-        let spec = env::games::resolve(&cfg.game)?;
-        let (mut ours, mut theirs, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
-        for _ in 0..if cfg.torch { 2 } else { 1 } {
-            ours.push(train_sps(&spec.name, cfg.train_steps)?);
-            if cfg.torch {
-                theirs.push(torch_train_sps(&spec.id, cfg.train_steps, cfg.threads)?);
-                ratios.push(ours[ours.len() - 1] / theirs[theirs.len() - 1]);
-            }
-        }
-        let ours = ours.iter().sum::<f64>() / ours.len() as f64;
-        let mut fields = vec![("game", spec.id.clone()), ("envs", "8".into()), ("steps", cfg.train_steps.to_string()), ("preset", "paper".into()), ("uga", format!("{ours:.1}"))];
+fn train_figure(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Result<()> {
+    let spec = env::games::resolve(&cfg.game)?;
+    let (mut ours, mut theirs, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..if cfg.torch { 2 } else { 1 } {
+        ours.push(train_sps(&spec.name, cfg.train_steps)?);
         if cfg.torch {
-            fields.push(("torch", format!("{:.1}", theirs.iter().sum::<f64>() / theirs.len() as f64)));
-            fields.push(("ratio", format!("{:.2}", ratios.iter().sum::<f64>() / ratios.len() as f64)));
-            fields.push(("rounds", ratios.len().to_string()));
+            theirs.push(torch_train_sps(&spec.id, cfg.train_steps, cfg.threads)?);
+            ratios.push(ours[ours.len() - 1] / theirs[theirs.len() - 1]);
         }
-        report(&Figure::new("train_sps", &fields));
     }
+    let ours = ours.iter().sum::<f64>() / ours.len() as f64;
+    let mut fields = vec![("game", spec.id.clone()), ("envs", "8".into()), ("steps", cfg.train_steps.to_string()), ("preset", "paper".into()), ("uga", format!("{ours:.1}"))];
+    if cfg.torch {
+        fields.push(("torch", format!("{:.1}", theirs.iter().sum::<f64>() / theirs.len() as f64)));
+        fields.push(("ratio", format!("{:.2}", ratios.iter().sum::<f64>() / ratios.len() as f64)));
+        fields.push(("rounds", ratios.len().to_string()));
+    }
+    report(&Figure::new("train_sps", &fields));
+    Ok(())
+}
 
-    if !cfg.skip_atari {
-        let spec = env::games::resolve(&cfg.game)?;
-        let config = EnvConfig { num_envs: cfg.envs, num_threads: cfg.threads, ..Default::default() };
-        // Alternate the two sides so that drifting machine load hits both alike.
-        let mut e = env::make(&spec, &config)?;
-        e.reset(0)?;
-        let k = spec.actions.len() as u32;
-        let mut ours_runs = Vec::new();
-        let mut ref_runs = Vec::new();
-        let mut ratios = Vec::new();
-        let rounds = 5;
-        for _ in 0..rounds {
-            let t = Instant::now();
-            let mut steps = 0;
-            while t.elapsed().as_secs_f64() < cfg.seconds / rounds as f64 {
-                let a: Vec<u32> = (0..cfg.envs).map(|_| rng.random_range(0..k)).collect();
-                e.step(&a)?;
-                steps += cfg.envs;
-            }
-            let ours = steps as f64 * 4.0 / t.elapsed().as_secs_f64();
-            let theirs = env::ale::reference_vector_env_fps(&spec.id, cfg.envs, cfg.threads, cfg.seconds / rounds as f64)?;
-            ours_runs.push(ours);
-            ref_runs.push(theirs);
-            ratios.push(ours / theirs);
+fn env_figure(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Result<()> {
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(2);
+    let spec = env::games::resolve(&cfg.game)?;
+    let config = EnvConfig { num_envs: cfg.envs, num_threads: cfg.threads, ..Default::default() };
+    // Both sides play the same games (same seeds, same actions) and take turns in blocks of a
+    // few steps, so that drifting machine load hits both alike: a round's ratio is the time
+    // ale-py took for its blocks over the time uga took for the same blocks.
+    let mut e = env::make(&spec, &config)?;
+    e.reset(0)?;
+    let mut reference = env::ale::ReferenceVectorEnv::new(&spec.id, cfg.envs, cfg.threads, 0)?;
+    let k = spec.actions.len() as u32;
+    const BLOCK: usize = 10;
+    let mut block = |rng: &mut rand_pcg::Pcg64| -> Result<(f64, f64)> {
+        let actions: Vec<u32> = (0..BLOCK * cfg.envs).map(|_| rng.random_range(0..k)).collect();
+        let t = Instant::now();
+        for a in actions.chunks_exact(cfg.envs) {
+            e.step(a)?;
         }
-        let (ours, _) = median_min(ours_runs);
-        let (reference, _) = median_min(ref_runs);
-        let (ratio, _) = median_min(ratios);
-        report(&Figure::new(
-            "env_fps",
-            &[
-                ("game", spec.id.clone()),
-                ("envs", cfg.envs.to_string()),
-                ("threads", cfg.threads.to_string()),
-                ("uga", format!("{ours:.0}")),
-                ("ale", format!("{reference:.0}")),
-                ("ratio", format!("{ratio:.3}")),
-                ("rounds", rounds.to_string()),
-            ],
-        ));
+        let ours = t.elapsed().as_secs_f64();
+        Ok((ours, reference.step_for(&actions)?))
+    };
+    block(&mut rng)?; // warm-up
+    let rounds = 5;
+    let (mut ours_runs, mut ref_runs, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..rounds {
+        let (mut ours_s, mut ref_s, mut blocks) = (0.0, 0.0, 0usize);
+        let round = Instant::now();
+        while round.elapsed().as_secs_f64() < 2.0 * cfg.seconds / rounds as f64 {
+            let (o, r) = block(&mut rng)?;
+            ours_s += o;
+            ref_s += r;
+            blocks += 1;
+        }
+        let frames = (blocks * BLOCK * cfg.envs * 4) as f64;
+        ours_runs.push(frames / ours_s);
+        ref_runs.push(frames / ref_s);
+        ratios.push(ref_s / ours_s);
     }
+    let (ours, _) = median_min(ours_runs);
+    let (reference, _) = median_min(ref_runs);
+    let (ratio, _) = median_min(ratios);
+    report(&Figure::new(
+        "env_fps",
+        &[
+            ("game", spec.id.clone()),
+            ("envs", cfg.envs.to_string()),
+            ("threads", cfg.threads.to_string()),
+            ("uga", format!("{ours:.0}")),
+            ("ale", format!("{reference:.0}")),
+            ("ratio", format!("{ratio:.3}")),
+            ("rounds", rounds.to_string()),
+        ],
+    ));
     Ok(())
 }
 
@@ -272,7 +341,9 @@ fn learner_name(l: LearnerKind) -> &'static str {
 
 /// Agent steps per second of the whole training loop (acting, env steps, memory, updates) with
 /// the `paper` preset on 8 envs, one update per vector step and learning from step 1,000: the
-/// settings of bench/torch/torch_dqn_train.py.
+/// settings of bench/torch/torch_dqn_train.py. Timed as that script times itself: the loop,
+/// from the environments' reset to the last step (not building the agent or envs, nor writing
+/// the final checkpoint).
 pub fn train_sps(game: &str, steps: u64) -> Result<f64> {
     use crate::curriculum::{self, run};
     let toml = format!(
@@ -283,14 +354,18 @@ pub fn train_sps(game: &str, steps: u64) -> Result<f64> {
     let dir = std::env::temp_dir().join(format!("uga-bench-train-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let run_dir = run::RunDir::create_at(&dir, &plan)?;
-    struct Quiet;
-    impl run::Observer for Quiet {}
-    let t = Instant::now();
-    let result = run::train(&plan, &run_dir, &mut Quiet, &std::sync::atomic::AtomicBool::new(false));
-    let elapsed = t.elapsed().as_secs_f64();
+    /// Keeps the loop's own steps/s, reported after every vector step.
+    struct LoopRate(f64);
+    impl run::Observer for LoopRate {
+        fn progress(&mut self, p: &run::Progress) {
+            self.0 = p.steps_per_s;
+        }
+    }
+    let mut rate = LoopRate(0.0);
+    let result = run::train(&plan, &run_dir, &mut rate, &std::sync::atomic::AtomicBool::new(false));
     let _ = std::fs::remove_dir_all(&dir);
     result?;
-    Ok(steps as f64 / elapsed)
+    Ok(rate.0)
 }
 
 /// The PyTorch reference scripts, shipped in bench/torch/.

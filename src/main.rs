@@ -98,6 +98,9 @@ enum Command {
         /// Also time Burn's autodiff learner (the GPU path) on this CPU.
         #[arg(long)]
         autodiff: bool,
+        /// Only some figures: learner, memory, toy, train, env (comma-separated).
+        #[arg(long, value_delimiter = ',')]
+        only: Vec<uga::bench::Part>,
     },
     /// Record a GIF of an agent playing one episode, with the score.
     Record {
@@ -294,8 +297,8 @@ fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
             eprintln!("written to {}", out.display());
             Ok(ExitCode::SUCCESS)
         }
-        Command::Bench { iters, game, envs, threads, seconds, no_atari, train_steps, torch, autodiff } => {
-            let cfg = uga::bench::BenchConfig { iters, game, envs, threads, seconds, skip_atari: no_atari, train_steps, torch, autodiff, ..Default::default() };
+        Command::Bench { iters, game, envs, threads, seconds, no_atari, train_steps, torch, autodiff, only } => {
+            let cfg = uga::bench::BenchConfig { iters, game, envs, threads, seconds, skip_atari: no_atari, train_steps, torch, autodiff, only, ..Default::default() };
             uga::bench::run(&cfg, |f| println!("{}", f.line()))?;
             Ok(ExitCode::SUCCESS)
         }

@@ -118,6 +118,30 @@ fn the_encoder_exports_under_pytorch_names_and_imports_back() {
 }
 
 #[test]
+fn acting_follows_every_change_of_the_weights() {
+    // The host path keeps the online network's arranged weights between acting steps: they
+    // must never outlive an update or a change of networks.
+    let device = uga::agent::device("flex").unwrap();
+    let mut agent = Agent::new(QNetworkConfig::new(), small_dqn(), &device, 4);
+    let (replay, obs) = filled_replay(ToyGame::Catch);
+    let heads = [GameHead::new(&ToyGame::Catch.spec(), 18).unwrap()];
+    let fresh = |agent: &Agent| {
+        let mut twin = Agent::new(QNetworkConfig::new(), small_dqn(), &device, 99);
+        twin.set_networks(agent.online(), agent.target());
+        twin.q_values(&obs)
+    };
+    let before = agent.q_values(&obs);
+    assert_eq!(before, agent.q_values(&obs), "acting twice on the same weights");
+    train_a_little(&mut agent, &replay, &heads, 2);
+    let after = agent.q_values(&obs);
+    assert_ne!(before, after, "an update changes the Q-values");
+    assert_eq!(after, fresh(&agent), "acting after updates uses the updated weights");
+    let other = Agent::new(QNetworkConfig::new(), small_dqn(), &device, 5);
+    agent.set_networks(other.online(), other.target());
+    assert_eq!(agent.q_values(&obs), other.q_values(&obs), "acting after set_networks uses the new weights");
+}
+
+#[test]
 fn updates_move_q_values_towards_their_targets() {
     // A bandit: reward 1 for action 3, 0 for action 5, no bootstrapping. After some updates
     // Q(s, 3) must be near 1 and above Q(s, 5).

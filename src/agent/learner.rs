@@ -50,9 +50,12 @@ impl Agent {
         let frozen = host::Frozen { conv_layers: self.frozen_conv_layers, head: self.frozen_head };
 
         let delta = self.dqn.huber_delta;
+        // The online weights change in this update: their arrangement from the last acting
+        // step serves it once more, then goes.
+        let conv = self.online_conv.get_mut().unwrap_or_else(|e| e.into_inner()).take().unwrap_or_else(|| host::ConvWeights::arrange(online, &self.net));
         let (q, y, grads) = {
             // The online network's GEMM layout serves the Double DQN pick and the update.
-            let o = host::Net::new(online, &self.net);
+            let o = host::Net::with_conv(online, &self.net, &conv);
             // Target: r + gamma^m * Q_target(s', argmax over legal actions).
             let qt = host::Net::new(target, &self.net).forward(ws, &batch.next_states, b);
             let pick = if self.dqn.double_dqn { greedy(&o.forward(ws, &batch.next_states, b), masks, a) } else { greedy(&qt, masks, a) };

@@ -146,6 +146,9 @@ pub struct Agent {
     recent_losses: Vec<f32>,
     /// The host learner's buffers, kept between updates and acting steps.
     workspace: std::sync::Mutex<host::Workspace>,
+    /// The online network's convolutions in GEMM layout while its weights stay the same
+    /// (acting between updates, evaluation); dropped whenever they change.
+    online_conv: std::sync::Mutex<Option<host::ConvWeights>>,
 }
 
 impl Agent {
@@ -177,6 +180,7 @@ impl Agent {
             device: device.clone(),
             recent_losses: Vec::new(),
             workspace: Default::default(),
+            online_conv: Default::default(),
         }
     }
 
@@ -236,6 +240,7 @@ impl Agent {
 
     /// Replaces both networks (their shapes must be this agent's); call [`Agent::freeze`] after.
     pub fn set_networks(&mut self, online: QNetwork, target: QNetwork) {
+        *self.online_conv.get_mut().unwrap_or_else(|e| e.into_inner()) = None;
         self.nets = match self.nets {
             Networks::Modules { .. } => Networks::Modules { online, target: target.valid() },
             Networks::Host { .. } => Networks::Host { online: params::collect(&online), target: params::collect(&target) },
@@ -277,7 +282,9 @@ impl Agent {
             }
             Networks::Host { online, .. } => {
                 let mut ws = self.workspace.lock().unwrap_or_else(|e| e.into_inner());
-                host::Net::new(online, &self.net).forward(&mut ws, obs, obs.len() / crate::env::OBS_BYTES)
+                let mut conv = self.online_conv.lock().unwrap_or_else(|e| e.into_inner());
+                let conv = conv.get_or_insert_with(|| host::ConvWeights::arrange(online, &self.net));
+                host::Net::with_conv(online, &self.net, conv).forward(&mut ws, obs, obs.len() / crate::env::OBS_BYTES)
             }
         }
     }

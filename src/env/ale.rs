@@ -171,6 +171,8 @@ pub struct AleVecEnv {
     lives: Vec<i32>,
     new_lives: Vec<i32>,
     episode_frames: Vec<i32>,
+    /// The last `recv`'s observation array, lent out as is (no copy of n x 28 KB per step).
+    obs_array: Option<PyBuffer<u8>>,
     b: StepBuffers,
 }
 
@@ -224,6 +226,7 @@ impl AleVecEnv {
             lives: vec![0; n],
             new_lives: vec![0; n],
             episode_frames: vec![0; n],
+            obs_array: None,
             b: StepBuffers::new(n),
         })
     }
@@ -279,7 +282,13 @@ impl VecEnv for AleVecEnv {
     fn recv(&mut self) -> Result<StepView<'_>> {
         Python::attach(|py| -> PyResult<()> {
             let res = self.env.bind(py).call_method0("recv")?;
-            copy_into(&res.get_item(0)?, &mut self.b.obs)?;
+            let obs = PyBuffer::<u8>::get(&res.get_item(0)?)?;
+            self.obs_array = None;
+            if obs.is_c_contiguous() && obs.item_count() == self.b.obs.len() {
+                self.obs_array = Some(obs);
+            } else {
+                obs.copy_to_slice(py, &mut self.b.obs)?;
+            }
             copy_into(&res.get_item(1)?, &mut self.raw_rewards)?;
             let u8_type = py.import("numpy")?.getattr("uint8")?;
             copy_into(&res.get_item(2)?.call_method1("view", (&u8_type,))?, &mut self.flags)?;
@@ -313,7 +322,13 @@ impl VecEnv for AleVecEnv {
                 self.b.finished.push(self.b.counters.finish(i, frames, self.b.truncated[i]));
             }
         }
-        Ok(self.b.view())
+        let mut view = self.b.view();
+        if let Some(obs) = &self.obs_array {
+            // SAFETY: the buffer is C-contiguous u8 of this length (checked in `recv`); holding
+            // the `PyBuffer` keeps the array and its memory alive, and only this env has it.
+            view.obs = unsafe { std::slice::from_raw_parts(obs.buf_ptr() as *const u8, obs.item_count()) };
+        }
+        Ok(view)
     }
 }
 
@@ -538,9 +553,6 @@ impl VecEnv for AleFlavourEnv {
     }
 }
 
-/// ale-py's own `AtariVectorEnv` stepped with random actions from Python for `seconds`:
-/// frames per second, the reference [`AleVecEnv`] is measured against. Installs gymnasium
-/// (which `AtariVectorEnv` imports) beside ale-py if it is missing.
 /// ale-py's Python `AtariVectorEnv` (the reference side of the benchmarks) needs gymnasium.
 pub fn ensure_gymnasium() -> Result<()> {
     ensure_ready()?;
@@ -574,28 +586,54 @@ pub fn python_executable() -> &'static str {
     PYTHON
 }
 
-pub fn reference_vector_env_fps(game_id: &str, num_envs: usize, num_threads: usize, seconds: f64) -> Result<f64> {
-    ensure_gymnasium()?;
-    Python::attach(|py| -> PyResult<f64> {
-        let code = std::ffi::CString::new(format!(
-            "import time, numpy as np, ale_py, ale_py._ale_py\n\
-             ale_py.ALEVectorInterface = ale_py._ale_py.ALEVectorInterface\n\
-             from ale_py.vector_env import AtariVectorEnv\n\
-             env = AtariVectorEnv('{game_id}', {num_envs}, num_threads={num_threads}, repeat_action_probability=0.25, reward_clipping=False)\n\
-             env.reset(seed=0)\n\
-             rng = np.random.default_rng(0)\n\
-             n = env.single_action_space.n\n\
-             for _ in range(20): env.step(rng.integers(0, n, {num_envs}))\n\
-             t0 = time.perf_counter(); steps = 0\n\
-             while time.perf_counter() - t0 < {seconds}:\n\
-             \x20   env.step(rng.integers(0, n, {num_envs})); steps += 1\n\
-             fps = steps * {num_envs} * 4 / (time.perf_counter() - t0)\n\
-             env.close()\n"
-        ))
-        .expect("no NUL in code");
-        let locals = PyDict::new(py);
-        py.run(&code, None, Some(&locals))?;
-        locals.get_item("fps")?.expect("fps set").extract()
-    })
-    .map_err(py_err("benchmarking ale-py's AtariVectorEnv"))
+/// ale-py's own `AtariVectorEnv` (its Python wrapper over the same C++ vector interface): the
+/// reference uga's env path is measured against. Seeded and stepped like an [`AleVecEnv`]
+/// given the same actions, it plays the same games.
+pub struct ReferenceVectorEnv {
+    env: Py<PyAny>,
+    run: Py<PyAny>,
+    n: usize,
+}
+
+impl ReferenceVectorEnv {
+    /// `num_envs` envs of `game_id` with the settings [`AleVecEnv`] uses by default (sticky
+    /// actions 0.25, raw rewards), reset with `seed` as [`VecEnv::reset`] does.
+    pub fn new(game_id: &str, num_envs: usize, num_threads: usize, seed: u32) -> Result<Self> {
+        ensure_gymnasium()?;
+        Python::attach(|py| -> PyResult<Self> {
+            let code = std::ffi::CString::new(format!(
+                "import time, numpy as np, ale_py, ale_py._ale_py\n\
+                 ale_py.ALEVectorInterface = ale_py._ale_py.ALEVectorInterface\n\
+                 from ale_py.vector_env import AtariVectorEnv\n\
+                 env = AtariVectorEnv('{game_id}', {num_envs}, num_threads={num_threads}, repeat_action_probability=0.25, reward_clipping=False)\n\
+                 env.reset(seed={seed})\n\
+                 def run(actions):\n\
+                 \x20   acts = np.asarray(actions, dtype=np.int32).reshape(-1, {num_envs})\n\
+                 \x20   t0 = time.perf_counter()\n\
+                 \x20   for a in acts: env.step(a)\n\
+                 \x20   return time.perf_counter() - t0\n"
+            ))
+            .expect("no NUL in code");
+            let locals = PyDict::new(py);
+            py.run(&code, Some(&locals), Some(&locals))?;
+            let get = |k: &str| -> PyResult<Py<PyAny>> { Ok(locals.get_item(k)?.expect("defined by the code above").unbind()) };
+            Ok(Self { env: get("env")?, run: get("run")?, n: num_envs })
+        })
+        .map_err(py_err(format!("starting ale-py's AtariVectorEnv for {game_id}")))
+    }
+
+    /// Steps all envs once per `num_envs` actions of `actions`; returns the seconds the steps
+    /// took (converting the actions is not timed).
+    pub fn step_for(&mut self, actions: &[u32]) -> Result<f64> {
+        assert_eq!(actions.len() % self.n, 0, "whole steps of actions");
+        Python::attach(|py| self.run.bind(py).call1((actions.to_vec(),))?.extract()).map_err(py_err("stepping ale-py's AtariVectorEnv"))
+    }
+}
+
+impl Drop for ReferenceVectorEnv {
+    fn drop(&mut self) {
+        Python::attach(|py| {
+            let _ = self.env.bind(py).call_method0("close");
+        });
+    }
 }

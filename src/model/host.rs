@@ -10,6 +10,9 @@
 //! checkpoints, transfer and the optimizer are shared with the Burn path; both paths are tested
 //! equal (tests/model.rs, tests/agent.rs).
 
+use std::borrow::Cow;
+use std::cell::RefCell;
+
 use rayon::prelude::*;
 
 use super::QNetworkConfig;
@@ -24,6 +27,18 @@ const O3: usize = 7;
 const P1: usize = STACK * 64; // conv1 patch width
 /// Samples whose conv1 patches are built at a time: 2 x 400 x 256 floats = 800 KB, in L2.
 const PATCH_CHUNK: usize = 2;
+
+/// Runs `f` on this thread's buffer for one chunk of conv1 patches (800 KB, allocated once
+/// per worker thread rather than on every forward and backward).
+fn with_patch_chunk<R>(f: impl FnOnce(&mut [f32]) -> R) -> R {
+    thread_local! {
+        static CHUNK: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+    }
+    CHUNK.with_borrow_mut(|p1| {
+        p1.resize(PATCH_CHUNK * O1 * O1 * P1, 0.0);
+        f(p1)
+    })
+}
 
 /// `C[m, n] = A[m, k] B[k, n]`; `a_t`: A is stored as `[k, m]`; `b_t`: B is stored as `[n, k]`.
 #[allow(clippy::too_many_arguments)]
@@ -94,9 +109,7 @@ pub struct Net<'a> {
     hidden: usize,
     actions: usize,
     frame_difference: bool,
-    w1: Vec<f32>, // [256, c1], rows (sy, c, dy4, kx)
-    w2: Vec<f32>, // [16 c1, c2], rows (ty, tx, dy, dx, c)
-    w3: Vec<f32>, // [9 c2, c3], rows (ky, kx, c)
+    conv: Cow<'a, ConvWeights>,
     b: [&'a [f32]; 3],
     fc_w: &'a [f32], // [3136, hidden], rows (c, y, x) as PyTorch flattens
     fc_b: &'a [f32],
@@ -217,11 +230,10 @@ fn gather(x: &[f32], n: usize, side: usize, k: usize, out: usize, ch: usize, dst
         for oy in 0..out {
             for ox in 0..out {
                 let d = &mut dst[((b * out + oy) * out + ox) * w..][..w];
+                // A kernel row's k pixels are adjacent in the map and in the patch.
                 for ky in 0..k {
-                    for kx in 0..k {
-                        let s = (b * side + oy + ky) * side + ox + kx;
-                        d[(ky * k + kx) * ch..][..ch].copy_from_slice(&x[s * ch..(s + 1) * ch]);
-                    }
+                    let s = (b * side + oy + ky) * side + ox;
+                    d[ky * k * ch..][..k * ch].copy_from_slice(&x[s * ch..(s + k) * ch]);
                 }
             }
         }
@@ -355,9 +367,16 @@ impl Obs<'_> {
     }
 }
 
-impl<'a> Net<'a> {
-    /// Arranges `params` (paths and shapes of [`super::QNetwork`]) for `config`'s network.
-    pub fn new(params: &'a NamedParams, config: &QNetworkConfig) -> Self {
+/// The convolutions' weights in their GEMM layouts: conv1 `[256, c1]` with rows (sy, c, dy4,
+/// kx), conv2 `[16 c1, c2]` with rows (ty, tx, dy, dx, c), conv3 `[9 c2, c3]` with rows
+/// (ky, kx, c). Arranging them costs about as much as a small forward, so an agent keeps them
+/// while its weights stay the same.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ConvWeights([Vec<f32>; 3]);
+
+impl ConvWeights {
+    /// Arranges the convolution weights of `params` for `config`'s network.
+    pub fn arrange(params: &NamedParams, config: &QNetworkConfig) -> Self {
         let [c1, c2, c3] = config.channels;
         let (w1t, w2t, w3t) = (get(params, "encoder.conv1.weight"), get(params, "encoder.conv2.weight"), get(params, "encoder.conv3.weight"));
         let mut w1 = vec![0.0; w1t.len()];
@@ -366,14 +385,28 @@ impl<'a> Net<'a> {
         each_conv_weight(c2, c1, 4, |i, o, c, ky, kx| w2[w2_index(o, c, ky, kx, c1, c2)] = w2t[i]);
         let mut w3 = vec![0.0; w3t.len()];
         each_conv_weight(c3, c2, 3, |i, o, c, ky, kx| w3[w3_index(o, c, ky, kx, c2, c3)] = w3t[i]);
+        Self([w1, w2, w3])
+    }
+}
+
+impl<'a> Net<'a> {
+    /// Arranges `params` (paths and shapes of [`super::QNetwork`]) for `config`'s network.
+    pub fn new(params: &'a NamedParams, config: &QNetworkConfig) -> Self {
+        Self::build(params, config, Cow::Owned(ConvWeights::arrange(params, config)))
+    }
+
+    /// [`Net::new`] with the convolution weights already arranged from the same `params`.
+    pub fn with_conv(params: &'a NamedParams, config: &QNetworkConfig, conv: &'a ConvWeights) -> Self {
+        Self::build(params, config, Cow::Borrowed(conv))
+    }
+
+    fn build(params: &'a NamedParams, config: &QNetworkConfig, conv: Cow<'a, ConvWeights>) -> Self {
         Self {
             c: config.channels,
             hidden: config.hidden,
             actions: config.num_actions,
             frame_difference: config.frame_difference,
-            w1,
-            w2,
-            w3,
+            conv,
             b: [get(params, "encoder.conv1.bias"), get(params, "encoder.conv2.bias"), get(params, "encoder.conv3.bias")],
             fc_w: get(params, "head.fc.weight"),
             fc_b: get(params, "head.fc.bias"),
@@ -396,20 +429,21 @@ impl<'a> Net<'a> {
         let (h, a, n) = (self.hidden, self.actions, s.n);
         // conv1 by chunks of samples whose patches stay in cache (they are rebuilt for the
         // weight gradient rather than kept: a whole share's would be tens of MB).
-        let mut p1 = vec![0.0; PATCH_CHUNK * O1 * O1 * P1];
-        for j in (0..n).step_by(PATCH_CHUNK) {
-            let m = PATCH_CHUNK.min(n - j);
-            obs.patches(s.from + j, m, &mut p1);
-            gemm(m * O1 * O1, c1, P1, &mut s.h1[j * O1 * O1 * c1..], &p1, false, &self.w1, false);
-        }
+        with_patch_chunk(|p1| {
+            for j in (0..n).step_by(PATCH_CHUNK) {
+                let m = PATCH_CHUNK.min(n - j);
+                obs.patches(s.from + j, m, p1);
+                gemm(m * O1 * O1, c1, P1, &mut s.h1[j * O1 * O1 * c1..], p1, false, &self.conv.0[0], false);
+            }
+        });
         add_bias_relu(s.h1, self.b[0]);
 
         gather(s.h1, n, B1, 2, O2, 4 * c1, s.x2);
-        gemm(n * O2 * O2, c2, 16 * c1, s.h2, s.x2, false, &self.w2, false);
+        gemm(n * O2 * O2, c2, 16 * c1, s.h2, s.x2, false, &self.conv.0[1], false);
         add_bias_relu(s.h2, self.b[1]);
 
         gather(s.h2, n, O2, 3, O3, c2, s.x3);
-        gemm(n * O3 * O3, c3, 9 * c2, s.h3, s.x3, false, &self.w3, false);
+        gemm(n * O3 * O3, c3, 9 * c2, s.h3, s.x3, false, &self.conv.0[2], false);
         add_bias_relu(s.h3, self.b[2]);
 
         // PyTorch's flatten order (c, y, x): the head's weights are shared with the Burn path.
@@ -464,24 +498,25 @@ impl<'a> Net<'a> {
         if frozen.conv_layers >= 2 {
             return g;
         }
-        g.b[1] = input_grad(s.dh3, &self.w3, n, O2, 3, O3, c2, s.dx3, s.dh2, s.h2);
+        g.b[1] = input_grad(s.dh3, &self.conv.0[2], n, O2, 3, O3, c2, s.dx3, s.dh2, s.h2);
         g.w[1] = weight_grad(16 * c1, c2, n * O2 * O2, s.x2, s.dh2);
         if frozen.conv_layers >= 1 {
             return g;
         }
         // conv1's output gradient as the 4 c1-wide rows of its 2x2 blocks; bias sums per c1.
-        let db = input_grad(s.dh2, &self.w2, n, B1, 2, O2, 4 * c1, s.dx2, s.dh1, s.h1);
+        let db = input_grad(s.dh2, &self.conv.0[1], n, B1, 2, O2, 4 * c1, s.dx2, s.dh1, s.h1);
         g.b[0] = db.chunks_exact(c1).fold(vec![0.0; c1], |mut acc, part| {
             acc.iter_mut().zip(part).for_each(|(a, &x)| *a += x);
             acc
         });
         let mut t = vec![0.0; P1 * c1];
-        let mut p1 = vec![0.0; PATCH_CHUNK * O1 * O1 * P1];
-        for j in (0..n).step_by(PATCH_CHUNK) {
-            let m = PATCH_CHUNK.min(n - j);
-            obs.patches(s.from + j, m, &mut p1);
-            gemm_into(P1, c1, m * O1 * O1, &mut t, true, j > 0, &p1, true, &s.dh1[j * O1 * O1 * c1..], false);
-        }
+        with_patch_chunk(|p1| {
+            for j in (0..n).step_by(PATCH_CHUNK) {
+                let m = PATCH_CHUNK.min(n - j);
+                obs.patches(s.from + j, m, p1);
+                gemm_into(P1, c1, m * O1 * O1, &mut t, true, j > 0, p1, true, &s.dh1[j * O1 * O1 * c1..], false);
+            }
+        });
         g.w[0] = transpose(&t, P1, c1);
         g
     }
