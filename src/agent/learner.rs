@@ -125,7 +125,14 @@ impl Agent {
             }
             (Networks::Host { online, target }, TargetUpdate::Soft { tau }) => {
                 for (path, t) in target.iter_mut() {
-                    soft_update(&mut t.data, &online[path].data, tau);
+                    let o = &online[path].data;
+                    if o.len() < 1 << 16 {
+                        soft_update(&mut t.data, o, tau);
+                    } else {
+                        let (t0, t1) = t.data.split_at_mut(o.len() / 2);
+                        let (o0, o1) = o.split_at(o.len() / 2);
+                        rayon::join(|| soft_update(t0, o0, tau), || soft_update(t1, o1, tau));
+                    }
                 }
             }
             (Networks::Modules { online, target }, TargetUpdate::Hard { .. }) if hard_copy => *target = online.valid(),

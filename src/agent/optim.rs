@@ -51,6 +51,7 @@ impl ModuleVisitor for GradsByPath<'_> {
 struct Apply<'a> {
     opt: &'a mut Adam,
     cfg: &'a DqnConfig,
+    clip: Clip,
     grads: BTreeMap<String, Vec<f32>>,
     stack: Vec<String>,
 }
@@ -70,7 +71,7 @@ impl ModuleMapper for Apply<'_> {
         let shape = tensor.shape();
         let device = tensor.device();
         let mut p: Vec<f32> = tensor.inner().into_data().convert::<f32>().try_into_vec::<f32>().expect("f32 parameter");
-        self.opt.apply(path, &mut p, &g, self.cfg);
+        self.opt.apply(path, &mut p, &g, self.cfg, self.clip);
         let t = Tensor::<D>::from_data(TensorData::new(p, shape), &device).require_grad();
         Param::from_mapped_value(id, t, mapper)
     }
@@ -82,41 +83,41 @@ impl Adam {
     pub fn step<M: Module>(&mut self, module: M, grads: &Gradients, cfg: &DqnConfig) -> (M, f32) {
         let mut by_path = GradsByPath { grads, stack: Vec::new(), out: BTreeMap::new() };
         module.visit(&mut by_path);
-        let mut grads = by_path.out;
-        let norm = self.begin_step(&mut grads, cfg);
-        let module = module.map(&mut Apply { opt: self, cfg, grads, stack: Vec::new() });
+        let grads = by_path.out;
+        let (norm, clip) = self.begin_step(&grads, cfg);
+        let module = module.map(&mut Apply { opt: self, cfg, clip, grads, stack: Vec::new() });
         (module, norm)
     }
 
     /// The same step on host parameters: every path of `grads` is updated in `params`.
     pub fn step_host(&mut self, params: &mut NamedParams, grads: NamedParams, cfg: &DqnConfig) -> f32 {
-        let mut grads: BTreeMap<String, Vec<f32>> = grads.into_iter().map(|(k, t)| (k, t.data)).collect();
-        let norm = self.begin_step(&mut grads, cfg);
+        let grads: BTreeMap<String, Vec<f32>> = grads.into_iter().map(|(k, t)| (k, t.data)).collect();
+        let (norm, clip) = self.begin_step(&grads, cfg);
         for (path, g) in grads {
             let p = &mut params.get_mut(&path).unwrap_or_else(|| panic!("a gradient for unknown parameter `{path}`")).data;
-            self.apply(path, p, &g, cfg);
+            self.apply(path, p, &g, cfg, clip);
         }
         norm
     }
 
-    /// Counts the step, clips the gradients; returns their global norm before clipping.
-    fn begin_step(&mut self, grads: &mut BTreeMap<String, Vec<f32>>, cfg: &DqnConfig) -> f32 {
-        let norm = grads.values().map(|g| sum_squares(g)).sum::<f64>().sqrt() as f32;
-        if let Some(c) = cfg.grad_clip_value {
-            grads.values_mut().for_each(|g| clamp_all(g, c));
-        }
+    /// Counts the step and measures the gradients' global norm (before clipping); returns it
+    /// with the clipping every gradient gets in [`Adam::apply`]: clamped to `cfg`'s value,
+    /// then scaled down to its norm.
+    fn begin_step(&mut self, grads: &BTreeMap<String, Vec<f32>>, cfg: &DqnConfig) -> (f32, Clip) {
+        let norm = grads.values().map(|g| halves(g, sum_squares)).sum::<f64>().sqrt() as f32;
+        let mut clip = Clip { value: cfg.grad_clip_value.unwrap_or(f32::INFINITY), scale: 1.0 };
         if let Some(max) = cfg.grad_clip_norm
             && norm > max
         {
-            let s = max / (norm + 1e-6);
-            grads.values_mut().for_each(|g| g.iter_mut().for_each(|x| *x *= s));
+            clip.scale = max / (norm + 1e-6);
         }
         self.step += 1;
-        norm
+        (norm, clip)
     }
 
-    /// Adam(W) on one parameter, in place; large tensors are split over two threads.
-    fn apply(&mut self, path: String, p: &mut [f32], g: &[f32], cfg: &DqnConfig) {
+    /// Adam(W) on one parameter with its clipped gradient, in place; large tensors are split
+    /// over two threads.
+    fn apply(&mut self, path: String, p: &mut [f32], g: &[f32], cfg: &DqnConfig, clip: Clip) {
         let mo = self.moments.entry(path).or_insert_with(|| Moments {
             m: vec![0.0; p.len()],
             v: vec![0.0; p.len()],
@@ -131,6 +132,7 @@ impl Adam {
             bc2: (1.0 - b2.powi(t)).sqrt(),
             decay: 1.0 - cfg.learning_rate * cfg.weight_decay,
             eps: cfg.adam_eps,
+            clip,
         };
         let amsgrad = cfg.amsgrad;
         let update = |p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], vmax: &mut [f32]| {
@@ -150,8 +152,17 @@ impl Adam {
     }
 }
 
+/// Gradient clipping, applied as Adam reads each gradient (one pass over memory, not three):
+/// clamp to `±value`, then multiply by `scale` (clip-by-norm). `INFINITY` and 1 leave a
+/// gradient exactly as it is.
+#[derive(Clone, Copy)]
+struct Clip {
+    value: f32,
+    scale: f32,
+}
+
 /// One step's constants: betas, bias-corrected step size, the second moment's bias
-/// correction, decoupled weight decay factor and epsilon.
+/// correction, decoupled weight decay factor, epsilon and the gradients' clipping.
 #[derive(Clone, Copy)]
 struct AdamHyper {
     b1: f32,
@@ -160,11 +171,23 @@ struct AdamHyper {
     bc2: f32,
     decay: f32,
     eps: f32,
+    clip: Clip,
+}
+
+/// `f` over the two halves of a large slice on two threads, summed.
+fn halves(g: &[f32], f: fn(&[f32]) -> f64) -> f64 {
+    if g.len() < 1 << 16 {
+        return f(g);
+    }
+    let (a, b) = g.split_at(g.len() / 2);
+    let (x, y) = rayon::join(|| f(a), || f(b));
+    x + y
 }
 
 multiversion! {
     fn adam(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], h: AdamHyper) {
         for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+            let g = g.clamp(-h.clip.value, h.clip.value) * h.clip.scale;
             *m = h.b1 * *m + (1.0 - h.b1) * g;
             *v = h.b2 * *v + (1.0 - h.b2) * g * g;
             *p = *p * h.decay - h.step * *m / (v.sqrt() / h.bc2 + h.eps);
@@ -175,6 +198,7 @@ multiversion! {
 multiversion! {
     fn adam_amsgrad(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], vmax: &mut [f32], h: AdamHyper) {
         for ((((p, &g), m), v), vmax) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()).zip(vmax.iter_mut()) {
+            let g = g.clamp(-h.clip.value, h.clip.value) * h.clip.scale;
             *m = h.b1 * *m + (1.0 - h.b1) * g;
             *v = h.b2 * *v + (1.0 - h.b2) * g * g;
             *vmax = vmax.max(*v);
@@ -200,8 +224,39 @@ multiversion! {
     }
 }
 
-multiversion! {
-    fn clamp_all(g: &mut [f32], c: f32) {
-        g.iter_mut().for_each(|x| *x = x.clamp(-c, c));
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::agent::Preset;
+    use crate::model::params::HostTensor;
+
+    fn params(data: Vec<f32>) -> NamedParams {
+        NamedParams::from([("w".to_string(), HostTensor { shape: vec![data.len()], data })])
+    }
+
+    #[test]
+    fn clipping_inside_the_step_equals_clipping_the_gradients_first() {
+        // Large enough for the two-thread split; values well past the clip value and norm.
+        let n = 1 << 17;
+        let g: Vec<f32> = (0..n).map(|i| ((i * 7919 % 1000) as f32 - 500.0) * 0.01).collect();
+        let norm = (g.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>()).sqrt() as f32;
+        let clipped = DqnConfig { grad_clip_value: Some(2.0), grad_clip_norm: Some(10.0), ..DqnConfig::preset(Preset::Paper) };
+        let plain = DqnConfig { grad_clip_value: None, grad_clip_norm: None, ..clipped.clone() };
+        let by_value: Vec<f32> = g.iter().map(|x| x.clamp(-2.0, 2.0)).collect();
+        let by_value_norm = (by_value.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>()).sqrt() as f32;
+        assert!(by_value_norm < norm, "clamping shrinks the norm");
+        // uga's order: the norm is taken before clipping and scales what the clamp left.
+        let s = 10.0 / (norm + 1e-6);
+        let pre: Vec<f32> = by_value.iter().map(|x| x * s).collect();
+
+        let start: Vec<f32> = (0..n).map(|i| (i % 13) as f32 * 0.1).collect();
+        let (mut a, mut b) = (params(start.clone()), params(start));
+        let (mut opt_a, mut opt_b) = (Adam::default(), Adam::default());
+        for _ in 0..3 {
+            let reported = opt_a.step_host(&mut a, params(g.clone()), &clipped);
+            opt_b.step_host(&mut b, params(pre.clone()), &plain);
+            assert!((reported - norm).abs() <= 1e-3 * norm, "norm before clipping: {reported} vs {norm}");
+        }
+        assert_eq!(a, b, "fused clipping is the same arithmetic as clipping first");
     }
 }
