@@ -439,6 +439,14 @@ mod tests {
     use super::*;
 
     #[test]
+    fn parts_are_named_on_the_command_line_and_unknown_ones_list_the_choices() {
+        assert_eq!("env".parse::<Part>().unwrap(), Part::Env);
+        assert_eq!("learner".parse::<Part>().unwrap(), Part::Learner);
+        let err = "gpu".parse::<Part>().unwrap_err().to_string();
+        assert!(err.contains("`gpu`") && err.contains("learner, memory, toy, train or env"), "{err}");
+    }
+
+    #[test]
     fn the_pytorch_scripts_output_is_read_by_field() {
         let out = "warming up\ntorch update_ms batch=32 median=40.6 min=39.8 | act16_ms median=4.6\ntorch update_ms batch=128 median=90.1 min=85.0 | act16_ms median=4.9\n";
         let m = parse_torch_update(out);
