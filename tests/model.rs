@@ -107,7 +107,7 @@ fn host_matches_burn(config: QNetworkConfig) {
     let device = Device::flex().autodiff();
     device.seed(21);
     let net = config.init(&device);
-    let b = 5;
+    let b = 11; // shares of 6 and 5: whole and partial chunks of patches
     let obs: Vec<u8> = (0..b * 4 * 84 * 84).map(|i| ((i * 7919 + i / 7) % 253) as u8).collect();
     let f: Vec<f32> = obs.iter().map(|&p| p as f32 / 255.0).collect();
     let q_ref = net.forward(Tensor::<4>::from_data(TensorData::new(f, [b, 4, 84, 84]), &device));

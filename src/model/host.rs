@@ -28,16 +28,42 @@ const P1: usize = STACK * 64; // conv1 patch width
 /// Samples whose conv1 patches are built at a time: 2 x 400 x 256 floats = 800 KB, in L2.
 const PATCH_CHUNK: usize = 2;
 
-/// Runs `f` on this thread's buffer for one chunk of conv1 patches (800 KB, allocated once
-/// per worker thread rather than on every forward and backward).
-fn with_patch_chunk<R>(f: impl FnOnce(&mut [f32]) -> R) -> R {
+/// Samples whose conv2/conv3 patches are gathered at a time: 4 x 81 x 512 floats = 664 KB, in L2.
+const GATHER_CHUNK: usize = 4;
+
+/// Runs `f` on this thread's scratch buffer of `len` floats (allocated once per worker thread
+/// rather than on every forward and backward; never held across calls).
+fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
     thread_local! {
-        static CHUNK: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+        static SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
     }
-    CHUNK.with_borrow_mut(|p1| {
-        p1.resize(PATCH_CHUNK * O1 * O1 * P1, 0.0);
-        f(p1)
+    SCRATCH.with_borrow_mut(|buf| {
+        if buf.len() < len {
+            buf.resize(len, 0.0);
+        }
+        f(&mut buf[..len])
     })
+}
+
+/// Runs `f` on a buffer for one chunk of conv1 patches.
+fn with_patch_chunk<R>(f: impl FnOnce(&mut [f32]) -> R) -> R {
+    with_scratch(PATCH_CHUNK * O1 * O1 * P1, f)
+}
+
+/// A convolution as gather + GEMM: `x` (`[n * side^2, ch]`) to `y` (`[n * out^2, cout]`) with
+/// the GEMM weight `w` (`[k*k*ch, cout]`). The patches are gathered a few samples at a time
+/// into a buffer that stays in cache (a whole share's would go out to memory and back) and
+/// are gathered again for the backward.
+#[allow(clippy::too_many_arguments)]
+fn conv_gathered(x: &[f32], n: usize, side: usize, k: usize, out: usize, ch: usize, w: &[f32], y: &mut [f32]) {
+    let (width, cout) = (k * k * ch, w.len() / (k * k * ch));
+    with_scratch(GATHER_CHUNK * out * out * width, |cols| {
+        for j in (0..n).step_by(GATHER_CHUNK) {
+            let m = GATHER_CHUNK.min(n - j);
+            gather(&x[j * side * side * ch..], m, side, k, out, ch, cols);
+            gemm(m * out * out, cout, width, &mut y[j * out * out * cout..], cols, false, w, false);
+        }
+    });
 }
 
 /// `C[m, n] = A[m, k] B[k, n]`; `a_t`: A is stored as `[k, m]`; `b_t`: B is stored as `[n, k]`.
@@ -311,9 +337,7 @@ macro_rules! workspace {
 
 workspace! {
     h1: |d: Dims| O1 * O1 * d.c[0];
-    x2: |d: Dims| O2 * O2 * 16 * d.c[0];
     h2: |d: Dims| O2 * O2 * d.c[1];
-    x3: |d: Dims| O3 * O3 * 9 * d.c[1];
     h3: |d: Dims| O3 * O3 * d.c[2];
     x4: |d: Dims| O3 * O3 * d.c[2];
     h4: |d: Dims| d.hidden;
@@ -323,9 +347,7 @@ workspace! {
     dh4: |d: Dims| d.hidden;
     dx4: |d: Dims| O3 * O3 * d.c[2];
     dh3: |d: Dims| O3 * O3 * d.c[2];
-    dx3: |d: Dims| O3 * O3 * 9 * d.c[1];
     dh2: |d: Dims| O2 * O2 * d.c[1];
-    dx2: |d: Dims| O2 * O2 * 16 * d.c[0];
     dh1: |d: Dims| O1 * O1 * d.c[0];
 }
 
@@ -438,12 +460,10 @@ impl<'a> Net<'a> {
         });
         add_bias_relu(s.h1, self.b[0]);
 
-        gather(s.h1, n, B1, 2, O2, 4 * c1, s.x2);
-        gemm(n * O2 * O2, c2, 16 * c1, s.h2, s.x2, false, &self.conv.0[1], false);
+        conv_gathered(s.h1, n, B1, 2, O2, 4 * c1, &self.conv.0[1], s.h2);
         add_bias_relu(s.h2, self.b[1]);
 
-        gather(s.h2, n, O2, 3, O3, c2, s.x3);
-        gemm(n * O3 * O3, c3, 9 * c2, s.h3, s.x3, false, &self.conv.0[2], false);
+        conv_gathered(s.h2, n, O2, 3, O3, c2, &self.conv.0[2], s.h3);
         add_bias_relu(s.h3, self.b[2]);
 
         // PyTorch's flatten order (c, y, x): the head's weights are shared with the Burn path.
@@ -494,17 +514,17 @@ impl<'a> Net<'a> {
         }
         g.b[2] = vec![0.0; c3];
         relu_back(s.dh3, s.h3, &mut g.b[2]);
-        g.w[2] = weight_grad(9 * c2, c3, n * O3 * O3, s.x3, s.dh3);
+        g.w[2] = weight_grad_gathered(s.h2, n, O2, 3, O3, c2, s.dh3);
         if frozen.conv_layers >= 2 {
             return g;
         }
-        g.b[1] = input_grad(s.dh3, &self.conv.0[2], n, O2, 3, O3, c2, s.dx3, s.dh2, s.h2);
-        g.w[1] = weight_grad(16 * c1, c2, n * O2 * O2, s.x2, s.dh2);
+        g.b[1] = input_grad(s.dh3, &self.conv.0[2], n, O2, 3, O3, c2, s.dh2, s.h2);
+        g.w[1] = weight_grad_gathered(s.h1, n, B1, 2, O2, 4 * c1, s.dh2);
         if frozen.conv_layers >= 1 {
             return g;
         }
         // conv1's output gradient as the 4 c1-wide rows of its 2x2 blocks; bias sums per c1.
-        let db = input_grad(s.dh2, &self.conv.0[1], n, B1, 2, O2, 4 * c1, s.dx2, s.dh1, s.h1);
+        let db = input_grad(s.dh2, &self.conv.0[1], n, B1, 2, O2, 4 * c1, s.dh1, s.h1);
         g.b[0] = db.chunks_exact(c1).fold(vec![0.0; c1], |mut acc, part| {
             acc.iter_mut().zip(part).for_each(|(a, &x)| *a += x);
             acc
@@ -615,25 +635,39 @@ impl<'a> Net<'a> {
 }
 
 /// Backward through a convolution done as gather + GEMM: `dy` (`[n * out^2, cout]`) times its
-/// GEMM weight `w` (`[k*k*ch, cout]`) gives patch gradients `dcols`, scattered back onto the
-/// input map `dx` (`[n * side^2, ch]`) and masked by that map's ReLU `x`. Returns the sums over
-/// rows of `dx`: the bias gradient of the layer that produced `x`.
+/// GEMM weight `w` (`[k*k*ch, cout]`) gives patch gradients, a chunk of samples at a time,
+/// scattered back onto the input map `dx` (`[n * side^2, ch]`), then masked by that map's ReLU
+/// `x`. Returns the sums over rows of `dx`: the bias gradient of the layer that produced `x`.
 #[allow(clippy::too_many_arguments)]
-fn input_grad(dy: &[f32], w: &[f32], n: usize, side: usize, k: usize, out: usize, ch: usize, dcols: &mut [f32], dx: &mut [f32], x: &[f32]) -> Vec<f32> {
-    let cout = dy.len() / (n * out * out);
-    gemm(n * out * out, k * k * ch, cout, dcols, dy, false, w, true);
+fn input_grad(dy: &[f32], w: &[f32], n: usize, side: usize, k: usize, out: usize, ch: usize, dx: &mut [f32], x: &[f32]) -> Vec<f32> {
+    let (width, cout) = (k * k * ch, dy.len() / (n * out * out));
     dx.fill(0.0);
-    scatter_add(dcols, n, side, k, out, ch, dx);
+    with_scratch(GATHER_CHUNK * out * out * width, |dcols| {
+        for j in (0..n).step_by(GATHER_CHUNK) {
+            let m = GATHER_CHUNK.min(n - j);
+            gemm(m * out * out, width, cout, dcols, &dy[j * out * out * cout..], false, w, true);
+            scatter_add(dcols, m, side, k, out, ch, &mut dx[j * side * side * ch..]);
+        }
+    });
     let mut db = vec![0.0; ch];
     relu_back(dx, x, &mut db);
     db
 }
 
-/// `X^T dY` (`X` is `[k, rows]`, `dY` `[k, cols]`) as `[rows, cols]`, computed column-major.
-fn weight_grad(rows: usize, cols: usize, k: usize, x: &[f32], dy: &[f32]) -> Vec<f32> {
-    let mut t = vec![0.0; rows * cols];
-    gemm_t(rows, cols, k, &mut t, x, true, dy, false);
-    transpose(&t, rows, cols)
+/// The weight gradient of [`conv_gathered`], `patches^T dy` as `[k*k*ch, cout]`: the patches
+/// of `x` gathered again a chunk at a time, the product accumulated column-major.
+#[allow(clippy::too_many_arguments)]
+fn weight_grad_gathered(x: &[f32], n: usize, side: usize, k: usize, out: usize, ch: usize, dy: &[f32]) -> Vec<f32> {
+    let (width, cout) = (k * k * ch, dy.len() / (n * out * out));
+    let mut t = vec![0.0; width * cout];
+    with_scratch(GATHER_CHUNK * out * out * width, |cols| {
+        for j in (0..n).step_by(GATHER_CHUNK) {
+            let m = GATHER_CHUNK.min(n - j);
+            gather(&x[j * side * side * ch..], m, side, k, out, ch, cols);
+            gemm_into(width, cout, m * out * out, &mut t, true, j > 0, cols, true, &dy[j * out * out * cout..], false);
+        }
+    });
+    transpose(&t, width, cout)
 }
 
 /// `[cols, rows]` -> `[rows, cols]`.
