@@ -5,8 +5,9 @@
 //! and runs the whole network on it (forward, loss gradient, backward) with single-threaded
 //! GEMMs on its own buffers; the shares' weight gradients are summed at the end. The layers are
 //! the ones of [`super::im2col`]: conv1 by host patches in 8-pixel runs whose rows are ordered
-//! so that its output is conv2's space-to-depth input, conv2 and conv3 by row gathers, every
-//! layer one GEMM. Parameters stay in the Burn modules' layout and names ([`NamedParams`]), so
+//! so that its output is conv2's space-to-depth input, conv2 and conv3 by row gathers. The
+//! patches of every convolution are built a few samples at a time into a per-thread buffer that
+//! stays in cache, and built again for the backward, rather than kept. Parameters stay in the Burn modules' layout and names ([`NamedParams`]), so
 //! checkpoints, transfer and the optimizer are shared with the Burn path; both paths are tested
 //! equal (tests/model.rs, tests/agent.rs).
 
