@@ -399,7 +399,7 @@ pub fn parse(source: &str, path: &Path, scale: f64) -> Result<Plan> {
         };
         let weights = match &st.weights {
             None => vec![1.0 / specs.len() as f32; specs.len()],
-            Some(w) if w.len() != specs.len() || w.iter().any(|&x| !(x > 0.0)) => {
+            Some(w) if w.len() != specs.len() || w.iter().any(|&x| x.is_nan() || x <= 0.0) => {
                 return Err(here(format!("`weights` needs one positive number per game ({} games)", specs.len())));
             }
             Some(w) => {
@@ -538,13 +538,15 @@ pub fn parse(source: &str, path: &Path, scale: f64) -> Result<Plan> {
     // A minimal head fits only games with the same action count, unless the stage re-inits it.
     for s in &stages {
         for g in &s.games {
-            if network.num_actions != crate::env::NUM_CANONICAL && g.actions.len() != network.num_actions && s.head == PartInit::Load {
-                if s.on_head_mismatch == OnHeadMismatch::Error {
-                    return Err(ctx.err(&["on_head_mismatch"], format!(
-                        "`{}`: the minimal head has {} actions but {} has {}; set on_head_mismatch = \"reinit\" or use head = \"canonical\"",
-                        s.name, network.num_actions, g.name, g.actions.len()
-                    )));
-                }
+            if network.num_actions != crate::env::NUM_CANONICAL
+                && g.actions.len() != network.num_actions
+                && s.head == PartInit::Load
+                && s.on_head_mismatch == OnHeadMismatch::Error
+            {
+                return Err(ctx.err(&["on_head_mismatch"], format!(
+                    "`{}`: the minimal head has {} actions but {} has {}; set on_head_mismatch = \"reinit\" or use head = \"canonical\"",
+                    s.name, network.num_actions, g.name, g.actions.len()
+                )));
             }
         }
         if network.num_actions != crate::env::NUM_CANONICAL && s.games.len() > 1 && s.games.iter().any(|g| g.actions.len() != s.games[0].actions.len()) {

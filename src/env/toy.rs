@@ -310,7 +310,7 @@ impl VecEnv for ToyVecEnv {
     }
 
     fn reset(&mut self, seed: u64) -> crate::Result<&[u8]> {
-        self.rng = Pcg32::seed_from_u64(seed ^ 0x5eed_0f_70e5);
+        self.rng = Pcg32::seed_from_u64(seed ^ 0x005e_ed0f_70e5);
         for i in 0..self.states.len() {
             self.states[i] = ToyState::new(self.game, seed.wrapping_add(i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
             self.start_episode(i);
