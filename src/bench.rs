@@ -309,7 +309,7 @@ fn env_figure(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Result<()>
             ref_s += r;
             blocks += 1;
         }
-        let frames = (blocks * BLOCK * cfg.envs * 4) as f64;
+        let frames = (blocks * BLOCK * cfg.envs * config.frame_skip as usize) as f64;
         ours_runs.push(frames / ours_s);
         ref_runs.push(frames / ref_s);
         ratios.push(ref_s / ours_s);

@@ -5,10 +5,10 @@
 //! and runs the whole network on it (forward, loss gradient, backward) with single-threaded
 //! GEMMs on its own buffers; the shares' weight gradients are summed at the end. The layers are
 //! the ones of [`super::im2col`]: conv1 by host patches in 8-pixel runs whose rows are ordered
-//! so that its output is conv2's space-to-depth input, conv2 and conv3 by row gathers. The
-//! patches of every convolution are built a few samples at a time into a per-thread buffer that
-//! stays in cache, and built again for the backward, rather than kept. Parameters stay in the Burn modules' layout and names ([`NamedParams`]), so
-//! checkpoints, transfer and the optimizer are shared with the Burn path; both paths are tested
+//! so that its output is conv2's space-to-depth input, conv2 and conv3 by row gathers. Every
+//! convolution's patches are built a few samples at a time into a per-thread buffer that stays
+//! in cache, and built again for the backward rather than kept ([`Patches`]). Parameters stay
+//! in the Burn modules' layout and names ([`NamedParams`]), so checkpoints, transfer and the optimizer are shared with the Burn path; both paths are tested
 //! equal (tests/model.rs, tests/agent.rs).
 
 use std::borrow::Cow;
@@ -46,25 +46,52 @@ fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
     })
 }
 
-/// Runs `f` on a buffer for one chunk of conv1 patches.
-fn with_patch_chunk<R>(f: impl FnOnce(&mut [f32]) -> R) -> R {
-    with_scratch(PATCH_CHUNK * O1 * O1 * P1, f)
+/// Patch rows of `rows` per sample and `width` floats, built by `build(first, count, dst)`
+/// for `chunk` samples at a time into [`with_scratch`]'s buffer: a whole share's patches would
+/// go out to memory and back, a chunk's stay in L2. The backward builds them again.
+struct Patches<F> {
+    chunk: usize,
+    rows: usize,
+    width: usize,
+    build: F,
 }
 
-/// A convolution as gather + GEMM: `x` (`[n * side^2, ch]`) to `y` (`[n * out^2, cout]`) with
-/// the GEMM weight `w` (`[k*k*ch, cout]`). The patches are gathered a few samples at a time
-/// into a buffer that stays in cache (a whole share's would go out to memory and back) and
-/// are gathered again for the backward.
-#[allow(clippy::too_many_arguments)]
-fn conv_gathered(x: &[f32], n: usize, side: usize, k: usize, out: usize, ch: usize, w: &[f32], y: &mut [f32]) {
-    let (width, cout) = (k * k * ch, w.len() / (k * k * ch));
-    with_scratch(GATHER_CHUNK * out * out * width, |cols| {
-        for j in (0..n).step_by(GATHER_CHUNK) {
-            let m = GATHER_CHUNK.min(n - j);
-            gather(&x[j * side * side * ch..], m, side, k, out, ch, cols);
-            gemm(m * out * out, cout, width, &mut y[j * out * out * cout..], cols, false, w, false);
-        }
-    });
+impl<F: Fn(usize, usize, &mut [f32])> Patches<F> {
+    /// The convolution `y = patches w` (`w` is `[width, cout]`, `y` `[n * rows, cout]`).
+    fn conv(&self, n: usize, w: &[f32], y: &mut [f32]) {
+        let cout = w.len() / self.width;
+        self.each_chunk(n, |j, m, cols| gemm(m * self.rows, cout, self.width, &mut y[j * self.rows * cout..], cols, false, w, false));
+    }
+
+    /// The weight gradient `patches^T dy` as `[width, cout]`, accumulated column-major.
+    fn weight_grad(&self, n: usize, dy: &[f32]) -> Vec<f32> {
+        let cout = dy.len() / (n * self.rows);
+        let mut t = vec![0.0; self.width * cout];
+        self.each_chunk(n, |j, m, cols| gemm_into(self.width, cout, m * self.rows, &mut t, true, j > 0, cols, true, &dy[j * self.rows * cout..], false));
+        transpose(&t, self.width, cout)
+    }
+
+    fn each_chunk(&self, n: usize, mut f: impl FnMut(usize, usize, &[f32])) {
+        with_scratch(self.chunk * self.rows * self.width, |cols| {
+            for j in (0..n).step_by(self.chunk) {
+                let m = self.chunk.min(n - j);
+                let cols = &mut cols[..m * self.rows * self.width];
+                (self.build)(j, m, cols);
+                f(j, m, cols);
+            }
+        });
+    }
+}
+
+/// conv1's patches of a share's observations, [`PATCH_CHUNK`] samples at a time.
+fn conv1_patches<'a>(obs: &'a Obs, from: usize) -> Patches<impl Fn(usize, usize, &mut [f32]) + 'a> {
+    Patches { chunk: PATCH_CHUNK, rows: O1 * O1, width: P1, build: move |j, m, dst: &mut [f32]| obs.patches(from + j, m, dst) }
+}
+
+/// The `k x k` patches of a `side x side` map of `ch` channels (`x`, `[n * side^2, ch]`) for
+/// an `out x out` output, [`GATHER_CHUNK`] samples at a time.
+fn gathered(x: &[f32], side: usize, k: usize, out: usize, ch: usize) -> Patches<impl Fn(usize, usize, &mut [f32]) + '_> {
+    Patches { chunk: GATHER_CHUNK, rows: out * out, width: k * k * ch, build: move |j, m, dst: &mut [f32]| gather(&x[j * side * side * ch..], m, side, k, out, ch, dst) }
 }
 
 /// `C[m, n] = A[m, k] B[k, n]`; `a_t`: A is stored as `[k, m]`; `b_t`: B is stored as `[n, k]`.
@@ -452,19 +479,13 @@ impl<'a> Net<'a> {
         let (h, a, n) = (self.hidden, self.actions, s.n);
         // conv1 by chunks of samples whose patches stay in cache (they are rebuilt for the
         // weight gradient rather than kept: a whole share's would be tens of MB).
-        with_patch_chunk(|p1| {
-            for j in (0..n).step_by(PATCH_CHUNK) {
-                let m = PATCH_CHUNK.min(n - j);
-                obs.patches(s.from + j, m, p1);
-                gemm(m * O1 * O1, c1, P1, &mut s.h1[j * O1 * O1 * c1..], p1, false, &self.conv.0[0], false);
-            }
-        });
+        conv1_patches(obs, s.from).conv(n, &self.conv.0[0], s.h1);
         add_bias_relu(s.h1, self.b[0]);
 
-        conv_gathered(s.h1, n, B1, 2, O2, 4 * c1, &self.conv.0[1], s.h2);
+        gathered(s.h1, B1, 2, O2, 4 * c1).conv(n, &self.conv.0[1], s.h2);
         add_bias_relu(s.h2, self.b[1]);
 
-        conv_gathered(s.h2, n, O2, 3, O3, c2, &self.conv.0[2], s.h3);
+        gathered(s.h2, O2, 3, O3, c2).conv(n, &self.conv.0[2], s.h3);
         add_bias_relu(s.h3, self.b[2]);
 
         // PyTorch's flatten order (c, y, x): the head's weights are shared with the Burn path.
@@ -515,12 +536,12 @@ impl<'a> Net<'a> {
         }
         g.b[2] = vec![0.0; c3];
         relu_back(s.dh3, s.h3, &mut g.b[2]);
-        g.w[2] = weight_grad_gathered(s.h2, n, O2, 3, O3, c2, s.dh3);
+        g.w[2] = gathered(s.h2, O2, 3, O3, c2).weight_grad(n, s.dh3);
         if frozen.conv_layers >= 2 {
             return g;
         }
         g.b[1] = input_grad(s.dh3, &self.conv.0[2], n, O2, 3, O3, c2, s.dh2, s.h2);
-        g.w[1] = weight_grad_gathered(s.h1, n, B1, 2, O2, 4 * c1, s.dh2);
+        g.w[1] = gathered(s.h1, B1, 2, O2, 4 * c1).weight_grad(n, s.dh2);
         if frozen.conv_layers >= 1 {
             return g;
         }
@@ -530,15 +551,7 @@ impl<'a> Net<'a> {
             acc.iter_mut().zip(part).for_each(|(a, &x)| *a += x);
             acc
         });
-        let mut t = vec![0.0; P1 * c1];
-        with_patch_chunk(|p1| {
-            for j in (0..n).step_by(PATCH_CHUNK) {
-                let m = PATCH_CHUNK.min(n - j);
-                obs.patches(s.from + j, m, p1);
-                gemm_into(P1, c1, m * O1 * O1, &mut t, true, j > 0, p1, true, &s.dh1[j * O1 * O1 * c1..], false);
-            }
-        });
-        g.w[0] = transpose(&t, P1, c1);
+        g.w[0] = conv1_patches(obs, s.from).weight_grad(n, s.dh1);
         g
     }
 
@@ -653,22 +666,6 @@ fn input_grad(dy: &[f32], w: &[f32], n: usize, side: usize, k: usize, out: usize
     let mut db = vec![0.0; ch];
     relu_back(dx, x, &mut db);
     db
-}
-
-/// The weight gradient of [`conv_gathered`], `patches^T dy` as `[k*k*ch, cout]`: the patches
-/// of `x` gathered again a chunk at a time, the product accumulated column-major.
-#[allow(clippy::too_many_arguments)]
-fn weight_grad_gathered(x: &[f32], n: usize, side: usize, k: usize, out: usize, ch: usize, dy: &[f32]) -> Vec<f32> {
-    let (width, cout) = (k * k * ch, dy.len() / (n * out * out));
-    let mut t = vec![0.0; width * cout];
-    with_scratch(GATHER_CHUNK * out * out * width, |cols| {
-        for j in (0..n).step_by(GATHER_CHUNK) {
-            let m = GATHER_CHUNK.min(n - j);
-            gather(&x[j * side * side * ch..], m, side, k, out, ch, cols);
-            gemm_into(width, cout, m * out * out, &mut t, true, j > 0, cols, true, &dy[j * out * out * cout..], false);
-        }
-    });
-    transpose(&t, width, cout)
 }
 
 /// `[cols, rows]` -> `[rows, cols]`.
