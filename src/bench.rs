@@ -101,7 +101,7 @@ impl std::str::FromStr for Part {
             "toy" => Part::Toy,
             "train" => Part::Train,
             "env" => Part::Env,
-            other => return Err(crate::Error::Invalid(format!("no benchmark part `{other}`: use learner, memory, toy, train or env"))),
+            other => return Err(crate::Error::Usage(format!("no benchmark part `{other}`: use learner, memory, toy, train or env"))),
         })
     }
 }

@@ -86,7 +86,7 @@ pub fn save(agent: &Agent, trainer: serde_json::Value, path: &Path) -> Result<()
 }
 
 fn read_tensors(path: &Path) -> Result<(NamedParams, Option<HashMap<String, String>>)> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = std::fs::read(path).map_err(|e| Error::checkpoint(path, crate::error::describe_read_error(path, &e)))?;
     let st = SafeTensors::deserialize(&bytes)
         .map_err(|e| Error::checkpoint(path, format!("not a readable safetensors file ({e}); it may be truncated or corrupt")))?;
     let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| Error::checkpoint(path, e.to_string()))?;
@@ -105,7 +105,7 @@ impl Checkpoint {
     /// Reads a checkpoint written by [`save`].
     pub fn read(path: &Path) -> Result<Self> {
         if !path.exists() {
-            return Err(Error::checkpoint(path, "no such file"));
+            return Err(Error::checkpoint(path, "does not exist"));
         }
         let (tensors, metadata) = read_tensors(path)?;
         let json = metadata

@@ -22,6 +22,7 @@ pub mod error;
 pub mod evaluation;
 pub(crate) mod fsutil;
 pub mod model;
+pub(crate) mod problems;
 pub mod reporting;
 mod simd;
 

@@ -4,7 +4,6 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use anyhow::Context;
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -37,6 +36,9 @@ enum Command {
         /// Override a key of the file: `--set agent.batch_size=32 --set stage.*.env.num_envs=2`.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         overrides: Vec<String>,
+        /// Train even if the plan's memory estimate exceeds the memory available.
+        #[arg(long)]
+        ignore_memory: bool,
     },
     /// Evaluate the latest trained agent (or --checkpoint) on a game it never saw.
     ZeroShot {
@@ -66,6 +68,7 @@ enum Command {
     /// Plots, tables and transfer metrics of one or more runs, from their episode logs
     /// (several runs on one game are laid side by side; the first scratch curve is the baseline).
     Report {
+        #[arg(required = true)]
         run_dirs: Vec<PathBuf>,
         /// Where to write (default: RUN_DIR/report of the first run).
         #[arg(long)]
@@ -74,13 +77,13 @@ enum Command {
     /// Measure update, acting, replay and environment speed (ratios against ale-py in the same run).
     Bench {
         /// Repeats per timing.
-        #[arg(long, default_value_t = 10)]
+        #[arg(long, default_value_t = 10, value_parser = at_least_one)]
         iters: usize,
         #[arg(long, default_value = "SpaceInvaders")]
         game: String,
-        #[arg(long, default_value_t = 32)]
+        #[arg(long, default_value_t = 32, value_parser = at_least_one)]
         envs: usize,
-        #[arg(long, default_value_t = 2)]
+        #[arg(long, default_value_t = 2, value_parser = at_least_one)]
         threads: usize,
         /// Seconds per throughput measurement.
         #[arg(long, default_value_t = 5.0)]
@@ -108,10 +111,10 @@ enum Command {
         game: String,
         #[arg(long, default_value = "play.gif")]
         out: PathBuf,
-        #[arg(long, default_value_t = 0.05)]
+        #[arg(long, default_value_t = 0.05, value_parser = probability)]
         epsilon: f32,
         /// Stop after this many agent steps.
-        #[arg(long, default_value_t = 2000)]
+        #[arg(long, default_value_t = 2000, value_parser = at_least_one)]
         max_steps: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -124,12 +127,28 @@ enum Command {
 #[derive(clap::Args)]
 #[derive(Clone, Copy)]
 struct PlayArgs {
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, value_parser = at_least_one)]
     episodes: usize,
-    #[arg(long, default_value_t = 0.05)]
+    #[arg(long, default_value_t = 0.05, value_parser = probability)]
     epsilon: f32,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+}
+
+fn at_least_one(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(0) => Err("must be at least 1".into()),
+        Ok(n) => Ok(n),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+fn probability(s: &str) -> Result<f32, String> {
+    match s.parse::<f32>() {
+        Ok(p) if (0.0..=1.0).contains(&p) => Ok(p),
+        Ok(p) => Err(format!("must be in [0, 1], not {p}")),
+        Err(e) => Err(e.to_string()),
+    }
 }
 
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -225,18 +244,22 @@ fn main() -> ExitCode {
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
-            let usage = matches!(e.downcast_ref::<uga::Error>(), Some(uga::Error::Config { .. } | uga::Error::UnknownGame { .. } | uga::Error::UnknownMode { .. } | uga::Error::UnknownDifficulty { .. }));
-            ExitCode::from(if usage { 2 } else { 1 })
+            // The contract (README): 2 for bad input of any kind, 1 for a failure while working.
+            let bad_input = e.downcast_ref::<uga::Error>().is_some_and(uga::Error::is_bad_input);
+            ExitCode::from(if bad_input { 2 } else { 1 })
         }
     }
 }
 
 fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
-        Command::Train { curriculum, scale, out, seed, overrides } => {
+        Command::Train { curriculum, scale, out, seed, overrides, ignore_memory } => {
             let mut plan = curriculum::load_with(&curriculum, scale, &overrides)?;
             if let Some(s) = seed {
                 plan.seed = s;
+            }
+            if !ignore_memory {
+                curriculum::resources::check_memory(&plan)?;
             }
             let run_dir = match out {
                 Some(p) => run::RunDir::create_at(&p, &plan)?,
@@ -262,10 +285,12 @@ fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
                 Some(c) => c,
                 None => {
                     let root = checkpoints_root();
-                    let run = run::latest_run(&root).with_context(|| {
-                        format!("no trained agent under {}/; train one first: uga train curricula/shooters.toml", root.display())
+                    let run = run::latest_run(&root).ok_or_else(|| {
+                        uga::Error::Usage(format!("no trained agent under {}/; train one first: uga train curricula/shooters.toml", root.display()))
                     })?;
-                    run::RunDir { path: run.clone() }.latest().with_context(|| format!("{} has no checkpoint yet", run.display()))?
+                    run::RunDir { path: run.clone() }
+                        .latest()
+                        .ok_or_else(|| uga::Error::Usage(format!("{} has no checkpoint yet; train or resume it first", run.display())))?
                 }
             };
             eprintln!("agent: {}", checkpoint.display());
@@ -285,12 +310,13 @@ fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
         }
         Command::Check { curriculum, scale } => {
             let plan = curriculum::load(&curriculum, scale)?;
+            let memory = curriculum::resources::check_memory(&plan)?;
             println!("{}: ok", curriculum.display());
             print!("{}", plan.describe());
+            println!("  memory: about {} at most (stage {}: {})", uga::error::gib(memory.total()), memory.stage + 1, memory.detail());
             Ok(ExitCode::SUCCESS)
         }
         Command::Report { run_dirs, out } => {
-            anyhow::ensure!(!run_dirs.is_empty(), "name at least one run directory");
             let out = out.unwrap_or_else(|| run_dirs[0].join("report"));
             let md = uga::reporting::write_report(&run_dirs, &out)?;
             println!("{md}");
@@ -319,7 +345,6 @@ fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
 
 fn evaluate(checkpoint: &Path, game: &str, play: &PlayArgs) -> anyhow::Result<ExitCode> {
     let PlayArgs { episodes, epsilon, seed } = *play;
-    anyhow::ensure!(episodes > 0, "--episodes must be at least 1");
     let spec = games::resolve(game)?;
     let ck = uga::checkpoint::Checkpoint::read(checkpoint)?;
     let device = uga::agent::device("flex")?;

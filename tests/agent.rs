@@ -249,7 +249,7 @@ fn fused_adam_matches_burn(weight_decay: f32, amsgrad: bool) {
     use burn::prelude::*;
     let device = Device::flex().autodiff();
     let cfg = QNetworkConfig::new().with_channels([8, 16, 16]).with_hidden(32);
-    let start = cfg.init(&device);
+    let start = uga::agent::init_network(&cfg, &Device::flex(), Some(3));
     let dqn = DqnConfig { learning_rate: 1e-3, adam_eps: 1e-8, weight_decay, amsgrad, grad_clip_value: None, grad_clip_norm: None, ..DqnConfig::preset(Preset::Paper) };
     let mut burn_adam = AdamWConfig::new().with_epsilon(1e-8).with_weight_decay(weight_decay).with_amsgrad(amsgrad).init();
     let mut ours = uga::agent::optim::Adam::default();

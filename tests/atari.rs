@@ -44,9 +44,9 @@ fn modes_and_difficulties_are_checked_against_the_game() {
     si.check_flavour(Some(3), Some(1)).unwrap();
     let err = si.check_flavour(Some(99), None).unwrap_err();
     assert!(matches!(err, Error::UnknownMode { .. }));
-    assert!(err.to_string().contains("its modes are [0, 1, 2"), "{err}");
+    assert!(err.to_string().contains("its modes are 0, 1, 2"), "{err}");
     let phoenix = games::resolve("Phoenix").unwrap();
-    assert!(phoenix.check_flavour(None, Some(1)).unwrap_err().to_string().contains("difficulties are [0]"));
+    assert!(phoenix.check_flavour(None, Some(1)).unwrap_err().to_string().contains("difficulties are 0"));
 }
 
 #[test]

@@ -19,15 +19,41 @@ fn rel_err(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs())) / scale
 }
 
+/// A network from a fixed seed, on the autodiff device. Burn's generator is one per process and
+/// draws a parameter on its first use: `init_network` seeds and draws every parameter under one
+/// lock, so that tests beside it (this binary's run in parallel) cannot take the seed's draws.
+fn seeded(config: &QNetworkConfig, seed: u64) -> uga::model::QNetwork {
+    uga::agent::init_network(config, &Device::flex(), Some(seed))
+}
+
+/// The smallest |pre-activation| of the three convolutions relative to the largest. Two paths
+/// that sum in different orders may round a unit within float error of zero to opposite sides
+/// of its ReLU; its gradient then flows in one path only. With unseeded weights that happened
+/// in about 1 draw in 190 (8 of 1,500 seeds, each with a unit below 1e-7 of the layer's
+/// largest), which made this comparison fail at random.
+fn smallest_margin(net: &uga::model::QNetwork, x: Tensor<4>) -> f32 {
+    let relative = |t: &Tensor<4>| {
+        let v = t.clone().into_data().try_to_vec::<f32>().unwrap();
+        let max = v.iter().fold(0.0f32, |m, x| m.max(x.abs()));
+        v.iter().fold(f32::MAX, |m, x| m.min(x.abs())) / max
+    };
+    let pre1 = net.encoder.conv1.forward(x);
+    let pre2 = net.encoder.conv2.forward(burn::tensor::activation::relu(pre1.clone()));
+    let pre3 = net.encoder.conv3.forward(burn::tensor::activation::relu(pre2.clone()));
+    relative(&pre1).min(relative(&pre2)).min(relative(&pre3))
+}
+
 #[test]
 fn im2col_path_matches_conv2d_forward_and_gradients() {
     let base = Device::flex();
     assert!(uga::model::uses_patches(&base) && uga::model::uses_patches(&base.clone().autodiff()));
     let device = base.autodiff();
-    let net = QNetworkConfig::new().init(&device);
+    let net = seeded(&QNetworkConfig::new(), 21);
     let b = 3;
     let obs = random_obs(b, 1);
     let x = Tensor::<4>::from_data(TensorData::new(obs.clone(), [b, 4, 84, 84]), &device);
+    let margin = smallest_margin(&net, x.clone());
+    assert!(margin > 1e-6, "a unit sits on a ReLU kink ({margin:e}): the paths may disagree there; pick another seed");
     let patches = im2col::conv1_patches(&obs, b, |p| p);
     let p = Tensor::<2>::from_data(TensorData::new(patches, [b * 400, 256]), &device);
 
@@ -58,7 +84,7 @@ fn im2col_path_matches_conv2d_forward_and_gradients() {
 #[test]
 fn frame_difference_is_the_same_on_both_paths() {
     let device = Device::flex();
-    let net = QNetworkConfig::new().with_frame_difference(true).init(&device);
+    let net = seeded(&QNetworkConfig::new().with_frame_difference(true), 5);
     let b = 2;
     let obs = random_obs(b, 5);
     let reference = net.forward(Tensor::<4>::from_data(TensorData::new(obs.clone(), [b, 4, 84, 84]), &device));
@@ -76,7 +102,7 @@ fn frame_difference_is_the_same_on_both_paths() {
 #[test]
 fn a_dueling_head_centres_its_advantages() {
     let device = Device::flex();
-    let net = QNetworkConfig::new().with_dueling(true).init(&device);
+    let net = seeded(&QNetworkConfig::new().with_dueling(true), 6);
     assert!(net.head.value.is_some());
     let obs = random_obs(3, 6);
     let features = net.encoder.forward(Tensor::<4>::from_data(TensorData::new(obs, [3, 4, 84, 84]), &device));
@@ -92,7 +118,7 @@ fn a_dueling_head_centres_its_advantages() {
 #[test]
 fn u8_and_f32_inputs_give_the_same_q_values() {
     let device = Device::flex();
-    let net = QNetworkConfig::new().init(&device);
+    let net = seeded(&QNetworkConfig::new(), 7);
     let obs: Vec<u8> = (0..2 * 4 * 84 * 84).map(|i| ((i * 7919) % 251) as u8).collect();
     let f: Vec<f32> = obs.iter().map(|&p| p as f32 * (1.0 / 255.0)).collect();
     let a: Vec<f32> = net.forward_input(uga::model::Input::from_u8(&obs, false, &device)).into_data().try_to_vec().unwrap();
@@ -105,8 +131,7 @@ fn u8_and_f32_inputs_give_the_same_q_values() {
 fn host_matches_burn(config: QNetworkConfig) {
     use uga::model::host::{Frozen, Net, Workspace};
     let device = Device::flex().autodiff();
-    device.seed(21);
-    let net = config.init(&device);
+    let net = seeded(&config, 21);
     let b = 11; // shares of 6 and 5: whole and partial chunks of patches
     let obs: Vec<u8> = (0..b * 4 * 84 * 84).map(|i| ((i * 7919 + i / 7) % 253) as u8).collect();
     let f: Vec<f32> = obs.iter().map(|&p| p as f32 / 255.0).collect();

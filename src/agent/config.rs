@@ -8,6 +8,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::problems::Problems;
+
 /// A named starting point for [`DqnConfig`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
@@ -176,36 +178,41 @@ impl DqnConfig {
         self.priority_beta_start + (1.0 - self.priority_beta_start) * f
     }
 
-    /// Problems with the values, each naming its key.
+    /// Problems with the values, each naming its key: every float finite, every value in its
+    /// range.
     pub fn problems(&self) -> Vec<String> {
-        let mut p = Vec::new();
-        if self.batch_size == 0 {
-            p.push("batch_size must be at least 1".into());
+        let mut p = Problems::default();
+        p.at_least_one("batch_size", self.batch_size as u64);
+        p.unit("gamma", self.gamma);
+        p.positive("learning_rate", self.learning_rate);
+        p.unit_open("adam_betas[0]", self.adam_betas[0]);
+        p.unit_open("adam_betas[1]", self.adam_betas[1]);
+        p.positive("adam_eps", self.adam_eps);
+        p.non_negative("weight_decay", self.weight_decay);
+        if let Some(v) = self.grad_clip_value {
+            p.positive("grad_clip_value", v);
         }
-        if !(0.0..=1.0).contains(&self.gamma) {
-            p.push(format!("gamma must be in [0, 1], not {}", self.gamma));
+        if let Some(v) = self.grad_clip_norm {
+            p.positive("grad_clip_norm", v);
         }
-        if self.learning_rate <= 0.0 || self.learning_rate.is_nan() {
-            p.push(format!("learning_rate must be positive, not {}", self.learning_rate));
+        match self.target_update {
+            TargetUpdate::Soft { tau } => p.check("target_update.tau", tau, tau > 0.0 && tau <= 1.0, "in (0, 1]"),
+            TargetUpdate::Hard { every } => p.at_least_one("target_update.every", every),
         }
+        p.unit("epsilon_start", self.epsilon_start);
+        p.unit("epsilon_end", self.epsilon_end);
+        p.positive("epsilon_decay_steps", self.epsilon_decay_steps);
+        p.at_least_one("update_every", self.update_every.into());
+        p.at_least_one("replay_capacity", self.replay_capacity as u64);
         if self.replay_capacity < self.batch_size {
-            p.push(format!("replay_capacity ({}) must hold at least one batch ({})", self.replay_capacity, self.batch_size));
+            p.0.push(format!("replay_capacity ({}) must hold at least one batch ({})", self.replay_capacity, self.batch_size));
         }
-        if self.update_every == 0 {
-            p.push("update_every must be at least 1".into());
-        }
-        if self.n_step == 0 {
-            p.push("n_step must be at least 1".into());
-        }
-        if let TargetUpdate::Soft { tau } = self.target_update
-            && !(tau > 0.0 && tau <= 1.0)
-        {
-            p.push(format!("target_update.tau must be in (0, 1], not {tau}"));
-        }
-        if let TargetUpdate::Hard { every: 0 } = self.target_update {
-            p.push("target_update.every must be at least 1".into());
-        }
-        p
+        p.non_negative("priority_alpha", self.priority_alpha);
+        p.unit("priority_beta_start", self.priority_beta_start);
+        p.positive("priority_eps", self.priority_eps);
+        p.at_least_one("n_step", self.n_step as u64);
+        p.positive("huber_delta", self.huber_delta);
+        p.0
     }
 }
 

@@ -120,15 +120,20 @@ enum Networks {
 }
 
 /// A fresh network on `device`'s autodiff device, from `seed` if given. Burn's initialisers
-/// draw from one generator per device, shared by every thread: seeding and drawing hold one
+/// draw from one generator per process, shared by every thread: seeding and drawing hold one
 /// lock, so that agents built at the same time (tests, tools) still get their seed's weights.
-pub(crate) fn init_network(net: &QNetworkConfig, device: &Device, seed: Option<u64>) -> QNetwork {
+/// Burn draws a parameter on its first use, so the lock also covers drawing every one of them.
+/// Build every network through here: an init beside it that skips the lock takes draws from
+/// another thread's seed.
+pub fn init_network(net: &QNetworkConfig, device: &Device, seed: Option<u64>) -> QNetwork {
     static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
     let _guard = INIT.lock().unwrap_or_else(|e| e.into_inner());
     if let Some(seed) = seed {
         device.seed(seed);
     }
-    net.init(&device.clone().autodiff())
+    let network = net.init(&device.clone().autodiff());
+    crate::model::params::materialize(&network);
+    network
 }
 
 /// A DQN agent.

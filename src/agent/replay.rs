@@ -65,7 +65,7 @@ pub struct Replay {
 impl Replay {
     /// `capacity` transitions shared evenly by one stream per entry of `stream_games`.
     pub fn new(capacity: usize, stream_games: &[u16], prioritized: bool, alpha: f32, gamma: f32, n_step: usize) -> Self {
-        let cap = (capacity / stream_games.len().max(1)).max(STACK + n_step + 1);
+        let cap = Self::stream_capacity(capacity, stream_games.len(), n_step);
         let streams = stream_games
             .iter()
             .map(|&game| Stream {
@@ -100,8 +100,23 @@ impl Replay {
 
     /// Bytes held by the memory's buffers.
     pub fn bytes(&self) -> usize {
+        Self::slot_bytes(self.streams.len(), self.cap) + self.tree.as_ref().map_or(0, |t| t.nodes.len() * 8)
+    }
+
+    /// Bytes that [`Replay::new`] with these arguments will hold, without allocating them.
+    pub fn bytes_for(capacity: usize, streams: usize, prioritized: bool, n_step: usize) -> usize {
+        let cap = Self::stream_capacity(capacity, streams, n_step);
+        let tree = if prioritized { SumTree::node_count(cap * streams) * 8 } else { 0 };
+        Self::slot_bytes(streams, cap) + tree
+    }
+
+    fn stream_capacity(capacity: usize, streams: usize, n_step: usize) -> usize {
+        (capacity / streams.max(1)).max(STACK + n_step + 1)
+    }
+
+    fn slot_bytes(streams: usize, cap: usize) -> usize {
         let per_slot = FRAME_PIXELS + 1 + 4 + 2;
-        self.streams.len() * self.cap * per_slot + self.tree.as_ref().map_or(0, |t| t.nodes.len() * 8)
+        streams * cap * per_slot
     }
 
     fn write(&mut self, stream: usize, obs: &[u8], start: bool, action: u8, reward: f32, terminal: bool) {
@@ -368,7 +383,11 @@ pub struct SumTree {
 impl SumTree {
     pub fn new(n: usize) -> Self {
         let leaves = n.next_power_of_two().max(1);
-        Self { leaves, nodes: vec![0.0; 2 * leaves] }
+        Self { leaves, nodes: vec![0.0; Self::node_count(n)] }
+    }
+    /// Nodes a tree over `n` leaves holds.
+    fn node_count(n: usize) -> usize {
+        2 * n.next_power_of_two().max(1)
     }
     pub fn total(&self) -> f64 {
         self.nodes[1]

@@ -1,8 +1,6 @@
-//! Training a [`Plan`]: stage after stage, the loop reads top to bottom.
-//!
-//! A run directory holds `plan.json` (the resolved curriculum), `episodes.jsonl`, a checkpoint
-//! per stage (`stage-N.safetensors`), `latest` (the newest checkpoint's file name), and after
-//! training `zero_shot.json` and `report.md`.
+//! Training a [`Plan`]: stage after stage, each stage's loop in named phases (set up the world;
+//! act and send; receive and store; learn; report and checkpoint), as Dopamine's runner reads.
+//! [`RunDir`] says what a run directory holds.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -19,6 +17,8 @@ use crate::model::params;
 use burn::module::Module;
 use crate::reporting::{EpisodeLog, EpisodeRecord};
 use crate::{Error, Result};
+
+pub use super::run_dir::{latest_run, RunDir};
 
 /// Hooks for whoever runs training (the CLI draws progress bars; the library never prints).
 pub trait Observer {
@@ -64,103 +64,31 @@ pub struct TrainerState {
     pub episodes_logged: u64,
 }
 
+impl TrainerState {
+    /// `steps` agent steps of `frame_skip` frames each: the stage's, the run's and the agent's
+    /// counts move together.
+    fn advance(&mut self, agent: &mut crate::agent::Counters, steps: u64, frame_skip: u64) {
+        let frames = steps * frame_skip;
+        self.stage_steps += steps;
+        self.stage_frames += frames;
+        self.run_steps += steps;
+        self.run_frames += frames;
+        agent.agent_steps += steps;
+        agent.frames += frames;
+    }
+
+    /// The state at the start of the stage after this one.
+    fn next_stage(&self) -> Self {
+        Self { stage: self.stage + 1, stage_finished: false, stage_steps: 0, stage_frames: 0, stage_episodes: 0, ..self.clone() }
+    }
+}
+
 /// The outcome of a run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunSummary {
     pub run_dir: PathBuf,
     pub stage_checkpoints: Vec<PathBuf>,
     pub zero_shot: Vec<EvalResult>,
-}
-
-/// A run's directory.
-#[derive(Debug, Clone)]
-pub struct RunDir {
-    pub path: PathBuf,
-}
-
-fn civil_date(secs: u64) -> String {
-    // Days since 1970-01-01 to y-m-d (Howard Hinnant's algorithm).
-    let z = (secs / 86_400) as i64 + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + i64::from(m <= 2);
-    let t = secs % 86_400;
-    format!("{y:04}{m:02}{d:02}-{:02}{:02}{:02}", t / 3600, t / 60 % 60, t % 60)
-}
-
-impl RunDir {
-    /// Makes `root/<name>-<date>-s<seed>` and writes the resolved plan into it.
-    pub fn create(root: &Path, plan: &Plan) -> Result<Self> {
-        let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
-        let mut path = root.join(format!("{}-{}-s{}", plan.name, civil_date(secs), plan.seed));
-        let mut k = 1;
-        while path.exists() {
-            k += 1;
-            path = root.join(format!("{}-{}-s{}-{k}", plan.name, civil_date(secs), plan.seed));
-        }
-        Self::create_at(&path, plan)
-    }
-
-    /// Uses `path` (which must not hold a run yet) as the run directory.
-    pub fn create_at(path: &Path, plan: &Plan) -> Result<Self> {
-        if path.join("plan.json").exists() {
-            return Err(Error::Invalid(format!("{} already holds a run; resume it with `uga resume {}` or pick another --out", path.display(), path.display())));
-        }
-        std::fs::create_dir_all(path).map_err(|e| Error::io(path, e))?;
-        let json = serde_json::to_string_pretty(plan).expect("plan serializes");
-        crate::fsutil::write_atomic(&path.join("plan.json"), json.as_bytes())?;
-        if let Some(src) = &plan.source_file
-            && let Ok(text) = std::fs::read(src)
-        {
-            crate::fsutil::write_atomic(&path.join("curriculum.toml"), &text)?;
-        }
-        Ok(Self { path: path.to_path_buf() })
-    }
-
-    /// Opens an existing run directory and its plan.
-    pub fn open(path: &Path) -> Result<(Self, Plan)> {
-        let plan_path = path.join("plan.json");
-        let text = std::fs::read_to_string(&plan_path).map_err(|e| Error::io(&plan_path, e))?;
-        let plan: Plan = serde_json::from_str(&text).map_err(|e| Error::Invalid(format!("{}: unreadable plan: {e}", plan_path.display())))?;
-        Ok((Self { path: path.to_path_buf() }, plan))
-    }
-
-    pub fn stage_checkpoint(&self, stage: usize) -> PathBuf {
-        self.path.join(format!("stage-{}.safetensors", stage + 1))
-    }
-    fn progress_checkpoint(&self) -> PathBuf {
-        self.path.join("in-progress.safetensors")
-    }
-    pub fn episodes_log(&self) -> PathBuf {
-        self.path.join("episodes.jsonl")
-    }
-    /// The newest checkpoint, if any.
-    pub fn latest(&self) -> Option<PathBuf> {
-        let name = std::fs::read_to_string(self.path.join("latest")).ok()?;
-        let p = self.path.join(name.trim());
-        p.exists().then_some(p)
-    }
-    fn set_latest(&self, checkpoint: &Path) -> Result<()> {
-        let name = checkpoint.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        crate::fsutil::write_atomic(&self.path.join("latest"), name.as_bytes())?;
-        if let Some(root) = self.path.parent() {
-            let dir = self.path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-            crate::fsutil::write_atomic(&root.join("LATEST"), dir.as_bytes())?;
-        }
-        Ok(())
-    }
-}
-
-/// The newest run under `root` (from `root/LATEST`).
-pub fn latest_run(root: &Path) -> Option<PathBuf> {
-    let name = std::fs::read_to_string(root.join("LATEST")).ok()?;
-    let p = root.join(name.trim());
-    p.is_dir().then_some(p)
 }
 
 /// Trains every stage of `plan` in `run`, then evaluates zero-shot as the plan says.
@@ -183,7 +111,7 @@ pub fn resume(run: &RunDir, observer: &mut dyn Observer, stop: &AtomicBool) -> R
     let agent = if state.stage_finished { None } else { Some(ck.restore(&crate::agent::device(&plan.device)?)?) };
     let mut start = state.clone();
     if state.stage_finished {
-        start = TrainerState { stage: state.stage + 1, stage_finished: false, stage_steps: 0, stage_frames: 0, stage_episodes: 0, ..state };
+        start = state.next_stage();
     }
     let mut trainer = Trainer::new(&plan, run, log, start);
     let replay = replay_path(&latest);
@@ -233,7 +161,7 @@ impl<'a> Trainer<'a> {
             observer.stage_finished(index, &path);
             self.write_report()?;
             agent = Some(a);
-            self.state = TrainerState { stage: index + 1, stage_finished: false, stage_steps: 0, stage_frames: 0, stage_episodes: 0, ..self.state.clone() };
+            self.state = TrainerState { stage: index, ..self.state.clone() }.next_stage();
         }
         let mut zero_shot = Vec::new();
         if let Some(eval) = &self.plan.evaluate {
@@ -331,174 +259,168 @@ impl<'a> Trainer<'a> {
         }
     }
 
-    /// The training loop of one stage.
+    /// The training loop of one stage, in Nature DQN's order: act in every game and let all
+    /// of them step at once, store what they return, learn, then report and checkpoint.
     fn train_stage(&mut self, index: usize, mut agent: Agent, observer: &mut dyn Observer, stop: &AtomicBool) -> Result<Agent> {
         let stage = &self.plan.stages[index];
-        let dqn = stage.dqn.clone();
-        let num_actions = agent.num_actions();
-        let heads: Vec<GameHead> = stage.games.iter().map(|g| GameHead::new(g, num_actions)).collect::<Result<_>>()?;
-
-        // Environments and a memory per game; the stage's capacity is split by batch share.
-        let mut envs: Vec<Box<dyn VecEnv>> = Vec::new();
-        let mut replays: Vec<Replay> = Vec::new();
-        let mut obs: Vec<Vec<u8>> = Vec::new();
-        for (g, game) in stage.games.iter().enumerate() {
-            let mut e = env::make(game, &stage.env)?;
-            let seed = self.plan.seed.wrapping_mul(7_919).wrapping_add((index * 100 + g) as u64 + self.state.stage_steps);
-            let first = e.reset(seed)?.to_vec();
-            let n = e.num_envs();
-            let capacity = ((dqn.replay_capacity as f32 * stage.weights[g]).ceil() as usize).max(dqn.batch_size);
-            let mut r = Replay::new(capacity, &vec![g as u16; n], dqn.prioritized, dqn.priority_alpha, dqn.gamma, dqn.n_step);
-            for i in 0..n {
-                r.push_start(i, &first[i * OBS_BYTES..(i + 1) * OBS_BYTES]);
-            }
-            envs.push(e);
-            replays.push(r);
-            obs.push(first);
-        }
-        if let Some(p) = self.resume_replay.take() {
-            replays = Self::load_replays(&p, stage.games.len())?;
-            observer.notice(&format!("replay memory restored from {}", p.display()));
-            // The environments restarted: their first frames start new episodes.
-            for (g, r) in replays.iter_mut().enumerate() {
-                for i in 0..envs[g].num_envs() {
-                    r.push_start(i, &obs[g][i * OBS_BYTES..(i + 1) * OBS_BYTES]);
-                }
-            }
-        }
-        let sizes = batch_shares(dqn.batch_size, &stage.weights);
-        let frame_skip = stage.env.frame_skip.max(1) as u64;
-
-        let stage_start = Instant::now();
-        let start_steps = self.state.stage_steps;
-        let mut returns: Vec<f64> = Vec::new();
-        let mut last_loss = None;
-        let mut pending_updates = 0.0f64;
-        // Losses of the last learning phase, for the episodes that end in the next step.
-        let (mut loss_sum, mut loss_n) = (0.0f64, 0u64);
-        let mut since_checkpoint = 0u64;
-        let mut since_eval = 0u64;
-
+        let mut world = self.set_up_world(index, &agent, observer)?;
+        let mut meter = StageMeter::new(self.state.stage_steps);
         while self.budget_done(stage) < 1.0 {
             if stop.load(Ordering::Relaxed) {
-                let p = self.run.progress_checkpoint();
-                self.save(&agent, &p, &replays)?;
+                self.save(&agent, &self.run.progress_checkpoint(), &world.replays)?;
                 return Err(Error::Interrupted);
             }
-            // Act in every game, then let all of them step at once (ale-py's C++ threads).
-            let mut picks = Vec::with_capacity(envs.len());
-            let mut epsilons = Vec::with_capacity(envs.len());
-            for g in 0..envs.len() {
-                let epsilon = agent.epsilon();
-                let p = agent.act(&obs[g], &heads[g], epsilon);
-                let actions: Vec<u32> = p.iter().map(|&a| heads[g].to_env[a].unwrap_or(0)).collect();
-                envs[g].send(&actions)?;
-                pending_updates += actions.len() as f64 / dqn.update_every as f64;
-                picks.push(p);
-                epsilons.push(epsilon);
-            }
-
-            // The environments' steps into memory.
-            for g in 0..envs.len() {
-                let (picks, epsilon) = (&picks[g], epsilons[g]);
-                let step = envs[g].recv()?;
-                let n = picks.len();
-                for i in 0..n {
-                    let o = &step.obs[i * OBS_BYTES..(i + 1) * OBS_BYTES];
-                    if step.reset[i] {
-                        replays[g].push_start(i, o);
-                        continue;
-                    }
-                    let r = if dqn.clip_rewards { step.rewards[i].clamp(-1.0, 1.0) } else { step.rewards[i] };
-                    let terminal = step.terminated[i] || (stage.env.terminal_on_life_loss && step.life_lost[i]);
-                    replays[g].push_step(i, o, picks[i] as u8, r, terminal);
-                }
-                obs[g].copy_from_slice(step.obs);
-                agent.counters.agent_steps += n as u64;
-                agent.counters.frames += n as u64 * frame_skip;
-                self.state.stage_steps += n as u64;
-                self.state.stage_frames += n as u64 * frame_skip;
-                self.state.run_steps += n as u64;
-                self.state.run_frames += n as u64 * frame_skip;
-                since_checkpoint += n as u64;
-                since_eval += n as u64;
-                let finished: Vec<env::EpisodeEnd> = step.finished.to_vec();
-                for e in finished {
-                    self.state.stage_episodes += 1;
-                    agent.counters.episodes += 1;
-                    returns.push(e.raw_return);
-                    let elapsed = stage_start.elapsed().as_secs_f64().max(1e-9);
-                    let record = EpisodeRecord {
-                        kind: "train".into(),
-                        stage: stage.name.clone(),
-                        game: stage.games[g].name.clone(),
-                        episode: self.state.stage_episodes,
-                        agent_steps: self.state.run_steps,
-                        frames: self.state.run_frames,
-                        raw_return: e.raw_return,
-                        clipped_return: e.clipped_return,
-                        length_steps: e.steps,
-                        length_frames: e.frames,
-                        truncated: e.truncated,
-                        mean_loss: (loss_n > 0).then(|| (loss_sum / loss_n as f64) as f32),
-                        epsilon,
-                        wall_s: self.started.elapsed().as_secs_f64(),
-                        steps_per_s: (self.state.stage_steps - start_steps) as f64 / elapsed,
-                    };
-                    self.log.append(&record)?;
-                    observer.episode(&record);
-                }
-            }
-
-            (loss_sum, loss_n) = (0.0, 0);
-            // Learn: `update_every` agent steps per update, once the memory holds enough.
-            let ready = agent.counters.agent_steps >= dqn.learning_starts
-                && replays.iter().zip(&sizes).all(|(r, &b)| b == 0 || r.len() >= b.max(1));
-            while pending_updates >= 1.0 {
-                pending_updates -= 1.0;
-                if !ready {
-                    continue;
-                }
-                let beta = dqn.priority_beta(agent.counters.agent_steps);
-                let Some((mut batch, spans)) = sample_mixed(&replays, &sizes, beta, &mut agent.rng) else { continue };
-                let indices = std::mem::take(&mut batch.indices);
-                let stats = agent.update(batch, &heads);
-                if !stats.loss.is_finite() {
-                    return Err(Error::Diverged { stage: stage.name.clone(), step: self.state.stage_steps, loss: stats.loss, recent: agent.recent_losses().to_vec() });
-                }
-                for (g, (lo, hi)) in spans.iter().enumerate() {
-                    replays[g].update_priorities(&indices[*lo..*hi], &stats.td_errors[*lo..*hi], dqn.priority_eps);
-                }
-                loss_sum += stats.loss as f64;
-                loss_n += 1;
-                last_loss = Some(stats.loss);
-            }
-
-            let elapsed = stage_start.elapsed().as_secs_f64().max(1e-9);
-            let recent = &returns[returns.len().saturating_sub(100)..];
-            observer.progress(&Progress {
-                stage: index,
-                stage_name: stage.name.clone(),
-                steps: self.state.stage_steps,
-                frames: self.state.stage_frames,
-                episodes: self.state.stage_episodes,
-                done: self.budget_done(stage).min(1.0),
-                steps_per_s: (self.state.stage_steps - start_steps) as f64 / elapsed,
-                mean_return: (!recent.is_empty()).then(|| recent.iter().sum::<f64>() / recent.len() as f64),
-                epsilon: agent.epsilon(),
-                loss: last_loss,
-            });
-            if self.plan.eval_every > 0 && since_eval >= self.plan.eval_every {
-                since_eval = 0;
+            let steps_before = self.state.stage_steps;
+            let acted = world.act_and_send(&mut agent)?;
+            self.receive_and_store(index, &mut agent, &mut world, &acted, &mut meter, observer)?;
+            self.learn(index, &mut agent, &mut world, &mut meter)?;
+            observer.progress(&self.progress(index, &agent, &meter));
+            if crossed(steps_before, self.state.stage_steps, self.plan.eval_every) {
                 self.evaluate_during(index, &mut agent, observer)?;
             }
-            if self.plan.checkpoint_every > 0 && since_checkpoint >= self.plan.checkpoint_every {
-                since_checkpoint = 0;
-                let p = self.run.progress_checkpoint();
-                self.save(&agent, &p, &replays)?;
+            if crossed(steps_before, self.state.stage_steps, self.plan.checkpoint_every) {
+                self.save(&agent, &self.run.progress_checkpoint(), &world.replays)?;
             }
         }
         Ok(agent)
+    }
+
+    /// Environments and a memory per game (the stage's capacity split by batch share), reset
+    /// and seeded; a resumed stage gets its saved memories back.
+    fn set_up_world(&mut self, index: usize, agent: &Agent, observer: &mut dyn Observer) -> Result<World> {
+        let stage = &self.plan.stages[index];
+        let dqn = &stage.dqn;
+        let mut world = World {
+            envs: Vec::new(),
+            replays: Vec::new(),
+            obs: Vec::new(),
+            heads: stage.games.iter().map(|g| GameHead::new(g, agent.num_actions())).collect::<Result<_>>()?,
+            batch_sizes: batch_shares(dqn.batch_size, &stage.weights),
+            frame_skip: stage.env.frame_skip.max(1) as u64,
+            update_every: dqn.update_every,
+            pending_updates: 0.0,
+        };
+        for (g, game) in stage.games.iter().enumerate() {
+            let mut env = env::make(game, &stage.env)?;
+            let seed = self.plan.seed.wrapping_mul(7_919).wrapping_add((index * 100 + g) as u64 + self.state.stage_steps);
+            let first = env.reset(seed)?.to_vec();
+            let n = env.num_envs();
+            let capacity = ((dqn.replay_capacity as f32 * stage.weights[g]).ceil() as usize).max(dqn.batch_size);
+            world.replays.push(Replay::new(capacity, &vec![g as u16; n], dqn.prioritized, dqn.priority_alpha, dqn.gamma, dqn.n_step));
+            world.envs.push(env);
+            world.obs.push(first);
+        }
+        if let Some(p) = self.resume_replay.take() {
+            world.replays = Self::load_replays(&p, stage.games.len())?;
+            observer.notice(&format!("replay memory restored from {}", p.display()));
+        }
+        // Every environment's first frame starts an episode (also after a restore: the
+        // environments restarted).
+        for (g, replay) in world.replays.iter_mut().enumerate() {
+            for (i, frame) in world.obs[g].chunks_exact(OBS_BYTES).enumerate() {
+                replay.push_start(i, frame);
+            }
+        }
+        Ok(world)
+    }
+
+    /// The environments' steps into memory; every count advances, every finished episode is
+    /// logged.
+    fn receive_and_store(&mut self, index: usize, agent: &mut Agent, world: &mut World, acted: &[Acted], meter: &mut StageMeter, observer: &mut dyn Observer) -> Result<()> {
+        let stage = &self.plan.stages[index];
+        for (g, act) in acted.iter().enumerate() {
+            let step = world.envs[g].recv()?;
+            for (i, frame) in step.obs.chunks_exact(OBS_BYTES).enumerate().take(act.picks.len()) {
+                if step.reset[i] {
+                    world.replays[g].push_start(i, frame);
+                    continue;
+                }
+                let reward = if stage.dqn.clip_rewards { step.rewards[i].clamp(-1.0, 1.0) } else { step.rewards[i] };
+                let terminal = step.terminated[i] || (stage.env.terminal_on_life_loss && step.life_lost[i]);
+                world.replays[g].push_step(i, frame, act.picks[i] as u8, reward, terminal);
+            }
+            world.obs[g].copy_from_slice(step.obs);
+            self.state.advance(&mut agent.counters, act.picks.len() as u64, world.frame_skip);
+            let finished: Vec<env::EpisodeEnd> = step.finished.to_vec();
+            for end in finished {
+                self.state.stage_episodes += 1;
+                agent.counters.episodes += 1;
+                meter.returns.push(end.raw_return);
+                let record = EpisodeRecord {
+                    mean_loss: meter.mean_loss(),
+                    steps_per_s: meter.steps_per_s(self.state.stage_steps),
+                    ..self.record("train", stage, &stage.games[g].name, self.state.stage_episodes, &end, act.epsilon)
+                };
+                self.log.append(&record)?;
+                observer.episode(&record);
+            }
+        }
+        Ok(())
+    }
+
+    /// `update_every` agent steps per update, once every memory holds its share of a batch.
+    fn learn(&mut self, index: usize, agent: &mut Agent, world: &mut World, meter: &mut StageMeter) -> Result<()> {
+        let stage = &self.plan.stages[index];
+        let dqn = &stage.dqn;
+        meter.start_learning_phase();
+        let ready = agent.counters.agent_steps >= dqn.learning_starts
+            && world.replays.iter().zip(&world.batch_sizes).all(|(r, &b)| b == 0 || r.len() >= b.max(1));
+        while world.pending_updates >= 1.0 {
+            world.pending_updates -= 1.0;
+            if !ready {
+                continue;
+            }
+            let beta = dqn.priority_beta(agent.counters.agent_steps);
+            let Some((mut batch, spans)) = sample_mixed(&world.replays, &world.batch_sizes, beta, &mut agent.rng) else { continue };
+            let indices = std::mem::take(&mut batch.indices);
+            let stats = agent.update(batch, &world.heads);
+            if !stats.loss.is_finite() {
+                return Err(Error::Diverged { stage: stage.name.clone(), step: self.state.stage_steps, loss: stats.loss, recent: agent.recent_losses().to_vec() });
+            }
+            for (g, (lo, hi)) in spans.iter().enumerate() {
+                world.replays[g].update_priorities(&indices[*lo..*hi], &stats.td_errors[*lo..*hi], dqn.priority_eps);
+            }
+            meter.add_loss(stats.loss);
+        }
+        Ok(())
+    }
+
+    fn progress(&self, index: usize, agent: &Agent, meter: &StageMeter) -> Progress {
+        let stage = &self.plan.stages[index];
+        Progress {
+            stage: index,
+            stage_name: stage.name.clone(),
+            steps: self.state.stage_steps,
+            frames: self.state.stage_frames,
+            episodes: self.state.stage_episodes,
+            done: self.budget_done(stage).min(1.0),
+            steps_per_s: meter.steps_per_s(self.state.stage_steps),
+            mean_return: meter.mean_return(),
+            epsilon: agent.epsilon(),
+            loss: meter.last_loss,
+        }
+    }
+
+    /// The one place an episode record is built: the run's counts from the trainer, the
+    /// episode's own figures from `end`.
+    fn record(&self, kind: &str, stage: &StagePlan, game: &str, episode: u64, end: &env::EpisodeEnd, epsilon: f32) -> EpisodeRecord {
+        EpisodeRecord {
+            kind: kind.into(),
+            stage: stage.name.clone(),
+            game: game.into(),
+            episode,
+            agent_steps: self.state.run_steps,
+            frames: self.state.run_frames,
+            raw_return: end.raw_return,
+            clipped_return: end.clipped_return,
+            length_steps: end.steps,
+            length_frames: end.frames,
+            truncated: end.truncated,
+            mean_loss: None,
+            epsilon,
+            wall_s: self.started.elapsed().as_secs_f64(),
+            steps_per_s: 0.0,
+        }
     }
 
     /// Evaluates the agent on the stage's games (fresh envs, evaluation epsilon) and logs each
@@ -509,24 +431,8 @@ impl<'a> Trainer<'a> {
         for (g, game) in stage.games.iter().enumerate() {
             let seed = self.plan.seed.wrapping_add(77_777 + self.state.stage_steps + g as u64);
             let r = evaluation::evaluate(agent, game, &stage.env, self.plan.eval_episodes, self.plan.eval_epsilon, seed)?;
-            for (k, ((&score, &clipped), &frames)) in r.scores.iter().zip(&r.clipped_scores).zip(&r.lengths).enumerate() {
-                let record = EpisodeRecord {
-                    kind: "eval".into(),
-                    stage: stage.name.clone(),
-                    game: game.name.clone(),
-                    episode: k as u64 + 1,
-                    agent_steps: self.state.run_steps,
-                    frames: self.state.run_frames,
-                    raw_return: score,
-                    clipped_return: clipped,
-                    length_steps: frames / stage.env.frame_skip.max(1) as u64,
-                    length_frames: frames,
-                    truncated: false,
-                    mean_loss: None,
-                    epsilon: self.plan.eval_epsilon,
-                    wall_s: self.started.elapsed().as_secs_f64(),
-                    steps_per_s: 0.0,
-                };
+            for (k, end) in r.episode_ends(stage.env.frame_skip).iter().enumerate() {
+                let record = self.record("eval", stage, &game.name, k as u64 + 1, end, self.plan.eval_epsilon);
                 self.log.append(&record)?;
                 observer.episode(&record);
             }
@@ -552,6 +458,85 @@ impl<'a> Trainer<'a> {
         }
         crate::fsutil::write_atomic(&self.run.path.join("report.md"), text.as_bytes())
     }
+}
+
+/// What one stage trains in: per game a vector env, a replay memory, the latest observations
+/// and the head's action mapping.
+struct World {
+    envs: Vec<Box<dyn VecEnv>>,
+    replays: Vec<Replay>,
+    obs: Vec<Vec<u8>>,
+    heads: Vec<GameHead>,
+    /// Each game's share of a batch.
+    batch_sizes: Vec<usize>,
+    frame_skip: u64,
+    update_every: u32,
+    /// Updates earned and not yet done: one per `update_every` agent steps.
+    pending_updates: f64,
+}
+
+/// What the agent chose in one game's environments this step.
+struct Acted {
+    picks: Vec<usize>,
+    epsilon: f32,
+}
+
+impl World {
+    /// Acts in every game and sends the actions, so that all games' environments step at once
+    /// (ale-py's C++ threads).
+    fn act_and_send(&mut self, agent: &mut Agent) -> Result<Vec<Acted>> {
+        let mut acted = Vec::with_capacity(self.envs.len());
+        for g in 0..self.envs.len() {
+            let epsilon = agent.epsilon();
+            let picks = agent.act(&self.obs[g], &self.heads[g], epsilon);
+            let actions: Vec<u32> = picks.iter().map(|&a| self.heads[g].to_env[a].unwrap_or(0)).collect();
+            self.envs[g].send(&actions)?;
+            self.pending_updates += actions.len() as f64 / self.update_every as f64;
+            acted.push(Acted { picks, epsilon });
+        }
+        Ok(acted)
+    }
+}
+
+/// A stage's running figures for progress lines and episode records.
+struct StageMeter {
+    started: Instant,
+    start_steps: u64,
+    returns: Vec<f64>,
+    last_loss: Option<f32>,
+    /// Losses of the last learning phase, for the episodes that end in the next step.
+    loss_sum: f64,
+    loss_n: u64,
+}
+
+impl StageMeter {
+    fn new(start_steps: u64) -> Self {
+        Self { started: Instant::now(), start_steps, returns: Vec::new(), last_loss: None, loss_sum: 0.0, loss_n: 0 }
+    }
+    fn start_learning_phase(&mut self) {
+        (self.loss_sum, self.loss_n) = (0.0, 0);
+    }
+    fn add_loss(&mut self, loss: f32) {
+        self.loss_sum += loss as f64;
+        self.loss_n += 1;
+        self.last_loss = Some(loss);
+    }
+    fn mean_loss(&self) -> Option<f32> {
+        (self.loss_n > 0).then(|| (self.loss_sum / self.loss_n as f64) as f32)
+    }
+    fn steps_per_s(&self, stage_steps: u64) -> f64 {
+        (stage_steps - self.start_steps) as f64 / self.started.elapsed().as_secs_f64().max(1e-9)
+    }
+    /// Mean raw return of the stage's last 100 episodes.
+    fn mean_return(&self) -> Option<f64> {
+        let recent = &self.returns[self.returns.len().saturating_sub(100)..];
+        (!recent.is_empty()).then(|| recent.iter().sum::<f64>() / recent.len() as f64)
+    }
+}
+
+/// Whether a count going from `before` to `after` passed a multiple of `every` (0: never).
+fn crossed(before: u64, after: u64, every: u64) -> bool {
+    every > 0 && after / every > before / every
 }
 
 /// Splits a batch of `total` by `weights`, summing exactly to `total`.

@@ -72,6 +72,18 @@ impl Default for EnvConfig {
     }
 }
 
+impl EnvConfig {
+    /// Problems with the values, each naming its key.
+    pub fn problems(&self) -> Vec<String> {
+        let mut p = crate::problems::Problems::default();
+        p.at_least_one("num_envs", self.num_envs as u64);
+        p.unit("repeat_action_probability", self.repeat_action_probability);
+        p.at_least_one("frame_skip", self.frame_skip.into());
+        p.at_least_one("max_episode_frames", self.max_episode_frames.into());
+        p.0
+    }
+}
+
 /// One finished episode, with its raw (unclipped) game score.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeEnd {

@@ -44,6 +44,24 @@ pub struct EvalResult {
     pub human_normalized: Option<f64>,
 }
 
+impl EvalResult {
+    /// Each evaluation episode as an episode end (lengths in agent steps of `frame_skip`
+    /// frames; evaluation episodes are never truncated by uga).
+    pub fn episode_ends(&self, frame_skip: u32) -> Vec<crate::env::EpisodeEnd> {
+        let skip = frame_skip.max(1) as u64;
+        (0..self.scores.len())
+            .map(|k| crate::env::EpisodeEnd {
+                env: 0,
+                raw_return: self.scores[k],
+                clipped_return: self.clipped_scores[k],
+                steps: self.lengths[k] / skip,
+                frames: self.lengths[k],
+                truncated: false,
+            })
+            .collect()
+    }
+}
+
 /// Mean and (population) standard deviation.
 pub fn mean_std(x: &[f64]) -> (f64, f64) {
     if x.is_empty() {

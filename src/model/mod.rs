@@ -68,6 +68,15 @@ pub struct QNetwork {
 }
 
 impl QNetworkConfig {
+    /// Trainable parameters (weights and biases) of the network this config builds.
+    pub fn num_params(&self) -> usize {
+        let [c1, c2, c3] = self.channels;
+        let conv = |i: usize, o: usize, k: usize| i * o * k * k + o;
+        let linear = |i: usize, o: usize| i * o + o;
+        let value = if self.dueling { linear(self.hidden, 1) } else { 0 };
+        conv(STACK, c1, 8) + conv(c1, c2, 4) + conv(c2, c3, 3) + linear(encoder_features(self.channels), self.hidden) + linear(self.hidden, self.num_actions) + value
+    }
+
     /// The shared 18-action network.
     pub fn canonical() -> Self {
         Self::new()

@@ -46,6 +46,19 @@ pub fn collect<M: Module>(module: &M) -> NamedParams {
     c.out
 }
 
+/// Draws every parameter of a freshly built module now. Burn initialises parameters lazily, on
+/// their first use: a seeded init must draw them before another thread's init draws from the
+/// same generator.
+pub fn materialize<M: Module>(module: &M) {
+    struct Touch;
+    impl ModuleVisitor for Touch {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let _ = param.val();
+        }
+    }
+    module.visit(&mut Touch);
+}
+
 /// Names and shapes of a module's parameters.
 pub fn shapes<M: Module>(module: &M) -> BTreeMap<String, Vec<usize>> {
     struct Shapes {

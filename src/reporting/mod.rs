@@ -78,14 +78,14 @@ impl EpisodeLog {
 
 /// Reads an episode log, skipping a torn final line.
 pub fn read_log(path: &Path) -> Result<Vec<EpisodeRecord>> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let text = std::fs::read_to_string(path).map_err(|e| Error::unreadable(path, e))?;
     let lines: Vec<&str> = text.lines().collect();
     let mut out = Vec::with_capacity(lines.len());
     for (i, l) in lines.iter().enumerate() {
         match serde_json::from_str(l) {
             Ok(r) => out.push(r),
             Err(_) if i + 1 == lines.len() => break,
-            Err(e) => return Err(Error::Invalid(format!("{}:{}: not an episode record: {e}", path.display(), i + 1))),
+            Err(e) => return Err(Error::input(path, format!("line {} is not an episode record: {e}", i + 1))),
         }
     }
     Ok(out)

@@ -1,0 +1,106 @@
+//! The plan: a curriculum resolved into the work it describes, every value checked. Training,
+//! evaluation and reports read a plan, never the file.
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+use super::{Budget, OnHeadMismatch, PartInit};
+use crate::agent::DqnConfig;
+use crate::env::{EnvConfig, GameSpec};
+use crate::model::QNetworkConfig;
+
+/// Where a stage's network comes from, resolved.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Source {
+    Fresh,
+    /// An earlier stage of this plan (index).
+    Stage(usize),
+    Checkpoint(PathBuf),
+}
+
+/// A validated stage.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StagePlan {
+    pub name: String,
+    pub games: Vec<GameSpec>,
+    /// Batch share per game (sums to 1).
+    pub weights: Vec<f32>,
+    pub budget: Budget,
+    pub env: EnvConfig,
+    pub dqn: DqnConfig,
+    pub source: Source,
+    pub import_encoder: Option<PathBuf>,
+    pub encoder: PartInit,
+    pub head: PartInit,
+    /// Convolutions that get no gradient.
+    pub freeze_layers: usize,
+    pub on_head_mismatch: OnHeadMismatch,
+}
+
+/// Zero-shot evaluation after training, resolved.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvaluatePlan {
+    pub games: Vec<GameSpec>,
+    pub episodes: usize,
+    pub epsilon: f32,
+    pub env: EnvConfig,
+}
+
+/// A curriculum validated into the work it describes. Nothing is trained or written until a
+/// plan exists.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Plan {
+    pub name: String,
+    pub seed: u64,
+    pub device: String,
+    pub network: QNetworkConfig,
+    pub checkpoint_every: u64,
+    pub save_replay: bool,
+    /// Evaluations during training: every this many agent steps (0: none).
+    pub eval_every: u64,
+    pub eval_episodes: usize,
+    pub eval_epsilon: f32,
+    pub stages: Vec<StagePlan>,
+    pub evaluate: Option<EvaluatePlan>,
+    /// The file it came from.
+    pub source_file: Option<PathBuf>,
+}
+
+impl Plan {
+    /// A human summary: stages, games, budgets, what is loaded and frozen.
+    pub fn describe(&self) -> String {
+        use std::fmt::Write;
+        let mut s = String::new();
+        let _ = writeln!(s, "curriculum `{}`  seed {}  device {}  head {} actions{}", self.name, self.seed, self.device, self.network.num_actions,
+            if self.network.dueling { ", dueling" } else { "" });
+        for (i, st) in self.stages.iter().enumerate() {
+            let games: Vec<String> = st.games.iter().zip(&st.weights).map(|(g, w)| if st.games.len() > 1 { format!("{} ({:.0}%)", g.name, w * 100.0) } else { g.name.clone() }).collect();
+            let budget = match (st.budget.frames, st.budget.steps, st.budget.episodes) {
+                (Some(f), _, _) => format!("{f} frames"),
+                (_, Some(n), _) => format!("{n} steps"),
+                (_, _, Some(e)) => format!("{e} episodes"),
+                _ => "?".into(),
+            };
+            let from = match &st.source {
+                Source::Fresh => match &st.import_encoder { Some(p) => format!("PyTorch encoder {}", p.display()), None => "scratch".into() },
+                Source::Stage(j) => format!("stage `{}`", self.stages[*j].name),
+                Source::Checkpoint(p) => p.display().to_string(),
+            };
+            let part = |p: PartInit| match p {
+                PartInit::Fresh => "fresh",
+                PartInit::Load => "load",
+                PartInit::LoadFreeze => "load+freeze",
+            };
+            let freeze = if st.freeze_layers > 0 && st.freeze_layers < 3 { format!(" (first {} conv frozen)", st.freeze_layers) } else { String::new() };
+            let flavour: String = [st.env.mode.map(|m| format!("  mode {m}")), st.env.difficulty.map(|d| format!("  difficulty {d}"))].into_iter().flatten().collect();
+            let _ = writeln!(s, "  {}. {:<28} {:<40} {:>16}  from {}: encoder {}{}, head {}  envs {} sticky {}{}",
+                i + 1, st.name, games.join(" + "), budget, from, part(st.encoder), freeze, part(st.head), st.env.num_envs, st.env.repeat_action_probability, flavour);
+        }
+        if let Some(e) = &self.evaluate {
+            let games: Vec<&str> = e.games.iter().map(|g| g.name.as_str()).collect();
+            let _ = writeln!(s, "  then zero-shot on {} ({} episodes, epsilon {})", games.join(", "), e.episodes, e.epsilon);
+        }
+        s
+    }
+}

@@ -1,0 +1,251 @@
+//! The file's schema resolved into a [`Plan`]: presets and overrides merged, every value checked
+//! against its range, games looked up, sequential stages expanded, sources named. Pure: the
+//! files a plan names are checked by [`super::sources`].
+
+use std::path::Path;
+
+use super::file::{overlay, CurriculumFile, HeadKind, StageFile};
+use super::{Budget, Ctx, EvaluatePlan, OnHeadMismatch, PartInit, Plan, Schedule, Source, StagePlan};
+use crate::agent::DqnConfig;
+use crate::env::{games, EnvConfig, GameSpec};
+use crate::model::QNetworkConfig;
+use crate::problems::Problems;
+use crate::Result;
+
+/// Everything of the file that every stage starts from.
+struct Defaults {
+    dqn: DqnConfig,
+    env: EnvConfig,
+}
+
+/// Resolves a read file into a plan; `scale` multiplies every budget.
+pub(super) fn resolve(file: &CurriculumFile, ctx: &Ctx, scale: f64) -> Result<Plan> {
+    if !(scale > 0.0 && scale.is_finite()) {
+        return Err(ctx.err(&[], format!("--scale must be a positive number, not {scale}")));
+    }
+    let mut p = Problems::default();
+    p.unit("eval_epsilon", file.eval_epsilon);
+    p.at_least_one("eval_episodes", file.eval_episodes as u64);
+    if let Some(m) = p.0.first() {
+        return Err(ctx.err(&["eval_"], m.clone()));
+    }
+    if file.stages.is_empty() {
+        return Err(ctx.err(&[], "a curriculum needs at least one [[stage]] with games and a budget"));
+    }
+    let defaults = Defaults {
+        dqn: overlay(&DqnConfig::preset(file.preset), file.agent.as_ref(), "agent").map_err(|m| ctx.err(&["[agent]"], m))?,
+        env: overlay(&EnvConfig::default(), file.env.as_ref(), "env").map_err(|m| ctx.err(&["[env]"], m))?,
+    };
+    let device = file.device.clone().unwrap_or_else(|| "flex".into());
+    crate::agent::device(&device).map_err(|e| ctx.err(&["device"], e.to_string()))?;
+
+    let mut stages: Vec<StagePlan> = Vec::new();
+    for (si, st) in file.stages.iter().enumerate() {
+        let plan = resolve_stage(si, st, &stages, &defaults, ctx, scale)?;
+        let schedule = st.schedule.unwrap_or(file.schedule);
+        if schedule == Schedule::Sequential && plan.games.len() > 1 {
+            stages.extend(sequential(plan, stages.len()));
+        } else {
+            stages.push(plan);
+        }
+    }
+    let mut names: Vec<&str> = stages.iter().map(|s| s.name.as_str()).collect();
+    names.sort();
+    if let Some(w) = names.windows(2).find(|w| w[0] == w[1]) {
+        return Err(ctx.err(&[&format!("\"{}\"", w[0])], format!("two stages are named `{}`; stage names must be unique", w[0])));
+    }
+    let network = resolve_network(file, &stages, ctx)?;
+    let evaluate = match &file.evaluate {
+        None => None,
+        Some(e) => Some(resolve_evaluate(e, &defaults, ctx)?),
+    };
+    Ok(Plan {
+        name: file.name.clone().unwrap_or_else(|| ctx.path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or("run".into())),
+        seed: file.seed,
+        device,
+        network,
+        checkpoint_every: file.checkpoint_every,
+        save_replay: file.save_replay,
+        eval_every: file.eval_every,
+        eval_episodes: file.eval_episodes,
+        eval_epsilon: file.eval_epsilon,
+        stages,
+        evaluate,
+        source_file: Some(ctx.path.to_path_buf()),
+    })
+}
+
+fn resolve_game(name: &str, ctx: &Ctx) -> Result<GameSpec> {
+    games::resolve(name).map_err(|e| ctx.err(&[&format!("\"{name}\"")], e.to_string()))
+}
+
+/// One `[[stage]]` table, before a sequential stage of several games is expanded.
+fn resolve_stage(si: usize, st: &StageFile, earlier: &[StagePlan], defaults: &Defaults, ctx: &Ctx, scale: f64) -> Result<StagePlan> {
+    let label = st.name.clone().unwrap_or_else(|| format!("stage {}", si + 1));
+    let here = |m: String| ctx.err(&[&format!("name = \"{label}\"")], format!("[[stage]] `{label}`: {m}"));
+    if st.games.is_empty() {
+        return Err(here("`games` is empty; list at least one game".into()));
+    }
+    let specs: Vec<GameSpec> = st.games.iter().map(|g| resolve_game(g, ctx)).collect::<Result<_>>()?;
+    let dqn = overlay(&defaults.dqn, st.agent.as_ref(), "stage.agent").map_err(here)?;
+    if let Some(p) = dqn.problems().first() {
+        return Err(ctx.err(&["[agent]", "agent"], format!("`{label}`: agent.{p}")));
+    }
+    let env = overlay(&defaults.env, st.env.as_ref(), "stage.env").map_err(here)?;
+    if let Some(p) = env.problems().first() {
+        return Err(ctx.err(&["[env]", "env"], format!("`{label}`: env.{p}")));
+    }
+    for s in &specs {
+        s.check_flavour(env.mode, env.difficulty).map_err(|e| here(e.to_string()))?;
+    }
+    let budget = resolve_budget(&st.budget, scale).map_err(here)?;
+    let weights = match &st.weights {
+        None => vec![1.0 / specs.len() as f32; specs.len()],
+        Some(w) if w.len() != specs.len() || w.iter().any(|&x| !x.is_finite() || x <= 0.0) => {
+            return Err(here(format!("`weights` needs one positive number per game ({} games)", specs.len())));
+        }
+        Some(w) => {
+            let s: f32 = w.iter().sum();
+            w.iter().map(|x| x / s).collect()
+        }
+    };
+    let init = &st.init;
+    let dir = ctx.path.parent().unwrap_or(Path::new("."));
+    let source = match init.from.as_deref() {
+        None => Source::Fresh,
+        Some("previous") if si == 0 => return Err(here("`init.from = \"previous\"` in the first stage: there is no previous stage".into())),
+        Some("previous") => Source::Stage(earlier.len() - 1),
+        Some(s) if s.starts_with("stage:") => {
+            let want = &s["stage:".len()..];
+            match earlier.iter().position(|p| p.name == want) {
+                Some(i) => Source::Stage(i),
+                None => return Err(here(format!("`init.from = \"{s}\"`: no earlier stage is named `{want}`"))),
+            }
+        }
+        Some(p) => Source::Checkpoint(dir.join(p)),
+    };
+    let import_encoder = init.import_encoder.as_ref().map(|p| dir.join(p));
+    let has_source = source != Source::Fresh || import_encoder.is_some();
+    if !has_source && (init.encoder != PartInit::Fresh || init.head != PartInit::Fresh) {
+        return Err(here("`init.encoder` or `init.head` loads, but `init.from` names nothing to load from".into()));
+    }
+    if has_source && init.encoder == PartInit::Fresh && init.head == PartInit::Fresh {
+        return Err(here("`init.from` is set but both encoder and head are fresh; set `encoder = \"load\"` or `\"load+freeze\"`".into()));
+    }
+    if import_encoder.is_some() && init.head != PartInit::Fresh && source == Source::Fresh {
+        return Err(here("an imported PyTorch encoder has no head; use `head = \"fresh\"`".into()));
+    }
+    let freeze_layers = match (init.encoder, init.freeze_layers) {
+        (PartInit::LoadFreeze, None) => 3,
+        (PartInit::LoadFreeze, Some(k)) if (1..=3).contains(&k) => k,
+        (PartInit::LoadFreeze, Some(k)) => return Err(here(format!("`init.freeze_layers` must be 1, 2 or 3, not {k}"))),
+        (_, Some(_)) => return Err(here("`init.freeze_layers` freezes a loaded encoder: set `encoder = \"load+freeze\"`".into())),
+        (_, None) => 0,
+    };
+    Ok(StagePlan {
+        name: label,
+        games: specs,
+        weights,
+        budget,
+        env,
+        dqn,
+        source,
+        import_encoder,
+        encoder: init.encoder,
+        head: init.head,
+        freeze_layers,
+        on_head_mismatch: init.on_head_mismatch,
+    })
+}
+
+/// Exactly one positive budget, scaled (never below 1).
+fn resolve_budget(b: &Budget, scale: f64) -> std::result::Result<Budget, String> {
+    let set = [b.frames, b.steps, b.episodes];
+    if set.iter().filter(|b| b.is_some()).count() != 1 {
+        return Err("`budget` needs exactly one of frames, steps or episodes, e.g. budget = { episodes = 500 }".into());
+    }
+    if set.contains(&Some(0)) {
+        return Err("a budget must be positive".into());
+    }
+    let scaled = |v: Option<u64>| v.map(|b| ((b as f64 * scale).ceil() as u64).max(1));
+    Ok(Budget { frames: scaled(b.frames), steps: scaled(b.steps), episodes: scaled(b.episodes) })
+}
+
+/// A sequential stage of several games as one stage per game, each continuing from the one
+/// before; `first` is the index the first of them gets.
+fn sequential(plan: StagePlan, first: usize) -> Vec<StagePlan> {
+    let games = plan.games.clone();
+    games
+        .iter()
+        .enumerate()
+        .map(|(gi, g)| {
+            let mut p = plan.clone();
+            p.name = format!("{}/{}", plan.name, g.name);
+            p.games = vec![g.clone()];
+            p.weights = vec![1.0];
+            if gi > 0 {
+                p.source = Source::Stage(first + gi - 1);
+                p.import_encoder = None;
+                p.encoder = PartInit::Load;
+                p.head = PartInit::Load;
+                p.freeze_layers = 0;
+            }
+            p
+        })
+        .collect()
+}
+
+/// The network's shape, and the checks that its head fits every stage's games.
+fn resolve_network(file: &CurriculumFile, stages: &[StagePlan], ctx: &Ctx) -> Result<QNetworkConfig> {
+    let n = &file.network;
+    let num_actions = match n.head {
+        HeadKind::Canonical => crate::env::NUM_CANONICAL,
+        HeadKind::Minimal => stages[0].games[0].actions.len(),
+    };
+    if n.channels.contains(&0) || n.hidden == 0 {
+        return Err(ctx.err(&["[network]"], "[network] channels and hidden must be positive"));
+    }
+    let network = QNetworkConfig::new()
+        .with_num_actions(num_actions)
+        .with_channels(n.channels)
+        .with_hidden(n.hidden)
+        .with_dueling(n.dueling)
+        .with_frame_difference(n.frame_difference);
+    if num_actions == crate::env::NUM_CANONICAL {
+        return Ok(network);
+    }
+    // A minimal head fits only games with the same action count, unless the stage re-inits it.
+    for s in stages {
+        for g in &s.games {
+            if g.actions.len() != num_actions && s.head == PartInit::Load && s.on_head_mismatch == OnHeadMismatch::Error {
+                return Err(ctx.err(
+                    &["on_head_mismatch"],
+                    format!(
+                        "`{}`: the minimal head has {num_actions} actions but {} has {}; set on_head_mismatch = \"reinit\" or use head = \"canonical\"",
+                        s.name,
+                        g.name,
+                        g.actions.len()
+                    ),
+                ));
+            }
+        }
+        if s.games.len() > 1 && s.games.iter().any(|g| g.actions.len() != s.games[0].actions.len()) {
+            return Err(ctx.err(&["[network]"], format!("`{}` interleaves games with different action counts; use [network] head = \"canonical\"", s.name)));
+        }
+    }
+    Ok(network)
+}
+
+fn resolve_evaluate(e: &super::EvaluateFile, defaults: &Defaults, ctx: &Ctx) -> Result<EvaluatePlan> {
+    let env = overlay(&defaults.env, e.env.as_ref(), "evaluate.env").map_err(|m| ctx.err(&["[evaluate]"], m))?;
+    if let Some(p) = env.problems().first() {
+        return Err(ctx.err(&["[evaluate]"], format!("[evaluate] env.{p}")));
+    }
+    let mut p = Problems::default();
+    p.at_least_one("[evaluate] episodes", e.episodes as u64);
+    p.unit("[evaluate] epsilon", e.epsilon);
+    if let Some(m) = p.0.first() {
+        return Err(ctx.err(&["[evaluate]"], m.clone()));
+    }
+    Ok(EvaluatePlan { games: e.games.iter().map(|g| resolve_game(g, ctx)).collect::<Result<_>>()?, episodes: e.episodes, epsilon: e.epsilon, env })
+}

@@ -1,0 +1,104 @@
+//! What a plan will ask of the machine, estimated before any work starts: memory (replay
+//! frames, environments, networks) against what the machine has available.
+
+use serde::Serialize;
+
+use super::Plan;
+use crate::agent::Replay;
+use crate::env::{GameKind, OBS_BYTES};
+use crate::{Error, Result};
+
+/// One ALE environment in ale-py's vector env: the emulator, its screen buffers and the
+/// frame stack (measured 1.5 MiB resident per env for 8 and for 64 SpaceInvaders envs after
+/// 100 steps), with uga's per-env step buffers, rounded up.
+pub const ALE_ENV_BYTES: u64 = 2 << 20;
+/// One toy environment: its frame stack and a little state.
+const TOY_ENV_BYTES: u64 = 2 * OBS_BYTES as u64;
+/// The process before any stage: Python with ale-py, Burn, the binary (measured resident
+/// memory of a started run with the smallest plan).
+pub const BASE_BYTES: u64 = 400 << 20;
+/// Learner memory per sample of a batch: activations of the online forward and backward and
+/// of the target forward, with the per-thread workspace (an upper bound of the host learner's
+/// buffers at batch 32 and 128).
+const LEARNER_BYTES_PER_SAMPLE: u64 = 1 << 20;
+
+/// The peak memory of a plan, by part, in bytes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct MemoryEstimate {
+    /// The stage with the largest need (index into the plan's stages).
+    pub stage: usize,
+    pub replay: u64,
+    pub envs: u64,
+    /// Parameters, target copy, gradients and Adam's moments, plus the learner's batch buffers.
+    pub learner: u64,
+    pub base: u64,
+}
+
+impl MemoryEstimate {
+    pub fn total(&self) -> u64 {
+        self.replay + self.envs + self.learner + self.base
+    }
+
+    /// `replay 7.1 GiB + environments 0.0 GiB + ...`, for messages and `uga check`.
+    pub fn detail(&self) -> String {
+        use crate::error::gib;
+        format!(
+            "replay {} + environments {} + learner {} + process {}",
+            gib(self.replay),
+            gib(self.envs),
+            gib(self.learner),
+            gib(self.base)
+        )
+    }
+}
+
+/// The largest memory any stage of `plan` needs while it trains (stages run one at a time).
+pub fn estimate(plan: &Plan) -> MemoryEstimate {
+    let params = plan.network.num_params() as u64;
+    (0..plan.stages.len())
+        .map(|i| {
+            let s = &plan.stages[i];
+            let d = &s.dqn;
+            let replay: u64 = s
+                .weights
+                .iter()
+                .map(|w| {
+                    let capacity = ((d.replay_capacity as f32 * w).ceil() as usize).max(d.batch_size);
+                    Replay::bytes_for(capacity, s.env.num_envs, d.prioritized, d.n_step) as u64
+                })
+                .sum();
+            let per_env = |kind: &GameKind| match kind {
+                GameKind::Toy(_) => TOY_ENV_BYTES,
+                _ => ALE_ENV_BYTES,
+            };
+            let envs = s.games.iter().map(|g| per_env(&g.kind) * s.env.num_envs as u64).sum();
+            let learner = params * 4 * 6 + d.batch_size as u64 * LEARNER_BYTES_PER_SAMPLE;
+            MemoryEstimate { stage: i, replay, envs, learner, base: BASE_BYTES }
+        })
+        .max_by_key(MemoryEstimate::total)
+        .expect("a plan has stages")
+}
+
+/// Memory the kernel says is available to a new allocation (`MemAvailable`), if it says.
+pub fn available_memory() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
+/// Refuses a plan whose estimate exceeds the available memory.
+pub fn check_memory(plan: &Plan) -> Result<MemoryEstimate> {
+    let e = estimate(plan);
+    if let Some(available) = available_memory()
+        && e.total() > available
+    {
+        return Err(Error::TooBig {
+            what: format!("curriculum `{}` (stage `{}`)", plan.name, plan.stages[e.stage].name),
+            needed: e.total(),
+            available,
+            detail: e.detail(),
+        });
+    }
+    Ok(e)
+}
