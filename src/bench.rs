@@ -6,10 +6,10 @@ use std::time::Instant;
 
 use rand::{Rng, SeedableRng};
 
+use crate::Result;
 use crate::agent::{Agent, DqnConfig, GameHead, LearnerKind, Preset, Replay};
 use crate::env::{self, EnvConfig, OBS_BYTES, toy::ToyGame};
 use crate::model::QNetworkConfig;
-use crate::Result;
 
 /// One measured figure: a machine-readable line and its parts.
 #[derive(Debug, Clone, PartialEq)]
@@ -21,7 +21,10 @@ pub struct Figure {
 
 impl Figure {
     fn new(name: &str, fields: &[(&str, String)]) -> Self {
-        Self { name: name.into(), fields: fields.iter().map(|(k, v)| (k.to_string(), v.clone())).collect() }
+        Self {
+            name: name.into(),
+            fields: fields.iter().map(|(k, v)| (k.to_string(), v.clone())).collect(),
+        }
     }
     /// `bench NAME k=v k=v ...`
     pub fn line(&self) -> String {
@@ -101,7 +104,11 @@ impl std::str::FromStr for Part {
             "toy" => Part::Toy,
             "train" => Part::Train,
             "env" => Part::Env,
-            other => return Err(crate::Error::Usage(format!("no benchmark part `{other}`: use learner, memory, toy, train or env"))),
+            other => {
+                return Err(crate::Error::Usage(format!(
+                    "no benchmark part `{other}`: use learner, memory, toy, train or env"
+                )));
+            }
         })
     }
 }
@@ -114,7 +121,14 @@ pub fn run(cfg: &BenchConfig, mut report: impl FnMut(&Figure)) -> Result<()> {
     }
     if wants(Part::Memory) {
         let r = Replay::new(1_000_000, &[0; 8], false, 0.6, 0.99, 1);
-        report(&Figure::new("replay_bytes", &[("transitions", "1000000".into()), ("bytes", r.bytes().to_string()), ("gb", format!("{:.2}", r.bytes() as f64 / 1e9))]));
+        report(&Figure::new(
+            "replay_bytes",
+            &[
+                ("transitions", "1000000".into()),
+                ("bytes", r.bytes().to_string()),
+                ("gb", format!("{:.2}", r.bytes() as f64 / 1e9)),
+            ],
+        ));
         drop(r);
     }
     if wants(Part::Toy) {
@@ -135,7 +149,10 @@ fn learner_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Resul
     let head = GameHead::new(&spec, 18)?;
 
     // A replay of real toy frames to sample learning batches from.
-    let mut e = env::make(&spec, &EnvConfig { num_envs: 16, repeat_action_probability: 0.0, ..Default::default() })?;
+    let mut e = env::make(
+        &spec,
+        &EnvConfig { num_envs: 16, repeat_action_probability: 0.0, ..Default::default() },
+    )?;
     let first = e.reset(0)?.to_vec();
     let mut replay = Replay::new(20_000, &[0; 16], true, 0.6, 0.99, 1);
     for i in 0..16 {
@@ -148,7 +165,17 @@ fn learner_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Resul
         let s = e.step(&a)?;
         for i in 0..16 {
             let o = &s.obs[i * OBS_BYTES..(i + 1) * OBS_BYTES];
-            if s.reset[i] { replay.push_start(i, o) } else { replay.push_step(i, o, spec.actions.canonical(a[i] as usize), s.rewards[i], s.terminated[i]) }
+            if s.reset[i] {
+                replay.push_start(i, o)
+            } else {
+                replay.push_step(
+                    i,
+                    o,
+                    spec.actions.canonical(a[i] as usize),
+                    s.rewards[i],
+                    s.terminated[i],
+                )
+            }
         }
         obs.copy_from_slice(s.obs);
     }
@@ -164,14 +191,19 @@ fn learner_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Resul
     for &batch in &cfg.batches {
         for &learner in &learners {
             let dqn = DqnConfig { batch_size: batch, ..DqnConfig::preset(Preset::Paper) };
-            agents.push((batch, learner, Agent::with_learner(QNetworkConfig::new(), dqn, &device, 0, learner)));
+            agents.push((
+                batch,
+                learner,
+                Agent::with_learner(QNetworkConfig::new(), dqn, &device, 0, learner),
+            ));
         }
     }
     let mut actor = Agent::new(QNetworkConfig::new(), DqnConfig::default(), &device, 0);
     let mut ours: Vec<Vec<f64>> = vec![Vec::new(); agents.len()];
     let mut act_times = Vec::new();
     let mut ratios: Vec<Vec<f64>> = vec![Vec::new(); agents.len()];
-    let (mut torch_medians, mut act_ratios, mut torch_act): (Vec<Vec<f64>>, Vec<f64>, Vec<f64>) = (vec![Vec::new(); agents.len()], Vec::new(), Vec::new());
+    let (mut torch_medians, mut act_ratios, mut torch_act): (Vec<Vec<f64>>, Vec<f64>, Vec<f64>) =
+        (vec![Vec::new(); agents.len()], Vec::new(), Vec::new());
     for _ in 0..rounds {
         let torch = if cfg.torch { Some(torch_update(cfg)?) } else { None };
         for (k, (batch, _, agent)) in agents.iter_mut().enumerate() {
@@ -208,7 +240,12 @@ fn learner_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Resul
     }
     for (k, (batch, learner, _)) in agents.iter().enumerate() {
         let (med, min) = median_min(ours[k].clone());
-        let mut fields = vec![("batch", batch.to_string()), ("learner", learner_name(*learner).into()), ("median", format!("{med:.1}")), ("min", format!("{min:.1}"))];
+        let mut fields = vec![
+            ("batch", batch.to_string()),
+            ("learner", learner_name(*learner).into()),
+            ("median", format!("{med:.1}")),
+            ("min", format!("{min:.1}")),
+        ];
         if *learner == LearnerKind::Host && !ratios[k].is_empty() {
             fields.push(("torch_median", format!("{:.1}", median_min(torch_medians[k].clone()).0)));
             fields.push(("ratio", format!("{:.2}", median_min(ratios[k].clone()).0)));
@@ -224,7 +261,14 @@ fn learner_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Resul
             times.push(t.elapsed().as_secs_f64() * 1e3);
         }
         let (med, min) = median_min(times);
-        report(&Figure::new("replay_sample_ms", &[("batch", batch.to_string()), ("median", format!("{med:.2}")), ("min", format!("{min:.2}"))]));
+        report(&Figure::new(
+            "replay_sample_ms",
+            &[
+                ("batch", batch.to_string()),
+                ("median", format!("{med:.2}")),
+                ("min", format!("{min:.2}")),
+            ],
+        ));
     }
     let (med, min) = median_min(act_times);
     let mut fields = vec![("median", format!("{med:.2}")), ("min", format!("{min:.2}"))];
@@ -250,7 +294,15 @@ fn toy_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Result<()
             steps += n;
         }
         let fps = steps as f64 * 4.0 / t.elapsed().as_secs_f64();
-        report(&Figure::new("toy_fps", &[("game", game.id().into()), ("envs", n.to_string()), ("threads", "1".into()), ("fps", format!("{fps:.0}"))]));
+        report(&Figure::new(
+            "toy_fps",
+            &[
+                ("game", game.id().into()),
+                ("envs", n.to_string()),
+                ("threads", "1".into()),
+                ("fps", format!("{fps:.0}")),
+            ],
+        ));
     }
     Ok(())
 }
@@ -266,7 +318,13 @@ fn train_figure(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Result<(
         }
     }
     let ours = ours.iter().sum::<f64>() / ours.len() as f64;
-    let mut fields = vec![("game", spec.id.clone()), ("envs", "8".into()), ("steps", cfg.train_steps.to_string()), ("preset", "paper".into()), ("uga", format!("{ours:.1}"))];
+    let mut fields = vec![
+        ("game", spec.id.clone()),
+        ("envs", "8".into()),
+        ("steps", cfg.train_steps.to_string()),
+        ("preset", "paper".into()),
+        ("uga", format!("{ours:.1}")),
+    ];
     if cfg.torch {
         fields.push(("torch", format!("{:.1}", theirs.iter().sum::<f64>() / theirs.len() as f64)));
         fields.push(("ratio", format!("{:.2}", ratios.iter().sum::<f64>() / ratios.len() as f64)));
@@ -378,9 +436,14 @@ fn run_torch(script: &str, args: &[String]) -> Result<String> {
     use crate::env::ale;
     ale::ensure_gymnasium()?;
     let torch_dir = crate::uga_home().join("torch");
-    let path = std::env::join_paths([torch_dir.clone(), ale::python_dir()]).map_err(|e| crate::Error::Invalid(e.to_string()))?;
+    let path = std::env::join_paths([torch_dir.clone(), ale::python_dir()])
+        .map_err(|e| crate::Error::Invalid(e.to_string()))?;
     let python = ale::python_executable();
-    let has_torch = std::process::Command::new(python).args(["-c", "import torch"]).env("PYTHONPATH", &path).output().is_ok_and(|o| o.status.success());
+    let has_torch = std::process::Command::new(python)
+        .args(["-c", "import torch"])
+        .env("PYTHONPATH", &path)
+        .output()
+        .is_ok_and(|o| o.status.success());
     if !has_torch {
         ale::pip_install(&torch_dir, "torch")?;
     }
@@ -391,7 +454,10 @@ fn run_torch(script: &str, args: &[String]) -> Result<String> {
         .output()
         .map_err(|e| crate::Error::io(torch_script(script), e))?;
     if !out.status.success() {
-        return Err(crate::Error::Invalid(format!("{script} failed:\n{}", String::from_utf8_lossy(&out.stderr))));
+        return Err(crate::Error::Invalid(format!(
+            "{script} failed:\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        )));
     }
     Ok(String::from_utf8_lossy(&out.stdout).into_owned())
 }
@@ -402,12 +468,20 @@ fn field(line: &str, key: &str) -> Option<f64> {
 
 /// PyTorch's update (median, min) and act16 median in ms, by batch size.
 fn torch_update(cfg: &BenchConfig) -> Result<std::collections::BTreeMap<usize, (f64, f64, f64)>> {
-    let mut args = vec!["--threads".to_string(), cfg.threads.to_string(), "--iters".into(), cfg.iters.max(10).to_string(), "--batch".into()];
+    let mut args = vec![
+        "--threads".to_string(),
+        cfg.threads.to_string(),
+        "--iters".into(),
+        cfg.iters.max(10).to_string(),
+        "--batch".into(),
+    ];
     args.extend(cfg.batches.iter().map(|b| b.to_string()));
     let out = run_torch("torch_dqn_update.py", &args)?;
     let m = parse_torch_update(&out);
     if m.len() != cfg.batches.len() {
-        return Err(crate::Error::Invalid(format!("torch_dqn_update.py printed no figure for some batch sizes:\n{out}")));
+        return Err(crate::Error::Invalid(format!(
+            "torch_dqn_update.py printed no figure for some batch sizes:\n{out}"
+        )));
     }
     Ok(m)
 }
@@ -417,7 +491,9 @@ fn parse_torch_update(out: &str) -> std::collections::BTreeMap<usize, (f64, f64,
     let mut m = std::collections::BTreeMap::new();
     for line in out.lines().filter(|l| l.starts_with("torch update_ms")) {
         let (upd, act) = line.split_once('|').unwrap_or((line, ""));
-        if let (Some(b), Some(med), Some(min), Some(a)) = (field(upd, "batch"), field(upd, "median"), field(upd, "min"), field(act, "median")) {
+        if let (Some(b), Some(med), Some(min), Some(a)) =
+            (field(upd, "batch"), field(upd, "median"), field(upd, "min"), field(act, "median"))
+        {
             m.insert(b as usize, (med, min, a));
         }
     }
@@ -425,13 +501,27 @@ fn parse_torch_update(out: &str) -> std::collections::BTreeMap<usize, (f64, f64,
 }
 
 fn torch_train_sps(game_id: &str, steps: u64, threads: usize) -> Result<f64> {
-    let args = ["--game", game_id, "--envs", "8", "--steps", &steps.to_string(), "--preset", "paper", "--threads", &threads.to_string()].map(String::from);
+    let args = [
+        "--game",
+        game_id,
+        "--envs",
+        "8",
+        "--steps",
+        &steps.to_string(),
+        "--preset",
+        "paper",
+        "--threads",
+        &threads.to_string(),
+    ]
+    .map(String::from);
     let out = run_torch("torch_dqn_train.py", &args)?;
     out.lines()
         .rev()
         .find(|l| l.starts_with("torch_dqn_train"))
         .and_then(|l| field(l, "sps"))
-        .ok_or_else(|| crate::Error::Invalid(format!("torch_dqn_train.py printed no result:\n{out}")))
+        .ok_or_else(|| {
+            crate::Error::Invalid(format!("torch_dqn_train.py printed no result:\n{out}"))
+        })
 }
 
 #[cfg(test)]
@@ -443,7 +533,10 @@ mod tests {
         assert_eq!("env".parse::<Part>().unwrap(), Part::Env);
         assert_eq!("learner".parse::<Part>().unwrap(), Part::Learner);
         let err = "gpu".parse::<Part>().unwrap_err().to_string();
-        assert!(err.contains("`gpu`") && err.contains("learner, memory, toy, train or env"), "{err}");
+        assert!(
+            err.contains("`gpu`") && err.contains("learner, memory, toy, train or env"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -8,8 +8,8 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use rand_pcg::Pcg64;
-use safetensors::tensor::{Dtype, TensorView};
 use safetensors::SafeTensors;
+use safetensors::tensor::{Dtype, TensorView};
 use serde::{Deserialize, Serialize};
 
 use crate::agent::{Agent, Counters, DqnConfig, optim};
@@ -45,12 +45,20 @@ fn to_bytes(data: &[f32]) -> Vec<u8> {
     data.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
 
-fn serialize(tensors: &[(String, HostTensor)], metadata: Option<HashMap<String, String>>) -> std::result::Result<Vec<u8>, String> {
+fn serialize(
+    tensors: &[(String, HostTensor)],
+    metadata: Option<HashMap<String, String>>,
+) -> std::result::Result<Vec<u8>, String> {
     let bytes: Vec<(String, Vec<usize>, Vec<u8>)> =
         tensors.iter().map(|(n, t)| (n.clone(), t.shape.clone(), to_bytes(&t.data))).collect();
     let views: Vec<(String, TensorView<'_>)> = bytes
         .iter()
-        .map(|(n, shape, b)| Ok((n.clone(), TensorView::new(Dtype::F32, shape.clone(), b).map_err(|e| e.to_string())?)))
+        .map(|(n, shape, b)| {
+            Ok((
+                n.clone(),
+                TensorView::new(Dtype::F32, shape.clone(), b).map_err(|e| e.to_string())?,
+            ))
+        })
         .collect::<std::result::Result<_, String>>()?;
     safetensors::serialize(views, metadata).map_err(|e| e.to_string())
 }
@@ -63,10 +71,17 @@ pub fn save(agent: &Agent, trainer: serde_json::Value, path: &Path) -> Result<()
     }
     for (path, m) in &agent.optim.moments {
         let shape = vec![m.m.len()];
-        tensors.push((format!("adam.m.{path}"), HostTensor { shape: shape.clone(), data: m.m.clone() }));
-        tensors.push((format!("adam.v.{path}"), HostTensor { shape: shape.clone(), data: m.v.clone() }));
+        tensors.push((
+            format!("adam.m.{path}"),
+            HostTensor { shape: shape.clone(), data: m.m.clone() },
+        ));
+        tensors.push((
+            format!("adam.v.{path}"),
+            HostTensor { shape: shape.clone(), data: m.v.clone() },
+        ));
         if !m.v_max.is_empty() {
-            tensors.push((format!("adam.v_max.{path}"), HostTensor { shape, data: m.v_max.clone() }));
+            tensors
+                .push((format!("adam.v_max.{path}"), HostTensor { shape, data: m.v_max.clone() }));
         }
     }
     let meta = Meta {
@@ -81,21 +96,35 @@ pub fn save(agent: &Agent, trainer: serde_json::Value, path: &Path) -> Result<()
         trainer,
     };
     let json = serde_json::to_string(&meta).map_err(|e| Error::checkpoint(path, e.to_string()))?;
-    let bytes = serialize(&tensors, Some(HashMap::from([("uga".to_string(), json)]))).map_err(|e| Error::checkpoint(path, e))?;
+    let bytes = serialize(&tensors, Some(HashMap::from([("uga".to_string(), json)])))
+        .map_err(|e| Error::checkpoint(path, e))?;
     crate::fsutil::write_atomic(path, &bytes)
 }
 
 fn read_tensors(path: &Path) -> Result<(NamedParams, Option<HashMap<String, String>>)> {
-    let bytes = std::fs::read(path).map_err(|e| Error::checkpoint(path, crate::error::describe_read_error(path, &e)))?;
-    let st = SafeTensors::deserialize(&bytes)
-        .map_err(|e| Error::checkpoint(path, format!("not a readable safetensors file ({e}); it may be truncated or corrupt")))?;
-    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| Error::checkpoint(path, e.to_string()))?;
+    let bytes = std::fs::read(path)
+        .map_err(|e| Error::checkpoint(path, crate::error::describe_read_error(path, &e)))?;
+    let st = SafeTensors::deserialize(&bytes).map_err(|e| {
+        Error::checkpoint(
+            path,
+            format!("not a readable safetensors file ({e}); it may be truncated or corrupt"),
+        )
+    })?;
+    let (_, header) =
+        SafeTensors::read_metadata(&bytes).map_err(|e| Error::checkpoint(path, e.to_string()))?;
     let mut out = NamedParams::new();
     for (name, view) in st.tensors() {
         if view.dtype() != Dtype::F32 {
-            return Err(Error::checkpoint(path, format!("tensor `{name}` is {:?}; uga reads f32", view.dtype())));
+            return Err(Error::checkpoint(
+                path,
+                format!("tensor `{name}` is {:?}; uga reads f32", view.dtype()),
+            ));
         }
-        let data = view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        let data = view
+            .data()
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
         out.insert(name, HostTensor { shape: view.shape().to_vec(), data });
     }
     Ok((out, header.metadata().clone()))
@@ -111,9 +140,13 @@ impl Checkpoint {
         let json = metadata
             .and_then(|m| m.get("uga").cloned())
             .ok_or_else(|| Error::checkpoint(path, "has no uga metadata; it is not a uga checkpoint (for a PyTorch encoder use `encoder = { import = ... }`)"))?;
-        let meta: Meta = serde_json::from_str(&json).map_err(|e| Error::checkpoint(path, format!("unreadable metadata: {e}")))?;
+        let meta: Meta = serde_json::from_str(&json)
+            .map_err(|e| Error::checkpoint(path, format!("unreadable metadata: {e}")))?;
         if meta.format != FORMAT {
-            return Err(Error::checkpoint(path, format!("format {} is not the format {FORMAT} this uga reads", meta.format)));
+            return Err(Error::checkpoint(
+                path,
+                format!("format {} is not the format {FORMAT} this uga reads", meta.format),
+            ));
         }
         Ok(Self { path: path.to_path_buf(), meta, tensors })
     }
@@ -124,23 +157,38 @@ impl Checkpoint {
     }
 
     fn prefixed(&self, prefix: &str) -> NamedParams {
-        self.tensors.iter().filter_map(|(k, v)| k.strip_prefix(prefix).map(|p| (p.to_string(), v.clone()))).collect()
+        self.tensors
+            .iter()
+            .filter_map(|(k, v)| k.strip_prefix(prefix).map(|p| (p.to_string(), v.clone())))
+            .collect()
     }
 
     /// Rebuilds the agent exactly as it was saved.
     pub fn restore(&self, device: &burn::prelude::Device) -> Result<Agent> {
         let mut agent = Agent::new(self.meta.net.clone(), self.meta.dqn.clone(), device, 0);
         let err = |m: String| Error::checkpoint(&self.path, m);
-        let (online, _) = params::load_matching(agent.online(), &self.online(), &["encoder", "head"]).map_err(err)?;
-        let (target, _) = params::load_matching(agent.target(), &self.prefixed("target."), &["encoder", "head"]).map_err(err)?;
+        let (online, _) =
+            params::load_matching(agent.online(), &self.online(), &["encoder", "head"])
+                .map_err(err)?;
+        let (target, _) =
+            params::load_matching(agent.target(), &self.prefixed("target."), &["encoder", "head"])
+                .map_err(err)?;
         agent.set_networks(online, target);
         agent.freeze(self.meta.frozen_conv_layers, self.meta.frozen_head);
         agent.counters = self.meta.counters;
         agent.rng = self.meta.rng.clone();
         agent.optim = optim::Adam { step: self.meta.adam_step, moments: Default::default() };
         for (path, m) in self.prefixed("adam.m.") {
-            let v = self.tensors.get(&format!("adam.v.{path}")).map(|t| t.data.clone()).unwrap_or_default();
-            let v_max = self.tensors.get(&format!("adam.v_max.{path}")).map(|t| t.data.clone()).unwrap_or_default();
+            let v = self
+                .tensors
+                .get(&format!("adam.v.{path}"))
+                .map(|t| t.data.clone())
+                .unwrap_or_default();
+            let v_max = self
+                .tensors
+                .get(&format!("adam.v_max.{path}"))
+                .map(|t| t.data.clone())
+                .unwrap_or_default();
             agent.optim.moments.insert(path, optim::Moments { m: m.data, v, v_max });
         }
         Ok(agent)
@@ -166,7 +214,10 @@ pub fn export_encoder(checkpoint: &Path, out: &Path) -> Result<()> {
     let tensors: Vec<(String, HostTensor)> = TORCH_NAMES
         .iter()
         .map(|(ours, torch)| {
-            online.get(*ours).map(|t| (torch.to_string(), t.clone())).ok_or_else(|| Error::checkpoint(checkpoint, format!("has no `{ours}`")))
+            online
+                .get(*ours)
+                .map(|t| (torch.to_string(), t.clone()))
+                .ok_or_else(|| Error::checkpoint(checkpoint, format!("has no `{ours}`")))
         })
         .collect::<Result<_>>()?;
     let bytes = serialize(&tensors, None).map_err(|e| Error::checkpoint(out, e))?;
@@ -179,20 +230,30 @@ pub fn export_encoder(checkpoint: &Path, out: &Path) -> Result<()> {
 /// bias of the same name.
 pub fn import_encoder(path: &Path) -> Result<NamedParams> {
     let (tensors, _) = read_tensors(path)?;
-    let mut convs: Vec<(&String, &HostTensor)> = tensors.iter().filter(|(k, t)| k.ends_with("weight") && t.shape.len() == 4).collect();
+    let mut convs: Vec<(&String, &HostTensor)> =
+        tensors.iter().filter(|(k, t)| k.ends_with("weight") && t.shape.len() == 4).collect();
     // Layer order: by the numbers in the name, then the name.
     let key = |k: &str| -> (Vec<u64>, String) {
-        let nums = k.split(|c: char| !c.is_ascii_digit()).filter(|s| !s.is_empty()).filter_map(|s| s.parse().ok()).collect();
+        let nums = k
+            .split(|c: char| !c.is_ascii_digit())
+            .filter(|s| !s.is_empty())
+            .filter_map(|s| s.parse().ok())
+            .collect();
         (nums, k.to_string())
     };
     convs.sort_by_key(|(k, _)| key(k));
     if convs.len() != 3 {
-        return Err(Error::checkpoint(path, format!("has {} convolution weights; a Nature-CNN encoder has 3", convs.len())));
+        return Err(Error::checkpoint(
+            path,
+            format!("has {} convolution weights; a Nature-CNN encoder has 3", convs.len()),
+        ));
     }
     let mut out = NamedParams::new();
     for (i, (name, w)) in convs.iter().enumerate() {
         let bias_name = format!("{}bias", name.strip_suffix("weight").unwrap_or(name));
-        let b = tensors.get(&bias_name).ok_or_else(|| Error::checkpoint(path, format!("has `{name}` but no `{bias_name}`")))?;
+        let b = tensors
+            .get(&bias_name)
+            .ok_or_else(|| Error::checkpoint(path, format!("has `{name}` but no `{bias_name}`")))?;
         out.insert(format!("encoder.conv{}.weight", i + 1), (*w).clone());
         out.insert(format!("encoder.conv{}.bias", i + 1), b.clone());
     }

@@ -124,8 +124,7 @@ enum Command {
 }
 
 /// How an evaluation plays.
-#[derive(clap::Args)]
-#[derive(Clone, Copy)]
+#[derive(clap::Args, Clone, Copy)]
 struct PlayArgs {
     #[arg(long, default_value_t = 10, value_parser = at_least_one)]
     episodes: usize,
@@ -230,7 +229,10 @@ fn finish_run(result: uga::Result<run::RunSummary>, run_dir: &Path) -> anyhow::R
             Ok(ExitCode::SUCCESS)
         }
         Err(uga::Error::Interrupted) => {
-            eprintln!("interrupted; checkpoint written. Continue with:\n  uga resume {}", run_dir.display());
+            eprintln!(
+                "interrupted; checkpoint written. Continue with:\n  uga resume {}",
+                run_dir.display()
+            );
             Ok(ExitCode::from(130))
         }
         Err(e) => Err(e.into()),
@@ -288,9 +290,12 @@ fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
                     let run = run::latest_run(&root).ok_or_else(|| {
                         uga::Error::Usage(format!("no trained agent under {}/; train one first: uga train curricula/shooters.toml", root.display()))
                     })?;
-                    run::RunDir { path: run.clone() }
-                        .latest()
-                        .ok_or_else(|| uga::Error::Usage(format!("{} has no checkpoint yet; train or resume it first", run.display())))?
+                    run::RunDir { path: run.clone() }.latest().ok_or_else(|| {
+                        uga::Error::Usage(format!(
+                            "{} has no checkpoint yet; train or resume it first",
+                            run.display()
+                        ))
+                    })?
                 }
             };
             eprintln!("agent: {}", checkpoint.display());
@@ -298,13 +303,24 @@ fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
         }
         Command::Eval { checkpoint, game, play } => evaluate(&checkpoint, &game, &play),
         Command::Games => {
-            let toys: Vec<uga::env::GameSpec> = uga::env::toy::ToyGame::ALL.iter().map(|g| g.spec()).collect();
+            let toys: Vec<uga::env::GameSpec> =
+                uga::env::toy::ToyGame::ALL.iter().map(|g| g.spec()).collect();
             let atari = uga::env::ale::catalog()?;
             println!("{:<22} {:>7}  {:<28} actions", "game", "actions", "modes / difficulties");
             for g in toys.iter().chain(&atari) {
                 let flavours = format!("{:?} / {:?}", g.modes, g.difficulties);
-                let flavours = if flavours.len() > 28 { format!("{} modes / {} difficulties", g.modes.len(), g.difficulties.len()) } else { flavours };
-                println!("{:<22} {:>7}  {:<28} {}", g.name, g.actions.len(), flavours, g.actions.names().join(" "));
+                let flavours = if flavours.len() > 28 {
+                    format!("{} modes / {} difficulties", g.modes.len(), g.difficulties.len())
+                } else {
+                    flavours
+                };
+                println!(
+                    "{:<22} {:>7}  {:<28} {}",
+                    g.name,
+                    g.actions.len(),
+                    flavours,
+                    g.actions.names().join(" ")
+                );
             }
             Ok(ExitCode::SUCCESS)
         }
@@ -313,7 +329,12 @@ fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
             let memory = curriculum::resources::check_memory(&plan)?;
             println!("{}: ok", curriculum.display());
             print!("{}", plan.describe());
-            println!("  memory: about {} at most (stage {}: {})", uga::error::gib(memory.total()), memory.stage + 1, memory.detail());
+            println!(
+                "  memory: about {} at most (stage {}: {})",
+                uga::error::gib(memory.total()),
+                memory.stage + 1,
+                memory.detail()
+            );
             Ok(ExitCode::SUCCESS)
         }
         Command::Report { run_dirs, out } => {
@@ -323,15 +344,47 @@ fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
             eprintln!("written to {}", out.display());
             Ok(ExitCode::SUCCESS)
         }
-        Command::Bench { iters, game, envs, threads, seconds, no_atari, train_steps, torch, autodiff, only } => {
-            let cfg = uga::bench::BenchConfig { iters, game, envs, threads, seconds, skip_atari: no_atari, train_steps, torch, autodiff, only, ..Default::default() };
+        Command::Bench {
+            iters,
+            game,
+            envs,
+            threads,
+            seconds,
+            no_atari,
+            train_steps,
+            torch,
+            autodiff,
+            only,
+        } => {
+            let cfg = uga::bench::BenchConfig {
+                iters,
+                game,
+                envs,
+                threads,
+                seconds,
+                skip_atari: no_atari,
+                train_steps,
+                torch,
+                autodiff,
+                only,
+                ..Default::default()
+            };
             uga::bench::run(&cfg, |f| println!("{}", f.line()))?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Record { checkpoint, game, out, epsilon, max_steps, seed } => {
             let spec = games::resolve(&game)?;
-            let mut agent = uga::checkpoint::Checkpoint::read(&checkpoint)?.restore(&uga::agent::device("flex")?)?;
-            let score = uga::evaluation::record::record(&mut agent, &spec, &uga::env::EnvConfig::default(), epsilon, max_steps, seed, &out)?;
+            let mut agent = uga::checkpoint::Checkpoint::read(&checkpoint)?
+                .restore(&uga::agent::device("flex")?)?;
+            let score = uga::evaluation::record::record(
+                &mut agent,
+                &spec,
+                &uga::env::EnvConfig::default(),
+                epsilon,
+                max_steps,
+                seed,
+                &out,
+            )?;
             println!("{}: score {score:.0}, recorded to {}", spec.name, out.display());
             Ok(ExitCode::SUCCESS)
         }

@@ -3,8 +3,8 @@
 
 use uga::agent::{Agent, DqnConfig, GameHead, LearnerKind, Preset, Replay, TargetUpdate};
 use uga::checkpoint::{self, Checkpoint};
-use uga::env::{self, toy::ToyGame, EnvConfig, OBS_BYTES};
-use uga::model::{params, QNetworkConfig};
+use uga::env::{self, EnvConfig, OBS_BYTES, toy::ToyGame};
+use uga::model::{QNetworkConfig, params};
 
 fn small_dqn() -> DqnConfig {
     DqnConfig { batch_size: 8, ..DqnConfig::preset(Preset::Paper) }
@@ -25,7 +25,17 @@ fn filled_replay(game: ToyGame) -> (Replay, Vec<u8>) {
         let s = e.step(&a).unwrap();
         for i in 0..4 {
             let o = &s.obs[i * OBS_BYTES..(i + 1) * OBS_BYTES];
-            if s.reset[i] { r.push_start(i, o) } else { r.push_step(i, o, spec.actions.canonical(a[i] as usize), s.rewards[i], s.terminated[i]) }
+            if s.reset[i] {
+                r.push_start(i, o)
+            } else {
+                r.push_step(
+                    i,
+                    o,
+                    spec.actions.canonical(a[i] as usize),
+                    s.rewards[i],
+                    s.terminated[i],
+                )
+            }
         }
         last.copy_from_slice(s.obs);
     }
@@ -81,7 +91,10 @@ fn a_frozen_encoder_is_bit_identical_after_training() {
             assert_ne!(v, &after[k], "{k} did not train");
         }
     }
-    assert!(agent.optim.moments.keys().all(|k| k.starts_with("head.")), "no optimizer state for frozen parameters");
+    assert!(
+        agent.optim.moments.keys().all(|k| k.starts_with("head.")),
+        "no optimizer state for frozen parameters"
+    );
 }
 
 #[test]
@@ -114,7 +127,11 @@ fn the_encoder_exports_under_pytorch_names_and_imports_back() {
     for k in ["encoder.conv1.weight", "encoder.conv1.bias", "encoder.conv3.weight"] {
         assert_eq!(imported[k], own[k], "{k}");
     }
-    assert_eq!(imported["encoder.conv1.weight"].shape, vec![32, 4, 8, 8], "PyTorch's [out, in, kh, kw]");
+    assert_eq!(
+        imported["encoder.conv1.weight"].shape,
+        vec![32, 4, 8, 8],
+        "PyTorch's [out, in, kh, kw]"
+    );
 }
 
 #[test]
@@ -138,7 +155,11 @@ fn acting_follows_every_change_of_the_weights() {
     assert_eq!(after, fresh(&agent), "acting after updates uses the updated weights");
     let other = Agent::new(QNetworkConfig::new(), small_dqn(), &device, 5);
     agent.set_networks(other.online(), other.target());
-    assert_eq!(agent.q_values(&obs), other.q_values(&obs), "acting after set_networks uses the new weights");
+    assert_eq!(
+        agent.q_values(&obs),
+        other.q_values(&obs),
+        "acting after set_networks uses the new weights"
+    );
 }
 
 #[test]
@@ -146,7 +167,12 @@ fn updates_move_q_values_towards_their_targets() {
     // A bandit: reward 1 for action 3, 0 for action 5, no bootstrapping. After some updates
     // Q(s, 3) must be near 1 and above Q(s, 5).
     let device = uga::agent::device("flex").unwrap();
-    let dqn = DqnConfig { batch_size: 16, learning_rate: 1e-3, grad_clip_value: None, ..DqnConfig::preset(Preset::Nature) };
+    let dqn = DqnConfig {
+        batch_size: 16,
+        learning_rate: 1e-3,
+        grad_clip_value: None,
+        ..DqnConfig::preset(Preset::Nature)
+    };
     let mut agent = Agent::new(QNetworkConfig::new(), dqn, &device, 8);
     let (replay, obs) = filled_replay(ToyGame::Catch);
     let mut rng = rand_pcg::Pcg64::new(2, 2);
@@ -196,8 +222,18 @@ fn learners_agree(net: QNetworkConfig, dqn: DqnConfig, freeze: (usize, bool), ga
     for step in 0..4 {
         let b = replay.sample(host.dqn.batch_size, 0.4, &mut rng).unwrap();
         let (sh, sa) = (host.update(b.clone(), &heads), auto.update(b, &heads));
-        assert!((sh.loss - sa.loss).abs() <= 1e-5 * sa.loss.abs().max(1e-3), "step {step}: loss {} vs {}", sh.loss, sa.loss);
-        assert!((sh.grad_norm - sa.grad_norm).abs() <= 1e-4 * sa.grad_norm.max(1e-3), "step {step}: grad norm {} vs {}", sh.grad_norm, sa.grad_norm);
+        assert!(
+            (sh.loss - sa.loss).abs() <= 1e-5 * sa.loss.abs().max(1e-3),
+            "step {step}: loss {} vs {}",
+            sh.loss,
+            sa.loss
+        );
+        assert!(
+            (sh.grad_norm - sa.grad_norm).abs() <= 1e-4 * sa.grad_norm.max(1e-3),
+            "step {step}: grad norm {} vs {}",
+            sh.grad_norm,
+            sa.grad_norm
+        );
         for (x, y) in sh.td_errors.iter().zip(&sa.td_errors) {
             assert!((x - y).abs() <= 1e-4 * y.abs().max(1e-2), "step {step}: TD error {x} vs {y}");
         }
@@ -209,7 +245,11 @@ fn learners_agree(net: QNetworkConfig, dqn: DqnConfig, freeze: (usize, bool), ga
     assert!(d < tolerance, "online `{k}` differs by {d}");
     let (k, d) = max_abs_diff(&host.target_params(), &auto.target_params());
     assert!(d < tolerance, "target `{k}` differs by {d}");
-    assert_eq!(host.optim.moments.keys().collect::<Vec<_>>(), auto.optim.moments.keys().collect::<Vec<_>>(), "moments for the same parameters");
+    assert_eq!(
+        host.optim.moments.keys().collect::<Vec<_>>(),
+        auto.optim.moments.keys().collect::<Vec<_>>(),
+        "moments for the same parameters"
+    );
     let (qh, qa) = (host.q_values(&obs), auto.q_values(&obs));
     for (x, y) in qh.iter().zip(&qa) {
         assert!((x - y).abs() <= 1e-4 * y.abs().max(1e-2), "Q {x} vs {y}");
@@ -219,7 +259,12 @@ fn learners_agree(net: QNetworkConfig, dqn: DqnConfig, freeze: (usize, bool), ga
 #[test]
 fn the_host_learner_matches_autodiff_with_the_paper_preset() {
     // AdamW + AMSGrad, gradient value clipping, soft target update, prioritized weights.
-    learners_agree(QNetworkConfig::new(), DqnConfig { batch_size: 6, ..DqnConfig::preset(Preset::Paper) }, (0, false), ToyGame::Catch);
+    learners_agree(
+        QNetworkConfig::new(),
+        DqnConfig { batch_size: 6, ..DqnConfig::preset(Preset::Paper) },
+        (0, false),
+        ToyGame::Catch,
+    );
 }
 
 #[test]
@@ -231,7 +276,11 @@ fn the_host_learner_matches_autodiff_with_double_dqn_dueling_and_frame_differenc
         target_update: TargetUpdate::Hard { every: 2 },
         ..DqnConfig::preset(Preset::Nature)
     };
-    let net = QNetworkConfig::new().with_dueling(true).with_frame_difference(true).with_channels([8, 16, 16]).with_hidden(32);
+    let net = QNetworkConfig::new()
+        .with_dueling(true)
+        .with_frame_difference(true)
+        .with_channels([8, 16, 16])
+        .with_hidden(32);
     learners_agree(net, dqn, (0, false), ToyGame::Shoot);
 }
 
@@ -250,14 +299,30 @@ fn fused_adam_matches_burn(weight_decay: f32, amsgrad: bool) {
     let device = Device::flex().autodiff();
     let cfg = QNetworkConfig::new().with_channels([8, 16, 16]).with_hidden(32);
     let start = uga::agent::init_network(&cfg, &Device::flex(), Some(3));
-    let dqn = DqnConfig { learning_rate: 1e-3, adam_eps: 1e-8, weight_decay, amsgrad, grad_clip_value: None, grad_clip_norm: None, ..DqnConfig::preset(Preset::Paper) };
-    let mut burn_adam = AdamWConfig::new().with_epsilon(1e-8).with_weight_decay(weight_decay).with_amsgrad(amsgrad).init();
+    let dqn = DqnConfig {
+        learning_rate: 1e-3,
+        adam_eps: 1e-8,
+        weight_decay,
+        amsgrad,
+        grad_clip_value: None,
+        grad_clip_norm: None,
+        ..DqnConfig::preset(Preset::Paper)
+    };
+    let mut burn_adam = AdamWConfig::new()
+        .with_epsilon(1e-8)
+        .with_weight_decay(weight_decay)
+        .with_amsgrad(amsgrad)
+        .init();
     let mut ours = uga::agent::optim::Adam::default();
     let (mut a, mut b) = (start.clone(), start);
     for step in 0..3 {
-        let x: Vec<f32> = (0..2 * 4 * 84 * 84).map(|i| ((i * 31 + step * 7) % 97) as f32 / 97.0).collect();
+        let x: Vec<f32> =
+            (0..2 * 4 * 84 * 84).map(|i| ((i * 31 + step * 7) % 97) as f32 / 97.0).collect();
         let loss = |net: &uga::model::QNetwork| {
-            let q = net.forward(Tensor::<4>::from_data(TensorData::new(x.clone(), [2, 4, 84, 84]), &device));
+            let q = net.forward(Tensor::<4>::from_data(
+                TensorData::new(x.clone(), [2, 4, 84, 84]),
+                &device,
+            ));
             (q.clone() * q).sum()
         };
         let ga = loss(&a).backward();

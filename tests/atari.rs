@@ -1,7 +1,7 @@
 //! Real Atari games through ale-py (installed into .uga/ on first use).
 
-use uga::env::{self, games, EnvConfig, FRAME_PIXELS, OBS_BYTES};
 use uga::Error;
+use uga::env::{self, EnvConfig, FRAME_PIXELS, OBS_BYTES, games};
 
 fn config(n: usize) -> EnvConfig {
     EnvConfig { num_envs: n, num_threads: 2, ..Default::default() }
@@ -46,7 +46,13 @@ fn modes_and_difficulties_are_checked_against_the_game() {
     assert!(matches!(err, Error::UnknownMode { .. }));
     assert!(err.to_string().contains("its modes are 0, 1, 2"), "{err}");
     let phoenix = games::resolve("Phoenix").unwrap();
-    assert!(phoenix.check_flavour(None, Some(1)).unwrap_err().to_string().contains("difficulties are 0"));
+    assert!(
+        phoenix
+            .check_flavour(None, Some(1))
+            .unwrap_err()
+            .to_string()
+            .contains("difficulties are 0")
+    );
 }
 
 #[test]
@@ -67,7 +73,8 @@ fn reset_and_step_give_stacked_u8_frames() {
 #[test]
 fn a_random_episode_reports_its_raw_unclipped_score() {
     let spec = games::resolve("SpaceInvaders").unwrap();
-    let mut e = env::make(&spec, &EnvConfig { repeat_action_probability: 0.0, ..config(2) }).unwrap();
+    let mut e =
+        env::make(&spec, &EnvConfig { repeat_action_probability: 0.0, ..config(2) }).unwrap();
     e.reset(3).unwrap();
     let mut rng = 12345u64;
     let mut sums = [0.0f64; 2];
@@ -93,7 +100,10 @@ fn a_random_episode_reports_its_raw_unclipped_score() {
     assert!(!end.truncated);
     assert_eq!(end.raw_return, sums[end.env], "the episode's score is the sum of its raw rewards");
     assert_eq!(end.clipped_return, sums_clipped[end.env]);
-    assert!(end.raw_return > end.clipped_return, "SpaceInvaders rewards are 5-30 points: raw must exceed clipped");
+    assert!(
+        end.raw_return > end.clipped_return,
+        "SpaceInvaders rewards are 5-30 points: raw must exceed clipped"
+    );
     assert_eq!(end.steps, steps[end.env]);
     assert!(end.frames >= 4 * end.steps, "frames count the frame skip");
     // SpaceInvaders scores in multiples of 5.
@@ -136,7 +146,8 @@ fn another_mode_runs_and_differs_from_the_default() {
     let spec = games::resolve("SpaceInvaders").unwrap();
     let cfg = EnvConfig { repeat_action_probability: 0.0, noop_max: 0, ..config(1) };
     let mut default = env::ale::AleFlavourEnv::new(&spec, &cfg).unwrap();
-    let mut mode = env::make(&spec, &EnvConfig { mode: Some(1), difficulty: Some(1), ..cfg.clone() }).unwrap();
+    let mut mode =
+        env::make(&spec, &EnvConfig { mode: Some(1), difficulty: Some(1), ..cfg.clone() }).unwrap();
     use uga::env::VecEnv;
     default.reset(0).unwrap();
     mode.reset(0).unwrap();

@@ -52,31 +52,71 @@ fn train_then_zero_shot_then_resume() {
     assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
     assert!(stdout.contains("seed 2"), "{stdout}");
     assert!(stdout.contains("ToyShoot: mean raw score"), "{stdout}");
-    for f in ["plan.json", "curriculum.toml", "episodes.jsonl", "stage-1.safetensors", "stage-2.safetensors", "stage-3.safetensors", "latest", "zero_shot.json", "report.md", "report/rewards.csv", "report/shoot_toyshoot_reward.svg", "report/shoot_toyshoot_loss.svg", "report/source_toycatch_duration.svg", "report/compare_toyshoot.svg", "report/compare_toyshoot.png", "report/shoot_toyshoot_reward.png"] {
+    for f in [
+        "plan.json",
+        "curriculum.toml",
+        "episodes.jsonl",
+        "stage-1.safetensors",
+        "stage-2.safetensors",
+        "stage-3.safetensors",
+        "latest",
+        "zero_shot.json",
+        "report.md",
+        "report/rewards.csv",
+        "report/shoot_toyshoot_reward.svg",
+        "report/shoot_toyshoot_loss.svg",
+        "report/source_toycatch_duration.svg",
+        "report/compare_toyshoot.svg",
+        "report/compare_toyshoot.png",
+        "report/shoot_toyshoot_reward.png",
+    ] {
         assert!(run.join(f).exists(), "{f} missing");
     }
     let records = uga::reporting::read_log(&run.join("episodes.jsonl")).unwrap();
-    assert!(records.iter().any(|r| r.game == "ToyCatch") && records.iter().any(|r| r.game == "ToyDodge"));
-    let train = |stage: &str| records.iter().filter(|r| r.kind == "train" && r.stage == stage).count();
+    assert!(
+        records.iter().any(|r| r.game == "ToyCatch")
+            && records.iter().any(|r| r.game == "ToyDodge")
+    );
+    let train =
+        |stage: &str| records.iter().filter(|r| r.kind == "train" && r.stage == stage).count();
     assert_eq!(train("shoot"), 2, "the episode budget is exact");
     let evals: Vec<_> = records.iter().filter(|r| r.kind == "eval").collect();
-    assert!(evals.iter().any(|r| r.game == "ToyCatch") && evals.iter().any(|r| r.game == "ToyDodge"), "evaluations during training are logged");
+    assert!(
+        evals.iter().any(|r| r.game == "ToyCatch") && evals.iter().any(|r| r.game == "ToyDodge"),
+        "evaluations during training are logged"
+    );
     let report = std::fs::read_to_string(run.join("report.md")).unwrap();
-    assert!(report.contains("| ToyShoot | run / shoot | shoot_scratch |"), "transfer against scratch: {report}");
+    assert!(
+        report.contains("| ToyShoot | run / shoot | shoot_scratch |"),
+        "transfer against scratch: {report}"
+    );
     assert!(report.contains("## Zero-shot") && report.contains("no reference"), "{report}");
     let svg = std::fs::read_to_string(run.join("report/shoot_toyshoot_reward.svg")).unwrap();
     assert!(svg.contains("<polyline") && svg.contains("moving average (100)"));
     let png = std::fs::read(run.join("report/shoot_toyshoot_reward.png")).unwrap();
     assert!(png.starts_with(b"\x89PNG\r\n\x1a\n"), "a PNG file");
-    let zs: Vec<uga::evaluation::EvalResult> = serde_json::from_str(&std::fs::read_to_string(run.join("zero_shot.json")).unwrap()).unwrap();
+    let zs: Vec<uga::evaluation::EvalResult> =
+        serde_json::from_str(&std::fs::read_to_string(run.join("zero_shot.json")).unwrap())
+            .unwrap();
     assert_eq!(zs[0].scores.len(), 4);
 
-    let out = uga().args(["eval"]).arg(run.join("stage-1.safetensors")).args(["ToyShoot", "--episodes", "3"]).output().unwrap();
+    let out = uga()
+        .args(["eval"])
+        .arg(run.join("stage-1.safetensors"))
+        .args(["ToyShoot", "--episodes", "3"])
+        .output()
+        .unwrap();
     assert!(out.status.success());
     assert!(String::from_utf8_lossy(&out.stdout).contains("over 3 episodes"));
 
     let gif = dir.path().join("play.gif");
-    let out = uga().arg("record").arg(run.join("stage-2.safetensors")).args(["ToyShoot", "--max-steps", "40", "--out"]).arg(&gif).output().unwrap();
+    let out = uga()
+        .arg("record")
+        .arg(run.join("stage-2.safetensors"))
+        .args(["ToyShoot", "--max-steps", "40", "--out"])
+        .arg(&gif)
+        .output()
+        .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let bytes = std::fs::read(&gif).unwrap();
     assert!(bytes.starts_with(b"GIF89a") && bytes.len() > 1000, "a GIF with frames");

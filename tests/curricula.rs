@@ -3,8 +3,8 @@
 
 use std::path::Path;
 
-use uga::curriculum::{self, PartInit, Source};
 use uga::Error;
+use uga::curriculum::{self, PartInit, Source};
 
 #[test]
 fn every_shipped_curriculum_validates() {
@@ -48,7 +48,8 @@ fn bad(text: &str) -> Error {
     curriculum::parse(text, Path::new("bad.toml"), 1.0).expect_err("should be refused")
 }
 
-const OK_STAGE: &str = "[[stage]]\nname = \"a\"\ngames = [\"ToyCatch\"]\nbudget = { steps = 100 }\n";
+const OK_STAGE: &str =
+    "[[stage]]\nname = \"a\"\ngames = [\"ToyCatch\"]\nbudget = { steps = 100 }\n";
 
 #[test]
 fn malformed_curricula_name_the_file_line_and_key() {
@@ -56,17 +57,39 @@ fn malformed_curricula_name_the_file_line_and_key() {
         (&format!("sed = 1\n{OK_STAGE}"), "unknown field `sed`"),
         (&format!("seed = \"one\"\n{OK_STAGE}"), "seed"),
         ("[[stage]]\ngames = [\"ToyCatch\"]\nbudget = { steps = 0 }\n", "positive"),
-        ("[[stage]]\ngames = [\"ToyCatch\"]\nbudget = { steps = 10, episodes = 3 }\n", "exactly one"),
+        (
+            "[[stage]]\ngames = [\"ToyCatch\"]\nbudget = { steps = 10, episodes = 3 }\n",
+            "exactly one",
+        ),
         ("[[stage]]\ngames = [\"ToyCatch\"]\nbudget = { hours = 3 }\n", "unknown field `hours`"),
         ("[[stage]]\ngames = [\"ToyCatchh\"]\nbudget = { steps = 10 }\n", "did you mean ToyCatch"),
         (&format!("[agent]\nbatch_sise = 3\n{OK_STAGE}"), "batch_sise"),
         (&format!("[agent]\nbatch_size = 0\n{OK_STAGE}"), "batch_size"),
         (&format!("[env]\nnum_envs = 0\n{OK_STAGE}"), "num_envs"),
-        ("[[stage]]\ngames = [\"ToyCatch\"]\nbudget = { steps = 10 }\ninit = { from = \"missing.safetensors\", encoder = \"load\" }\n", "does not exist"),
-        ("[[stage]]\ngames = [\"ToyCatch\"]\nbudget = { steps = 10 }\ninit = { encoder = \"load+freeze\" }\n", "names nothing to load"),
-        ("[[stage]]\ngames = [\"ToyCatch\"]\nbudget = { steps = 10 }\ninit = { from = \"previous\", encoder = \"load\" }\n", "no previous stage"),
-        (&format!("{OK_STAGE}[[stage]]\nname = \"b\"\ngames = [\"ToyDodge\"]\nbudget = {{ steps = 10 }}\ninit = {{ from = \"previous\", encoder = \"load\", freeze_layers = 2 }}\n"), "freeze_layers"),
-        (&format!("{OK_STAGE}[[stage]]\nname = \"a\"\ngames = [\"ToyDodge\"]\nbudget = {{ steps = 10 }}\n"), "unique"),
+        (
+            "[[stage]]\ngames = [\"ToyCatch\"]\nbudget = { steps = 10 }\ninit = { from = \"missing.safetensors\", encoder = \"load\" }\n",
+            "does not exist",
+        ),
+        (
+            "[[stage]]\ngames = [\"ToyCatch\"]\nbudget = { steps = 10 }\ninit = { encoder = \"load+freeze\" }\n",
+            "names nothing to load",
+        ),
+        (
+            "[[stage]]\ngames = [\"ToyCatch\"]\nbudget = { steps = 10 }\ninit = { from = \"previous\", encoder = \"load\" }\n",
+            "no previous stage",
+        ),
+        (
+            &format!(
+                "{OK_STAGE}[[stage]]\nname = \"b\"\ngames = [\"ToyDodge\"]\nbudget = {{ steps = 10 }}\ninit = {{ from = \"previous\", encoder = \"load\", freeze_layers = 2 }}\n"
+            ),
+            "freeze_layers",
+        ),
+        (
+            &format!(
+                "{OK_STAGE}[[stage]]\nname = \"a\"\ngames = [\"ToyDodge\"]\nbudget = {{ steps = 10 }}\n"
+            ),
+            "unique",
+        ),
         ("", "at least one [[stage]]"),
     ];
     for (text, want) in cases {
@@ -86,7 +109,13 @@ fn the_binary_refuses_a_bad_curriculum_with_exit_status_2() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("typo.toml");
     std::fs::write(&path, format!("seeed = 3\n{OK_STAGE}")).unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_uga")).arg("train").arg(&path).arg("--out").arg(dir.path().join("run")).output().unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_uga"))
+        .arg("train")
+        .arg(&path)
+        .arg("--out")
+        .arg(dir.path().join("run"))
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("typo.toml") && err.contains("seeed"), "{err}");
@@ -97,15 +126,28 @@ fn the_binary_refuses_a_bad_curriculum_with_exit_status_2() {
 fn a_checkpoint_that_does_not_fit_is_refused_before_training() {
     let dir = tempfile::tempdir().unwrap();
     let device = uga::agent::device("flex").unwrap();
-    let small = uga::agent::Agent::new(uga::model::QNetworkConfig::new().with_channels([32, 32, 32]), Default::default(), &device, 0);
-    uga::checkpoint::save(&small, serde_json::Value::Null, &dir.path().join("small.safetensors")).unwrap();
+    let small = uga::agent::Agent::new(
+        uga::model::QNetworkConfig::new().with_channels([32, 32, 32]),
+        Default::default(),
+        &device,
+        0,
+    );
+    uga::checkpoint::save(&small, serde_json::Value::Null, &dir.path().join("small.safetensors"))
+        .unwrap();
     let text = "[[stage]]\nname = \"t\"\ngames = [\"ToyShoot\"]\nbudget = { steps = 10 }\ninit = { from = \"small.safetensors\", encoder = \"load\" }\n";
     let path = dir.path().join("t.toml");
     std::fs::write(&path, text).unwrap();
     let msg = curriculum::load(&path, 1.0).unwrap_err().to_string();
-    assert!(msg.contains("small.safetensors") && msg.contains("encoder.conv2.") && msg.contains("shape"), "{msg}");
+    assert!(
+        msg.contains("small.safetensors")
+            && msg.contains("encoder.conv2.")
+            && msg.contains("shape"),
+        "{msg}"
+    );
     // A checkpoint with the right shapes passes.
-    let fits = uga::agent::Agent::new(uga::model::QNetworkConfig::new(), Default::default(), &device, 0);
-    uga::checkpoint::save(&fits, serde_json::Value::Null, &dir.path().join("small.safetensors")).unwrap();
+    let fits =
+        uga::agent::Agent::new(uga::model::QNetworkConfig::new(), Default::default(), &device, 0);
+    uga::checkpoint::save(&fits, serde_json::Value::Null, &dir.path().join("small.safetensors"))
+        .unwrap();
     curriculum::load(&path, 1.0).unwrap();
 }

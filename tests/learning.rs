@@ -47,7 +47,15 @@ fn dqn_learns_toy_catch_well_above_random() {
     let env = plan.stages[0].env.clone();
     let trained = evaluate(&mut agent, &spec, &env, 16, 0.0, 99).unwrap();
     let random = evaluate(&mut agent, &spec, &env, 16, 1.0, 99).unwrap();
-    eprintln!("trained {:.2} +- {:.2}, random {:.2} +- {:.2}", trained.mean, trained.std, random.mean, random.std);
+    eprintln!(
+        "trained {:.2} +- {:.2}, random {:.2} +- {:.2}",
+        trained.mean, trained.std, random.mean, random.std
+    );
     assert!(random.mean < -3.0, "random play should lose most objects: {}", random.mean);
-    assert!(trained.mean > random.mean + 4.0, "trained {:.2} vs random {:.2}", trained.mean, random.mean);
+    assert!(
+        trained.mean > random.mean + 4.0,
+        "trained {:.2} vs random {:.2}",
+        trained.mean,
+        random.mean
+    );
 }

@@ -2,7 +2,7 @@
 //! forward and backward.
 
 use burn::prelude::*;
-use uga::model::{im2col, QNetworkConfig};
+use uga::model::{QNetworkConfig, im2col};
 
 fn random_obs(b: usize, seed: u64) -> Vec<f32> {
     let mut s = seed;
@@ -53,13 +53,19 @@ fn im2col_path_matches_conv2d_forward_and_gradients() {
     let obs = random_obs(b, 1);
     let x = Tensor::<4>::from_data(TensorData::new(obs.clone(), [b, 4, 84, 84]), &device);
     let margin = smallest_margin(&net, x.clone());
-    assert!(margin > 1e-6, "a unit sits on a ReLU kink ({margin:e}): the paths may disagree there; pick another seed");
+    assert!(
+        margin > 1e-6,
+        "a unit sits on a ReLU kink ({margin:e}): the paths may disagree there; pick another seed"
+    );
     let patches = im2col::conv1_patches(&obs, b, |p| p);
     let p = Tensor::<2>::from_data(TensorData::new(patches, [b * 400, 256]), &device);
 
     let q_ref = net.forward(x);
     let q_fast = net.forward_patches(p, b);
-    let (r, f): (Vec<f32>, Vec<f32>) = (q_ref.clone().into_data().try_to_vec::<f32>().unwrap(), q_fast.clone().into_data().try_to_vec::<f32>().unwrap());
+    let (r, f): (Vec<f32>, Vec<f32>) = (
+        q_ref.clone().into_data().try_to_vec::<f32>().unwrap(),
+        q_fast.clone().into_data().try_to_vec::<f32>().unwrap(),
+    );
     assert!(rel_err(&r, &f) < 1e-5, "Q-values differ: {}", rel_err(&r, &f));
 
     let g_ref = (q_ref.clone() * q_ref).sum().backward();
@@ -71,7 +77,10 @@ fn im2col_path_matches_conv2d_forward_and_gradients() {
             ("conv2", net.encoder.conv2.weight.val()),
             ("conv3", net.encoder.conv3.weight.val()),
         ] {
-            out.push((path.to_string(), w.grad(g).unwrap().into_data().try_to_vec::<f32>().unwrap()));
+            out.push((
+                path.to_string(),
+                w.grad(g).unwrap().into_data().try_to_vec::<f32>().unwrap(),
+            ));
         }
         out
     };
@@ -87,7 +96,8 @@ fn frame_difference_is_the_same_on_both_paths() {
     let net = seeded(&QNetworkConfig::new().with_frame_difference(true), 5);
     let b = 2;
     let obs = random_obs(b, 5);
-    let reference = net.forward(Tensor::<4>::from_data(TensorData::new(obs.clone(), [b, 4, 84, 84]), &device));
+    let reference =
+        net.forward(Tensor::<4>::from_data(TensorData::new(obs.clone(), [b, 4, 84, 84]), &device));
     let fast = net.forward_input(uga::model::Input::from_f32(obs.clone(), true, &device));
     let plain = net.forward_input(uga::model::Input::from_f32(obs, false, &device));
     let (r, f, p): (Vec<f32>, Vec<f32>, Vec<f32>) = (
@@ -105,7 +115,8 @@ fn a_dueling_head_centres_its_advantages() {
     let net = seeded(&QNetworkConfig::new().with_dueling(true), 6);
     assert!(net.head.value.is_some());
     let obs = random_obs(3, 6);
-    let features = net.encoder.forward(Tensor::<4>::from_data(TensorData::new(obs, [3, 4, 84, 84]), &device));
+    let features =
+        net.encoder.forward(Tensor::<4>::from_data(TensorData::new(obs, [3, 4, 84, 84]), &device));
     let q: Vec<f32> = net.head.forward(features.clone()).into_data().try_to_vec().unwrap();
     let h = burn::tensor::activation::relu(net.head.fc.forward(features));
     let v: Vec<f32> = net.head.value.as_ref().unwrap().forward(h).into_data().try_to_vec().unwrap();
@@ -121,8 +132,16 @@ fn u8_and_f32_inputs_give_the_same_q_values() {
     let net = seeded(&QNetworkConfig::new(), 7);
     let obs: Vec<u8> = (0..2 * 4 * 84 * 84).map(|i| ((i * 7919) % 251) as u8).collect();
     let f: Vec<f32> = obs.iter().map(|&p| p as f32 * (1.0 / 255.0)).collect();
-    let a: Vec<f32> = net.forward_input(uga::model::Input::from_u8(&obs, false, &device)).into_data().try_to_vec().unwrap();
-    let b: Vec<f32> = net.forward_input(uga::model::Input::from_f32(f, false, &device)).into_data().try_to_vec().unwrap();
+    let a: Vec<f32> = net
+        .forward_input(uga::model::Input::from_u8(&obs, false, &device))
+        .into_data()
+        .try_to_vec()
+        .unwrap();
+    let b: Vec<f32> = net
+        .forward_input(uga::model::Input::from_f32(f, false, &device))
+        .into_data()
+        .try_to_vec()
+        .unwrap();
     assert_eq!(a, b);
 }
 
@@ -183,5 +202,12 @@ fn the_host_network_matches_conv2d_forward_and_gradients() {
 
 #[test]
 fn the_host_network_matches_with_a_dueling_head_frame_differences_and_other_widths() {
-    host_matches_burn(QNetworkConfig::new().with_dueling(true).with_frame_difference(true).with_channels([16, 32, 24]).with_hidden(48).with_num_actions(7));
+    host_matches_burn(
+        QNetworkConfig::new()
+            .with_dueling(true)
+            .with_frame_difference(true)
+            .with_channels([16, 32, 24])
+            .with_hidden(48)
+            .with_num_actions(7),
+    );
 }

@@ -56,7 +56,15 @@ fn interrupt_writes_a_checkpoint_and_resume_finishes() {
     let dir = tempfile::tempdir().unwrap();
     let file = write_curriculum(dir.path());
     let run = dir.path().join("run");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_uga")).arg("train").arg(&file).arg("--out").arg(&run).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_uga"))
+        .arg("train")
+        .arg(&file)
+        .arg("--out")
+        .arg(&run)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
     wait_for_checkpoint(&run, &mut child);
     unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
     let out = child.wait_with_output().unwrap();
@@ -73,7 +81,15 @@ fn kill_9_then_resume_continues_from_the_last_checkpoint() {
     let dir = tempfile::tempdir().unwrap();
     let file = write_curriculum(dir.path());
     let run = dir.path().join("run");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_uga")).arg("train").arg(&file).arg("--out").arg(&run).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_uga"))
+        .arg("train")
+        .arg(&file)
+        .arg("--out")
+        .arg(&run)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
     wait_for_checkpoint(&run, &mut child);
     child.kill().unwrap();
     child.wait().unwrap();
@@ -84,7 +100,11 @@ fn kill_9_then_resume_continues_from_the_last_checkpoint() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(String::from_utf8_lossy(&out.stderr).contains("resuming from"));
     let done = uga::checkpoint::Checkpoint::read(&run.join("stage-1.safetensors")).unwrap();
-    assert!(done.meta.counters.agent_steps >= 2400, "resumed counters continue: {}", done.meta.counters.agent_steps);
+    assert!(
+        done.meta.counters.agent_steps >= 2400,
+        "resumed counters continue: {}",
+        done.meta.counters.agent_steps
+    );
     assert!(done.meta.counters.agent_steps < 2400 + 16, "no steps counted twice");
     assert_log_is_whole(&run);
 }
@@ -97,12 +117,18 @@ fn the_same_seed_gives_the_same_returns_and_losses() {
     let mut runs = Vec::new();
     for k in 0..2 {
         let rd = run::RunDir::create_at(&dir.path().join(format!("r{k}")), &plan).unwrap();
-        run::train(&plan, &rd, &mut run::Quiet, &std::sync::atomic::AtomicBool::new(false)).unwrap();
+        run::train(&plan, &rd, &mut run::Quiet, &std::sync::atomic::AtomicBool::new(false))
+            .unwrap();
         runs.push(read_log(&rd.episodes_log()).unwrap());
     }
-    let key = |r: &uga::reporting::EpisodeRecord| (r.raw_return, r.length_steps, r.mean_loss, r.agent_steps);
+    let key = |r: &uga::reporting::EpisodeRecord| {
+        (r.raw_return, r.length_steps, r.mean_loss, r.agent_steps)
+    };
     assert!(runs[0].len() >= 4);
-    assert_eq!(runs[0].iter().map(key).collect::<Vec<_>>(), runs[1].iter().map(key).collect::<Vec<_>>());
+    assert_eq!(
+        runs[0].iter().map(key).collect::<Vec<_>>(),
+        runs[1].iter().map(key).collect::<Vec<_>>()
+    );
     assert!(runs[0].iter().any(|r| r.mean_loss.is_some()), "learning happened");
 }
 
@@ -114,7 +140,13 @@ fn an_unwritable_run_directory_is_a_clear_error() {
     let file = write_curriculum(dir.path());
     let blocker = dir.path().join("blocked");
     std::fs::write(&blocker, "not a directory").unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_uga")).arg("train").arg(&file).arg("--out").arg(blocker.join("run")).output().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_uga"))
+        .arg("train")
+        .arg(&file)
+        .arg("--out")
+        .arg(blocker.join("run"))
+        .output()
+        .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(err.contains("blocked/run") && !err.contains("panicked"), "{err}");
@@ -131,7 +163,14 @@ fn a_diverging_loss_stops_with_a_diagnostic_and_keeps_the_last_checkpoint() {
         .arg(&file)
         .arg("--out")
         .arg(&run)
-        .args(["--set", "agent.learning_rate=1e30", "--set", "checkpoint_every=64", "--set", "agent.learning_starts=256"])
+        .args([
+            "--set",
+            "agent.learning_rate=1e30",
+            "--set",
+            "checkpoint_every=64",
+            "--set",
+            "agent.learning_starts=256",
+        ])
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
@@ -166,13 +205,19 @@ budget = { steps = 480 }
     let mut logs = Vec::new();
     for k in 0..2 {
         let rd = run::RunDir::create_at(&dir.path().join(format!("r{k}")), &plan).unwrap();
-        run::train(&plan, &rd, &mut run::Quiet, &std::sync::atomic::AtomicBool::new(false)).unwrap();
+        run::train(&plan, &rd, &mut run::Quiet, &std::sync::atomic::AtomicBool::new(false))
+            .unwrap();
         logs.push(read_log(&rd.episodes_log()).unwrap());
     }
-    let key = |r: &uga::reporting::EpisodeRecord| (r.raw_return, r.length_frames, r.mean_loss, r.agent_steps);
+    let key = |r: &uga::reporting::EpisodeRecord| {
+        (r.raw_return, r.length_frames, r.mean_loss, r.agent_steps)
+    };
     assert!(logs[0].len() >= 4, "episodes were truncated at 400 frames");
     assert!(logs[0].iter().any(|r| r.mean_loss.is_some()));
-    assert_eq!(logs[0].iter().map(key).collect::<Vec<_>>(), logs[1].iter().map(key).collect::<Vec<_>>());
+    assert_eq!(
+        logs[0].iter().map(key).collect::<Vec<_>>(),
+        logs[1].iter().map(key).collect::<Vec<_>>()
+    );
 }
 
 #[test]

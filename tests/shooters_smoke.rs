@@ -7,13 +7,23 @@ use std::process::Command;
 #[test]
 fn shooters_smoke_run_then_zero_shot_demon_attack() {
     let dir = tempfile::tempdir().unwrap();
-    let curriculum = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("curricula/shooters.toml");
+    let curriculum =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("curricula/shooters.toml");
     let out = Command::new(env!("CARGO_BIN_EXE_uga"))
         .current_dir(dir.path())
         .arg("train")
         .arg(&curriculum)
         .args(["--scale", "0.001"])
-        .args(["--set", "agent.batch_size=32", "--set", "agent.update_every=32", "--set", "env.num_envs=2", "--set", "evaluate.episodes=2"])
+        .args([
+            "--set",
+            "agent.batch_size=32",
+            "--set",
+            "agent.update_every=32",
+            "--set",
+            "env.num_envs=2",
+            "--set",
+            "evaluate.episodes=2",
+        ])
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -27,17 +37,34 @@ fn shooters_smoke_run_then_zero_shot_demon_attack() {
     let run = dir.path().join("checkpoints").join(latest.trim());
     let records = uga::reporting::read_log(&run.join("episodes.jsonl")).unwrap();
     let games: Vec<&str> = records.iter().map(|r| r.game.as_str()).collect();
-    assert!(games.contains(&"SpaceInvaders") && games.contains(&"JourneyEscape") && games.contains(&"Phoenix"));
+    assert!(
+        games.contains(&"SpaceInvaders")
+            && games.contains(&"JourneyEscape")
+            && games.contains(&"Phoenix")
+    );
     assert!(records.iter().all(|r| r.raw_return.fract() == 0.0), "Atari scores are whole points");
 
-    let out = Command::new(env!("CARGO_BIN_EXE_uga")).current_dir(dir.path()).args(["zero-shot", "DemonAttack", "--episodes", "2"]).output().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_uga"))
+        .current_dir(dir.path())
+        .args(["zero-shot", "DemonAttack", "--episodes", "2"])
+        .output()
+        .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("stage-3.safetensors"), "zero-shot uses the latest agent");
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("stage-3.safetensors"),
+        "zero-shot uses the latest agent"
+    );
     assert!(String::from_utf8_lossy(&out.stdout).contains("DemonAttack: mean raw score"));
 
     // A recording from ALE's RGB screen.
     let gif = dir.path().join("demon.gif");
-    let out = Command::new(env!("CARGO_BIN_EXE_uga")).arg("record").arg(run.join("stage-3.safetensors")).args(["DemonAttack", "--max-steps", "30", "--out"]).arg(&gif).output().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_uga"))
+        .arg("record")
+        .arg(run.join("stage-3.safetensors"))
+        .args(["DemonAttack", "--max-steps", "30", "--out"])
+        .arg(&gif)
+        .output()
+        .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let bytes = std::fs::read(&gif).unwrap();
     assert!(bytes.starts_with(b"GIF89a"));

@@ -34,7 +34,8 @@ fn play(game: ToyGame, episodes: usize, mut policy: impl FnMut(&[u8]) -> u32) ->
     let mut obs = e.reset(7).unwrap().to_vec();
     let mut done = vec![None; episodes];
     while done.iter().any(|d| d.is_none()) {
-        let actions: Vec<u32> = (0..episodes).map(|i| policy(&obs[i * OBS_BYTES..(i + 1) * OBS_BYTES])).collect();
+        let actions: Vec<u32> =
+            (0..episodes).map(|i| policy(&obs[i * OBS_BYTES..(i + 1) * OBS_BYTES])).collect();
         let s = e.step(&actions).unwrap();
         for f in s.finished {
             done[f.env].get_or_insert(f.raw_return);
@@ -124,17 +125,39 @@ fn a_good_policy_beats_random_play_in_every_game() {
             let centre = paddle;
             match game {
                 ToyGame::Catch => {
-                    if x > centre + 2.0 { 2 } else if x < centre - 2.0 { 3 } else { 0 }
+                    if x > centre + 2.0 {
+                        2
+                    } else if x < centre - 2.0 {
+                        3
+                    } else {
+                        0
+                    }
                 }
                 ToyGame::Shoot => {
                     // Lead the moving target by the bullet's ~10-step flight.
-                    let v = paddle_and_object(&obs[(STACK - 2) * FRAME_PIXELS..(STACK - 1) * FRAME_PIXELS]).1.map_or(0.0, |p| x - p);
+                    let v = paddle_and_object(
+                        &obs[(STACK - 2) * FRAME_PIXELS..(STACK - 1) * FRAME_PIXELS],
+                    )
+                    .1
+                    .map_or(0.0, |p| x - p);
                     let aim = (x + 10.0 * v).clamp(4.0, 80.0);
-                    if (aim - centre).abs() < 3.0 { 1 } else if aim > centre { 2 } else { 3 }
+                    if (aim - centre).abs() < 3.0 {
+                        1
+                    } else if aim > centre {
+                        2
+                    } else {
+                        3
+                    }
                 }
                 ToyGame::Dodge => {
                     // Move away from the lowest rock when it is above the paddle.
-                    if (x - centre).abs() > 12.0 { 0 } else if x > centre || centre > 70.0 { 3 } else { 2 }
+                    if (x - centre).abs() > 12.0 {
+                        0
+                    } else if x > centre || centre > 70.0 {
+                        3
+                    } else {
+                        2
+                    }
                 }
             }
         }));

@@ -24,12 +24,23 @@ fn a_transferred_encoder_beats_scratch_at_equal_budget() {
     let device = uga::agent::device("flex").unwrap();
     let catch = uga::env::toy::ToyGame::Catch.spec();
     let score = |stage: usize| {
-        let mut agent = uga::checkpoint::Checkpoint::read(&summary.stage_checkpoints[stage]).unwrap().restore(&device).unwrap();
+        let mut agent = uga::checkpoint::Checkpoint::read(&summary.stage_checkpoints[stage])
+            .unwrap()
+            .restore(&device)
+            .unwrap();
         evaluate(&mut agent, &catch, &plan.stages[stage].env, 32, 0.0, 1234).unwrap()
     };
     let (scratch, transfer) = (score(1), score(2));
-    eprintln!("scratch {:.2} +- {:.2}, transferred encoder {:.2} +- {:.2}", scratch.mean, scratch.std, transfer.mean, transfer.std);
-    assert!(transfer.mean > scratch.mean + 1.5, "transfer {:.2} vs scratch {:.2}", transfer.mean, scratch.mean);
+    eprintln!(
+        "scratch {:.2} +- {:.2}, transferred encoder {:.2} +- {:.2}",
+        scratch.mean, scratch.std, transfer.mean, transfer.std
+    );
+    assert!(
+        transfer.mean > scratch.mean + 1.5,
+        "transfer {:.2} vs scratch {:.2}",
+        transfer.mean,
+        scratch.mean
+    );
     // The report measures the same against the scratch curve.
     let report = std::fs::read_to_string(rd.path.join("report.md")).unwrap();
     assert!(report.contains("| ToyCatch | run / catch_encoder | catch_scratch |"), "{report}");

@@ -196,7 +196,9 @@ impl DqnConfig {
             p.positive("grad_clip_norm", v);
         }
         match self.target_update {
-            TargetUpdate::Soft { tau } => p.check("target_update.tau", tau, tau > 0.0 && tau <= 1.0, "in (0, 1]"),
+            TargetUpdate::Soft { tau } => {
+                p.check("target_update.tau", tau, tau > 0.0 && tau <= 1.0, "in (0, 1]")
+            }
             TargetUpdate::Hard { every } => p.at_least_one("target_update.every", every),
         }
         p.unit("epsilon_start", self.epsilon_start);
@@ -205,7 +207,10 @@ impl DqnConfig {
         p.at_least_one("update_every", self.update_every.into());
         p.at_least_one("replay_capacity", self.replay_capacity as u64);
         if self.replay_capacity < self.batch_size {
-            p.0.push(format!("replay_capacity ({}) must hold at least one batch ({})", self.replay_capacity, self.batch_size));
+            p.0.push(format!(
+                "replay_capacity ({}) must hold at least one batch ({})",
+                self.replay_capacity, self.batch_size
+            ));
         }
         p.non_negative("priority_alpha", self.priority_alpha);
         p.unit("priority_beta_start", self.priority_beta_start);

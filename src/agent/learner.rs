@@ -28,7 +28,8 @@ fn states(data: &[u8], frame_difference: bool, device: &Device) -> Input {
 impl Agent {
     /// One gradient step on `batch`; `heads[g]` gives game `g`'s legal actions.
     pub fn update(&mut self, batch: Batch, heads: &[GameHead]) -> UpdateStats {
-        let masks: Vec<bool> = batch.games.iter().flat_map(|&g| heads[g as usize].mask.iter().copied()).collect();
+        let masks: Vec<bool> =
+            batch.games.iter().flat_map(|&g| heads[g as usize].mask.iter().copied()).collect();
         let stats = match self.nets {
             Networks::Modules { .. } => self.update_modules(batch, &masks),
             Networks::Host { .. } => self.update_host(batch, &masks),
@@ -44,7 +45,9 @@ impl Agent {
 
     /// The CPU learner: the network's own forward and backward on host memory.
     fn update_host(&mut self, batch: Batch, masks: &[bool]) -> UpdateStats {
-        let Networks::Host { online, target } = &mut self.nets else { unreachable!("host networks") };
+        let Networks::Host { online, target } = &mut self.nets else {
+            unreachable!("host networks")
+        };
         let ws = &mut *self.workspace.lock().unwrap_or_else(|e| e.into_inner());
         let (b, a) = (batch.len(), self.net.num_actions);
         let frozen = host::Frozen { conv_layers: self.frozen_conv_layers, head: self.frozen_head };
@@ -52,22 +55,40 @@ impl Agent {
         let delta = self.dqn.huber_delta;
         // The online weights change in this update: their arrangement from the last acting
         // step serves it once more, then goes.
-        let conv = self.online_conv.get_mut().unwrap_or_else(|e| e.into_inner()).take().unwrap_or_else(|| host::ConvWeights::arrange(online, &self.net));
+        let conv = self
+            .online_conv
+            .get_mut()
+            .unwrap_or_else(|e| e.into_inner())
+            .take()
+            .unwrap_or_else(|| host::ConvWeights::arrange(online, &self.net));
         let (q, y, grads) = {
             // The online network's GEMM layout serves the Double DQN pick and the update.
             let o = host::Net::with_conv(online, &self.net, &conv);
             // Target: r + gamma^m * Q_target(s', argmax over legal actions).
             let qt = host::Net::new(target, &self.net).forward(ws, &batch.next_states, b);
-            let pick = if self.dqn.double_dqn { greedy(&o.forward(ws, &batch.next_states, b), masks, a) } else { greedy(&qt, masks, a) };
-            let y: Vec<f32> = (0..b).map(|i| batch.rewards[i] + batch.discounts[i] * qt[i * a + pick[i]]).collect();
+            let pick = if self.dqn.double_dqn {
+                greedy(&o.forward(ws, &batch.next_states, b), masks, a)
+            } else {
+                greedy(&qt, masks, a)
+            };
+            let y: Vec<f32> = (0..b)
+                .map(|i| batch.rewards[i] + batch.discounts[i] * qt[i * a + pick[i]])
+                .collect();
             let (q, grads) = o.forward_backward(ws, &batch.states, b, frozen, |i, q, dq| {
                 let td = q[batch.actions[i] as usize] - y[i];
-                dq[batch.actions[i] as usize] = batch.weights[i] * td.clamp(-delta, delta) / b as f32;
+                dq[batch.actions[i] as usize] =
+                    batch.weights[i] * td.clamp(-delta, delta) / b as f32;
             });
             (q, y, grads)
         };
-        let td_errors: Vec<f32> = (0..b).map(|i| q[i * a + batch.actions[i] as usize] - y[i]).collect();
-        let loss = td_errors.iter().zip(&batch.weights).map(|(&td, &w)| w * huber_value(td, delta)).sum::<f32>() / b as f32;
+        let td_errors: Vec<f32> =
+            (0..b).map(|i| q[i * a + batch.actions[i] as usize] - y[i]).collect();
+        let loss = td_errors
+            .iter()
+            .zip(&batch.weights)
+            .map(|(&td, &w)| w * huber_value(td, delta))
+            .sum::<f32>()
+            / b as f32;
         let mean_q = q.iter().sum::<f32>() / q.len() as f32;
         let grad_norm = self.optim.step_host(online, grads, &self.dqn);
         UpdateStats { loss, td_errors, grad_norm, mean_q }
@@ -75,7 +96,9 @@ impl Agent {
 
     /// Burn's autodiff on Burn modules (any backend).
     fn update_modules(&mut self, batch: Batch, masks: &[bool]) -> UpdateStats {
-        let Networks::Modules { online, target } = &mut self.nets else { unreachable!("module networks") };
+        let Networks::Modules { online, target } = &mut self.nets else {
+            unreachable!("module networks")
+        };
         let b = batch.len();
         let a = online.num_actions();
         let device = self.device.clone();
@@ -93,19 +116,24 @@ impl Agent {
             q_next_target.max_dim(1)
         };
         let q_next: Vec<f32> = q_next.into_data().convert::<f32>().try_into_vec().expect("f32");
-        let y: Vec<f32> = (0..b).map(|i| batch.rewards[i] + batch.discounts[i] * q_next[i]).collect();
+        let y: Vec<f32> =
+            (0..b).map(|i| batch.rewards[i] + batch.discounts[i] * q_next[i]).collect();
         let y = Tensor::<2>::from_data(TensorData::new(y, [b, 1]), &train_device);
 
         let q = online.forward_input(states(&batch.states, fd, &train_device));
-        let actions = Tensor::<2, Int>::from_data(TensorData::new(batch.actions, [b, 1]), &train_device);
+        let actions =
+            Tensor::<2, Int>::from_data(TensorData::new(batch.actions, [b, 1]), &train_device);
         let q_sa = q.clone().gather(1, actions);
         let td = q_sa - y;
         let weights = Tensor::<2>::from_data(TensorData::new(batch.weights, [b, 1]), &train_device);
         let loss = (huber(td.clone(), self.dqn.huber_delta) * weights).mean();
 
-        let loss_value: f32 = loss.clone().into_data().convert::<f32>().try_into_vec::<f32>().expect("f32")[0];
-        let td_errors: Vec<f32> = td.inner().into_data().convert::<f32>().try_into_vec().expect("f32");
-        let mean_q: f32 = q.inner().mean().into_data().convert::<f32>().try_into_vec::<f32>().expect("f32")[0];
+        let loss_value: f32 =
+            loss.clone().into_data().convert::<f32>().try_into_vec::<f32>().expect("f32")[0];
+        let td_errors: Vec<f32> =
+            td.inner().into_data().convert::<f32>().try_into_vec().expect("f32");
+        let mean_q: f32 =
+            q.inner().mean().into_data().convert::<f32>().try_into_vec::<f32>().expect("f32")[0];
 
         let grads = loss.backward();
         let (new_online, grad_norm) = self.optim.step(online.clone(), &grads, &self.dqn);
@@ -121,7 +149,9 @@ impl Agent {
         match (&mut self.nets, self.dqn.target_update) {
             (Networks::Modules { online, target }, TargetUpdate::Soft { tau }) => {
                 let online = params::tensors(&online.valid());
-                *target = params::map_params(target.clone(), |path, t| online.get(path).map(|o| t.mul_scalar(1.0 - tau) + o.clone().mul_scalar(tau)));
+                *target = params::map_params(target.clone(), |path, t| {
+                    online.get(path).map(|o| t.mul_scalar(1.0 - tau) + o.clone().mul_scalar(tau))
+                });
             }
             (Networks::Host { online, target }, TargetUpdate::Soft { tau }) => {
                 for (path, t) in target.iter_mut() {
@@ -135,8 +165,12 @@ impl Agent {
                     }
                 }
             }
-            (Networks::Modules { online, target }, TargetUpdate::Hard { .. }) if hard_copy => *target = online.valid(),
-            (Networks::Host { online, target }, TargetUpdate::Hard { .. }) if hard_copy => target.clone_from(online),
+            (Networks::Modules { online, target }, TargetUpdate::Hard { .. }) if hard_copy => {
+                *target = online.valid()
+            }
+            (Networks::Host { online, target }, TargetUpdate::Hard { .. }) if hard_copy => {
+                target.clone_from(online)
+            }
             _ => {}
         }
     }

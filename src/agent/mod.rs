@@ -36,11 +36,20 @@ impl GameHead {
     pub fn new(spec: &GameSpec, num_actions: usize) -> Result<Self> {
         let n = spec.actions.len();
         if num_actions == NUM_CANONICAL {
-            let to_env: Vec<Option<u32>> =
-                (0..NUM_CANONICAL as u8).map(|c| spec.actions.index_of(c).map(|i| i as u32)).collect();
-            Ok(Self { game: spec.name.clone(), mask: to_env.iter().map(|a| a.is_some()).collect(), to_env })
+            let to_env: Vec<Option<u32>> = (0..NUM_CANONICAL as u8)
+                .map(|c| spec.actions.index_of(c).map(|i| i as u32))
+                .collect();
+            Ok(Self {
+                game: spec.name.clone(),
+                mask: to_env.iter().map(|a| a.is_some()).collect(),
+                to_env,
+            })
         } else if num_actions == n {
-            Ok(Self { game: spec.name.clone(), mask: vec![true; n], to_env: (0..n as u32).map(Some).collect() })
+            Ok(Self {
+                game: spec.name.clone(),
+                mask: vec![true; n],
+                to_env: (0..n as u32).map(Some).collect(),
+            })
         } else {
             Err(Error::Invalid(format!(
                 "a head of {num_actions} actions cannot act in {}, which has {n} actions; use the 18-action canonical head or a fresh head",
@@ -76,7 +85,11 @@ pub fn device(name: &str) -> Result<Device> {
         "wgpu" => Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
         other => Err(Error::Invalid(format!(
             "device `{other}` is not available in this build; use `flex`{}",
-            if cfg!(any(feature = "cuda", feature = "wgpu")) { " or a GPU backend enabled at build time" } else { " (build with --features cuda or wgpu for GPUs)" }
+            if cfg!(any(feature = "cuda", feature = "wgpu")) {
+                " or a GPU backend enabled at build time"
+            } else {
+                " (build with --features cuda or wgpu for GPUs)"
+            }
         ))),
     }
 }
@@ -163,7 +176,13 @@ impl Agent {
     }
 
     /// A fresh agent; both learners start from the same weights for the same seed.
-    pub fn with_learner(net: QNetworkConfig, dqn: DqnConfig, device: &Device, seed: u64, learner: LearnerKind) -> Self {
+    pub fn with_learner(
+        net: QNetworkConfig,
+        dqn: DqnConfig,
+        device: &Device,
+        seed: u64,
+        learner: LearnerKind,
+    ) -> Self {
         tune_allocator();
         let online = init_network(&net, device, Some(seed));
         let nets = match learner {
@@ -208,7 +227,9 @@ impl Agent {
 
     fn module_from(&self, p: &NamedParams) -> QNetwork {
         let fresh = init_network(&self.net, &self.device, None);
-        params::load_matching(fresh, p, &["encoder", "head"]).expect("the agent's own parameters fit its network").0
+        params::load_matching(fresh, p, &["encoder", "head"])
+            .expect("the agent's own parameters fit its network")
+            .0
     }
 
     /// The online network as a Burn module (on the autodiff device).
@@ -248,7 +269,10 @@ impl Agent {
         *self.online_conv.get_mut().unwrap_or_else(|e| e.into_inner()) = None;
         self.nets = match self.nets {
             Networks::Modules { .. } => Networks::Modules { online, target: target.valid() },
-            Networks::Host { .. } => Networks::Host { online: params::collect(&online), target: params::collect(&target) },
+            Networks::Host { .. } => Networks::Host {
+                online: params::collect(&online),
+                target: params::collect(&target),
+            },
         };
     }
 
@@ -282,14 +306,23 @@ impl Agent {
     /// Greedy Q-values of a batch of `[n, 4, 84, 84]` observations.
     pub fn q_values(&self, obs: &[u8]) -> Vec<f32> {
         match &self.nets {
-            Networks::Modules { online, .. } => {
-                online.valid().q_values(obs, &self.device).into_data().convert::<f32>().try_into_vec::<f32>().expect("f32 Q-values")
-            }
+            Networks::Modules { online, .. } => online
+                .valid()
+                .q_values(obs, &self.device)
+                .into_data()
+                .convert::<f32>()
+                .try_into_vec::<f32>()
+                .expect("f32 Q-values"),
             Networks::Host { online, .. } => {
                 let mut ws = self.workspace.lock().unwrap_or_else(|e| e.into_inner());
                 let mut conv = self.online_conv.lock().unwrap_or_else(|e| e.into_inner());
-                let conv = conv.get_or_insert_with(|| host::ConvWeights::arrange(online, &self.net));
-                host::Net::with_conv(online, &self.net, conv).forward(&mut ws, obs, obs.len() / crate::env::OBS_BYTES)
+                let conv =
+                    conv.get_or_insert_with(|| host::ConvWeights::arrange(online, &self.net));
+                host::Net::with_conv(online, &self.net, conv).forward(
+                    &mut ws,
+                    obs,
+                    obs.len() / crate::env::OBS_BYTES,
+                )
             }
         }
     }
@@ -306,7 +339,9 @@ impl Agent {
             let masks: Vec<bool> = (0..n).flat_map(|_| head.mask.iter().copied()).collect();
             greedy(&q, &masks, head.num_actions())
         };
-        (0..n).map(|i| if explore[i] { head.random_action(&mut self.rng) } else { greedy_actions[i] }).collect()
+        (0..n)
+            .map(|i| if explore[i] { head.random_action(&mut self.rng) } else { greedy_actions[i] })
+            .collect()
     }
 
     /// Losses of the last updates (for divergence reports).

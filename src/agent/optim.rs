@@ -70,7 +70,12 @@ impl ModuleMapper for Apply<'_> {
         let (id, tensor, mapper) = param.consume();
         let shape = tensor.shape();
         let device = tensor.device();
-        let mut p: Vec<f32> = tensor.inner().into_data().convert::<f32>().try_into_vec::<f32>().expect("f32 parameter");
+        let mut p: Vec<f32> = tensor
+            .inner()
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .expect("f32 parameter");
         self.opt.apply(path, &mut p, &g, self.cfg, self.clip);
         let t = Tensor::<D>::from_data(TensorData::new(p, shape), &device).require_grad();
         Param::from_mapped_value(id, t, mapper)
@@ -90,11 +95,20 @@ impl Adam {
     }
 
     /// The same step on host parameters: every path of `grads` is updated in `params`.
-    pub fn step_host(&mut self, params: &mut NamedParams, grads: NamedParams, cfg: &DqnConfig) -> f32 {
-        let grads: BTreeMap<String, Vec<f32>> = grads.into_iter().map(|(k, t)| (k, t.data)).collect();
+    pub fn step_host(
+        &mut self,
+        params: &mut NamedParams,
+        grads: NamedParams,
+        cfg: &DqnConfig,
+    ) -> f32 {
+        let grads: BTreeMap<String, Vec<f32>> =
+            grads.into_iter().map(|(k, t)| (k, t.data)).collect();
         let (norm, clip) = self.begin_step(&grads, cfg);
         for (path, g) in grads {
-            let p = &mut params.get_mut(&path).unwrap_or_else(|| panic!("a gradient for unknown parameter `{path}`")).data;
+            let p = &mut params
+                .get_mut(&path)
+                .unwrap_or_else(|| panic!("a gradient for unknown parameter `{path}`"))
+                .data;
             self.apply(path, p, &g, cfg, clip);
         }
         norm
@@ -144,7 +158,8 @@ impl Adam {
             let (g0, g1) = g.split_at(half);
             let (m0, m1) = mo.m.split_at_mut(half);
             let (v0, v1) = mo.v.split_at_mut(half);
-            let (x0, x1) = if amsgrad { mo.v_max.split_at_mut(half) } else { (&mut [][..], &mut [][..]) };
+            let (x0, x1) =
+                if amsgrad { mo.v_max.split_at_mut(half) } else { (&mut [][..], &mut [][..]) };
             rayon::join(|| update(p0, g0, m0, v0, x0), || update(p1, g1, m1, v1, x1));
         } else {
             update(p, g, &mut mo.m, &mut mo.v, &mut mo.v_max);
@@ -240,10 +255,15 @@ mod tests {
         let n = 1 << 17;
         let g: Vec<f32> = (0..n).map(|i| ((i * 7919 % 1000) as f32 - 500.0) * 0.01).collect();
         let norm = (g.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>()).sqrt() as f32;
-        let clipped = DqnConfig { grad_clip_value: Some(2.0), grad_clip_norm: Some(10.0), ..DqnConfig::preset(Preset::Paper) };
+        let clipped = DqnConfig {
+            grad_clip_value: Some(2.0),
+            grad_clip_norm: Some(10.0),
+            ..DqnConfig::preset(Preset::Paper)
+        };
         let plain = DqnConfig { grad_clip_value: None, grad_clip_norm: None, ..clipped.clone() };
         let by_value: Vec<f32> = g.iter().map(|x| x.clamp(-2.0, 2.0)).collect();
-        let by_value_norm = (by_value.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>()).sqrt() as f32;
+        let by_value_norm =
+            (by_value.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>()).sqrt() as f32;
         assert!(by_value_norm < norm, "clamping shrinks the norm");
         // uga's order: the norm is taken before clipping and scales what the clamp left.
         let s = 10.0 / (norm + 1e-6);
@@ -255,7 +275,10 @@ mod tests {
         for _ in 0..3 {
             let reported = opt_a.step_host(&mut a, params(g.clone()), &clipped);
             opt_b.step_host(&mut b, params(pre.clone()), &plain);
-            assert!((reported - norm).abs() <= 1e-3 * norm, "norm before clipping: {reported} vs {norm}");
+            assert!(
+                (reported - norm).abs() <= 1e-3 * norm,
+                "norm before clipping: {reported} vs {norm}"
+            );
         }
         assert_eq!(a, b, "fused clipping is the same arithmetic as clipping first");
     }

@@ -64,7 +64,14 @@ pub struct Replay {
 
 impl Replay {
     /// `capacity` transitions shared evenly by one stream per entry of `stream_games`.
-    pub fn new(capacity: usize, stream_games: &[u16], prioritized: bool, alpha: f32, gamma: f32, n_step: usize) -> Self {
+    pub fn new(
+        capacity: usize,
+        stream_games: &[u16],
+        prioritized: bool,
+        alpha: f32,
+        gamma: f32,
+        n_step: usize,
+    ) -> Self {
         let cap = Self::stream_capacity(capacity, stream_games.len(), n_step);
         let streams = stream_games
             .iter()
@@ -100,7 +107,8 @@ impl Replay {
 
     /// Bytes held by the memory's buffers.
     pub fn bytes(&self) -> usize {
-        Self::slot_bytes(self.streams.len(), self.cap) + self.tree.as_ref().map_or(0, |t| t.nodes.len() * 8)
+        Self::slot_bytes(self.streams.len(), self.cap)
+            + self.tree.as_ref().map_or(0, |t| t.nodes.len() * 8)
     }
 
     /// Bytes that [`Replay::new`] with these arguments will hold, without allocating them.
@@ -119,12 +127,21 @@ impl Replay {
         streams * cap * per_slot
     }
 
-    fn write(&mut self, stream: usize, obs: &[u8], start: bool, action: u8, reward: f32, terminal: bool) {
+    fn write(
+        &mut self,
+        stream: usize,
+        obs: &[u8],
+        start: bool,
+        action: u8,
+        reward: f32,
+        terminal: bool,
+    ) {
         let cap = self.cap;
         let s = &mut self.streams[stream];
         let slot = (s.written % cap as u64) as usize;
         // Newest frame of the stacked observation.
-        s.frames[slot * FRAME_PIXELS..(slot + 1) * FRAME_PIXELS].copy_from_slice(&obs[(STACK - 1) * FRAME_PIXELS..OBS_BYTES]);
+        s.frames[slot * FRAME_PIXELS..(slot + 1) * FRAME_PIXELS]
+            .copy_from_slice(&obs[(STACK - 1) * FRAME_PIXELS..OBS_BYTES]);
         s.start[slot] = start;
         s.action[slot] = action;
         s.reward[slot] = reward;
@@ -141,7 +158,14 @@ impl Replay {
     }
 
     /// Records the transition that led to `obs`.
-    pub fn push_step(&mut self, stream: usize, obs: &[u8], action: u8, reward: f32, terminal: bool) {
+    pub fn push_step(
+        &mut self,
+        stream: usize,
+        obs: &[u8],
+        action: u8,
+        reward: f32,
+        terminal: bool,
+    ) {
         self.write(stream, obs, false, action, reward, terminal);
     }
 
@@ -267,13 +291,15 @@ impl Replay {
             out.games.push(s.game);
             nexts.push((stream, e - 1, last));
         }
-        out.states.par_chunks_mut(OBS_BYTES).zip(out.next_states.par_chunks_mut(OBS_BYTES)).zip(nexts.par_iter()).for_each(
-            |((st, nx), &(stream, prev, last))| {
+        out.states
+            .par_chunks_mut(OBS_BYTES)
+            .zip(out.next_states.par_chunks_mut(OBS_BYTES))
+            .zip(nexts.par_iter())
+            .for_each(|((st, nx), &(stream, prev, last))| {
                 let s = &self.streams[stream];
                 self.stack_into(s, prev, st);
                 self.stack_into(s, last, nx);
-            },
-        );
+            });
         Some(out)
     }
 
@@ -312,7 +338,12 @@ impl Replay {
     /// Writes the whole memory (frames, transitions, priorities) for an exact resume.
     pub fn write_to(&self, w: &mut (impl std::io::Write + ?Sized)) -> std::io::Result<()> {
         w.write_all(MAGIC)?;
-        let header = [self.cap as u64, self.streams.len() as u64, self.n_step as u64, u64::from(self.tree.is_some())];
+        let header = [
+            self.cap as u64,
+            self.streams.len() as u64,
+            self.n_step as u64,
+            u64::from(self.tree.is_some()),
+        ];
         put(w, &header.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>())?;
         put(w, &[self.alpha.to_le_bytes(), self.gamma.to_le_bytes()].concat())?;
         put(w, &self.max_priority.to_le_bytes())?;
@@ -338,12 +369,18 @@ impl Replay {
         if &magic != MAGIC {
             return Err(bad("not a uga replay file"));
         }
-        let u64s = |b: Vec<u8>| -> Vec<u64> { b.chunks_exact(8).map(|c| u64::from_le_bytes(c.try_into().unwrap())).collect() };
+        let u64s = |b: Vec<u8>| -> Vec<u64> {
+            b.chunks_exact(8).map(|c| u64::from_le_bytes(c.try_into().unwrap())).collect()
+        };
         let h = u64s(get(r)?);
         let [cap, n, n_step, prioritized] = h[..] else { return Err(bad("bad header")) };
         let f = get(r)?;
-        let (alpha, gamma) = (f32::from_le_bytes(f[0..4].try_into().unwrap()), f32::from_le_bytes(f[4..8].try_into().unwrap()));
-        let max_priority = f64::from_le_bytes(get(r)?[..8].try_into().map_err(|_| bad("bad priority"))?);
+        let (alpha, gamma) = (
+            f32::from_le_bytes(f[0..4].try_into().unwrap()),
+            f32::from_le_bytes(f[4..8].try_into().unwrap()),
+        );
+        let max_priority =
+            f64::from_le_bytes(get(r)?[..8].try_into().map_err(|_| bad("bad priority"))?);
         let cap = cap as usize;
         let mut streams = Vec::new();
         for _ in 0..n {
@@ -352,16 +389,27 @@ impl Replay {
             let written = u64::from_le_bytes(g[2..10].try_into().unwrap());
             let frames = get(r)?;
             let action = get(r)?;
-            let reward = get(r)?.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect::<Vec<f32>>();
+            let reward = get(r)?
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+                .collect::<Vec<f32>>();
             let terminal = get(r)?.into_iter().map(|b| b != 0).collect::<Vec<bool>>();
             let start = get(r)?.into_iter().map(|b| b != 0).collect::<Vec<bool>>();
-            if frames.len() != cap * FRAME_PIXELS || action.len() != cap || reward.len() != cap || terminal.len() != cap || start.len() != cap {
+            if frames.len() != cap * FRAME_PIXELS
+                || action.len() != cap
+                || reward.len() != cap
+                || terminal.len() != cap
+                || start.len() != cap
+            {
                 return Err(bad("stream sizes do not match the capacity"));
             }
             streams.push(Stream { game, frames, action, reward, terminal, start, written });
         }
         let tree = if prioritized == 1 {
-            let leaves: Vec<f64> = get(r)?.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect();
+            let leaves: Vec<f64> = get(r)?
+                .chunks_exact(8)
+                .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
+                .collect();
             let mut t = SumTree::new(cap * n as usize);
             for (i, &p) in leaves.iter().enumerate().take(cap * n as usize) {
                 t.set(i, p);
@@ -464,7 +512,10 @@ mod tests {
         let mut again = Vec::new();
         back.write_to(&mut again).unwrap();
         assert_eq!(bytes, again);
-        assert!(Replay::read_from(&mut &bytes[..bytes.len() / 2]).is_err(), "a truncated file is an error");
+        assert!(
+            Replay::read_from(&mut &bytes[..bytes.len() / 2]).is_err(),
+            "a truncated file is an error"
+        );
     }
 
     #[test]
@@ -481,27 +532,40 @@ mod tests {
         let mut rng = rand_pcg::Pcg64::seed_from_u64(0);
         let mut seen = std::collections::BTreeSet::new();
         for _ in 0..40 {
-        let b = r.sample(4, 1.0, &mut rng).unwrap();
-        for i in 0..b.len() {
-            let frame = |s: &[u8], k: usize| s[i * OBS_BYTES + k * FRAME_PIXELS];
-            let state: Vec<u8> = (0..STACK).map(|k| frame(&b.states, k)).collect();
-            let next: Vec<u8> = (0..STACK).map(|k| frame(&b.next_states, k)).collect();
-            // Frames of one stack all come from one episode, zeros before its start.
-            for st in [&state, &next] {
-                let nonzero: Vec<u8> = st.iter().copied().filter(|&f| f != 0).collect();
-                assert!(nonzero.iter().all(|&f| f / 10 == nonzero[0] / 10), "mixed episodes in {st:?}");
-                assert!(nonzero.windows(2).all(|w| w[1] == w[0] + 1), "not consecutive: {st:?}");
+            let b = r.sample(4, 1.0, &mut rng).unwrap();
+            for i in 0..b.len() {
+                let frame = |s: &[u8], k: usize| s[i * OBS_BYTES + k * FRAME_PIXELS];
+                let state: Vec<u8> = (0..STACK).map(|k| frame(&b.states, k)).collect();
+                let next: Vec<u8> = (0..STACK).map(|k| frame(&b.next_states, k)).collect();
+                // Frames of one stack all come from one episode, zeros before its start.
+                for st in [&state, &next] {
+                    let nonzero: Vec<u8> = st.iter().copied().filter(|&f| f != 0).collect();
+                    assert!(
+                        nonzero.iter().all(|&f| f / 10 == nonzero[0] / 10),
+                        "mixed episodes in {st:?}"
+                    );
+                    assert!(
+                        nonzero.windows(2).all(|w| w[1] == w[0] + 1),
+                        "not consecutive: {st:?}"
+                    );
+                }
+                assert_eq!(next[3], state[3] + 1);
+                assert_eq!(
+                    b.actions[i] as u8,
+                    if next[3] < 20 { next[3] - 10 } else { next[3] - 18 }
+                );
+                if next[3] == 12 {
+                    assert_eq!(b.discounts[i], 0.0);
+                } else {
+                    assert!((b.discounts[i] - 0.99).abs() < 1e-6);
+                }
+                seen.insert(next[3]);
             }
-            assert_eq!(next[3], state[3] + 1);
-            assert_eq!(b.actions[i] as u8, if next[3] < 20 { next[3] - 10 } else { next[3] - 18 });
-            if next[3] == 12 {
-                assert_eq!(b.discounts[i], 0.0);
-            } else {
-                assert!((b.discounts[i] - 0.99).abs() < 1e-6);
-            }
-            seen.insert(next[3]);
         }
-        }
-        assert_eq!(seen.into_iter().collect::<Vec<_>>(), vec![11, 12, 21, 22, 23], "every transition, and only those, is drawn");
+        assert_eq!(
+            seen.into_iter().collect::<Vec<_>>(),
+            vec![11, 12, 21, 22, 23],
+            "every transition, and only those, is drawn"
+        );
     }
 }

@@ -131,7 +131,13 @@ pub enum HeadKind {
 impl Default for NetworkFile {
     fn default() -> Self {
         let n = QNetworkConfig::new();
-        Self { head: HeadKind::Canonical, channels: n.channels, hidden: n.hidden, dueling: false, frame_difference: false }
+        Self {
+            head: HeadKind::Canonical,
+            channels: n.channels,
+            hidden: n.hidden,
+            dueling: false,
+            frame_difference: false,
+        }
     }
 }
 
@@ -188,17 +194,28 @@ pub fn read(source: &str, path: &Path) -> Result<CurriculumFile> {
             Some(s) => {
                 let line = source[..s.start].matches('\n').count() + 1;
                 let text = source.lines().nth(line - 1).unwrap_or("").trim();
-                (format!(":{line}"), if text.is_empty() { String::new() } else { format!(" (at `{text}`)") })
+                (
+                    format!(":{line}"),
+                    if text.is_empty() { String::new() } else { format!(" (at `{text}`)") },
+                )
             }
             None => (String::new(), String::new()),
         };
-        Error::Config { path: path.to_path_buf(), location, message: format!("{}{at}", e.message().trim()) }
+        Error::Config {
+            path: path.to_path_buf(),
+            location,
+            message: format!("{}{at}", e.message().trim()),
+        }
     })
 }
 
 /// Applies a TOML table of overrides onto a serde struct, refusing unknown keys; an error names
 /// the key at fault.
-pub(super) fn overlay<T: Clone + Serialize + for<'de> Deserialize<'de>>(base: &T, over: Option<&toml::Table>, table: &str) -> std::result::Result<T, String> {
+pub(super) fn overlay<T: Clone + Serialize + for<'de> Deserialize<'de>>(
+    base: &T,
+    over: Option<&toml::Table>,
+    table: &str,
+) -> std::result::Result<T, String> {
     let Some(over) = over else { return Ok(base.clone()) };
     let base = toml::Table::try_from(base).map_err(|e| e.to_string())?;
     let merge = |keys: &mut dyn Iterator<Item = (&String, &toml::Value)>| {
@@ -211,7 +228,9 @@ pub(super) fn overlay<T: Clone + Serialize + for<'de> Deserialize<'de>>(base: &T
     merge(&mut over.iter()).map_err(|e| {
         // Name the first key that fails on its own (serde's message says what, not where).
         match over.iter().find(|kv| merge(&mut std::iter::once(*kv)).is_err()) {
-            Some((k, _)) if !e.message().contains(&format!("`{k}`")) => format!("[{table}] {k}: {}", e.message()),
+            Some((k, _)) if !e.message().contains(&format!("`{k}`")) => {
+                format!("[{table}] {k}: {}", e.message())
+            }
             _ => format!("[{table}]: {}", e.message()),
         }
     })

@@ -24,7 +24,10 @@ mod sources;
 
 use std::path::Path;
 
-pub use file::{Budget, CurriculumFile, EvaluateFile, HeadKind, InitFile, NetworkFile, OnHeadMismatch, PartInit, Schedule, StageFile};
+pub use file::{
+    Budget, CurriculumFile, EvaluateFile, HeadKind, InitFile, NetworkFile, OnHeadMismatch,
+    PartInit, Schedule, StageFile,
+};
 pub use plan::{EvaluatePlan, Plan, Source, StagePlan};
 
 use crate::{Error, Result};
@@ -46,7 +49,11 @@ struct Ctx<'a> {
 
 impl Ctx<'_> {
     fn err(&self, needles: &[&str], message: impl Into<String>) -> Error {
-        Error::Config { path: self.path.to_path_buf(), location: line_of(self.source, needles), message: message.into() }
+        Error::Config {
+            path: self.path.to_path_buf(),
+            location: line_of(self.source, needles),
+            message: message.into(),
+        }
     }
 }
 
@@ -69,7 +76,11 @@ pub fn load_with(path: &Path, scale: f64, overrides: &[String]) -> Result<Plan> 
         message: e.message().to_string(),
     })?;
     for o in overrides {
-        overrides::apply(&mut doc, o).map_err(|m| Error::Config { path: path.to_path_buf(), location: String::new(), message: format!("--set {o}: {m}") })?;
+        overrides::apply(&mut doc, o).map_err(|m| Error::Config {
+            path: path.to_path_buf(),
+            location: String::new(),
+            message: format!("--set {o}: {m}"),
+        })?;
     }
     parse(&toml::to_string(&doc).expect("a TOML table serializes"), path, scale)
 }

@@ -11,13 +11,18 @@ pub fn apply(doc: &mut toml::Table, spec: &str) -> Result<(), String> {
         .and_then(|mut t| t.remove("v"))
         .unwrap_or_else(|| toml::Value::String(value.to_string()));
     let parts: Vec<&str> = key.trim().split('.').collect();
-    fn set(table: &mut toml::Table, parts: &[&str], value: &toml::Value) -> std::result::Result<(), String> {
+    fn set(
+        table: &mut toml::Table,
+        parts: &[&str],
+        value: &toml::Value,
+    ) -> std::result::Result<(), String> {
         let (head, rest) = parts.split_first().ok_or("empty key")?;
         if rest.is_empty() {
             table.insert(head.to_string(), value.clone());
             return Ok(());
         }
-        let entry = table.entry(head.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        let entry =
+            table.entry(head.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
         match entry {
             toml::Value::Table(t) => set(t, rest, value),
             toml::Value::Array(items) => {
@@ -25,7 +30,10 @@ pub fn apply(doc: &mut toml::Table, spec: &str) -> Result<(), String> {
                 let picked: Vec<usize> = if *sel == "*" {
                     (0..items.len()).collect()
                 } else {
-                    vec![sel.parse::<usize>().map_err(|_| format!("`{sel}` is not an index or *"))?]
+                    vec![
+                        sel.parse::<usize>()
+                            .map_err(|_| format!("`{sel}` is not an index or *"))?,
+                    ]
                 };
                 for i in picked {
                     match items.get_mut(i) {

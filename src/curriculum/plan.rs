@@ -72,10 +72,28 @@ impl Plan {
     pub fn describe(&self) -> String {
         use std::fmt::Write;
         let mut s = String::new();
-        let _ = writeln!(s, "curriculum `{}`  seed {}  device {}  head {} actions{}", self.name, self.seed, self.device, self.network.num_actions,
-            if self.network.dueling { ", dueling" } else { "" });
+        let _ = writeln!(
+            s,
+            "curriculum `{}`  seed {}  device {}  head {} actions{}",
+            self.name,
+            self.seed,
+            self.device,
+            self.network.num_actions,
+            if self.network.dueling { ", dueling" } else { "" }
+        );
         for (i, st) in self.stages.iter().enumerate() {
-            let games: Vec<String> = st.games.iter().zip(&st.weights).map(|(g, w)| if st.games.len() > 1 { format!("{} ({:.0}%)", g.name, w * 100.0) } else { g.name.clone() }).collect();
+            let games: Vec<String> = st
+                .games
+                .iter()
+                .zip(&st.weights)
+                .map(|(g, w)| {
+                    if st.games.len() > 1 {
+                        format!("{} ({:.0}%)", g.name, w * 100.0)
+                    } else {
+                        g.name.clone()
+                    }
+                })
+                .collect();
             let budget = match (st.budget.frames, st.budget.steps, st.budget.episodes) {
                 (Some(f), _, _) => format!("{f} frames"),
                 (_, Some(n), _) => format!("{n} steps"),
@@ -83,7 +101,10 @@ impl Plan {
                 _ => "?".into(),
             };
             let from = match &st.source {
-                Source::Fresh => match &st.import_encoder { Some(p) => format!("PyTorch encoder {}", p.display()), None => "scratch".into() },
+                Source::Fresh => match &st.import_encoder {
+                    Some(p) => format!("PyTorch encoder {}", p.display()),
+                    None => "scratch".into(),
+                },
                 Source::Stage(j) => format!("stage `{}`", self.stages[*j].name),
                 Source::Checkpoint(p) => p.display().to_string(),
             };
@@ -92,14 +113,43 @@ impl Plan {
                 PartInit::Load => "load",
                 PartInit::LoadFreeze => "load+freeze",
             };
-            let freeze = if st.freeze_layers > 0 && st.freeze_layers < 3 { format!(" (first {} conv frozen)", st.freeze_layers) } else { String::new() };
-            let flavour: String = [st.env.mode.map(|m| format!("  mode {m}")), st.env.difficulty.map(|d| format!("  difficulty {d}"))].into_iter().flatten().collect();
-            let _ = writeln!(s, "  {}. {:<28} {:<40} {:>16}  from {}: encoder {}{}, head {}  envs {} sticky {}{}",
-                i + 1, st.name, games.join(" + "), budget, from, part(st.encoder), freeze, part(st.head), st.env.num_envs, st.env.repeat_action_probability, flavour);
+            let freeze = if st.freeze_layers > 0 && st.freeze_layers < 3 {
+                format!(" (first {} conv frozen)", st.freeze_layers)
+            } else {
+                String::new()
+            };
+            let flavour: String = [
+                st.env.mode.map(|m| format!("  mode {m}")),
+                st.env.difficulty.map(|d| format!("  difficulty {d}")),
+            ]
+            .into_iter()
+            .flatten()
+            .collect();
+            let _ = writeln!(
+                s,
+                "  {}. {:<28} {:<40} {:>16}  from {}: encoder {}{}, head {}  envs {} sticky {}{}",
+                i + 1,
+                st.name,
+                games.join(" + "),
+                budget,
+                from,
+                part(st.encoder),
+                freeze,
+                part(st.head),
+                st.env.num_envs,
+                st.env.repeat_action_probability,
+                flavour
+            );
         }
         if let Some(e) = &self.evaluate {
             let games: Vec<&str> = e.games.iter().map(|g| g.name.as_str()).collect();
-            let _ = writeln!(s, "  then zero-shot on {} ({} episodes, epsilon {})", games.join(", "), e.episodes, e.epsilon);
+            let _ = writeln!(
+                s,
+                "  then zero-shot on {} ({} episodes, epsilon {})",
+                games.join(", "),
+                e.episodes,
+                e.epsilon
+            );
         }
         s
     }

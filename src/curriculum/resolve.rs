@@ -4,13 +4,15 @@
 
 use std::path::Path;
 
-use super::file::{overlay, CurriculumFile, HeadKind, StageFile};
-use super::{Budget, Ctx, EvaluatePlan, OnHeadMismatch, PartInit, Plan, Schedule, Source, StagePlan};
+use super::file::{CurriculumFile, HeadKind, StageFile, overlay};
+use super::{
+    Budget, Ctx, EvaluatePlan, OnHeadMismatch, PartInit, Plan, Schedule, Source, StagePlan,
+};
+use crate::Result;
 use crate::agent::DqnConfig;
-use crate::env::{games, EnvConfig, GameSpec};
+use crate::env::{EnvConfig, GameSpec, games};
 use crate::model::QNetworkConfig;
 use crate::problems::Problems;
-use crate::Result;
 
 /// Everything of the file that every stage starts from.
 struct Defaults {
@@ -30,11 +32,15 @@ pub(super) fn resolve(file: &CurriculumFile, ctx: &Ctx, scale: f64) -> Result<Pl
         return Err(ctx.err(&["eval_"], m.clone()));
     }
     if file.stages.is_empty() {
-        return Err(ctx.err(&[], "a curriculum needs at least one [[stage]] with games and a budget"));
+        return Err(
+            ctx.err(&[], "a curriculum needs at least one [[stage]] with games and a budget")
+        );
     }
     let defaults = Defaults {
-        dqn: overlay(&DqnConfig::preset(file.preset), file.agent.as_ref(), "agent").map_err(|m| ctx.err(&["[agent]"], m))?,
-        env: overlay(&EnvConfig::default(), file.env.as_ref(), "env").map_err(|m| ctx.err(&["[env]"], m))?,
+        dqn: overlay(&DqnConfig::preset(file.preset), file.agent.as_ref(), "agent")
+            .map_err(|m| ctx.err(&["[agent]"], m))?,
+        env: overlay(&EnvConfig::default(), file.env.as_ref(), "env")
+            .map_err(|m| ctx.err(&["[env]"], m))?,
     };
     let device = file.device.clone().unwrap_or_else(|| "flex".into());
     crate::agent::device(&device).map_err(|e| ctx.err(&["device"], e.to_string()))?;
@@ -52,7 +58,10 @@ pub(super) fn resolve(file: &CurriculumFile, ctx: &Ctx, scale: f64) -> Result<Pl
     let mut names: Vec<&str> = stages.iter().map(|s| s.name.as_str()).collect();
     names.sort();
     if let Some(w) = names.windows(2).find(|w| w[0] == w[1]) {
-        return Err(ctx.err(&[&format!("\"{}\"", w[0])], format!("two stages are named `{}`; stage names must be unique", w[0])));
+        return Err(ctx.err(
+            &[&format!("\"{}\"", w[0])],
+            format!("two stages are named `{}`; stage names must be unique", w[0]),
+        ));
     }
     let network = resolve_network(file, &stages, ctx)?;
     let evaluate = match &file.evaluate {
@@ -60,7 +69,9 @@ pub(super) fn resolve(file: &CurriculumFile, ctx: &Ctx, scale: f64) -> Result<Pl
         Some(e) => Some(resolve_evaluate(e, &defaults, ctx)?),
     };
     Ok(Plan {
-        name: file.name.clone().unwrap_or_else(|| ctx.path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or("run".into())),
+        name: file.name.clone().unwrap_or_else(|| {
+            ctx.path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or("run".into())
+        }),
         seed: file.seed,
         device,
         network,
@@ -80,13 +91,22 @@ fn resolve_game(name: &str, ctx: &Ctx) -> Result<GameSpec> {
 }
 
 /// One `[[stage]]` table, before a sequential stage of several games is expanded.
-fn resolve_stage(si: usize, st: &StageFile, earlier: &[StagePlan], defaults: &Defaults, ctx: &Ctx, scale: f64) -> Result<StagePlan> {
+fn resolve_stage(
+    si: usize,
+    st: &StageFile,
+    earlier: &[StagePlan],
+    defaults: &Defaults,
+    ctx: &Ctx,
+    scale: f64,
+) -> Result<StagePlan> {
     let label = st.name.clone().unwrap_or_else(|| format!("stage {}", si + 1));
-    let here = |m: String| ctx.err(&[&format!("name = \"{label}\"")], format!("[[stage]] `{label}`: {m}"));
+    let here =
+        |m: String| ctx.err(&[&format!("name = \"{label}\"")], format!("[[stage]] `{label}`: {m}"));
     if st.games.is_empty() {
         return Err(here("`games` is empty; list at least one game".into()));
     }
-    let specs: Vec<GameSpec> = st.games.iter().map(|g| resolve_game(g, ctx)).collect::<Result<_>>()?;
+    let specs: Vec<GameSpec> =
+        st.games.iter().map(|g| resolve_game(g, ctx)).collect::<Result<_>>()?;
     let dqn = overlay(&defaults.dqn, st.agent.as_ref(), "stage.agent").map_err(here)?;
     if let Some(p) = dqn.problems().first() {
         return Err(ctx.err(&["[agent]", "agent"], format!("`{label}`: agent.{p}")));
@@ -102,7 +122,10 @@ fn resolve_stage(si: usize, st: &StageFile, earlier: &[StagePlan], defaults: &De
     let weights = match &st.weights {
         None => vec![1.0 / specs.len() as f32; specs.len()],
         Some(w) if w.len() != specs.len() || w.iter().any(|&x| !x.is_finite() || x <= 0.0) => {
-            return Err(here(format!("`weights` needs one positive number per game ({} games)", specs.len())));
+            return Err(here(format!(
+                "`weights` needs one positive number per game ({} games)",
+                specs.len()
+            )));
         }
         Some(w) => {
             let s: f32 = w.iter().sum();
@@ -113,13 +136,21 @@ fn resolve_stage(si: usize, st: &StageFile, earlier: &[StagePlan], defaults: &De
     let dir = ctx.path.parent().unwrap_or(Path::new("."));
     let source = match init.from.as_deref() {
         None => Source::Fresh,
-        Some("previous") if si == 0 => return Err(here("`init.from = \"previous\"` in the first stage: there is no previous stage".into())),
+        Some("previous") if si == 0 => {
+            return Err(here(
+                "`init.from = \"previous\"` in the first stage: there is no previous stage".into(),
+            ));
+        }
         Some("previous") => Source::Stage(earlier.len() - 1),
         Some(s) if s.starts_with("stage:") => {
             let want = &s["stage:".len()..];
             match earlier.iter().position(|p| p.name == want) {
                 Some(i) => Source::Stage(i),
-                None => return Err(here(format!("`init.from = \"{s}\"`: no earlier stage is named `{want}`"))),
+                None => {
+                    return Err(here(format!(
+                        "`init.from = \"{s}\"`: no earlier stage is named `{want}`"
+                    )));
+                }
             }
         }
         Some(p) => Source::Checkpoint(dir.join(p)),
@@ -127,7 +158,10 @@ fn resolve_stage(si: usize, st: &StageFile, earlier: &[StagePlan], defaults: &De
     let import_encoder = init.import_encoder.as_ref().map(|p| dir.join(p));
     let has_source = source != Source::Fresh || import_encoder.is_some();
     if !has_source && (init.encoder != PartInit::Fresh || init.head != PartInit::Fresh) {
-        return Err(here("`init.encoder` or `init.head` loads, but `init.from` names nothing to load from".into()));
+        return Err(here(
+            "`init.encoder` or `init.head` loads, but `init.from` names nothing to load from"
+                .into(),
+        ));
     }
     if has_source && init.encoder == PartInit::Fresh && init.head == PartInit::Fresh {
         return Err(here("`init.from` is set but both encoder and head are fresh; set `encoder = \"load\"` or `\"load+freeze\"`".into()));
@@ -135,13 +169,19 @@ fn resolve_stage(si: usize, st: &StageFile, earlier: &[StagePlan], defaults: &De
     if import_encoder.is_some() && init.head != PartInit::Fresh && source == Source::Fresh {
         return Err(here("an imported PyTorch encoder has no head; use `head = \"fresh\"`".into()));
     }
-    let freeze_layers = match (init.encoder, init.freeze_layers) {
-        (PartInit::LoadFreeze, None) => 3,
-        (PartInit::LoadFreeze, Some(k)) if (1..=3).contains(&k) => k,
-        (PartInit::LoadFreeze, Some(k)) => return Err(here(format!("`init.freeze_layers` must be 1, 2 or 3, not {k}"))),
-        (_, Some(_)) => return Err(here("`init.freeze_layers` freezes a loaded encoder: set `encoder = \"load+freeze\"`".into())),
-        (_, None) => 0,
-    };
+    let freeze_layers =
+        match (init.encoder, init.freeze_layers) {
+            (PartInit::LoadFreeze, None) => 3,
+            (PartInit::LoadFreeze, Some(k)) if (1..=3).contains(&k) => k,
+            (PartInit::LoadFreeze, Some(k)) => {
+                return Err(here(format!("`init.freeze_layers` must be 1, 2 or 3, not {k}")));
+            }
+            (_, Some(_)) => return Err(here(
+                "`init.freeze_layers` freezes a loaded encoder: set `encoder = \"load+freeze\"`"
+                    .into(),
+            )),
+            (_, None) => 0,
+        };
     Ok(StagePlan {
         name: label,
         games: specs,
@@ -196,7 +236,11 @@ fn sequential(plan: StagePlan, first: usize) -> Vec<StagePlan> {
 }
 
 /// The network's shape, and the checks that its head fits every stage's games.
-fn resolve_network(file: &CurriculumFile, stages: &[StagePlan], ctx: &Ctx) -> Result<QNetworkConfig> {
+fn resolve_network(
+    file: &CurriculumFile,
+    stages: &[StagePlan],
+    ctx: &Ctx,
+) -> Result<QNetworkConfig> {
     let n = &file.network;
     let num_actions = match n.head {
         HeadKind::Canonical => crate::env::NUM_CANONICAL,
@@ -217,7 +261,10 @@ fn resolve_network(file: &CurriculumFile, stages: &[StagePlan], ctx: &Ctx) -> Re
     // A minimal head fits only games with the same action count, unless the stage re-inits it.
     for s in stages {
         for g in &s.games {
-            if g.actions.len() != num_actions && s.head == PartInit::Load && s.on_head_mismatch == OnHeadMismatch::Error {
+            if g.actions.len() != num_actions
+                && s.head == PartInit::Load
+                && s.on_head_mismatch == OnHeadMismatch::Error
+            {
                 return Err(ctx.err(
                     &["on_head_mismatch"],
                     format!(
@@ -229,15 +276,21 @@ fn resolve_network(file: &CurriculumFile, stages: &[StagePlan], ctx: &Ctx) -> Re
                 ));
             }
         }
-        if s.games.len() > 1 && s.games.iter().any(|g| g.actions.len() != s.games[0].actions.len()) {
+        if s.games.len() > 1 && s.games.iter().any(|g| g.actions.len() != s.games[0].actions.len())
+        {
             return Err(ctx.err(&["[network]"], format!("`{}` interleaves games with different action counts; use [network] head = \"canonical\"", s.name)));
         }
     }
     Ok(network)
 }
 
-fn resolve_evaluate(e: &super::EvaluateFile, defaults: &Defaults, ctx: &Ctx) -> Result<EvaluatePlan> {
-    let env = overlay(&defaults.env, e.env.as_ref(), "evaluate.env").map_err(|m| ctx.err(&["[evaluate]"], m))?;
+fn resolve_evaluate(
+    e: &super::EvaluateFile,
+    defaults: &Defaults,
+    ctx: &Ctx,
+) -> Result<EvaluatePlan> {
+    let env = overlay(&defaults.env, e.env.as_ref(), "evaluate.env")
+        .map_err(|m| ctx.err(&["[evaluate]"], m))?;
     if let Some(p) = env.problems().first() {
         return Err(ctx.err(&["[evaluate]"], format!("[evaluate] env.{p}")));
     }
@@ -247,5 +300,10 @@ fn resolve_evaluate(e: &super::EvaluateFile, defaults: &Defaults, ctx: &Ctx) -> 
     if let Some(m) = p.0.first() {
         return Err(ctx.err(&["[evaluate]"], m.clone()));
     }
-    Ok(EvaluatePlan { games: e.games.iter().map(|g| resolve_game(g, ctx)).collect::<Result<_>>()?, episodes: e.episodes, epsilon: e.epsilon, env })
+    Ok(EvaluatePlan {
+        games: e.games.iter().map(|g| resolve_game(g, ctx)).collect::<Result<_>>()?,
+        episodes: e.episodes,
+        epsilon: e.epsilon,
+        env,
+    })
 }

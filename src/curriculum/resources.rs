@@ -63,7 +63,8 @@ pub fn estimate(plan: &Plan) -> MemoryEstimate {
                 .weights
                 .iter()
                 .map(|w| {
-                    let capacity = ((d.replay_capacity as f32 * w).ceil() as usize).max(d.batch_size);
+                    let capacity =
+                        ((d.replay_capacity as f32 * w).ceil() as usize).max(d.batch_size);
                     Replay::bytes_for(capacity, s.env.num_envs, d.prioritized, d.n_step) as u64
                 })
                 .sum();

@@ -8,17 +8,17 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
-use super::{PartInit, Plan, Source, StagePlan, OnHeadMismatch};
+use super::{OnHeadMismatch, PartInit, Plan, Source, StagePlan};
 use crate::agent::{Agent, Batch, GameHead, Replay};
 use crate::checkpoint::{self, Checkpoint};
 use crate::env::{self, OBS_BYTES, VecEnv};
 use crate::evaluation::{self, EvalResult};
 use crate::model::params;
-use burn::module::Module;
 use crate::reporting::{EpisodeLog, EpisodeRecord};
 use crate::{Error, Result};
+use burn::module::Module;
 
-pub use super::run_dir::{latest_run, RunDir};
+pub use super::run_dir::{RunDir, latest_run};
 
 /// Hooks for whoever runs training (the CLI draws progress bars; the library never prints).
 pub trait Observer {
@@ -79,7 +79,14 @@ impl TrainerState {
 
     /// The state at the start of the stage after this one.
     fn next_stage(&self) -> Self {
-        Self { stage: self.stage + 1, stage_finished: false, stage_steps: 0, stage_frames: 0, stage_episodes: 0, ..self.clone() }
+        Self {
+            stage: self.stage + 1,
+            stage_finished: false,
+            stage_steps: 0,
+            stage_frames: 0,
+            stage_episodes: 0,
+            ..self.clone()
+        }
     }
 }
 
@@ -92,7 +99,12 @@ pub struct RunSummary {
 }
 
 /// Trains every stage of `plan` in `run`, then evaluates zero-shot as the plan says.
-pub fn train(plan: &Plan, run: &RunDir, observer: &mut dyn Observer, stop: &AtomicBool) -> Result<RunSummary> {
+pub fn train(
+    plan: &Plan,
+    run: &RunDir,
+    observer: &mut dyn Observer,
+    stop: &AtomicBool,
+) -> Result<RunSummary> {
     let log = EpisodeLog::open(&run.episodes_log(), Some(0))?;
     Trainer::new(plan, run, log, TrainerState::default()).run(None, observer, stop)
 }
@@ -105,10 +117,20 @@ pub fn resume(run: &RunDir, observer: &mut dyn Observer, stop: &AtomicBool) -> R
         return Trainer::new(&plan, run, log, TrainerState::default()).run(None, observer, stop);
     };
     let ck = Checkpoint::read(&latest)?;
-    let state: TrainerState = serde_json::from_value(ck.meta.trainer.clone()).map_err(|e| Error::checkpoint(&latest, format!("no trainer state: {e}")))?;
+    let state: TrainerState = serde_json::from_value(ck.meta.trainer.clone())
+        .map_err(|e| Error::checkpoint(&latest, format!("no trainer state: {e}")))?;
     let log = EpisodeLog::open(&run.episodes_log(), Some(state.episodes_logged))?;
-    observer.notice(&format!("resuming from {} (stage {}, {} steps into it)", latest.display(), state.stage + 1, state.stage_steps));
-    let agent = if state.stage_finished { None } else { Some(ck.restore(&crate::agent::device(&plan.device)?)?) };
+    observer.notice(&format!(
+        "resuming from {} (stage {}, {} steps into it)",
+        latest.display(),
+        state.stage + 1,
+        state.stage_steps
+    ));
+    let agent = if state.stage_finished {
+        None
+    } else {
+        Some(ck.restore(&crate::agent::device(&plan.device)?)?)
+    };
     let mut start = state.clone();
     if state.stage_finished {
         start = state.next_stage();
@@ -142,9 +164,15 @@ impl<'a> Trainer<'a> {
         Self { plan, run, log, state, started: Instant::now(), resume_replay: None }
     }
 
-    fn run(mut self, mut resumed: Option<Agent>, observer: &mut dyn Observer, stop: &AtomicBool) -> Result<RunSummary> {
+    fn run(
+        mut self,
+        mut resumed: Option<Agent>,
+        observer: &mut dyn Observer,
+        stop: &AtomicBool,
+    ) -> Result<RunSummary> {
         let device = crate::agent::device(&self.plan.device)?;
-        let mut checkpoints: Vec<PathBuf> = (0..self.state.stage).map(|i| self.run.stage_checkpoint(i)).collect();
+        let mut checkpoints: Vec<PathBuf> =
+            (0..self.state.stage).map(|i| self.run.stage_checkpoint(i)).collect();
         let mut agent: Option<Agent> = None;
         for index in self.state.stage..self.plan.stages.len() {
             let stage = &self.plan.stages[index];
@@ -167,10 +195,22 @@ impl<'a> Trainer<'a> {
         if let Some(eval) = &self.plan.evaluate {
             let mut a = match agent {
                 Some(a) => a,
-                None => Checkpoint::read(checkpoints.last().ok_or_else(|| Error::Invalid("nothing was trained".into()))?)?.restore(&device)?,
+                None => Checkpoint::read(
+                    checkpoints
+                        .last()
+                        .ok_or_else(|| Error::Invalid("nothing was trained".into()))?,
+                )?
+                .restore(&device)?,
             };
             for (gi, game) in eval.games.iter().enumerate() {
-                let r = evaluation::evaluate(&mut a, game, &eval.env, eval.episodes, eval.epsilon, self.plan.seed.wrapping_add(10_000 + gi as u64))?;
+                let r = evaluation::evaluate(
+                    &mut a,
+                    game,
+                    &eval.env,
+                    eval.episodes,
+                    eval.epsilon,
+                    self.plan.seed.wrapping_add(10_000 + gi as u64),
+                )?;
                 observer.evaluated(&r);
                 zero_shot.push(r);
             }
@@ -184,11 +224,13 @@ impl<'a> Trainer<'a> {
     /// Builds a stage's agent: fresh, then loads and freezes parts as the stage says.
     fn stage_agent(&self, index: usize, device: &burn::prelude::Device) -> Result<Agent> {
         let stage = &self.plan.stages[index];
-        let net = self.plan.network.clone().with_num_actions(if self.plan.network.num_actions == env::NUM_CANONICAL {
-            env::NUM_CANONICAL
-        } else {
-            stage.games[0].actions.len()
-        });
+        let net = self.plan.network.clone().with_num_actions(
+            if self.plan.network.num_actions == env::NUM_CANONICAL {
+                env::NUM_CANONICAL
+            } else {
+                stage.games[0].actions.len()
+            },
+        );
         let seed = self.plan.seed.wrapping_mul(1_000).wrapping_add(index as u64);
         let mut agent = Agent::new(net, stage.dqn.clone(), device, seed);
         let source: Option<(PathBuf, params::NamedParams)> = match &stage.source {
@@ -203,16 +245,25 @@ impl<'a> Trainer<'a> {
         let mut online = agent.online();
         if let Some(p) = &stage.import_encoder {
             let enc = checkpoint::import_encoder(p)?;
-            online = params::load_matching(online, &enc, &["encoder"]).map_err(|m| Error::checkpoint(p, m))?.0;
+            online = params::load_matching(online, &enc, &["encoder"])
+                .map_err(|m| Error::checkpoint(p, m))?
+                .0;
         }
         if let Some((path, src)) = &source {
             if stage.encoder != PartInit::Fresh && stage.import_encoder.is_none() {
-                online = params::load_matching(online, src, &["encoder"]).map_err(|m| Error::checkpoint(path, m))?.0;
+                online = params::load_matching(online, src, &["encoder"])
+                    .map_err(|m| Error::checkpoint(path, m))?
+                    .0;
             }
             if stage.head != PartInit::Fresh {
                 match params::load_matching(online.clone(), src, &["head"]) {
                     Ok((o, _)) => online = o,
-                    Err(m) if stage.on_head_mismatch == OnHeadMismatch::Error => return Err(Error::checkpoint(path, format!("head does not fit `{}`: {m}", stage.name))),
+                    Err(m) if stage.on_head_mismatch == OnHeadMismatch::Error => {
+                        return Err(Error::checkpoint(
+                            path,
+                            format!("head does not fit `{}`: {m}", stage.name),
+                        ));
+                    }
                     Err(_) => {}
                 }
             }
@@ -232,7 +283,11 @@ impl<'a> Trainer<'a> {
                 replays.iter().try_for_each(|r| r.write_to(w))
             })?;
         }
-        checkpoint::save(agent, serde_json::to_value(&self.state).expect("state serializes"), path)?;
+        checkpoint::save(
+            agent,
+            serde_json::to_value(&self.state).expect("state serializes"),
+            path,
+        )?;
         self.run.set_latest(path)
     }
 
@@ -243,9 +298,17 @@ impl<'a> Trainer<'a> {
         std::io::Read::read_exact(&mut r, &mut n).map_err(|e| Error::io(path, e))?;
         let n = u64::from_le_bytes(n) as usize;
         if n != games {
-            return Err(Error::checkpoint(path, format!("holds {n} memories, the stage has {games} games")));
+            return Err(Error::checkpoint(
+                path,
+                format!("holds {n} memories, the stage has {games} games"),
+            ));
         }
-        (0..n).map(|_| Replay::read_from(&mut r).map_err(|e| Error::checkpoint(path, format!("unreadable replay memory: {e}")))).collect()
+        (0..n)
+            .map(|_| {
+                Replay::read_from(&mut r)
+                    .map_err(|e| Error::checkpoint(path, format!("unreadable replay memory: {e}")))
+            })
+            .collect()
     }
 
     fn budget_done(&self, stage: &StagePlan) -> f64 {
@@ -261,7 +324,13 @@ impl<'a> Trainer<'a> {
 
     /// The training loop of one stage, in Nature DQN's order: act in every game and let all
     /// of them step at once, store what they return, learn, then report and checkpoint.
-    fn train_stage(&mut self, index: usize, mut agent: Agent, observer: &mut dyn Observer, stop: &AtomicBool) -> Result<Agent> {
+    fn train_stage(
+        &mut self,
+        index: usize,
+        mut agent: Agent,
+        observer: &mut dyn Observer,
+        stop: &AtomicBool,
+    ) -> Result<Agent> {
         let stage = &self.plan.stages[index];
         let mut world = self.set_up_world(index, &agent, observer)?;
         let mut meter = StageMeter::new(self.state.stage_steps);
@@ -287,14 +356,23 @@ impl<'a> Trainer<'a> {
 
     /// Environments and a memory per game (the stage's capacity split by batch share), reset
     /// and seeded; a resumed stage gets its saved memories back.
-    fn set_up_world(&mut self, index: usize, agent: &Agent, observer: &mut dyn Observer) -> Result<World> {
+    fn set_up_world(
+        &mut self,
+        index: usize,
+        agent: &Agent,
+        observer: &mut dyn Observer,
+    ) -> Result<World> {
         let stage = &self.plan.stages[index];
         let dqn = &stage.dqn;
         let mut world = World {
             envs: Vec::new(),
             replays: Vec::new(),
             obs: Vec::new(),
-            heads: stage.games.iter().map(|g| GameHead::new(g, agent.num_actions())).collect::<Result<_>>()?,
+            heads: stage
+                .games
+                .iter()
+                .map(|g| GameHead::new(g, agent.num_actions()))
+                .collect::<Result<_>>()?,
             batch_sizes: batch_shares(dqn.batch_size, &stage.weights),
             frame_skip: stage.env.frame_skip.max(1) as u64,
             update_every: dqn.update_every,
@@ -302,11 +380,23 @@ impl<'a> Trainer<'a> {
         };
         for (g, game) in stage.games.iter().enumerate() {
             let mut env = env::make(game, &stage.env)?;
-            let seed = self.plan.seed.wrapping_mul(7_919).wrapping_add((index * 100 + g) as u64 + self.state.stage_steps);
+            let seed = self
+                .plan
+                .seed
+                .wrapping_mul(7_919)
+                .wrapping_add((index * 100 + g) as u64 + self.state.stage_steps);
             let first = env.reset(seed)?.to_vec();
             let n = env.num_envs();
-            let capacity = ((dqn.replay_capacity as f32 * stage.weights[g]).ceil() as usize).max(dqn.batch_size);
-            world.replays.push(Replay::new(capacity, &vec![g as u16; n], dqn.prioritized, dqn.priority_alpha, dqn.gamma, dqn.n_step));
+            let capacity = ((dqn.replay_capacity as f32 * stage.weights[g]).ceil() as usize)
+                .max(dqn.batch_size);
+            world.replays.push(Replay::new(
+                capacity,
+                &vec![g as u16; n],
+                dqn.prioritized,
+                dqn.priority_alpha,
+                dqn.gamma,
+                dqn.n_step,
+            ));
             world.envs.push(env);
             world.obs.push(first);
         }
@@ -326,7 +416,15 @@ impl<'a> Trainer<'a> {
 
     /// The environments' steps into memory; every count advances, every finished episode is
     /// logged.
-    fn receive_and_store(&mut self, index: usize, agent: &mut Agent, world: &mut World, acted: &[Acted], meter: &mut StageMeter, observer: &mut dyn Observer) -> Result<()> {
+    fn receive_and_store(
+        &mut self,
+        index: usize,
+        agent: &mut Agent,
+        world: &mut World,
+        acted: &[Acted],
+        meter: &mut StageMeter,
+        observer: &mut dyn Observer,
+    ) -> Result<()> {
         let stage = &self.plan.stages[index];
         for (g, act) in acted.iter().enumerate() {
             let step = world.envs[g].recv()?;
@@ -335,8 +433,13 @@ impl<'a> Trainer<'a> {
                     world.replays[g].push_start(i, frame);
                     continue;
                 }
-                let reward = if stage.dqn.clip_rewards { step.rewards[i].clamp(-1.0, 1.0) } else { step.rewards[i] };
-                let terminal = step.terminated[i] || (stage.env.terminal_on_life_loss && step.life_lost[i]);
+                let reward = if stage.dqn.clip_rewards {
+                    step.rewards[i].clamp(-1.0, 1.0)
+                } else {
+                    step.rewards[i]
+                };
+                let terminal =
+                    step.terminated[i] || (stage.env.terminal_on_life_loss && step.life_lost[i]);
                 world.replays[g].push_step(i, frame, act.picks[i] as u8, reward, terminal);
             }
             world.obs[g].copy_from_slice(step.obs);
@@ -349,7 +452,14 @@ impl<'a> Trainer<'a> {
                 let record = EpisodeRecord {
                     mean_loss: meter.mean_loss(),
                     steps_per_s: meter.steps_per_s(self.state.stage_steps),
-                    ..self.record("train", stage, &stage.games[g].name, self.state.stage_episodes, &end, act.epsilon)
+                    ..self.record(
+                        "train",
+                        stage,
+                        &stage.games[g].name,
+                        self.state.stage_episodes,
+                        &end,
+                        act.epsilon,
+                    )
                 };
                 self.log.append(&record)?;
                 observer.episode(&record);
@@ -359,26 +469,49 @@ impl<'a> Trainer<'a> {
     }
 
     /// `update_every` agent steps per update, once every memory holds its share of a batch.
-    fn learn(&mut self, index: usize, agent: &mut Agent, world: &mut World, meter: &mut StageMeter) -> Result<()> {
+    fn learn(
+        &mut self,
+        index: usize,
+        agent: &mut Agent,
+        world: &mut World,
+        meter: &mut StageMeter,
+    ) -> Result<()> {
         let stage = &self.plan.stages[index];
         let dqn = &stage.dqn;
         meter.start_learning_phase();
         let ready = agent.counters.agent_steps >= dqn.learning_starts
-            && world.replays.iter().zip(&world.batch_sizes).all(|(r, &b)| b == 0 || r.len() >= b.max(1));
+            && world
+                .replays
+                .iter()
+                .zip(&world.batch_sizes)
+                .all(|(r, &b)| b == 0 || r.len() >= b.max(1));
         while world.pending_updates >= 1.0 {
             world.pending_updates -= 1.0;
             if !ready {
                 continue;
             }
             let beta = dqn.priority_beta(agent.counters.agent_steps);
-            let Some((mut batch, spans)) = sample_mixed(&world.replays, &world.batch_sizes, beta, &mut agent.rng) else { continue };
+            let Some((mut batch, spans)) =
+                sample_mixed(&world.replays, &world.batch_sizes, beta, &mut agent.rng)
+            else {
+                continue;
+            };
             let indices = std::mem::take(&mut batch.indices);
             let stats = agent.update(batch, &world.heads);
             if !stats.loss.is_finite() {
-                return Err(Error::Diverged { stage: stage.name.clone(), step: self.state.stage_steps, loss: stats.loss, recent: agent.recent_losses().to_vec() });
+                return Err(Error::Diverged {
+                    stage: stage.name.clone(),
+                    step: self.state.stage_steps,
+                    loss: stats.loss,
+                    recent: agent.recent_losses().to_vec(),
+                });
             }
             for (g, (lo, hi)) in spans.iter().enumerate() {
-                world.replays[g].update_priorities(&indices[*lo..*hi], &stats.td_errors[*lo..*hi], dqn.priority_eps);
+                world.replays[g].update_priorities(
+                    &indices[*lo..*hi],
+                    &stats.td_errors[*lo..*hi],
+                    dqn.priority_eps,
+                );
             }
             meter.add_loss(stats.loss);
         }
@@ -403,7 +536,15 @@ impl<'a> Trainer<'a> {
 
     /// The one place an episode record is built: the run's counts from the trainer, the
     /// episode's own figures from `end`.
-    fn record(&self, kind: &str, stage: &StagePlan, game: &str, episode: u64, end: &env::EpisodeEnd, epsilon: f32) -> EpisodeRecord {
+    fn record(
+        &self,
+        kind: &str,
+        stage: &StagePlan,
+        game: &str,
+        episode: u64,
+        end: &env::EpisodeEnd,
+        epsilon: f32,
+    ) -> EpisodeRecord {
         EpisodeRecord {
             kind: kind.into(),
             stage: stage.name.clone(),
@@ -425,14 +566,33 @@ impl<'a> Trainer<'a> {
 
     /// Evaluates the agent on the stage's games (fresh envs, evaluation epsilon) and logs each
     /// episode as `eval`; exploration and learning state are left as they were.
-    fn evaluate_during(&mut self, index: usize, agent: &mut Agent, observer: &mut dyn Observer) -> Result<()> {
+    fn evaluate_during(
+        &mut self,
+        index: usize,
+        agent: &mut Agent,
+        observer: &mut dyn Observer,
+    ) -> Result<()> {
         let stage = &self.plan.stages[index];
         let rng = agent.rng.clone();
         for (g, game) in stage.games.iter().enumerate() {
             let seed = self.plan.seed.wrapping_add(77_777 + self.state.stage_steps + g as u64);
-            let r = evaluation::evaluate(agent, game, &stage.env, self.plan.eval_episodes, self.plan.eval_epsilon, seed)?;
+            let r = evaluation::evaluate(
+                agent,
+                game,
+                &stage.env,
+                self.plan.eval_episodes,
+                self.plan.eval_epsilon,
+                seed,
+            )?;
             for (k, end) in r.episode_ends(stage.env.frame_skip).iter().enumerate() {
-                let record = self.record("eval", stage, &game.name, k as u64 + 1, end, self.plan.eval_epsilon);
+                let record = self.record(
+                    "eval",
+                    stage,
+                    &game.name,
+                    k as u64 + 1,
+                    end,
+                    self.plan.eval_epsilon,
+                );
                 self.log.append(&record)?;
                 observer.episode(&record);
             }
@@ -444,16 +604,28 @@ impl<'a> Trainer<'a> {
     /// Plots and tables into `report/`, and `report.md` with the zero-shot results.
     fn write_report(&mut self) -> Result<()> {
         self.log.flush()?;
-        let body = crate::reporting::write_report(std::slice::from_ref(&self.run.path), &self.run.path.join("report"))?;
-        let mut text = format!("# Run `{}`\n\nFigures: `report/*.svg`; table as CSV: `report/rewards.csv`.\n\n{body}", self.plan.name);
+        let body = crate::reporting::write_report(
+            std::slice::from_ref(&self.run.path),
+            &self.run.path.join("report"),
+        )?;
+        let mut text = format!(
+            "# Run `{}`\n\nFigures: `report/*.svg`; table as CSV: `report/rewards.csv`.\n\n{body}",
+            self.plan.name
+        );
         let zs = self.run.path.join("zero_shot.json");
         if let Ok(t) = std::fs::read_to_string(&zs)
             && let Ok(results) = serde_json::from_str::<Vec<EvalResult>>(&t)
         {
             text.push_str("\n## Zero-shot\n\n| game | episodes | mean | std | human-normalized |\n|---|---|---|---|---|\n");
             for r in results {
-                let hns = r.human_normalized.map(|h| format!("{h:.3}")).unwrap_or_else(|| "no reference".into());
-                text.push_str(&format!("| {} | {} | {:.1} | {:.1} | {hns} |\n", r.game, r.episodes, r.mean, r.std));
+                let hns = r
+                    .human_normalized
+                    .map(|h| format!("{h:.3}"))
+                    .unwrap_or_else(|| "no reference".into());
+                text.push_str(&format!(
+                    "| {} | {} | {:.1} | {:.1} | {hns} |\n",
+                    r.game, r.episodes, r.mean, r.std
+                ));
             }
         }
         crate::fsutil::write_atomic(&self.run.path.join("report.md"), text.as_bytes())
@@ -489,7 +661,8 @@ impl World {
         for g in 0..self.envs.len() {
             let epsilon = agent.epsilon();
             let picks = agent.act(&self.obs[g], &self.heads[g], epsilon);
-            let actions: Vec<u32> = picks.iter().map(|&a| self.heads[g].to_env[a].unwrap_or(0)).collect();
+            let actions: Vec<u32> =
+                picks.iter().map(|&a| self.heads[g].to_env[a].unwrap_or(0)).collect();
             self.envs[g].send(&actions)?;
             self.pending_updates += actions.len() as f64 / self.update_every as f64;
             acted.push(Acted { picks, epsilon });
@@ -511,7 +684,14 @@ struct StageMeter {
 
 impl StageMeter {
     fn new(start_steps: u64) -> Self {
-        Self { started: Instant::now(), start_steps, returns: Vec::new(), last_loss: None, loss_sum: 0.0, loss_n: 0 }
+        Self {
+            started: Instant::now(),
+            start_steps,
+            returns: Vec::new(),
+            last_loss: None,
+            loss_sum: 0.0,
+            loss_n: 0,
+        }
     }
     fn start_learning_phase(&mut self) {
         (self.loss_sum, self.loss_n) = (0.0, 0);
@@ -541,7 +721,8 @@ fn crossed(before: u64, after: u64, every: u64) -> bool {
 
 /// Splits a batch of `total` by `weights`, summing exactly to `total`.
 fn batch_shares(total: usize, weights: &[f32]) -> Vec<usize> {
-    let mut sizes: Vec<usize> = weights.iter().map(|w| (w * total as f32).floor() as usize).collect();
+    let mut sizes: Vec<usize> =
+        weights.iter().map(|w| (w * total as f32).floor() as usize).collect();
     let mut rest = total - sizes.iter().sum::<usize>();
     let mut i = 0;
     while rest > 0 {
@@ -554,7 +735,12 @@ fn batch_shares(total: usize, weights: &[f32]) -> Vec<usize> {
 }
 
 /// One batch mixing the games' memories by their shares; returns each game's span in it.
-fn sample_mixed(replays: &[Replay], sizes: &[usize], beta: f32, rng: &mut impl rand::Rng) -> Option<(Batch, Vec<(usize, usize)>)> {
+fn sample_mixed(
+    replays: &[Replay],
+    sizes: &[usize],
+    beta: f32,
+    rng: &mut impl rand::Rng,
+) -> Option<(Batch, Vec<(usize, usize)>)> {
     if let [replay] = replays {
         // One game: its batch as sampled, no second copy.
         let batch = replay.sample(sizes[0], beta, rng)?;

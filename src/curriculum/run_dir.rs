@@ -32,7 +32,10 @@ fn civil_date(secs: u64) -> String {
 impl RunDir {
     /// Makes `root/<name>-<date>-s<seed>` and writes the resolved plan into it.
     pub fn create(root: &Path, plan: &Plan) -> Result<Self> {
-        let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+        let secs = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
         let mut path = root.join(format!("{}-{}-s{}", plan.name, civil_date(secs), plan.seed));
         let mut k = 1;
         while path.exists() {
@@ -45,7 +48,11 @@ impl RunDir {
     /// Uses `path` (which must not hold a run yet) as the run directory.
     pub fn create_at(path: &Path, plan: &Plan) -> Result<Self> {
         if path.join("plan.json").exists() {
-            return Err(Error::Usage(format!("{} already holds a run; resume it with `uga resume {}` or pick another --out", path.display(), path.display())));
+            return Err(Error::Usage(format!(
+                "{} already holds a run; resume it with `uga resume {}` or pick another --out",
+                path.display(),
+                path.display()
+            )));
         }
         std::fs::create_dir_all(path).map_err(|e| Error::io(path, e))?;
         let json = serde_json::to_string_pretty(plan).expect("plan serializes");
@@ -61,14 +68,22 @@ impl RunDir {
     /// Opens an existing run directory and its plan.
     pub fn open(path: &Path) -> Result<(Self, Plan)> {
         if !path.is_dir() {
-            let why = if path.exists() { "is a file, not a run directory" } else { "does not exist" };
-            return Err(Error::input(path, format!("{why}; a run directory is what `uga train` makes under checkpoints/")));
+            let why =
+                if path.exists() { "is a file, not a run directory" } else { "does not exist" };
+            return Err(Error::input(
+                path,
+                format!("{why}; a run directory is what `uga train` makes under checkpoints/"),
+            ));
         }
         let plan_path = path.join("plan.json");
         if !plan_path.exists() {
-            return Err(Error::input(path, "is not a uga run directory (it has no plan.json); `uga train` makes one"));
+            return Err(Error::input(
+                path,
+                "is not a uga run directory (it has no plan.json); `uga train` makes one",
+            ));
         }
-        let text = std::fs::read_to_string(&plan_path).map_err(|e| Error::unreadable(&plan_path, e))?;
+        let text =
+            std::fs::read_to_string(&plan_path).map_err(|e| Error::unreadable(&plan_path, e))?;
         let plan: Plan = serde_json::from_str(&text).map_err(|e| Error::input(&plan_path, format!("is not a plan uga can read ({e}); it may be from another uga version or damaged")))?;
         Ok((Self { path: path.to_path_buf() }, plan))
     }
@@ -89,10 +104,12 @@ impl RunDir {
         p.exists().then_some(p)
     }
     pub(super) fn set_latest(&self, checkpoint: &Path) -> Result<()> {
-        let name = checkpoint.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let name =
+            checkpoint.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         crate::fsutil::write_atomic(&self.path.join("latest"), name.as_bytes())?;
         if let Some(root) = self.path.parent() {
-            let dir = self.path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            let dir =
+                self.path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
             crate::fsutil::write_atomic(&root.join("LATEST"), dir.as_bytes())?;
         }
         Ok(())

@@ -15,20 +15,39 @@ pub(super) fn check(plan: &Plan, ctx: &Ctx) -> Result<()> {
         if let Source::Checkpoint(p) = &s.source
             && !p.exists()
         {
-            return Err(ctx.err(&[&written(p)], format!("`{}`: checkpoint `{}` does not exist; train it first or fix the path", s.name, p.display())));
+            return Err(ctx.err(
+                &[&written(p)],
+                format!(
+                    "`{}`: checkpoint `{}` does not exist; train it first or fix the path",
+                    s.name,
+                    p.display()
+                ),
+            ));
         }
         if let Some(p) = &s.import_encoder
             && !p.exists()
         {
-            return Err(ctx.err(&[&written(p)], format!("`{}`: encoder file `{}` does not exist", s.name, p.display())));
+            return Err(ctx.err(
+                &[&written(p)],
+                format!("`{}`: encoder file `{}` does not exist", s.name, p.display()),
+            ));
         }
     }
     for s in &plan.stages {
         let Source::Checkpoint(p) = &s.source else { continue };
         let net = &plan.network;
-        let num_actions = if net.num_actions == crate::env::NUM_CANONICAL { net.num_actions } else { s.games[0].actions.len() };
-        let want = crate::model::params::shapes(&crate::agent::init_network(&net.clone().with_num_actions(num_actions), &burn::prelude::Device::flex(), None));
-        let ck = crate::checkpoint::Checkpoint::read(p).map_err(|e| ctx.err(&[&written(p)], format!("`{}`: {e}", s.name)))?;
+        let num_actions = if net.num_actions == crate::env::NUM_CANONICAL {
+            net.num_actions
+        } else {
+            s.games[0].actions.len()
+        };
+        let want = crate::model::params::shapes(&crate::agent::init_network(
+            &net.clone().with_num_actions(num_actions),
+            &burn::prelude::Device::flex(),
+            None,
+        ));
+        let ck = crate::checkpoint::Checkpoint::read(p)
+            .map_err(|e| ctx.err(&[&written(p)], format!("`{}`: {e}", s.name)))?;
         let have = ck.online();
         let mut parts = Vec::new();
         if s.encoder != PartInit::Fresh && s.import_encoder.is_none() {
@@ -46,7 +65,10 @@ pub(super) fn check(plan: &Plan, ctx: &Ctx) -> Result<()> {
                         format!("`{}`: {} has `{name}` of shape {:?}, this curriculum's network needs {:?}", s.name, p.display(), t.shape, shape),
                     ));
                 }
-                None => return Err(ctx.err(&["from"], format!("`{}`: {} has no `{name}`", s.name, p.display()))),
+                None => {
+                    return Err(ctx
+                        .err(&["from"], format!("`{}`: {} has no `{name}`", s.name, p.display())));
+                }
             }
         }
     }

@@ -17,7 +17,7 @@ use pyo3::types::{PyDict, PyList};
 
 use super::actions::{ActionSet, canonical_id};
 use super::games::{GameKind, GameSpec, display_name};
-use super::{EnvConfig, EpisodeCounters, StepBuffers, OBS_BYTES, StepView, VecEnv};
+use super::{EnvConfig, EpisodeCounters, OBS_BYTES, StepBuffers, StepView, VecEnv};
 use crate::{Error, Result};
 
 /// The ale-py release uga is built and tested against.
@@ -57,7 +57,10 @@ pub fn ensure_ready() -> Result<()> {
             let marker = dir.join(format!("ale_py-{ALE_PY_VERSION}.dist-info"));
             if !marker.exists() {
                 if let Some(n) = NOTICE.get() {
-                    n(&format!("installing ale-py {ALE_PY_VERSION} into {} (first use only)", dir.display()));
+                    n(&format!(
+                        "installing ale-py {ALE_PY_VERSION} into {} (first use only)",
+                        dir.display()
+                    ));
                 }
                 pip(&dir, &format!("ale-py=={ALE_PY_VERSION}"))?;
                 if !marker.exists() {
@@ -69,7 +72,10 @@ pub fn ensure_ready() -> Result<()> {
                 let path = sys.getattr("path")?.cast_into::<PyList>()?;
                 path.insert(0, dir.to_string_lossy().as_ref())?;
                 let ale = py.import("ale_py")?;
-                ale.getattr("ALEInterface")?.call_method1("setLoggerMode", (ale.getattr("LoggerMode")?.getattr("Error")?,))?;
+                ale.getattr("ALEInterface")?.call_method1(
+                    "setLoggerMode",
+                    (ale.getattr("LoggerMode")?.getattr("Error")?,),
+                )?;
                 Ok(())
             })
             .map_err(|e| Python::attach(|py| format_py_err(py, &e)))
@@ -94,10 +100,9 @@ pub fn rom_ids() -> Result<Vec<String>> {
         return Ok(ids.clone());
     }
     ensure_ready()?;
-    let ids: Vec<String> = Python::attach(|py| {
-        py.import("ale_py.roms")?.call_method0("get_all_rom_ids")?.extract()
-    })
-    .map_err(py_err("listing ROMs"))?;
+    let ids: Vec<String> =
+        Python::attach(|py| py.import("ale_py.roms")?.call_method0("get_all_rom_ids")?.extract())
+            .map_err(py_err("listing ROMs"))?;
     Ok(ROM_IDS.get_or_init(|| ids).clone())
 }
 
@@ -132,7 +137,12 @@ pub fn game_spec(id: &str) -> Result<GameSpec> {
         }))
     })
     .map_err(py_err(format!("loading the ROM of {}", display_name(id))))?
-    .ok_or_else(|| Error::Invalid(format!("{} ships with ale-py but ALE cannot run it (unsupported ROM)", display_name(id))))?;
+    .ok_or_else(|| {
+        Error::Invalid(format!(
+            "{} ships with ale-py but ALE cannot run it (unsupported ROM)",
+            display_name(id)
+        ))
+    })?;
     cache.lock().unwrap().insert(id.to_string(), spec.clone());
     Ok(spec)
 }
@@ -182,7 +192,8 @@ impl AleVecEnv {
         let n = config.num_envs;
         let (env, actions_np, paddle_np) = Python::attach(|py| -> PyResult<_> {
             let np = py.import("numpy")?;
-            let path = py.import("ale_py.roms")?.call_method1("get_rom_path", (spec.id.as_str(),))?;
+            let path =
+                py.import("ale_py.roms")?.call_method1("get_rom_path", (spec.id.as_str(),))?;
             let kw = PyDict::new(py);
             kw.set_item("rom_path", path)?;
             kw.set_item("num_envs", n)?;
@@ -204,7 +215,8 @@ impl AleVecEnv {
             kw.set_item("num_threads", config.num_threads)?;
             kw.set_item("thread_affinity_offset", -1)?;
             kw.set_item("autoreset_mode", "NextStep")?;
-            let env = py.import("ale_py._ale_py")?.getattr("ALEVectorInterface")?.call((), Some(&kw))?;
+            let env =
+                py.import("ale_py._ale_py")?.getattr("ALEVectorInterface")?.call((), Some(&kw))?;
             let actions = np.call_method1("zeros", (n, np.getattr("int32")?))?;
             let paddle = np.call_method1("ones", (n, np.getattr("float32")?))?;
             Ok((env.unbind(), actions.unbind(), paddle.unbind()))
@@ -232,7 +244,10 @@ impl AleVecEnv {
     }
 }
 
-fn copy_into<T: pyo3::buffer::Element + Copy>(obj: &Bound<'_, PyAny>, out: &mut [T]) -> PyResult<()> {
+fn copy_into<T: pyo3::buffer::Element + Copy>(
+    obj: &Bound<'_, PyAny>,
+    out: &mut [T],
+) -> PyResult<()> {
     PyBuffer::<T>::get(obj)?.copy_to_slice(obj.py(), out)
 }
 
@@ -252,7 +267,9 @@ impl VecEnv for AleVecEnv {
             let idx = np.call_method1("arange", (n,))?.call_method1("astype", (&int32,))?;
             // ALE seeds are C ints.
             let seed = (seed % (i32::MAX as u64 / 2)) as i64;
-            let seeds = np.call_method1("arange", (seed, seed + n as i64))?.call_method1("astype", (&int32,))?;
+            let seeds = np
+                .call_method1("arange", (seed, seed + n as i64))?
+                .call_method1("astype", (&int32,))?;
             let res = self.env.bind(py).call_method1("reset", (idx, seeds))?;
             copy_into(&res.get_item(0)?, &mut self.b.obs)?;
             copy_into(&res.get_item(1)?.get_item("lives")?, &mut self.lives)?;
@@ -266,7 +283,12 @@ impl VecEnv for AleVecEnv {
 
     fn send(&mut self, actions: &[u32]) -> Result<()> {
         if actions.len() != self.n {
-            return Err(Error::Invalid(format!("{} actions sent to {} environments of {}", actions.len(), self.n, self.spec.name)));
+            return Err(Error::Invalid(format!(
+                "{} actions sent to {} environments of {}",
+                actions.len(),
+                self.n,
+                self.spec.name
+            )));
         }
         let limit = self.spec.actions.len() as u32;
         let acts: Vec<i32> = actions.iter().map(|&a| a.min(limit - 1) as i32).collect();
@@ -315,7 +337,8 @@ impl VecEnv for AleVecEnv {
             self.b.counters.add(i, self.b.rewards[i]);
             let frames = self.episode_frames[i] as u64;
             // ALE flags the cap as truncation; a cap hit on the game's last frame counts as both.
-            let truncated = self.b.truncated[i] || (!self.b.terminated[i] && frames >= self.max_frames);
+            let truncated =
+                self.b.truncated[i] || (!self.b.terminated[i] && frames >= self.max_frames);
             self.b.truncated[i] = truncated && !self.b.terminated[i];
             if self.b.terminated[i] || self.b.truncated[i] {
                 self.b.needs_reset[i] = true;
@@ -326,7 +349,8 @@ impl VecEnv for AleVecEnv {
         if let Some(obs) = &self.obs_array {
             // SAFETY: the buffer is C-contiguous u8 of this length (checked in `recv`); holding
             // the `PyBuffer` keeps the array and its memory alive, and only this env has it.
-            view.obs = unsafe { std::slice::from_raw_parts(obs.buf_ptr() as *const u8, obs.item_count()) };
+            view.obs =
+                unsafe { std::slice::from_raw_parts(obs.buf_ptr() as *const u8, obs.item_count()) };
         }
         Ok(view)
     }
@@ -361,7 +385,8 @@ impl AleFlavourEnv {
         let n = config.num_envs;
         let made = Python::attach(|py| -> PyResult<_> {
             let ale_py = py.import("ale_py")?;
-            let path = py.import("ale_py.roms")?.call_method1("get_rom_path", (spec.id.as_str(),))?;
+            let path =
+                py.import("ale_py.roms")?.call_method1("get_rom_path", (spec.id.as_str(),))?;
             let mut envs = Vec::with_capacity(n);
             for _ in 0..n {
                 let ale = ale_py.getattr("ALEInterface")?.call0()?;
@@ -369,14 +394,27 @@ impl AleFlavourEnv {
                 envs.push(ale.unbind());
             }
             let first = envs[0].bind(py);
-            let set = if config.full_action_space { "getLegalActionSet" } else { "getMinimalActionSet" };
-            let actions: Vec<Py<PyAny>> = first.call_method0(set)?.try_iter()?.map(|a| a.map(|a| a.unbind())).collect::<PyResult<_>>()?;
+            let set =
+                if config.full_action_space { "getLegalActionSet" } else { "getMinimalActionSet" };
+            let actions: Vec<Py<PyAny>> = first
+                .call_method0(set)?
+                .try_iter()?
+                .map(|a| a.map(|a| a.unbind()))
+                .collect::<PyResult<_>>()?;
             let action = ale_py.getattr("Action")?;
             let fire = action.getattr("FIRE")?;
             let has_fire = actions.iter().any(|a| a.bind(py).eq(&fire).unwrap_or(false));
             let screen = first.call_method0("getScreenGrayscale")?;
             let shape: Vec<usize> = screen.getattr("shape")?.extract()?;
-            Ok((envs, actions, fire.unbind(), action.getattr("NOOP")?.unbind(), has_fire, screen.unbind(), (shape[0], shape[1])))
+            Ok((
+                envs,
+                actions,
+                fire.unbind(),
+                action.getattr("NOOP")?.unbind(),
+                has_fire,
+                screen.unbind(),
+                (shape[0], shape[1]),
+            ))
         })
         .map_err(py_err(format!("starting {n} {} environments", spec.name)))?;
         let (envs, action_objs, fire, noop, has_fire, screen_np, (h, w)) = made;
@@ -459,10 +497,14 @@ impl VecEnv for AleFlavourEnv {
         let (mode, difficulty) = (self.config.mode, self.config.difficulty);
         let sticky = self.config.repeat_action_probability;
         Python::attach(|py| -> PyResult<()> {
-            let path = py.import("ale_py.roms")?.call_method1("get_rom_path", (self.spec.id.as_str(),))?;
+            let path =
+                py.import("ale_py.roms")?.call_method1("get_rom_path", (self.spec.id.as_str(),))?;
             for i in 0..n {
                 let ale = self.envs[i].bind(py).clone();
-                ale.call_method1("setInt", ("random_seed", ((seed + i as u64) % (i32::MAX as u64)) as i64))?;
+                ale.call_method1(
+                    "setInt",
+                    ("random_seed", ((seed + i as u64) % (i32::MAX as u64)) as i64),
+                )?;
                 ale.call_method1("setFloat", ("repeat_action_probability", sticky))?;
                 ale.call_method1("loadROM", (&path,))?;
                 if let Some(m) = mode {
@@ -494,7 +536,12 @@ impl VecEnv for AleFlavourEnv {
 
     fn send(&mut self, actions: &[u32]) -> Result<()> {
         if actions.len() != self.envs.len() {
-            return Err(Error::Invalid(format!("{} actions sent to {} environments of {}", actions.len(), self.envs.len(), self.spec.name)));
+            return Err(Error::Invalid(format!(
+                "{} actions sent to {} environments of {}",
+                actions.len(),
+                self.envs.len(),
+                self.spec.name
+            )));
         }
         self.pending.copy_from_slice(actions);
         Ok(())
@@ -565,12 +612,23 @@ pub fn ensure_gymnasium() -> Result<()> {
 
 /// `python -m pip install --target DIR SPEC` with uga's interpreter.
 pub fn pip_install(dir: &Path, spec: &str) -> Result<()> {
-    pip(dir, spec).map_err(|reason| Error::AleSetup { reason, command: format!("{PYTHON} -m pip install --target {} {spec}", dir.display()) })
+    pip(dir, spec).map_err(|reason| Error::AleSetup {
+        reason,
+        command: format!("{PYTHON} -m pip install --target {} {spec}", dir.display()),
+    })
 }
 
 fn pip(dir: &Path, spec: &str) -> std::result::Result<(), String> {
     let out = std::process::Command::new(PYTHON)
-        .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check", "--no-warn-script-location", "--target"])
+        .args([
+            "-m",
+            "pip",
+            "install",
+            "--quiet",
+            "--disable-pip-version-check",
+            "--no-warn-script-location",
+            "--target",
+        ])
         .arg(dir)
         .arg(spec)
         .output()
@@ -626,7 +684,8 @@ impl ReferenceVectorEnv {
     /// took (converting the actions is not timed).
     pub fn step_for(&mut self, actions: &[u32]) -> Result<f64> {
         assert_eq!(actions.len() % self.n, 0, "whole steps of actions");
-        Python::attach(|py| self.run.bind(py).call1((actions.to_vec(),))?.extract()).map_err(py_err("stepping ale-py's AtariVectorEnv"))
+        Python::attach(|py| self.run.bind(py).call1((actions.to_vec(),))?.extract())
+            .map_err(py_err("stepping ale-py's AtariVectorEnv"))
     }
 }
 

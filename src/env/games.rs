@@ -36,7 +36,11 @@ impl GameSpec {
         if let Some(m) = mode
             && !self.modes.contains(&m)
         {
-            return Err(Error::UnknownMode { game: self.name.clone(), mode: m, available: self.modes.clone() });
+            return Err(Error::UnknownMode {
+                game: self.name.clone(),
+                mode: m,
+                available: self.modes.clone(),
+            });
         }
         if let Some(d) = difficulty
             && !self.difficulties.contains(&d)
@@ -52,7 +56,8 @@ impl GameSpec {
     /// Whether a mode and difficulty are the game's defaults (ALE's first of each), which
     /// ale-py's vector env runs.
     pub fn is_default_flavour(&self, mode: Option<u32>, difficulty: Option<u32>) -> bool {
-        mode.is_none_or(|m| Some(&m) == self.modes.first()) && difficulty.is_none_or(|d| Some(&d) == self.difficulties.first())
+        mode.is_none_or(|m| Some(&m) == self.modes.first())
+            && difficulty.is_none_or(|d| Some(&d) == self.difficulties.first())
     }
 
     pub fn is_toy(&self) -> bool {
@@ -74,7 +79,8 @@ pub fn name_key(name: &str) -> String {
     {
         s = &s[..pos];
     }
-    let mut key: String = s.chars().filter(|c| c.is_ascii_alphanumeric()).collect::<String>().to_ascii_lowercase();
+    let mut key: String =
+        s.chars().filter(|c| c.is_ascii_alphanumeric()).collect::<String>().to_ascii_lowercase();
     for suffix in ["noframeskip", "deterministic"] {
         if let Some(k) = key.strip_suffix(suffix) {
             key = k.to_string();
@@ -126,7 +132,11 @@ pub fn unknown_game(name: &str, known_ids: &[String]) -> Error {
         .filter(|(d, _)| *d <= key.len().max(3) / 2 + 1)
         .map(|(_, id)| display_name(id))
         .collect();
-    let suggestions = if close.is_empty() { String::new() } else { format!("; did you mean {}?", close.join(", ")) };
+    let suggestions = if close.is_empty() {
+        String::new()
+    } else {
+        format!("; did you mean {}?", close.join(", "))
+    };
     Error::UnknownGame { name: name.to_string(), suggestions }
 }
 
@@ -149,7 +159,13 @@ mod tests {
 
     #[test]
     fn names_users_type_share_one_key() {
-        for n in ["SpaceInvaders", "ALE/SpaceInvaders-v5", "space_invaders", "SPACE-INVADERS", "SpaceInvadersNoFrameskip-v4"] {
+        for n in [
+            "SpaceInvaders",
+            "ALE/SpaceInvaders-v5",
+            "space_invaders",
+            "SPACE-INVADERS",
+            "SpaceInvadersNoFrameskip-v4",
+        ] {
             assert_eq!(name_key(n), "spaceinvaders", "{n}");
         }
         assert_eq!(display_name("demon_attack"), "DemonAttack");
@@ -157,7 +173,8 @@ mod tests {
 
     #[test]
     fn unknown_names_suggest_close_ones() {
-        let known = vec!["space_invaders".to_string(), "demon_attack".to_string(), "pong".to_string()];
+        let known =
+            vec!["space_invaders".to_string(), "demon_attack".to_string(), "pong".to_string()];
         let msg = unknown_game("SpaceInvader", &known).to_string();
         assert!(msg.contains("did you mean SpaceInvaders"), "{msg}");
         let msg = unknown_game("zzzzzzzzzzzz", &known).to_string();

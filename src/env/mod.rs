@@ -145,7 +145,9 @@ pub fn make(spec: &GameSpec, config: &EnvConfig) -> crate::Result<Box<dyn VecEnv
     spec.check_flavour(config.mode, config.difficulty)?;
     Ok(match spec.kind {
         GameKind::Toy(game) => Box::new(toy::ToyVecEnv::new(game, spec.clone(), config)),
-        GameKind::Atari if spec.is_default_flavour(config.mode, config.difficulty) => Box::new(ale::AleVecEnv::new(spec, config)?),
+        GameKind::Atari if spec.is_default_flavour(config.mode, config.difficulty) => {
+            Box::new(ale::AleVecEnv::new(spec, config)?)
+        }
         GameKind::Atari => Box::new(ale::AleFlavourEnv::new(spec, config)?),
     })
 }

@@ -10,7 +10,10 @@ use serde::{Deserialize, Serialize};
 
 use super::actions::{ActionSet, SHOOTER_LAYOUT};
 use super::games::{GameKind, GameSpec};
-use super::{EnvConfig, EpisodeCounters, StepBuffers, FRAME_PIXELS, FRAME_SIDE, OBS_BYTES, STACK, StepView, VecEnv};
+use super::{
+    EnvConfig, EpisodeCounters, FRAME_PIXELS, FRAME_SIDE, OBS_BYTES, STACK, StepBuffers, StepView,
+    VecEnv,
+};
 
 /// The toy games.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -200,7 +203,8 @@ impl ToyState {
                 } else {
                     self.spawn_in = self.spawn_in.saturating_sub(1);
                 }
-                out.terminated = self.lives == 0 || (self.remaining == 0 && self.objects.is_empty());
+                out.terminated =
+                    self.lives == 0 || (self.remaining == 0 && self.objects.is_empty());
             }
             ToyGame::Shoot => {
                 let (tx, _) = &mut self.objects[0];
@@ -312,7 +316,10 @@ impl VecEnv for ToyVecEnv {
     fn reset(&mut self, seed: u64) -> crate::Result<&[u8]> {
         self.rng = Pcg32::seed_from_u64(seed ^ 0x005e_ed0f_70e5);
         for i in 0..self.states.len() {
-            self.states[i] = ToyState::new(self.game, seed.wrapping_add(i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+            self.states[i] = ToyState::new(
+                self.game,
+                seed.wrapping_add(i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+            );
             self.start_episode(i);
             self.b.needs_reset[i] = false;
             self.prev_action[i] = 0;

@@ -5,9 +5,9 @@ pub mod record;
 
 use serde::{Deserialize, Serialize};
 
+use crate::Result;
 use crate::agent::{Agent, GameHead};
 use crate::env::{self, EnvConfig, GameSpec};
-use crate::Result;
 
 /// Random-agent and human scores (DQN Zoo's table, the one the DQN literature uses).
 const BASELINES: &str = include_str!("../../data/atari-baselines.csv");
@@ -73,7 +73,14 @@ pub fn mean_std(x: &[f64]) -> (f64, f64) {
 
 /// Plays `episodes` whole episodes of `spec` epsilon-greedily and reports raw scores. Each of
 /// the parallel envs plays its share of episodes, so short episodes are not over-counted.
-pub fn evaluate(agent: &mut Agent, spec: &GameSpec, config: &EnvConfig, episodes: usize, epsilon: f32, seed: u64) -> Result<EvalResult> {
+pub fn evaluate(
+    agent: &mut Agent,
+    spec: &GameSpec,
+    config: &EnvConfig,
+    episodes: usize,
+    epsilon: f32,
+    seed: u64,
+) -> Result<EvalResult> {
     let mut config = config.clone();
     config.num_envs = config.num_envs.clamp(1, episodes.max(1));
     let n = config.num_envs;

@@ -8,8 +8,16 @@ use crate::{Error, Result};
 
 /// 3x5 pixel digits, rows top to bottom, 3 bits a row.
 const DIGITS: [[u8; 5]; 11] = [
-    [7, 5, 5, 5, 7], [2, 6, 2, 2, 7], [7, 1, 7, 4, 7], [7, 1, 7, 1, 7], [5, 5, 7, 1, 1],
-    [7, 4, 7, 1, 7], [7, 4, 7, 5, 7], [7, 1, 1, 1, 1], [7, 5, 7, 5, 7], [7, 5, 7, 1, 7],
+    [7, 5, 5, 5, 7],
+    [2, 6, 2, 2, 7],
+    [7, 1, 7, 4, 7],
+    [7, 1, 7, 1, 7],
+    [5, 5, 7, 1, 1],
+    [7, 4, 7, 1, 7],
+    [7, 4, 7, 5, 7],
+    [7, 1, 1, 1, 1],
+    [7, 5, 7, 5, 7],
+    [7, 5, 7, 1, 7],
     [0, 0, 7, 0, 0],
 ];
 
@@ -49,7 +57,15 @@ fn draw_score(rgb: &mut [u8], w: usize, text: &str, s: usize) {
 
 /// Plays one episode (at most `max_steps` agent steps) and writes it as a GIF. Returns the
 /// episode's raw score.
-pub fn record(agent: &mut Agent, spec: &GameSpec, config: &EnvConfig, epsilon: f32, max_steps: usize, seed: u64, out: &Path) -> Result<f64> {
+pub fn record(
+    agent: &mut Agent,
+    spec: &GameSpec,
+    config: &EnvConfig,
+    epsilon: f32,
+    max_steps: usize,
+    seed: u64,
+    out: &Path,
+) -> Result<f64> {
     let config = EnvConfig { num_envs: 1, ..config.clone() };
     let mut env: Box<dyn VecEnv> = if spec.is_toy() {
         env::make(spec, &config)?
@@ -69,7 +85,9 @@ pub fn record(agent: &mut Agent, spec: &GameSpec, config: &EnvConfig, epsilon: f
         draw_score(&mut rgb, w, &format!("{score:.0}"), 2);
         let mut frame = gif::Frame::from_rgb_speed(w as u16, h as u16, &rgb, 20);
         frame.delay = 7;
-        encoder.write_frame(&frame).map_err(|e| Error::Invalid(format!("{}: {e}", out.display())))?;
+        encoder
+            .write_frame(&frame)
+            .map_err(|e| Error::Invalid(format!("{}: {e}", out.display())))?;
         let a = agent.act(&obs, &head, epsilon)[0];
         let step = env.step(&[head.to_env[a].unwrap_or(0)])?;
         score += step.rewards[0] as f64;

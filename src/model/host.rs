@@ -60,14 +60,38 @@ impl<F: Fn(usize, usize, &mut [f32])> Patches<F> {
     /// The convolution `y = patches w` (`w` is `[width, cout]`, `y` `[n * rows, cout]`).
     fn conv(&self, n: usize, w: &[f32], y: &mut [f32]) {
         let cout = w.len() / self.width;
-        self.each_chunk(n, |j, m, cols| gemm(m * self.rows, cout, self.width, &mut y[j * self.rows * cout..], cols, false, w, false));
+        self.each_chunk(n, |j, m, cols| {
+            gemm(
+                m * self.rows,
+                cout,
+                self.width,
+                &mut y[j * self.rows * cout..],
+                cols,
+                false,
+                w,
+                false,
+            )
+        });
     }
 
     /// The weight gradient `patches^T dy` as `[width, cout]`, accumulated column-major.
     fn weight_grad(&self, n: usize, dy: &[f32]) -> Vec<f32> {
         let cout = dy.len() / (n * self.rows);
         let mut t = vec![0.0; self.width * cout];
-        self.each_chunk(n, |j, m, cols| gemm_into(self.width, cout, m * self.rows, &mut t, true, j > 0, cols, true, &dy[j * self.rows * cout..], false));
+        self.each_chunk(n, |j, m, cols| {
+            gemm_into(
+                self.width,
+                cout,
+                m * self.rows,
+                &mut t,
+                true,
+                j > 0,
+                cols,
+                true,
+                &dy[j * self.rows * cout..],
+                false,
+            )
+        });
         transpose(&t, self.width, cout)
     }
 
@@ -85,13 +109,31 @@ impl<F: Fn(usize, usize, &mut [f32])> Patches<F> {
 
 /// conv1's patches of a share's observations, [`PATCH_CHUNK`] samples at a time.
 fn conv1_patches<'a>(obs: &'a Obs, from: usize) -> Patches<impl Fn(usize, usize, &mut [f32]) + 'a> {
-    Patches { chunk: PATCH_CHUNK, rows: O1 * O1, width: P1, build: move |j, m, dst: &mut [f32]| obs.patches(from + j, m, dst) }
+    Patches {
+        chunk: PATCH_CHUNK,
+        rows: O1 * O1,
+        width: P1,
+        build: move |j, m, dst: &mut [f32]| obs.patches(from + j, m, dst),
+    }
 }
 
 /// The `k x k` patches of a `side x side` map of `ch` channels (`x`, `[n * side^2, ch]`) for
 /// an `out x out` output, [`GATHER_CHUNK`] samples at a time.
-fn gathered(x: &[f32], side: usize, k: usize, out: usize, ch: usize) -> Patches<impl Fn(usize, usize, &mut [f32]) + '_> {
-    Patches { chunk: GATHER_CHUNK, rows: out * out, width: k * k * ch, build: move |j, m, dst: &mut [f32]| gather(&x[j * side * side * ch..], m, side, k, out, ch, dst) }
+fn gathered(
+    x: &[f32],
+    side: usize,
+    k: usize,
+    out: usize,
+    ch: usize,
+) -> Patches<impl Fn(usize, usize, &mut [f32]) + '_> {
+    Patches {
+        chunk: GATHER_CHUNK,
+        rows: out * out,
+        width: k * k * ch,
+        build: move |j, m, dst: &mut [f32]| {
+            gather(&x[j * side * side * ch..], m, side, k, out, ch, dst)
+        },
+    }
 }
 
 /// `C[m, n] = A[m, k] B[k, n]`; `a_t`: A is stored as `[k, m]`; `b_t`: B is stored as `[n, k]`.
@@ -103,12 +145,32 @@ fn gemm(m: usize, n: usize, k: usize, c: &mut [f32], a: &[f32], a_t: bool, b: &[
 /// [`gemm`] with C stored as `[n, m]` (column-major): gemm's wide microkernel then runs along
 /// `m`, 1.3-3.5x faster for the backward pass's narrow-output products (measured).
 #[allow(clippy::too_many_arguments)]
-fn gemm_t(m: usize, n: usize, k: usize, c_t: &mut [f32], a: &[f32], a_t: bool, b: &[f32], b_t: bool) {
+fn gemm_t(
+    m: usize,
+    n: usize,
+    k: usize,
+    c_t: &mut [f32],
+    a: &[f32],
+    a_t: bool,
+    b: &[f32],
+    b_t: bool,
+) {
     gemm_into(m, n, k, c_t, true, false, a, a_t, b, b_t)
 }
 
 #[allow(clippy::too_many_arguments)]
-fn gemm_into(m: usize, n: usize, k: usize, c: &mut [f32], c_t: bool, accumulate: bool, a: &[f32], a_t: bool, b: &[f32], b_t: bool) {
+fn gemm_into(
+    m: usize,
+    n: usize,
+    k: usize,
+    c: &mut [f32],
+    c_t: bool,
+    accumulate: bool,
+    a: &[f32],
+    a_t: bool,
+    b: &[f32],
+    b_t: bool,
+) {
     assert!(c.len() >= m * n && a.len() >= m * k && b.len() >= k * n, "gemm operands too small");
     if m == 0 || n == 0 {
         return;
@@ -190,7 +252,12 @@ fn w3_index(o: usize, c: usize, ky: usize, kx: usize, c2: usize, c3: usize) -> u
 }
 
 /// Visits every `[o, c, k, k]` weight index: `f(torch index, o, c, ky, kx)`.
-fn each_conv_weight(o: usize, c: usize, k: usize, mut f: impl FnMut(usize, usize, usize, usize, usize)) {
+fn each_conv_weight(
+    o: usize,
+    c: usize,
+    k: usize,
+    mut f: impl FnMut(usize, usize, usize, usize, usize),
+) {
     let mut i = 0;
     for oo in 0..o {
         for cc in 0..c {
@@ -428,7 +495,11 @@ impl ConvWeights {
     /// Arranges the convolution weights of `params` for `config`'s network.
     pub fn arrange(params: &NamedParams, config: &QNetworkConfig) -> Self {
         let [c1, c2, c3] = config.channels;
-        let (w1t, w2t, w3t) = (get(params, "encoder.conv1.weight"), get(params, "encoder.conv2.weight"), get(params, "encoder.conv3.weight"));
+        let (w1t, w2t, w3t) = (
+            get(params, "encoder.conv1.weight"),
+            get(params, "encoder.conv2.weight"),
+            get(params, "encoder.conv3.weight"),
+        );
         let mut w1 = vec![0.0; w1t.len()];
         each_conv_weight(c1, STACK, 8, |i, o, c, ky, kx| w1[w1_index(o, c, ky, kx, c1)] = w1t[i]);
         let mut w2 = vec![0.0; w2t.len()];
@@ -446,7 +517,11 @@ impl<'a> Net<'a> {
     }
 
     /// [`Net::new`] with the convolution weights already arranged from the same `params`.
-    pub fn with_conv(params: &'a NamedParams, config: &QNetworkConfig, conv: &'a ConvWeights) -> Self {
+    pub fn with_conv(
+        params: &'a NamedParams,
+        config: &QNetworkConfig,
+        conv: &'a ConvWeights,
+    ) -> Self {
         Self::build(params, config, Cow::Borrowed(conv))
     }
 
@@ -457,12 +532,18 @@ impl<'a> Net<'a> {
             actions: config.num_actions,
             frame_difference: config.frame_difference,
             conv,
-            b: [get(params, "encoder.conv1.bias"), get(params, "encoder.conv2.bias"), get(params, "encoder.conv3.bias")],
+            b: [
+                get(params, "encoder.conv1.bias"),
+                get(params, "encoder.conv2.bias"),
+                get(params, "encoder.conv3.bias"),
+            ],
             fc_w: get(params, "head.fc.weight"),
             fc_b: get(params, "head.fc.bias"),
             out_w: get(params, "head.out.weight"),
             out_b: get(params, "head.out.bias"),
-            value: config.dueling.then(|| (get(params, "head.value.weight"), get(params, "head.value.bias"))),
+            value: config
+                .dueling
+                .then(|| (get(params, "head.value.weight"), get(params, "head.value.bias"))),
         }
     }
 
@@ -610,7 +691,27 @@ impl<'a> Net<'a> {
             let mut fc_w = vec![0.0; f * h];
             // SAFETY: as in `gemm`: x4 is [B, f], dh4 [B, h], fc_w [f, h], all row-major.
             unsafe {
-                gemm::gemm(f, h, batch, fc_w.as_mut_ptr(), 1, h as isize, false, ws.x4.as_ptr(), f as isize, 1, ws.dh4.as_ptr(), 1, h as isize, 1.0, 1.0, false, false, false, par);
+                gemm::gemm(
+                    f,
+                    h,
+                    batch,
+                    fc_w.as_mut_ptr(),
+                    1,
+                    h as isize,
+                    false,
+                    ws.x4.as_ptr(),
+                    f as isize,
+                    1,
+                    ws.dh4.as_ptr(),
+                    1,
+                    h as isize,
+                    1.0,
+                    1.0,
+                    false,
+                    false,
+                    false,
+                    par,
+                );
             }
             put("head.fc.weight", vec![f, h], fc_w);
             put("head.fc.bias", vec![h], sum_parts(parts.iter().map(|g| &g.fc_b)));
@@ -642,7 +743,11 @@ impl<'a> Net<'a> {
                 }]
             });
             put(&format!("encoder.conv{}.weight", layer + 1), vec![o, c, k, k], w);
-            put(&format!("encoder.conv{}.bias", layer + 1), vec![o], sum_parts(parts.iter().map(|g| &g.b[layer])));
+            put(
+                &format!("encoder.conv{}.bias", layer + 1),
+                vec![o],
+                sum_parts(parts.iter().map(|g| &g.b[layer])),
+            );
         }
         (ws.q[..batch * a].to_vec(), grads)
     }
@@ -653,7 +758,17 @@ impl<'a> Net<'a> {
 /// scattered back onto the input map `dx` (`[n * side^2, ch]`), then masked by that map's ReLU
 /// `x`. Returns the sums over rows of `dx`: the bias gradient of the layer that produced `x`.
 #[allow(clippy::too_many_arguments)]
-fn input_grad(dy: &[f32], w: &[f32], n: usize, side: usize, k: usize, out: usize, ch: usize, dx: &mut [f32], x: &[f32]) -> Vec<f32> {
+fn input_grad(
+    dy: &[f32],
+    w: &[f32],
+    n: usize,
+    side: usize,
+    k: usize,
+    out: usize,
+    ch: usize,
+    dx: &mut [f32],
+    x: &[f32],
+) -> Vec<f32> {
     let (width, cout) = (k * k * ch, dy.len() / (n * out * out));
     dx.fill(0.0);
     with_scratch(GATHER_CHUNK * out * out * width, |dcols| {

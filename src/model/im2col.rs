@@ -36,7 +36,11 @@ pub const CONV1_COLUMNS: usize = STACK * 64;
 /// conv1's patch matrix `[B * 400, 256]`: rows `(b, Y, X, dy, dx)` for output pixel
 /// `(2Y + dy, 2X + dx)`, columns `(sy, c, dy4, kx)` for kernel row `4 sy + dy4` and column
 /// `kx`, so that every copy is one run of 8 input pixels. `pixel` scales u8 or f32 input.
-pub fn conv1_patches<T: Copy + Sync>(obs: &[T], batch: usize, pixel: impl Fn(T) -> f32 + Sync) -> Vec<f32> {
+pub fn conv1_patches<T: Copy + Sync>(
+    obs: &[T],
+    batch: usize,
+    pixel: impl Fn(T) -> f32 + Sync,
+) -> Vec<f32> {
     let per_sample = O1 * O1 * CONV1_COLUMNS;
     let mut out = vec![0.0f32; batch * per_sample];
     out.par_chunks_mut(per_sample).enumerate().for_each(|(b, dst)| {
@@ -66,7 +70,10 @@ impl PatchRows {
             if cache.len() > 16 {
                 cache.clear();
             }
-            cache.entry((batch, format!("{device:?}"))).or_insert_with(|| Self::new(batch, device)).clone()
+            cache
+                .entry((batch, format!("{device:?}")))
+                .or_insert_with(|| Self::new(batch, device))
+                .clone()
         })
     }
     fn new(batch: usize, device: &Device) -> Self {

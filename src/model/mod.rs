@@ -74,7 +74,12 @@ impl QNetworkConfig {
         let conv = |i: usize, o: usize, k: usize| i * o * k * k + o;
         let linear = |i: usize, o: usize| i * o + o;
         let value = if self.dueling { linear(self.hidden, 1) } else { 0 };
-        conv(STACK, c1, 8) + conv(c1, c2, 4) + conv(c2, c3, 3) + linear(encoder_features(self.channels), self.hidden) + linear(self.hidden, self.num_actions) + value
+        conv(STACK, c1, 8)
+            + conv(c1, c2, 4)
+            + conv(c2, c3, 3)
+            + linear(encoder_features(self.channels), self.hidden)
+            + linear(self.hidden, self.num_actions)
+            + value
     }
 
     /// The shared 18-action network.
@@ -192,7 +197,13 @@ impl Input {
 
     fn patches(patches: Vec<f32>, batch: usize, device: &Device) -> Self {
         let rows = patches.len() / im2col::CONV1_COLUMNS;
-        Input::Patches { patches: Tensor::from_data(TensorData::new(patches, [rows, im2col::CONV1_COLUMNS]), device), batch }
+        Input::Patches {
+            patches: Tensor::from_data(
+                TensorData::new(patches, [rows, im2col::CONV1_COLUMNS]),
+                device,
+            ),
+            batch,
+        }
     }
 
     /// From stacked observations already scaled to [0, 1].
@@ -205,7 +216,10 @@ impl Input {
             Self::patches(im2col::conv1_patches(&obs, b, |p| p), b, device)
         } else {
             // frame_difference is applied by the network on this path.
-            Input::Frames(Tensor::from_data(TensorData::new(obs, [b, STACK, FRAME_SIDE, FRAME_SIDE]), device))
+            Input::Frames(Tensor::from_data(
+                TensorData::new(obs, [b, STACK, FRAME_SIDE, FRAME_SIDE]),
+                device,
+            ))
         }
     }
 }

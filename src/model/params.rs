@@ -125,7 +125,12 @@ pub fn map_params<M: Module>(module: M, f: impl FnMut(&str, Tensor<1>) -> Option
             let n = shape.num_elements();
             match (self.f)(&path_of(&self.stack), tensor.clone().reshape([n])) {
                 Some(new) => {
-                    assert_eq!(new.dims()[0], n, "new values for {} have the wrong size", path_of(&self.stack));
+                    assert_eq!(
+                        new.dims()[0],
+                        n,
+                        "new values for {} have the wrong size",
+                        path_of(&self.stack)
+                    );
                     let grad = tensor.is_require_grad();
                     let t: Tensor<D> = new.detach().reshape(shape);
                     let t = if grad { t.require_grad() } else { t };
@@ -145,7 +150,8 @@ pub fn load_matching<M: Module>(
     source: &NamedParams,
     prefixes: &[&str],
 ) -> Result<(M, Vec<String>), String> {
-    let wanted = |p: &str| prefixes.iter().any(|pre| p == *pre || p.starts_with(&format!("{pre}.")));
+    let wanted =
+        |p: &str| prefixes.iter().any(|pre| p == *pre || p.starts_with(&format!("{pre}.")));
     let own = shapes(&module);
     for (path, shape) in &own {
         if !wanted(path) {
@@ -154,7 +160,10 @@ pub fn load_matching<M: Module>(
         match source.get(path) {
             None => return Err(format!("has no parameter `{path}`")),
             Some(t) if &t.shape != shape => {
-                return Err(format!("`{path}` has shape {:?}, the network here needs {:?}", t.shape, shape));
+                return Err(format!(
+                    "`{path}` has shape {:?}, the network here needs {:?}",
+                    t.shape, shape
+                ));
             }
             _ => {}
         }
@@ -163,7 +172,12 @@ pub fn load_matching<M: Module>(
     let module = map_params(module, |path, current| {
         if wanted(path) {
             loaded.push(path.to_string());
-            source.get(path).map(|t| Tensor::<1>::from_data(TensorData::new(t.data.clone(), [t.data.len()]), &current.device()))
+            source.get(path).map(|t| {
+                Tensor::<1>::from_data(
+                    TensorData::new(t.data.clone(), [t.data.len()]),
+                    &current.device(),
+                )
+            })
         } else {
             None
         }

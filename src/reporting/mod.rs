@@ -57,7 +57,8 @@ impl EpisodeLog {
             text.push('\n');
         }
         crate::fsutil::write_atomic(path, text.as_bytes())?;
-        let file = std::fs::OpenOptions::new().append(true).open(path).map_err(|e| Error::io(path, e))?;
+        let file =
+            std::fs::OpenOptions::new().append(true).open(path).map_err(|e| Error::io(path, e))?;
         Ok(Self { path: path.to_path_buf(), file, count: records.len() as u64 })
     }
     pub fn append(&mut self, r: &EpisodeRecord) -> Result<()> {
@@ -85,7 +86,12 @@ pub fn read_log(path: &Path) -> Result<Vec<EpisodeRecord>> {
         match serde_json::from_str(l) {
             Ok(r) => out.push(r),
             Err(_) if i + 1 == lines.len() => break,
-            Err(e) => return Err(Error::input(path, format!("line {} is not an episode record: {e}", i + 1))),
+            Err(e) => {
+                return Err(Error::input(
+                    path,
+                    format!("line {} is not an episode record: {e}", i + 1),
+                ));
+            }
         }
     }
     Ok(out)
@@ -120,7 +126,12 @@ pub struct TransferMetrics {
 }
 
 /// Computes [`TransferMetrics`] from two per-episode return curves.
-pub fn transfer_metrics(transfer: &[f64], scratch: &[f64], window: usize, threshold: f64) -> TransferMetrics {
+pub fn transfer_metrics(
+    transfer: &[f64],
+    scratch: &[f64],
+    window: usize,
+    threshold: f64,
+) -> TransferMetrics {
     let n = transfer.len().min(scratch.len());
     let mean = |x: &[f64]| if x.is_empty() { 0.0 } else { x.iter().sum::<f64>() / x.len() as f64 };
     let w = window.min(n).max(1);
@@ -128,7 +139,8 @@ pub fn transfer_metrics(transfer: &[f64], scratch: &[f64], window: usize, thresh
     let last = |x: &[f64]| mean(&x[n.saturating_sub(w)..n]);
     let (t, s) = (&transfer[..n], &scratch[..n]);
     let area_s: f64 = s.iter().sum();
-    let reach = |x: &[f64]| moving_average(x, w).iter().position(|&v| v >= threshold).map(|i| i + 1);
+    let reach =
+        |x: &[f64]| moving_average(x, w).iter().position(|&v| v >= threshold).map(|i| i + 1);
     TransferMetrics {
         jumpstart: first(t) - first(s),
         asymptotic_gain: last(t) - last(s),
@@ -187,18 +199,30 @@ pub struct Curve {
 /// Curves of a run directory, with whether each stage started from scratch.
 pub fn curves(run_dir: &Path) -> Result<Vec<Curve>> {
     let records = read_log(&run_dir.join("episodes.jsonl"))?;
-    let plan: Option<crate::curriculum::Plan> =
-        std::fs::read_to_string(run_dir.join("plan.json")).ok().and_then(|t| serde_json::from_str(&t).ok());
+    let plan: Option<crate::curriculum::Plan> = std::fs::read_to_string(run_dir.join("plan.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok());
     let run = run_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let mut out: Vec<Curve> = Vec::new();
     for r in records.iter().filter(|r| r.kind == "train") {
         let i = match out.iter().position(|c| c.stage == r.stage && c.game == r.game) {
             Some(i) => i,
             None => {
-                let scratch = plan.as_ref().and_then(|p| p.stages.iter().find(|s| s.name == r.stage)).is_some_and(|s| {
-                    s.source == crate::curriculum::Source::Fresh && s.import_encoder.is_none()
+                let scratch = plan
+                    .as_ref()
+                    .and_then(|p| p.stages.iter().find(|s| s.name == r.stage))
+                    .is_some_and(|s| {
+                        s.source == crate::curriculum::Source::Fresh && s.import_encoder.is_none()
+                    });
+                out.push(Curve {
+                    run: run.clone(),
+                    stage: r.stage.clone(),
+                    game: r.game.clone(),
+                    scratch,
+                    returns: vec![],
+                    lengths: vec![],
+                    losses: vec![],
                 });
-                out.push(Curve { run: run.clone(), stage: r.stage.clone(), game: r.game.clone(), scratch, returns: vec![], lengths: vec![], losses: vec![] });
                 out.len() - 1
             }
         };
@@ -211,7 +235,9 @@ pub fn curves(run_dir: &Path) -> Result<Vec<Curve>> {
 }
 
 fn slug(s: &str) -> String {
-    s.chars().map(|c| if c.is_ascii_alphanumeric() { c.to_ascii_lowercase() } else { '_' }).collect()
+    s.chars()
+        .map(|c| if c.is_ascii_alphanumeric() { c.to_ascii_lowercase() } else { '_' })
+        .collect()
 }
 
 /// Writes the plots, tables and transfer metrics of `run_dirs` into `out` and returns the
@@ -226,7 +252,8 @@ pub fn write_report(run_dirs: &[PathBuf], out: &Path) -> Result<String> {
         all.extend(curves(d)?);
     }
     let at = [100usize, 200, 300, 400, 500];
-    let mut md = String::from("## Moving-average (100) raw return at episode\n\n| run | stage | game |");
+    let mut md =
+        String::from("## Moving-average (100) raw return at episode\n\n| run | stage | game |");
     let mut csv = String::from("run,stage,game");
     for e in at {
         md.push_str(&format!(" ep {e} |"));
@@ -247,16 +274,40 @@ pub fn write_report(run_dirs: &[PathBuf], out: &Path) -> Result<String> {
         md.push('\n');
         csv.push('\n');
         let base = format!("{}_{}", slug(&c.stage), slug(&c.game));
-        for (what, values, label) in [("reward", &c.returns, "raw return"), ("duration", &c.lengths, "agent steps"), ("loss", &c.losses, "mean loss")] {
+        for (what, values, label) in [
+            ("reward", &c.returns, "raw return"),
+            ("duration", &c.lengths, "agent steps"),
+            ("loss", &c.losses, "mean loss"),
+        ] {
             let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
             let ma = moving_average(&finite, 100);
             let series = [
-                plot::Series { label: what.into(), values: finite, colour: plot::PALETTE[0].into(), faint: true },
-                plot::Series { label: "moving average (100)".into(), values: ma, colour: plot::PALETTE[1].into(), faint: false },
+                plot::Series {
+                    label: what.into(),
+                    values: finite,
+                    colour: plot::PALETTE[0].into(),
+                    faint: true,
+                },
+                plot::Series {
+                    label: "moving average (100)".into(),
+                    values: ma,
+                    colour: plot::PALETTE[1].into(),
+                    faint: false,
+                },
             ];
-            let svg = plot::line_plot(&format!("{}: {} ({})", c.game, what, c.stage), "episode", label, &series);
+            let svg = plot::line_plot(
+                &format!("{}: {} ({})", c.game, what, c.stage),
+                "episode",
+                label,
+                &series,
+            );
             crate::fsutil::write_atomic(&out.join(format!("{base}_{what}.svg")), svg.as_bytes())?;
-            let png = plot::line_plot_png(&format!("{}: {} ({})", c.game, what, c.stage), "episode", label, &series);
+            let png = plot::line_plot_png(
+                &format!("{}: {} ({})", c.game, what, c.stage),
+                "episode",
+                label,
+                &series,
+            );
             crate::fsutil::write_atomic(&out.join(format!("{base}_{what}.png")), &png)?;
         }
     }
@@ -282,7 +333,10 @@ pub fn write_report(run_dirs: &[PathBuf], out: &Path) -> Result<String> {
                 .collect();
             let title = format!("{game}: moving-average (100) return");
             let svg = plot::line_plot(&title, "episode", "raw return", &series);
-            crate::fsutil::write_atomic(&out.join(format!("compare_{}.svg", slug(game))), svg.as_bytes())?;
+            crate::fsutil::write_atomic(
+                &out.join(format!("compare_{}.svg", slug(game))),
+                svg.as_bytes(),
+            )?;
             let png = plot::line_plot_png(&title, "episode", "raw return", &series);
             crate::fsutil::write_atomic(&out.join(format!("compare_{}.png", slug(game))), &png)?;
         }
@@ -291,7 +345,8 @@ pub fn write_report(run_dirs: &[PathBuf], out: &Path) -> Result<String> {
             let window = 100.min(scratch.returns.len().min(c.returns.len()) / 4).max(1);
             let threshold = moving_average(&scratch.returns, window).last().copied().unwrap_or(0.0);
             let m = transfer_metrics(&c.returns, &scratch.returns, window, threshold);
-            let speed = m.time_to_threshold_speedup.map_or("never reached".into(), |s| format!("{s:.2}x"));
+            let speed =
+                m.time_to_threshold_speedup.map_or("never reached".into(), |s| format!("{s:.2}x"));
             md.push_str(&format!(
                 "| {game} | {} / {} | {} | {:+.2} | {:+.2} | {:.3} | {speed} |\n",
                 c.run, c.stage, scratch.stage, m.jumpstart, m.asymptotic_gain, m.total_reward_ratio

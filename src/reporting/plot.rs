@@ -28,7 +28,11 @@ fn nice_ticks(lo: f64, hi: f64, n: usize) -> Vec<f64> {
     let span = (hi - lo).max(1e-9);
     let raw = span / n as f64;
     let mag = 10f64.powf(raw.log10().floor());
-    let step = [1.0, 2.0, 5.0, 10.0].iter().map(|m| m * mag).find(|s| span / s <= n as f64).unwrap_or(10.0 * mag);
+    let step = [1.0, 2.0, 5.0, 10.0]
+        .iter()
+        .map(|m| m * mag)
+        .find(|s| span / s <= n as f64)
+        .unwrap_or(10.0 * mag);
     let mut t = (lo / step).ceil() * step;
     let mut out = Vec::new();
     while t <= hi + 1e-9 {
@@ -50,7 +54,8 @@ struct Layout {
 
 fn layout(series: &[Series]) -> Layout {
     let finite = series.iter().flat_map(|s| s.values.iter().copied()).filter(|v| v.is_finite());
-    let (mut lo, mut hi) = finite.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+    let (mut lo, mut hi) =
+        finite.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
     if !lo.is_finite() {
         (lo, hi) = (0.0, 1.0);
     }
@@ -63,10 +68,20 @@ fn layout(series: &[Series]) -> Layout {
     let y = |v: f64| T + (H - T - B) * (1.0 - (v - lo) / (hi - lo));
     Layout {
         y_ticks: nice_ticks(lo, hi, 6).into_iter().map(|t| (fmt_tick(t), y(t))).collect(),
-        x_ticks: nice_ticks(1.0, n as f64, 8).into_iter().map(|t| (fmt_tick(t), x(t as usize - 1))).collect(),
+        x_ticks: nice_ticks(1.0, n as f64, 8)
+            .into_iter()
+            .map(|t| (fmt_tick(t), x(t as usize - 1)))
+            .collect(),
         lines: series
             .iter()
-            .map(|s| s.values.iter().enumerate().filter(|(_, v)| v.is_finite()).map(|(i, &v)| (x(i), y(v))).collect())
+            .map(|s| {
+                s.values
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, v)| v.is_finite())
+                    .map(|(i, &v)| (x(i), y(v)))
+                    .collect()
+            })
             .collect(),
     }
 }
@@ -75,24 +90,73 @@ fn layout(series: &[Series]) -> Layout {
 pub fn line_plot(title: &str, x_label: &str, y_label: &str, series: &[Series]) -> String {
     let lay = layout(series);
     let mut s = String::new();
-    let _ = writeln!(s, r#"<svg xmlns="http://www.w3.org/2000/svg" width="{W}" height="{H}" viewBox="0 0 {W} {H}" font-family="sans-serif" font-size="12">"#);
+    let _ = writeln!(
+        s,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{W}" height="{H}" viewBox="0 0 {W} {H}" font-family="sans-serif" font-size="12">"#
+    );
     let _ = writeln!(s, r#"<rect width="{W}" height="{H}" fill="white"/>"#);
-    let _ = writeln!(s, r#"<text x="{}" y="22" text-anchor="middle" font-size="15">{}</text>"#, W / 2.0, esc(title));
+    let _ = writeln!(
+        s,
+        r#"<text x="{}" y="22" text-anchor="middle" font-size="15">{}</text>"#,
+        W / 2.0,
+        esc(title)
+    );
     for (label, yy) in &lay.y_ticks {
-        let _ = writeln!(s, r##"<line x1="{L}" y1="{yy:.1}" x2="{}" y2="{yy:.1}" stroke="#e5e5e5"/><text x="{}" y="{:.1}" text-anchor="end">{label}</text>"##, W - R, L - 6.0, yy + 4.0);
+        let _ = writeln!(
+            s,
+            r##"<line x1="{L}" y1="{yy:.1}" x2="{}" y2="{yy:.1}" stroke="#e5e5e5"/><text x="{}" y="{:.1}" text-anchor="end">{label}</text>"##,
+            W - R,
+            L - 6.0,
+            yy + 4.0
+        );
     }
     for (label, xx) in &lay.x_ticks {
-        let _ = writeln!(s, r#"<text x="{xx:.1}" y="{}" text-anchor="middle">{label}</text>"#, H - B + 18.0);
+        let _ = writeln!(
+            s,
+            r#"<text x="{xx:.1}" y="{}" text-anchor="middle">{label}</text>"#,
+            H - B + 18.0
+        );
     }
-    let _ = writeln!(s, r#"<rect x="{L}" y="{T}" width="{}" height="{}" fill="none" stroke="black"/>"#, W - L - R, H - T - B);
-    let _ = writeln!(s, r#"<text x="{}" y="{}" text-anchor="middle">{}</text>"#, (L + W - R) / 2.0, H - 10.0, esc(x_label));
-    let _ = writeln!(s, r#"<text x="16" y="{}" text-anchor="middle" transform="rotate(-90 16 {})">{}</text>"#, (T + H - B) / 2.0, (T + H - B) / 2.0, esc(y_label));
+    let _ = writeln!(
+        s,
+        r#"<rect x="{L}" y="{T}" width="{}" height="{}" fill="none" stroke="black"/>"#,
+        W - L - R,
+        H - T - B
+    );
+    let _ = writeln!(
+        s,
+        r#"<text x="{}" y="{}" text-anchor="middle">{}</text>"#,
+        (L + W - R) / 2.0,
+        H - 10.0,
+        esc(x_label)
+    );
+    let _ = writeln!(
+        s,
+        r#"<text x="16" y="{}" text-anchor="middle" transform="rotate(-90 16 {})">{}</text>"#,
+        (T + H - B) / 2.0,
+        (T + H - B) / 2.0,
+        esc(y_label)
+    );
     for (k, (ser, pts)) in series.iter().zip(&lay.lines).enumerate() {
         let pts: Vec<String> = pts.iter().map(|(x, y)| format!("{x:.1},{y:.1}")).collect();
         let (width, opacity) = if ser.faint { (1.0, 0.35) } else { (2.0, 1.0) };
-        let _ = writeln!(s, r#"<polyline fill="none" stroke="{}" stroke-width="{width}" stroke-opacity="{opacity}" points="{}"/>"#, ser.colour, pts.join(" "));
+        let _ = writeln!(
+            s,
+            r#"<polyline fill="none" stroke="{}" stroke-width="{width}" stroke-opacity="{opacity}" points="{}"/>"#,
+            ser.colour,
+            pts.join(" ")
+        );
         let ly = T + 14.0 + 16.0 * k as f64;
-        let _ = writeln!(s, r#"<line x1="{}" y1="{ly}" x2="{}" y2="{ly}" stroke="{}" stroke-width="2" stroke-opacity="{opacity}"/><text x="{}" y="{}">{}</text>"#, L + 10.0, L + 30.0, ser.colour, L + 36.0, ly + 4.0, esc(&ser.label));
+        let _ = writeln!(
+            s,
+            r#"<line x1="{}" y1="{ly}" x2="{}" y2="{ly}" stroke="{}" stroke-width="2" stroke-opacity="{opacity}"/><text x="{}" y="{}">{}</text>"#,
+            L + 10.0,
+            L + 30.0,
+            ser.colour,
+            L + 36.0,
+            ly + 4.0,
+            esc(&ser.label)
+        );
     }
     s.push_str("</svg>\n");
     s
@@ -148,7 +212,6 @@ const FONT: &[(char, [u8; 7])] = &[
     (',', [0, 0, 0, 0, 12, 4, 8]),
     ('=', [0, 0, 31, 0, 31, 0, 0]),
     ('k', [16, 16, 18, 20, 24, 20, 18]),
-
 ];
 
 struct Canvas {
@@ -164,10 +227,18 @@ impl Canvas {
         }
         let i = (y as usize * self.w + x as usize) * 3;
         for k in 0..3 {
-            self.rgb[i + k] = (self.rgb[i + k] as f32 * (1.0 - alpha) + c[k] as f32 * alpha).round() as u8;
+            self.rgb[i + k] =
+                (self.rgb[i + k] as f32 * (1.0 - alpha) + c[k] as f32 * alpha).round() as u8;
         }
     }
-    fn line(&mut self, (x0, y0): (f64, f64), (x1, y1): (f64, f64), c: [u8; 3], alpha: f32, width: i64) {
+    fn line(
+        &mut self,
+        (x0, y0): (f64, f64),
+        (x1, y1): (f64, f64),
+        c: [u8; 3],
+        alpha: f32,
+        width: i64,
+    ) {
         let steps = (x1 - x0).abs().max((y1 - y0).abs()).ceil().max(1.0) as usize;
         for s in 0..=steps {
             let t = s as f64 / steps as f64;
@@ -188,7 +259,12 @@ impl Canvas {
                         if bits & (16 >> col) != 0 {
                             for dy in 0..scale {
                                 for dx in 0..scale {
-                                    self.blend(cx + col * scale + dx, y.round() as i64 + r as i64 * scale + dy, [0, 0, 0], 1.0);
+                                    self.blend(
+                                        cx + col * scale + dx,
+                                        y.round() as i64 + r as i64 * scale + dy,
+                                        [0, 0, 0],
+                                        1.0,
+                                    );
                                 }
                             }
                         }
@@ -212,7 +288,8 @@ fn hex_colour(c: &str) -> [u8; 3] {
 /// The same plot as [`line_plot`], as PNG bytes.
 pub fn line_plot_png(title: &str, x_label: &str, y_label: &str, series: &[Series]) -> Vec<u8> {
     let lay = layout(series);
-    let mut c = Canvas { w: W as usize, h: H as usize, rgb: vec![255; W as usize * H as usize * 3] };
+    let mut c =
+        Canvas { w: W as usize, h: H as usize, rgb: vec![255; W as usize * H as usize * 3] };
     c.text((W - text_width(title, 2)) / 2.0, 8.0, title, 2);
     for (label, yy) in &lay.y_ticks {
         c.line((L, *yy), (W - R, *yy), [229, 229, 229], 1.0, 1);
@@ -221,7 +298,12 @@ pub fn line_plot_png(title: &str, x_label: &str, y_label: &str, series: &[Series
     for (label, xx) in &lay.x_ticks {
         c.text(xx - text_width(label, 1) / 2.0, H - B + 8.0, label, 1);
     }
-    for (a, b) in [((L, T), (W - R, T)), ((L, H - B), (W - R, H - B)), ((L, T), (L, H - B)), ((W - R, T), (W - R, H - B))] {
+    for (a, b) in [
+        ((L, T), (W - R, T)),
+        ((L, H - B), (W - R, H - B)),
+        ((L, T), (L, H - B)),
+        ((W - R, T), (W - R, H - B)),
+    ] {
         c.line(a, b, [0, 0, 0], 1.0, 1);
     }
     c.text((L + W - R - text_width(x_label, 1)) / 2.0, H - 18.0, x_label, 1);
@@ -249,7 +331,13 @@ pub fn line_plot_png(title: &str, x_label: &str, y_label: &str, series: &[Series
 
 fn fmt_tick(t: f64) -> String {
     let t = if t.abs() < 1e-9 { 0.0 } else { t };
-    if t.abs() >= 1e4 { format!("{:.0}k", t / 1e3) } else if t.fract().abs() < 1e-9 { format!("{t:.0}") } else { format!("{t:.2}") }
+    if t.abs() >= 1e4 {
+        format!("{:.0}k", t / 1e3)
+    } else if t.fract().abs() < 1e-9 {
+        format!("{t:.0}")
+    } else {
+        format!("{t:.2}")
+    }
 }
 
 fn esc(s: &str) -> String {
