@@ -30,7 +30,7 @@ fn main() -> anyhow::Result<()> {
     }
 
     // Transfer metrics of the fine-tuned stage against scratch, from the episode logs.
-    println!("{}", uga::reporting::write_report(&[out.clone()], &out.join("report"))?);
+    println!("{}", uga::reporting::write_report(std::slice::from_ref(&out), &out.join("report"))?);
     println!("run directory: {}", out.display());
     Ok(())
 }

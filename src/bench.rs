@@ -163,8 +163,7 @@ fn learner_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Resul
     for _ in 0..1000 {
         let a: Vec<u32> = (0..16).map(|_| rng.random_range(0..6)).collect();
         let s = e.step(&a)?;
-        for i in 0..16 {
-            let o = &s.obs[i * OBS_BYTES..(i + 1) * OBS_BYTES];
+        for (i, o) in s.obs.chunks_exact(OBS_BYTES).enumerate() {
             if s.reset[i] {
                 replay.push_start(i, o)
             } else {

@@ -256,94 +256,14 @@ fn main() -> ExitCode {
 fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Train { curriculum, scale, out, seed, overrides, ignore_memory } => {
-            let mut plan = curriculum::load_with(&curriculum, scale, &overrides)?;
-            if let Some(s) = seed {
-                plan.seed = s;
-            }
-            if !ignore_memory {
-                curriculum::resources::check_memory(&plan)?;
-            }
-            let run_dir = match out {
-                Some(p) => run::RunDir::create_at(&p, &plan)?,
-                None => run::RunDir::create(&checkpoints_root(), &plan)?,
-            };
-            println!("run `{}` seed {} -> {}", plan.name, plan.seed, run_dir.path.display());
-            print!("{}", plan.describe());
-            install_signal_handlers();
-            let result = run::train(&plan, &run_dir, &mut Terminal { bar: None }, &STOP);
-            finish_run(result, &run_dir.path)
+            train(&curriculum, scale, out, seed, &overrides, ignore_memory)
         }
-        Command::Resume { run_dir } => {
-            let (dir, plan) = run::RunDir::open(&run_dir)?;
-            println!("resuming run `{}` seed {} in {}", plan.name, plan.seed, dir.path.display());
-            install_signal_handlers();
-            let result = run::resume(&dir, &mut Terminal { bar: None }, &STOP);
-            finish_run(result, &dir.path)
-        }
-        Command::ZeroShot { game, checkpoint, play } => {
-            // A mistyped game is reported before anything else.
-            games::resolve(&game)?;
-            let checkpoint = match checkpoint {
-                Some(c) => c,
-                None => {
-                    let root = checkpoints_root();
-                    let run = run::latest_run(&root).ok_or_else(|| {
-                        uga::Error::Usage(format!("no trained agent under {}/; train one first: uga train curricula/shooters.toml", root.display()))
-                    })?;
-                    run::RunDir { path: run.clone() }.latest().ok_or_else(|| {
-                        uga::Error::Usage(format!(
-                            "{} has no checkpoint yet; train or resume it first",
-                            run.display()
-                        ))
-                    })?
-                }
-            };
-            eprintln!("agent: {}", checkpoint.display());
-            evaluate(&checkpoint, &game, &play)
-        }
+        Command::Resume { run_dir } => resume(&run_dir),
+        Command::ZeroShot { game, checkpoint, play } => zero_shot(&game, checkpoint, &play),
         Command::Eval { checkpoint, game, play } => evaluate(&checkpoint, &game, &play),
-        Command::Games => {
-            let toys: Vec<uga::env::GameSpec> =
-                uga::env::toy::ToyGame::ALL.iter().map(|g| g.spec()).collect();
-            let atari = uga::env::ale::catalog()?;
-            println!("{:<22} {:>7}  {:<28} actions", "game", "actions", "modes / difficulties");
-            for g in toys.iter().chain(&atari) {
-                let flavours = format!("{:?} / {:?}", g.modes, g.difficulties);
-                let flavours = if flavours.len() > 28 {
-                    format!("{} modes / {} difficulties", g.modes.len(), g.difficulties.len())
-                } else {
-                    flavours
-                };
-                println!(
-                    "{:<22} {:>7}  {:<28} {}",
-                    g.name,
-                    g.actions.len(),
-                    flavours,
-                    g.actions.names().join(" ")
-                );
-            }
-            Ok(ExitCode::SUCCESS)
-        }
-        Command::Check { curriculum, scale } => {
-            let plan = curriculum::load(&curriculum, scale)?;
-            let memory = curriculum::resources::check_memory(&plan)?;
-            println!("{}: ok", curriculum.display());
-            print!("{}", plan.describe());
-            println!(
-                "  memory: about {} at most (stage {}: {})",
-                uga::error::gib(memory.total()),
-                memory.stage + 1,
-                memory.detail()
-            );
-            Ok(ExitCode::SUCCESS)
-        }
-        Command::Report { run_dirs, out } => {
-            let out = out.unwrap_or_else(|| run_dirs[0].join("report"));
-            let md = uga::reporting::write_report(&run_dirs, &out)?;
-            println!("{md}");
-            eprintln!("written to {}", out.display());
-            Ok(ExitCode::SUCCESS)
-        }
+        Command::Games => list_games(),
+        Command::Check { curriculum, scale } => check(&curriculum, scale),
+        Command::Report { run_dirs, out } => report(&run_dirs, out),
         Command::Bench {
             iters,
             game,
@@ -373,20 +293,7 @@ fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Record { checkpoint, game, out, epsilon, max_steps, seed } => {
-            let spec = games::resolve(&game)?;
-            let mut agent = uga::checkpoint::Checkpoint::read(&checkpoint)?
-                .restore(&uga::agent::device("flex")?)?;
-            let score = uga::evaluation::record::record(
-                &mut agent,
-                &spec,
-                &uga::env::EnvConfig::default(),
-                epsilon,
-                max_steps,
-                seed,
-                &out,
-            )?;
-            println!("{}: score {score:.0}, recorded to {}", spec.name, out.display());
-            Ok(ExitCode::SUCCESS)
+            record(&checkpoint, &game, &out, epsilon, max_steps, seed)
         }
         Command::ExportEncoder { checkpoint, out } => {
             uga::checkpoint::export_encoder(&checkpoint, &out)?;
@@ -394,6 +301,129 @@ fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+fn train(
+    curriculum: &Path,
+    scale: f64,
+    out: Option<PathBuf>,
+    seed: Option<u64>,
+    overrides: &[String],
+    ignore_memory: bool,
+) -> anyhow::Result<ExitCode> {
+    let mut plan = curriculum::load_with(curriculum, scale, overrides)?;
+    if let Some(s) = seed {
+        plan.seed = s;
+    }
+    if !ignore_memory {
+        curriculum::resources::check_memory(&plan)?;
+    }
+    let run_dir = match out {
+        Some(p) => run::RunDir::create_at(&p, &plan)?,
+        None => run::RunDir::create(&checkpoints_root(), &plan)?,
+    };
+    println!("run `{}` seed {} -> {}", plan.name, plan.seed, run_dir.path.display());
+    print!("{}", plan.describe());
+    install_signal_handlers();
+    let result = run::train(&plan, &run_dir, &mut Terminal { bar: None }, &STOP);
+    finish_run(result, &run_dir.path)
+}
+
+fn resume(run_dir: &Path) -> anyhow::Result<ExitCode> {
+    let (dir, plan) = run::RunDir::open(run_dir)?;
+    println!("resuming run `{}` seed {} in {}", plan.name, plan.seed, dir.path.display());
+    install_signal_handlers();
+    let result = run::resume(&dir, &mut Terminal { bar: None }, &STOP);
+    finish_run(result, &dir.path)
+}
+
+fn zero_shot(game: &str, checkpoint: Option<PathBuf>, play: &PlayArgs) -> anyhow::Result<ExitCode> {
+    // A mistyped game is reported before anything else.
+    games::resolve(game)?;
+    let checkpoint = match checkpoint {
+        Some(c) => c,
+        None => {
+            let root = checkpoints_root();
+            let run = run::latest_run(&root).ok_or_else(|| {
+                uga::Error::Usage(format!(
+                    "no trained agent under {}/; train one first: uga train curricula/shooters.toml",
+                    root.display()
+                ))
+            })?;
+            run::RunDir { path: run.clone() }.latest().ok_or_else(|| {
+                uga::Error::Usage(format!(
+                    "{} has no checkpoint yet; train or resume it first",
+                    run.display()
+                ))
+            })?
+        }
+    };
+    eprintln!("agent: {}", checkpoint.display());
+    evaluate(&checkpoint, game, play)
+}
+
+fn list_games() -> anyhow::Result<ExitCode> {
+    let toys: Vec<uga::env::GameSpec> =
+        uga::env::toy::ToyGame::ALL.iter().map(|g| g.spec()).collect();
+    let atari = uga::env::ale::catalog()?;
+    println!("{:<22} {:>7}  {:<28} actions", "game", "actions", "modes / difficulties");
+    let list = |v: &[u32]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(",");
+    for g in toys.iter().chain(&atari) {
+        let flavours = format!("{} / {}", list(&g.modes), list(&g.difficulties));
+        let flavours = if flavours.len() > 28 {
+            format!("{} modes / {} difficulties", g.modes.len(), g.difficulties.len())
+        } else {
+            flavours
+        };
+        let actions = g.actions.names().join(" ");
+        println!("{:<22} {:>7}  {:<28} {actions}", g.name, g.actions.len(), flavours);
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn check(curriculum: &Path, scale: f64) -> anyhow::Result<ExitCode> {
+    let plan = curriculum::load(curriculum, scale)?;
+    let memory = curriculum::resources::check_memory(&plan)?;
+    println!("{}: ok", curriculum.display());
+    print!("{}", plan.describe());
+    println!(
+        "  memory: about {} at most (stage {}: {})",
+        uga::error::gib(memory.total()),
+        memory.stage + 1,
+        memory.detail()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn report(run_dirs: &[PathBuf], out: Option<PathBuf>) -> anyhow::Result<ExitCode> {
+    let out = out.unwrap_or_else(|| run_dirs[0].join("report"));
+    let md = uga::reporting::write_report(run_dirs, &out)?;
+    println!("{md}");
+    for dir in run_dirs {
+        if let Some(section) = uga::reporting::continual::write(dir)? {
+            println!("# {}\n\n{section}", dir.display());
+        }
+    }
+    eprintln!("written to {}", out.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+fn record(
+    checkpoint: &Path,
+    game: &str,
+    out: &Path,
+    epsilon: f32,
+    max_steps: usize,
+    seed: u64,
+) -> anyhow::Result<ExitCode> {
+    let spec = games::resolve(game)?;
+    let mut agent =
+        uga::checkpoint::Checkpoint::read(checkpoint)?.restore(&uga::agent::device("flex")?)?;
+    let config = uga::env::EnvConfig::default();
+    let score =
+        uga::evaluation::record::record(&mut agent, &spec, &config, epsilon, max_steps, seed, out)?;
+    println!("{}: score {score:.0}, recorded to {}", spec.name, out.display());
+    Ok(ExitCode::SUCCESS)
 }
 
 fn evaluate(checkpoint: &Path, game: &str, play: &PlayArgs) -> anyhow::Result<ExitCode> {

@@ -23,8 +23,7 @@ fn filled_replay(game: ToyGame) -> (Replay, Vec<u8>) {
     for t in 0..60u32 {
         let a: Vec<u32> = (0..4).map(|i| (t + i) % 6).collect();
         let s = e.step(&a).unwrap();
-        for i in 0..4 {
-            let o = &s.obs[i * OBS_BYTES..(i + 1) * OBS_BYTES];
+        for (i, o) in s.obs.chunks_exact(OBS_BYTES).enumerate() {
             if s.reset[i] {
                 r.push_start(i, o)
             } else {

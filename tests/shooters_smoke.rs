@@ -23,6 +23,8 @@ fn shooters_smoke_run_then_zero_shot_demon_attack() {
             "env.num_envs=2",
             "--set",
             "evaluate.episodes=2",
+            "--set",
+            "eval_episodes=1",
         ])
         .output()
         .unwrap();
@@ -43,6 +45,15 @@ fn shooters_smoke_run_then_zero_shot_demon_attack() {
             && games.contains(&"Phoenix")
     );
     assert!(records.iter().all(|r| r.raw_return.fract() == 0.0), "Atari scores are whole points");
+    // The evaluation matrix: after each stage, every shooter and the held-out DemonAttack.
+    let csv = std::fs::read_to_string(run.join("eval_matrix.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 3, "{csv}");
+    let header = csv.lines().next().unwrap();
+    for game in ["SpaceInvaders", "JourneyEscape", "Phoenix", "DemonAttack"] {
+        assert!(header.contains(&format!("{game} mean")), "{header}");
+    }
+    let report = std::fs::read_to_string(run.join("report.md")).unwrap();
+    assert!(report.contains("## Continual-learning metrics"), "{report}");
 
     let out = Command::new(env!("CARGO_BIN_EXE_uga"))
         .current_dir(dir.path())

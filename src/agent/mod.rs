@@ -96,7 +96,7 @@ pub fn device(name: &str) -> Result<Device> {
 
 /// glibc returns the learner's large per-update buffers to the kernel and page-faults them in
 /// again every update; keeping them (no trimming, a high mmap threshold) made updates about
-/// 1.8x faster at batch 128 on flex (shared/design/cpu-fast-path.md).
+/// 1.8x faster at batch 128 on flex (docs/performance.md, step 0).
 fn tune_allocator() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     #[cfg(all(target_os = "linux", target_env = "gnu"))]

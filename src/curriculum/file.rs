@@ -141,6 +141,17 @@ impl Default for NetworkFile {
     }
 }
 
+/// Which games an evaluation during training plays.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EvalGames {
+    /// The stage's own games, every `eval_every` agent steps.
+    Stage,
+    /// Every game of the curriculum (trained before, now, or later) and the `[evaluate]`
+    /// games, after every stage and every `eval_every` agent steps.
+    All,
+}
+
 /// A curriculum file as written.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -170,6 +181,10 @@ pub struct CurriculumFile {
     /// Epsilon of evaluations during training.
     #[serde(default = "default_eval_epsilon")]
     pub eval_epsilon: f32,
+    /// Which games evaluations play: `all` (every game of the curriculum and the held-out
+    /// ones, after every stage too: the evaluation matrix) or `stage` (the stage's own games,
+    /// only every `eval_every`). Default: `all` for curricula of more than one stage.
+    pub eval_games: Option<EvalGames>,
     pub agent: Option<toml::Table>,
     #[serde(default)]
     pub network: NetworkFile,

@@ -24,11 +24,11 @@ mod sources;
 
 use std::path::Path;
 
-pub use file::{
+pub use file::{EvalGames, 
     Budget, CurriculumFile, EvaluateFile, HeadKind, InitFile, NetworkFile, OnHeadMismatch,
     PartInit, Schedule, StageFile,
 };
-pub use plan::{EvaluatePlan, Plan, Source, StagePlan};
+pub use plan::{EvalTarget, EvaluatePlan, Plan, Source, StagePlan};
 
 use crate::{Error, Result};
 

@@ -19,6 +19,37 @@ pub enum Source {
     Checkpoint(PathBuf),
 }
 
+/// A game as evaluations play it: the flavour (mode, difficulty) and settings of the first
+/// stage that trains it, or of `[evaluate]` for a held-out game.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalTarget {
+    /// The game's name, with its mode and difficulty where they are not the default:
+    /// `Breakout`, `Breakout (mode 4)`.
+    pub label: String,
+    pub game: GameSpec,
+    pub env: EnvConfig,
+    /// Whether a stage trains it (false: held out).
+    pub trained: bool,
+}
+
+impl EvalTarget {
+    pub fn new(game: &GameSpec, env: &EnvConfig, trained: bool) -> Self {
+        let flavour: Vec<String> = [
+            env.mode.map(|m| format!("mode {m}")),
+            env.difficulty.map(|d| format!("difficulty {d}")),
+        ]
+        .into_iter()
+        .flatten()
+        .collect();
+        let label = if flavour.is_empty() {
+            game.name.clone()
+        } else {
+            format!("{} ({})", game.name, flavour.join(", "))
+        };
+        Self { label, game: game.clone(), env: env.clone(), trained }
+    }
+}
+
 /// A validated stage.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StagePlan {
@@ -61,6 +92,13 @@ pub struct Plan {
     pub eval_every: u64,
     pub eval_episodes: usize,
     pub eval_epsilon: f32,
+    /// What every evaluation plays when the plan evaluates all games (the evaluation matrix's
+    /// columns, in curriculum order, then the held-out games); empty: each stage's own games.
+    #[serde(default)]
+    pub eval_targets: Vec<EvalTarget>,
+    /// Evaluate on `eval_targets` after every stage (the matrix's rows).
+    #[serde(default)]
+    pub eval_after_stages: bool,
     pub stages: Vec<StagePlan>,
     pub evaluate: Option<EvaluatePlan>,
     /// The file it came from.

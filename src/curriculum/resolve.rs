@@ -4,9 +4,9 @@
 
 use std::path::Path;
 
-use super::file::{CurriculumFile, HeadKind, StageFile, overlay};
+use super::file::{CurriculumFile, EvalGames, HeadKind, StageFile, overlay};
 use super::{
-    Budget, Ctx, EvaluatePlan, OnHeadMismatch, PartInit, Plan, Schedule, Source, StagePlan,
+    Budget, Ctx, EvalTarget, EvaluatePlan, OnHeadMismatch, PartInit, Plan, Schedule, Source, StagePlan,
 };
 use crate::Result;
 use crate::agent::DqnConfig;
@@ -68,6 +68,11 @@ pub(super) fn resolve(file: &CurriculumFile, ctx: &Ctx, scale: f64) -> Result<Pl
         None => None,
         Some(e) => Some(resolve_evaluate(e, &defaults, ctx)?),
     };
+    let all = file.eval_games.unwrap_or(if stages.len() > 1 { EvalGames::All } else { EvalGames::Stage });
+    let eval_targets = match all {
+        EvalGames::Stage => Vec::new(),
+        EvalGames::All => eval_targets(&stages, evaluate.as_ref()),
+    };
     Ok(Plan {
         name: file.name.clone().unwrap_or_else(|| {
             ctx.path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or("run".into())
@@ -80,10 +85,26 @@ pub(super) fn resolve(file: &CurriculumFile, ctx: &Ctx, scale: f64) -> Result<Pl
         eval_every: file.eval_every,
         eval_episodes: file.eval_episodes,
         eval_epsilon: file.eval_epsilon,
+        eval_after_stages: !eval_targets.is_empty(),
+        eval_targets,
         stages,
         evaluate,
         source_file: Some(ctx.path.to_path_buf()),
     })
+}
+
+/// Every game of the curriculum once, in the order stages first train it, then the held-out
+/// games not trained by any stage.
+fn eval_targets(stages: &[StagePlan], evaluate: Option<&EvaluatePlan>) -> Vec<EvalTarget> {
+    let mut targets: Vec<EvalTarget> = Vec::new();
+    let trained = stages.iter().flat_map(|s| s.games.iter().map(move |g| EvalTarget::new(g, &s.env, true)));
+    let held_out = evaluate.into_iter().flat_map(|e| e.games.iter().map(move |g| EvalTarget::new(g, &e.env, false)));
+    for t in trained.chain(held_out) {
+        if !targets.iter().any(|have| have.label == t.label) {
+            targets.push(t);
+        }
+    }
+    targets
 }
 
 fn resolve_game(name: &str, ctx: &Ctx) -> Result<GameSpec> {

@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
-use super::{OnHeadMismatch, PartInit, Plan, Source, StagePlan};
+use super::{EvalTarget, OnHeadMismatch, PartInit, Plan, Source, StagePlan};
 use crate::agent::{Agent, Batch, GameHead, Replay};
 use crate::checkpoint::{self, Checkpoint};
 use crate::env::{self, OBS_BYTES, VecEnv};
@@ -181,7 +181,11 @@ impl<'a> Trainer<'a> {
                 None => self.stage_agent(index, &device)?,
             };
             observer.stage_started(index, stage);
-            let a = self.train_stage(index, a, observer, stop)?;
+            let mut a = self.train_stage(index, a, observer, stop)?;
+            if self.plan.eval_after_stages {
+                // Before the stage's checkpoint, which then counts these records as logged.
+                self.evaluate_all(index, &mut a, true, observer)?;
+            }
             let path = self.run.stage_checkpoint(index);
             self.state.stage_finished = true;
             self.save(&a, &path, &[])?;
@@ -345,7 +349,7 @@ impl<'a> Trainer<'a> {
             self.learn(index, &mut agent, &mut world, &mut meter)?;
             observer.progress(&self.progress(index, &agent, &meter));
             if crossed(steps_before, self.state.stage_steps, self.plan.eval_every) {
-                self.evaluate_during(index, &mut agent, observer)?;
+                self.evaluate_all(index, &mut agent, false, observer)?;
             }
             if crossed(steps_before, self.state.stage_steps, self.plan.checkpoint_every) {
                 self.save(&agent, &self.run.progress_checkpoint(), &world.replays)?;
@@ -561,38 +565,31 @@ impl<'a> Trainer<'a> {
             epsilon,
             wall_s: self.started.elapsed().as_secs_f64(),
             steps_per_s: 0.0,
+            stage_end: false,
         }
     }
 
-    /// Evaluates the agent on the stage's games (fresh envs, evaluation epsilon) and logs each
-    /// episode as `eval`; exploration and learning state are left as they were.
-    fn evaluate_during(
-        &mut self,
-        index: usize,
-        agent: &mut Agent,
-        observer: &mut dyn Observer,
-    ) -> Result<()> {
+    /// Evaluates the agent (fresh envs, evaluation epsilon) on every game of the plan's
+    /// evaluation matrix, or on the stage's own games when it has none, and logs each episode as
+    /// `eval`; exploration and learning state are left as they were.
+    fn evaluate_all(&mut self, index: usize, agent: &mut Agent, stage_end: bool, observer: &mut dyn Observer) -> Result<()> {
         let stage = &self.plan.stages[index];
+        let targets: Vec<EvalTarget> = if self.plan.eval_targets.is_empty() {
+            stage.games.iter().map(|g| EvalTarget::new(g, &stage.env, true)).collect()
+        } else {
+            self.plan.eval_targets.clone()
+        };
         let rng = agent.rng.clone();
-        for (g, game) in stage.games.iter().enumerate() {
-            let seed = self.plan.seed.wrapping_add(77_777 + self.state.stage_steps + g as u64);
-            let r = evaluation::evaluate(
-                agent,
-                game,
-                &stage.env,
-                self.plan.eval_episodes,
-                self.plan.eval_epsilon,
-                seed,
-            )?;
-            for (k, end) in r.episode_ends(stage.env.frame_skip).iter().enumerate() {
-                let record = self.record(
-                    "eval",
-                    stage,
-                    &game.name,
-                    k as u64 + 1,
-                    end,
-                    self.plan.eval_epsilon,
-                );
+        for (g, target) in targets.iter().enumerate() {
+            let seed = self.plan.seed.wrapping_add(77_777 + self.state.run_steps + g as u64);
+            let (episodes, epsilon) = (self.plan.eval_episodes, self.plan.eval_epsilon);
+            let r = evaluation::evaluate(agent, &target.game, &target.env, episodes, epsilon, seed)?;
+            for (k, end) in r.episode_ends(target.env.frame_skip).iter().enumerate() {
+                let record = EpisodeRecord {
+                    game: target.label.clone(),
+                    stage_end,
+                    ..self.record("eval", stage, &target.game.name, k as u64 + 1, end, epsilon)
+                };
                 self.log.append(&record)?;
                 observer.episode(&record);
             }
@@ -612,6 +609,10 @@ impl<'a> Trainer<'a> {
             "# Run `{}`\n\nFigures: `report/*.svg`; table as CSV: `report/rewards.csv`.\n\n{body}",
             self.plan.name
         );
+        if let Some(section) = crate::reporting::continual::write(&self.run.path)? {
+            text.push('\n');
+            text.push_str(&section);
+        }
         let zs = self.run.path.join("zero_shot.json");
         if let Ok(t) = std::fs::read_to_string(&zs)
             && let Ok(results) = serde_json::from_str::<Vec<EvalResult>>(&t)

@@ -1,6 +1,7 @@
 //! Playing an agent for scores: raw game scores over whole episodes, and human-normalized
 //! scores where a random/human reference exists. docs/evaluation.md gives the protocol.
 
+pub mod continual;
 pub mod record;
 
 use serde::{Deserialize, Serialize};

@@ -1,7 +1,7 @@
 //! The network's convolutions as one matrix product each, channels-last, by space-to-depth.
 //!
 //! burn-flex's `Conv2d` is several times slower than a GEMM of the same work on this network
-//! (docs/performance.md). The layout follows shared/design/cpu-fast-path.md:
+//! (docs/performance.md, "What made the learner fast"). The layout:
 //! - conv1 (8x8 stride 4 over 84x84) reads 8-pixel runs: its patch matrix is built on the host
 //!   while the batch is assembled (the input needs no gradient), straight from u8 frames;
 //! - its rows are ordered `(b, Y, X, dy, dx)` for output pixel `(2Y + dy, 2X + dx)`, so conv1's

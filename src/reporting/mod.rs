@@ -34,6 +34,10 @@ pub struct EpisodeRecord {
     pub wall_s: f64,
     /// Agent steps per second over the stage so far.
     pub steps_per_s: f64,
+    /// An evaluation taken at the end of `stage` (a row of the evaluation matrix), rather
+    /// than every `eval_every` steps within it.
+    #[serde(default)]
+    pub stage_end: bool,
 }
 
 /// Append-only episode log. A torn last line (a crash mid-write) is dropped on open.
@@ -181,6 +185,7 @@ mod tests {
     }
 }
 
+pub mod continual;
 pub mod plot;
 
 /// One learning curve: a stage's training episodes on one game.

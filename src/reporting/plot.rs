@@ -226,9 +226,8 @@ impl Canvas {
             return;
         }
         let i = (y as usize * self.w + x as usize) * 3;
-        for k in 0..3 {
-            self.rgb[i + k] =
-                (self.rgb[i + k] as f32 * (1.0 - alpha) + c[k] as f32 * alpha).round() as u8;
+        for (dst, &src) in self.rgb[i..i + 3].iter_mut().zip(&c) {
+            *dst = (*dst as f32 * (1.0 - alpha) + src as f32 * alpha).round() as u8;
         }
     }
     fn line(

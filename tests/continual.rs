@@ -1,0 +1,144 @@
+//! The evaluation matrix and the continual-learning metrics: formulas on hand-made logs with
+//! known answers, and a sequential toy curriculum in which forgetting really happens.
+
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+
+use uga::curriculum::{self, run};
+use uga::evaluation::continual::{Matrix, Metrics};
+use uga::reporting::EpisodeRecord;
+
+const THREE: &str = r#"
+name = "three"
+schedule = "sequential"
+preset = "nature"
+[agent]
+batch_size = 16
+learning_starts = 100
+replay_capacity = 2000
+[env]
+num_envs = 2
+[[stage]]
+name = "s"
+games = ["ToyCatch", "ToyDodge", "ToyShoot"]
+budget = { steps = 100 }
+[evaluate]
+games = ["ToyCatch", "Breakout"]
+"#;
+
+fn eval(stage: &str, game: &str, steps: u64, score: f64, stage_end: bool) -> EpisodeRecord {
+    EpisodeRecord {
+        kind: "eval".into(),
+        stage: stage.into(),
+        game: game.into(),
+        episode: 1,
+        agent_steps: steps,
+        frames: steps * 4,
+        raw_return: score,
+        clipped_return: score.clamp(-1.0, 1.0),
+        length_steps: 10,
+        length_frames: 40,
+        truncated: false,
+        mean_loss: None,
+        epsilon: 0.0,
+        wall_s: 0.0,
+        steps_per_s: 0.0,
+        stage_end,
+    }
+}
+
+#[test]
+fn a_multi_stage_curriculum_evaluates_every_game_in_curriculum_order() {
+    let plan = curriculum::parse(THREE, Path::new("three.toml"), 1.0).unwrap();
+    let labels: Vec<&str> = plan.eval_targets.iter().map(|t| t.label.as_str()).collect();
+    // Trained games in the order stages train them, then the held-out game not trained.
+    assert_eq!(labels, ["ToyCatch", "ToyDodge", "ToyShoot", "Breakout"]);
+    assert!(plan.eval_after_stages);
+    let single = THREE.replace("schedule = \"sequential\"", "schedule = \"interleaved\"");
+    let one = curriculum::parse(&single, Path::new("one.toml"), 1.0).unwrap();
+    assert!(!one.eval_after_stages && one.eval_targets.is_empty(), "one stage: as before");
+    let forced = format!("eval_games = \"all\"\n{single}");
+    assert!(curriculum::parse(&forced, Path::new("f.toml"), 1.0).unwrap().eval_after_stages);
+    let stage = format!("eval_games = \"stage\"\n{THREE}");
+    assert!(!curriculum::parse(&stage, Path::new("s.toml"), 1.0).unwrap().eval_after_stages);
+}
+
+#[test]
+fn metrics_on_a_hand_made_matrix() {
+    let plan = curriculum::parse(THREE, Path::new("three.toml"), 1.0).unwrap();
+    let s: Vec<String> = plan.stages.iter().map(|s| s.name.clone()).collect();
+    // Scores after stages 1, 2, 3 (one episode each), with a periodic evaluation in stage 2.
+    let table: [(&str, [f64; 3]); 4] = [
+        ("ToyCatch", [8.0, 2.0, -1.0]),
+        ("ToyDodge", [-3.0, 5.0, 4.0]),
+        ("ToyShoot", [0.5, 1.0, 6.0]),
+        ("Breakout", [1.7, 31.7, 16.7]),
+    ];
+    let mut log = Vec::new();
+    for (i, stage) in s.iter().enumerate() {
+        if i == 1 {
+            log.push(eval(stage, "ToyCatch", 150, 4.0, false));
+        }
+        for (game, scores) in &table {
+            log.push(eval(stage, game, 100 * (i as u64 + 1), scores[i], true));
+        }
+    }
+    let m = Matrix::from_log(&plan, &log);
+    assert_eq!(m.games, ["ToyCatch", "ToyDodge", "ToyShoot", "Breakout"]);
+    assert_eq!(m.rows.len(), 4, "three stage ends and one periodic row");
+    assert_eq!(m.stage_ends().count(), 3);
+    assert!(!m.rows[1].stage_end && m.rows[1].cells[1].is_none(), "the periodic row has ToyCatch only");
+    let csv = m.to_csv();
+    assert_eq!(csv.lines().count(), 5);
+    assert!(csv.lines().next().unwrap().contains("ToyCatch mean,ToyCatch std,ToyCatch episodes"));
+
+    let metrics = Metrics::compute(&plan, &m, &log);
+    let g = |name: &str| metrics.games.iter().find(|g| g.game == name).unwrap();
+    let catch = g("ToyCatch");
+    assert_eq!(catch.stages, [0]);
+    assert_eq!((catch.after_own_training, catch.final_score), (Some(8.0), Some(-1.0)));
+    assert_eq!(catch.forgetting, Some(9.0), "best earlier 8 minus final -1");
+    // No human reference: normalized by the largest |return| seen for the game (8).
+    assert_eq!((catch.forgetting_normalized, catch.normalized_by), (Some(9.0 / 8.0), "max_abs_return"));
+    assert_eq!(catch.zero_shot_before_training, None, "trained first");
+    let dodge = g("ToyDodge");
+    assert_eq!(dodge.forgetting, Some(1.0), "5 after its stage, 4 at the end");
+    assert_eq!(dodge.zero_shot_before_training, Some(-3.0), "after stage 1, before its own");
+    let shoot = g("ToyShoot");
+    assert_eq!(shoot.forgetting, None, "trained last: nothing to forget yet");
+    assert_eq!(shoot.zero_shot_before_training, Some(1.0), "the row just before its stage");
+    // Breakout is held out: human-normalized with DQN Zoo's random 1.7 and human 30.5.
+    let breakout = g("Breakout");
+    assert!(!breakout.trained && breakout.forgetting.is_none());
+    let hns = breakout.final_human_normalized.unwrap();
+    assert!((hns - 15.0 / 28.8).abs() < 1e-9, "{hns}");
+    let avg = metrics.average_forgetting_normalized.unwrap();
+    assert!((avg - (9.0 / 8.0 + 1.0 / 5.0) / 2.0).abs() < 1e-9, "{avg}");
+    assert_eq!(metrics.average_final_human_normalized, Some(hns), "only Breakout has a reference");
+}
+
+/// ToyCatch, then ToyDodge, then ToyShoot with one network (`curricula/toy_sequential.toml`,
+/// scaled to 4,800 steps a game): ToyDodge's head learns to avoid what ToyCatch must catch.
+#[test]
+fn sequential_toy_training_forgets_the_first_game() {
+    let plan = curriculum::load(Path::new("curricula/toy_sequential.toml"), 0.75).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let rd = run::RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
+    run::train(&plan, &rd, &mut run::Quiet, &AtomicBool::new(false)).unwrap();
+    let csv = std::fs::read_to_string(rd.path.join("eval_matrix.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 3, "a header and one row per stage:\n{csv}");
+    let header = csv.lines().next().unwrap();
+    let order: Vec<usize> =
+        ["ToyCatch mean", "ToyDodge mean", "ToyShoot mean"].iter().map(|c| header.find(c).unwrap()).collect();
+    assert!(order.windows(2).all(|w| w[0] < w[1]), "columns in curriculum order: {header}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(rd.path.join("cl_metrics.json")).unwrap()).unwrap();
+    let catch = &json["metrics"]["games"][0];
+    assert_eq!(catch["game"], "ToyCatch");
+    let (after, forgetting) = (catch["after_own_training"].as_f64().unwrap(), catch["forgetting"].as_f64().unwrap());
+    eprintln!("ToyCatch after its stage {after:.2}, forgetting {forgetting:.2}\n{csv}");
+    assert!(after > 2.0, "ToyCatch was learned first ({after})");
+    assert!(forgetting > 3.0, "and forgotten by a clear margin ({forgetting})");
+    let report = std::fs::read_to_string(rd.path.join("report.md")).unwrap();
+    assert!(report.contains("## Evaluation matrix") && report.contains("## Continual-learning metrics"));
+}
