@@ -444,6 +444,10 @@ fn run_torch(script: &str, args: &[String]) -> Result<String> {
         .output()
         .is_ok_and(|o| o.status.success());
     if !has_torch {
+        ale::announce_install(&format!(
+            "installing PyTorch (CPU, about 5 GB with its libraries; several minutes) into {} for the side-by-side benchmark (first use only)",
+            torch_dir.display()
+        ));
         ale::pip_install(&torch_dir, "torch")?;
     }
     let out = std::process::Command::new(python)

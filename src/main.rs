@@ -24,9 +24,17 @@ enum Command {
     /// Train one agent across a curriculum of games.
     Train {
         curriculum: PathBuf,
-        /// Multiply every stage budget (e.g. 0.001 for a smoke run).
-        #[arg(long, default_value_t = 1.0)]
-        scale: f64,
+        /// Multiply every stage budget (episodes, steps or frames) by F; nothing else changes:
+        /// updates per step and evaluations stay as the file says, so a small F still trains
+        /// at full cost per step (see --quick).
+        #[arg(long, value_name = "F")]
+        scale: Option<f64>,
+        /// A quick look at the whole pipeline (a few minutes on 2 cores for shooters.toml):
+        /// budgets x0.001 unless --scale is given, 2 envs a game, batches of at most 32 every
+        /// 32 agent steps, one evaluation episode per game of at most 18,000 frames (two for
+        /// the zero-shot games). Learning is not meant to show.
+        #[arg(long)]
+        quick: bool,
         /// Run directory (default: checkpoints/<name>-<date>-s<seed>).
         #[arg(long)]
         out: Option<PathBuf>,
@@ -132,6 +140,9 @@ struct PlayArgs {
     epsilon: f32,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// End each episode after this many emulator frames (108,000: 30 minutes of play).
+    #[arg(long, default_value_t = 108_000, value_parser = clap::value_parser!(u32).range(1..))]
+    max_frames: u32,
 }
 
 fn at_least_one(s: &str) -> Result<usize, String> {
@@ -255,8 +266,10 @@ fn main() -> ExitCode {
 
 fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
-        Command::Train { curriculum, scale, out, seed, overrides, ignore_memory } => {
-            train(&curriculum, scale, out, seed, &overrides, ignore_memory)
+        Command::Train { curriculum, scale, quick, out, seed, overrides, ignore_memory } => {
+            let scale = scale.unwrap_or(if quick { curriculum::quick::SCALE } else { 1.0 });
+            let options = TrainOptions { out, seed, quick, ignore_memory };
+            train(&curriculum, scale, &overrides, options)
         }
         Command::Resume { run_dir } => resume(&run_dir),
         Command::ZeroShot { game, checkpoint, play } => zero_shot(&game, checkpoint, &play),
@@ -303,17 +316,31 @@ fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
     }
 }
 
+/// How `uga train` runs a plan, beside the curriculum and its overrides.
+struct TrainOptions {
+    out: Option<PathBuf>,
+    seed: Option<u64>,
+    quick: bool,
+    ignore_memory: bool,
+}
+
 fn train(
     curriculum: &Path,
     scale: f64,
-    out: Option<PathBuf>,
-    seed: Option<u64>,
     overrides: &[String],
-    ignore_memory: bool,
+    options: TrainOptions,
 ) -> anyhow::Result<ExitCode> {
+    let TrainOptions { out, seed, quick, ignore_memory } = options;
     let mut plan = curriculum::load_with(curriculum, scale, overrides)?;
     if let Some(s) = seed {
         plan.seed = s;
+    }
+    if quick {
+        plan.quick_look();
+        println!(
+            "quick look: budgets x{scale}, fewer envs, smaller and rarer updates, one evaluation episode a game of at most {} frames",
+            curriculum::quick::EVAL_MAX_FRAMES
+        );
     }
     if !ignore_memory {
         curriculum::resources::check_memory(&plan)?;
@@ -427,12 +454,16 @@ fn record(
 }
 
 fn evaluate(checkpoint: &Path, game: &str, play: &PlayArgs) -> anyhow::Result<ExitCode> {
-    let PlayArgs { episodes, epsilon, seed } = *play;
+    let PlayArgs { episodes, epsilon, seed, max_frames } = *play;
     let spec = games::resolve(game)?;
     let ck = uga::checkpoint::Checkpoint::read(checkpoint)?;
     let device = uga::agent::device("flex")?;
     let mut agent = ck.restore(&device)?;
-    let config = uga::env::EnvConfig { num_envs: episodes.min(8), ..Default::default() };
+    let config = uga::env::EnvConfig {
+        num_envs: episodes.min(8),
+        max_episode_frames: max_frames,
+        ..Default::default()
+    };
     let r = uga::evaluation::evaluate(&mut agent, &spec, &config, episodes, epsilon, seed)?;
     print_eval(&r);
     Ok(ExitCode::SUCCESS)

@@ -87,7 +87,10 @@ fn metrics_on_a_hand_made_matrix() {
     assert_eq!(m.games, ["ToyCatch", "ToyDodge", "ToyShoot", "Breakout"]);
     assert_eq!(m.rows.len(), 4, "three stage ends and one periodic row");
     assert_eq!(m.stage_ends().count(), 3);
-    assert!(!m.rows[1].stage_end && m.rows[1].cells[1].is_none(), "the periodic row has ToyCatch only");
+    assert!(
+        !m.rows[1].stage_end && m.rows[1].cells[1].is_none(),
+        "the periodic row has ToyCatch only"
+    );
     let csv = m.to_csv();
     assert_eq!(csv.lines().count(), 5);
     assert!(csv.lines().next().unwrap().contains("ToyCatch mean,ToyCatch std,ToyCatch episodes"));
@@ -99,7 +102,10 @@ fn metrics_on_a_hand_made_matrix() {
     assert_eq!((catch.after_own_training, catch.final_score), (Some(8.0), Some(-1.0)));
     assert_eq!(catch.forgetting, Some(9.0), "best earlier 8 minus final -1");
     // No human reference: normalized by the largest |return| seen for the game (8).
-    assert_eq!((catch.forgetting_normalized, catch.normalized_by), (Some(9.0 / 8.0), "max_abs_return"));
+    assert_eq!(
+        (catch.forgetting_normalized, catch.normalized_by),
+        (Some(9.0 / 8.0), "max_abs_return")
+    );
     assert_eq!(catch.zero_shot_before_training, None, "trained first");
     let dodge = g("ToyDodge");
     assert_eq!(dodge.forgetting, Some(1.0), "5 after its stage, 4 at the end");
@@ -128,17 +134,23 @@ fn sequential_toy_training_forgets_the_first_game() {
     let csv = std::fs::read_to_string(rd.path.join("eval_matrix.csv")).unwrap();
     assert_eq!(csv.lines().count(), 1 + 3, "a header and one row per stage:\n{csv}");
     let header = csv.lines().next().unwrap();
-    let order: Vec<usize> =
-        ["ToyCatch mean", "ToyDodge mean", "ToyShoot mean"].iter().map(|c| header.find(c).unwrap()).collect();
+    let order: Vec<usize> = ["ToyCatch mean", "ToyDodge mean", "ToyShoot mean"]
+        .iter()
+        .map(|c| header.find(c).unwrap())
+        .collect();
     assert!(order.windows(2).all(|w| w[0] < w[1]), "columns in curriculum order: {header}");
     let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(rd.path.join("cl_metrics.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(rd.path.join("cl_metrics.json")).unwrap())
+            .unwrap();
     let catch = &json["metrics"]["games"][0];
     assert_eq!(catch["game"], "ToyCatch");
-    let (after, forgetting) = (catch["after_own_training"].as_f64().unwrap(), catch["forgetting"].as_f64().unwrap());
+    let (after, forgetting) =
+        (catch["after_own_training"].as_f64().unwrap(), catch["forgetting"].as_f64().unwrap());
     eprintln!("ToyCatch after its stage {after:.2}, forgetting {forgetting:.2}\n{csv}");
     assert!(after > 2.0, "ToyCatch was learned first ({after})");
     assert!(forgetting > 3.0, "and forgotten by a clear margin ({forgetting})");
     let report = std::fs::read_to_string(rd.path.join("report.md")).unwrap();
-    assert!(report.contains("## Evaluation matrix") && report.contains("## Continual-learning metrics"));
+    assert!(
+        report.contains("## Evaluation matrix") && report.contains("## Continual-learning metrics")
+    );
 }

@@ -1,5 +1,5 @@
-//! A short real-ALE run of the universal agent's curriculum (`curricula/shooters.toml`,
-//! scaled to one episode per game, fewer envs and updates), then `uga zero-shot DemonAttack`
+//! The README's quick look on real ALE: `uga train curricula/shooters.toml --quick` (one
+//! episode a game, fewer envs and updates, the evaluation matrix), then `uga zero-shot DemonAttack`
 //! reading the checkpoint it left, as a user would.
 
 use std::process::Command;
@@ -13,19 +13,7 @@ fn shooters_smoke_run_then_zero_shot_demon_attack() {
         .current_dir(dir.path())
         .arg("train")
         .arg(&curriculum)
-        .args(["--scale", "0.001"])
-        .args([
-            "--set",
-            "agent.batch_size=32",
-            "--set",
-            "agent.update_every=32",
-            "--set",
-            "env.num_envs=2",
-            "--set",
-            "evaluate.episodes=2",
-            "--set",
-            "eval_episodes=1",
-        ])
+        .arg("--quick")
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -57,7 +45,7 @@ fn shooters_smoke_run_then_zero_shot_demon_attack() {
 
     let out = Command::new(env!("CARGO_BIN_EXE_uga"))
         .current_dir(dir.path())
-        .args(["zero-shot", "DemonAttack", "--episodes", "2"])
+        .args(["zero-shot", "DemonAttack", "--episodes", "2", "--max-frames", "18000"])
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));

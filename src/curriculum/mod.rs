@@ -24,11 +24,11 @@ mod sources;
 
 use std::path::Path;
 
-pub use file::{EvalGames, 
-    Budget, CurriculumFile, EvaluateFile, HeadKind, InitFile, NetworkFile, OnHeadMismatch,
-    PartInit, Schedule, StageFile,
+pub use file::{
+    Budget, CurriculumFile, EvalGames, EvaluateFile, HeadKind, InitFile, NetworkFile,
+    OnHeadMismatch, PartInit, Schedule, StageFile,
 };
-pub use plan::{EvalTarget, EvaluatePlan, Plan, Source, StagePlan};
+pub use plan::{EvalTarget, EvaluatePlan, Plan, Source, StagePlan, quick};
 
 use crate::{Error, Result};
 

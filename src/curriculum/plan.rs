@@ -105,7 +105,47 @@ pub struct Plan {
     pub source_file: Option<PathBuf>,
 }
 
+/// What [`Plan::quick_look`] sets: a look at the whole pipeline in minutes on a 2-core CPU.
+pub mod quick {
+    /// Budgets are multiplied by this (with `--quick` and no `--scale`): one episode a game
+    /// for the paper's 500-episode stages.
+    pub const SCALE: f64 = 0.001;
+    /// Environments per game.
+    pub const NUM_ENVS: usize = 2;
+    /// Transitions per update, at most.
+    pub const BATCH_SIZE: usize = 32;
+    /// One update per this many agent steps, at least (the paper: one per step).
+    pub const UPDATE_EVERY: u32 = 32;
+    /// Episodes per game of every evaluation during training, and of the zero-shot one.
+    pub const EVAL_EPISODES: usize = 1;
+    pub const ZERO_SHOT_EPISODES: usize = 2;
+    /// Evaluation episodes end after this many emulator frames (5 minutes of play): a barely
+    /// trained agent can survive DemonAttack for the full 30 minutes (108,000 frames, 90 s of
+    /// emulation on 2 cores) without scoring.
+    pub const EVAL_MAX_FRAMES: u32 = 18_000;
+}
+
 impl Plan {
+    /// Shrinks the plan's per-step work for a quick look at the whole pipeline (budgets are
+    /// scaled separately): fewer environments, smaller and rarer updates, one evaluation
+    /// episode per game. Learning is not meant to show.
+    pub fn quick_look(&mut self) {
+        for s in &mut self.stages {
+            s.env.num_envs = s.env.num_envs.min(quick::NUM_ENVS);
+            s.dqn.batch_size = s.dqn.batch_size.min(quick::BATCH_SIZE);
+            s.dqn.update_every = s.dqn.update_every.max(quick::UPDATE_EVERY);
+        }
+        for t in &mut self.eval_targets {
+            t.env.num_envs = t.env.num_envs.min(quick::NUM_ENVS);
+            t.env.max_episode_frames = t.env.max_episode_frames.min(quick::EVAL_MAX_FRAMES);
+        }
+        self.eval_episodes = quick::EVAL_EPISODES;
+        if let Some(e) = &mut self.evaluate {
+            e.episodes = e.episodes.min(quick::ZERO_SHOT_EPISODES);
+            e.env.max_episode_frames = e.env.max_episode_frames.min(quick::EVAL_MAX_FRAMES);
+        }
+    }
+
     /// A human summary: stages, games, budgets, what is loaded and frozen.
     pub fn describe(&self) -> String {
         use std::fmt::Write;

@@ -6,7 +6,8 @@ use std::path::Path;
 
 use super::file::{CurriculumFile, EvalGames, HeadKind, StageFile, overlay};
 use super::{
-    Budget, Ctx, EvalTarget, EvaluatePlan, OnHeadMismatch, PartInit, Plan, Schedule, Source, StagePlan,
+    Budget, Ctx, EvalTarget, EvaluatePlan, OnHeadMismatch, PartInit, Plan, Schedule, Source,
+    StagePlan,
 };
 use crate::Result;
 use crate::agent::DqnConfig;
@@ -68,7 +69,8 @@ pub(super) fn resolve(file: &CurriculumFile, ctx: &Ctx, scale: f64) -> Result<Pl
         None => None,
         Some(e) => Some(resolve_evaluate(e, &defaults, ctx)?),
     };
-    let all = file.eval_games.unwrap_or(if stages.len() > 1 { EvalGames::All } else { EvalGames::Stage });
+    let all =
+        file.eval_games.unwrap_or(if stages.len() > 1 { EvalGames::All } else { EvalGames::Stage });
     let eval_targets = match all {
         EvalGames::Stage => Vec::new(),
         EvalGames::All => eval_targets(&stages, evaluate.as_ref()),
@@ -97,8 +99,11 @@ pub(super) fn resolve(file: &CurriculumFile, ctx: &Ctx, scale: f64) -> Result<Pl
 /// games not trained by any stage.
 fn eval_targets(stages: &[StagePlan], evaluate: Option<&EvaluatePlan>) -> Vec<EvalTarget> {
     let mut targets: Vec<EvalTarget> = Vec::new();
-    let trained = stages.iter().flat_map(|s| s.games.iter().map(move |g| EvalTarget::new(g, &s.env, true)));
-    let held_out = evaluate.into_iter().flat_map(|e| e.games.iter().map(move |g| EvalTarget::new(g, &e.env, false)));
+    let trained =
+        stages.iter().flat_map(|s| s.games.iter().map(move |g| EvalTarget::new(g, &s.env, true)));
+    let held_out = evaluate
+        .into_iter()
+        .flat_map(|e| e.games.iter().map(move |g| EvalTarget::new(g, &e.env, false)));
     for t in trained.chain(held_out) {
         if !targets.iter().any(|have| have.label == t.label) {
             targets.push(t);

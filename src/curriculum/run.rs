@@ -572,7 +572,13 @@ impl<'a> Trainer<'a> {
     /// Evaluates the agent (fresh envs, evaluation epsilon) on every game of the plan's
     /// evaluation matrix, or on the stage's own games when it has none, and logs each episode as
     /// `eval`; exploration and learning state are left as they were.
-    fn evaluate_all(&mut self, index: usize, agent: &mut Agent, stage_end: bool, observer: &mut dyn Observer) -> Result<()> {
+    fn evaluate_all(
+        &mut self,
+        index: usize,
+        agent: &mut Agent,
+        stage_end: bool,
+        observer: &mut dyn Observer,
+    ) -> Result<()> {
         let stage = &self.plan.stages[index];
         let targets: Vec<EvalTarget> = if self.plan.eval_targets.is_empty() {
             stage.games.iter().map(|g| EvalTarget::new(g, &stage.env, true)).collect()
@@ -583,7 +589,8 @@ impl<'a> Trainer<'a> {
         for (g, target) in targets.iter().enumerate() {
             let seed = self.plan.seed.wrapping_add(77_777 + self.state.run_steps + g as u64);
             let (episodes, epsilon) = (self.plan.eval_episodes, self.plan.eval_epsilon);
-            let r = evaluation::evaluate(agent, &target.game, &target.env, episodes, epsilon, seed)?;
+            let r =
+                evaluation::evaluate(agent, &target.game, &target.env, episodes, epsilon, seed)?;
             for (k, end) in r.episode_ends(target.env.frame_skip).iter().enumerate() {
                 let record = EpisodeRecord {
                     game: target.label.clone(),

@@ -618,25 +618,53 @@ pub fn pip_install(dir: &Path, spec: &str) -> Result<()> {
     })
 }
 
+/// `pip install --target DIR SPEC`, each line pip prints (what it collects, downloads and
+/// installs) passed on to the notice handler as it comes, so that a long install shows where it
+/// is.
 fn pip(dir: &Path, spec: &str) -> std::result::Result<(), String> {
-    let out = std::process::Command::new(PYTHON)
+    use std::io::BufRead;
+    let mut child = std::process::Command::new(PYTHON)
         .args([
             "-m",
             "pip",
             "install",
-            "--quiet",
+            "--progress-bar",
+            "off",
             "--disable-pip-version-check",
             "--no-warn-script-location",
             "--target",
         ])
         .arg(dir)
         .arg(spec)
-        .output()
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
         .map_err(|e| format!("could not run {PYTHON}: {e}"))?;
-    if !out.status.success() {
-        return Err(format!("pip failed:\n{}", String::from_utf8_lossy(&out.stderr).trim()));
+    let stderr = child.stderr.take().expect("piped");
+    let errors = std::thread::spawn(move || std::io::read_to_string(stderr).unwrap_or_default());
+    let stdout = child.stdout.take().expect("piped");
+    for line in std::io::BufReader::new(stdout).lines().map_while(|l| l.ok()) {
+        let line = line.trim();
+        let worth_saying = ["Collecting", "Downloading", "Installing", "Successfully"];
+        if let Some(n) = NOTICE.get()
+            && worth_saying.iter().any(|w| line.starts_with(w))
+        {
+            n(&format!("pip: {line}"));
+        }
+    }
+    let status = child.wait().map_err(|e| format!("pip did not finish: {e}"))?;
+    let errors = errors.join().unwrap_or_default();
+    if !status.success() {
+        return Err(format!("pip failed:\n{}", errors.trim()));
     }
     Ok(())
+}
+
+/// Says, before a long install starts, what it installs, where and roughly how big it is.
+pub fn announce_install(what: &str) {
+    if let Some(n) = NOTICE.get() {
+        n(what);
+    }
 }
 
 /// The Python interpreter uga runs ale-py in.

@@ -76,7 +76,9 @@ impl Matrix {
         let mut scores: Vec<Vec<Vec<f64>>> = Vec::new();
         for r in &evals {
             let same = rows.last().is_some_and(|last| {
-                last.agent_steps == r.agent_steps && last.stage == r.stage && last.stage_end == r.stage_end
+                last.agent_steps == r.agent_steps
+                    && last.stage == r.stage
+                    && last.stage_end == r.stage_end
             });
             if !same {
                 let stage_index = plan.stages.iter().position(|s| s.name == r.stage).unwrap_or(0);
@@ -120,7 +122,13 @@ impl Matrix {
         }
         out.push('\n');
         for r in &self.rows {
-            out.push_str(&format!("{},{},{},{}", r.label().replace(',', ";"), r.stage, r.stage_end, r.agent_steps));
+            out.push_str(&format!(
+                "{},{},{},{}",
+                r.label().replace(',', ";"),
+                r.stage,
+                r.stage_end,
+                r.agent_steps
+            ));
             for c in &r.cells {
                 match c {
                     Some(c) => out.push_str(&format!(
@@ -201,9 +209,15 @@ impl Metrics {
             .collect::<Vec<_>>();
         let mean = |v: Vec<f64>| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
         Self {
-            average_final_human_normalized: mean(games.iter().filter_map(|g| g.final_human_normalized).collect()),
+            average_final_human_normalized: mean(
+                games.iter().filter_map(|g| g.final_human_normalized).collect(),
+            ),
             average_forgetting_normalized: mean(
-                games.iter().filter(|g| g.trained).filter_map(|g| g.forgetting_normalized).collect(),
+                games
+                    .iter()
+                    .filter(|g| g.trained)
+                    .filter_map(|g| g.forgetting_normalized)
+                    .collect(),
             ),
             stage_end_rows: ends.len(),
             games,
@@ -251,10 +265,16 @@ pub fn game_metrics(
     let hns = |s: f64| super::human_normalized(game_id, s);
     let (forgetting_normalized, normalized_by) = match super::baseline(game_id) {
         Some((random, human)) => (forgetting.map(|f| f / (human - random)), "human"),
-        None => (forgetting.filter(|_| max_abs_return > 0.0).map(|f| f / max_abs_return), "max_abs_return"),
+        None => (
+            forgetting.filter(|_| max_abs_return > 0.0).map(|f| f / max_abs_return),
+            "max_abs_return",
+        ),
     };
-    let zero_shot_before_training =
-        stages.first().filter(|&&s| s > 0).and_then(|&s| ends.iter().rev().find(|r| r.stage_index < s)).and_then(|r| at(r));
+    let zero_shot_before_training = stages
+        .first()
+        .filter(|&&s| s > 0)
+        .and_then(|&s| ends.iter().rev().find(|r| r.stage_index < s))
+        .and_then(|r| at(r));
     GameMetrics {
         game: game.to_string(),
         trained: !stages.is_empty(),
@@ -272,7 +292,9 @@ pub fn game_metrics(
 
 /// The matrix and the metrics as markdown, for `report.md`.
 pub fn markdown(matrix: &Matrix, metrics: &Metrics) -> String {
-    let mut s = String::from("## Evaluation matrix\n\nMean raw score (human-normalized in brackets where a reference exists); rows are points of the run, columns the games. `eval_matrix.csv` has the standard deviations and episode counts.\n\n| point |");
+    let mut s = String::from(
+        "## Evaluation matrix\n\nMean raw score (human-normalized in brackets where a reference exists); rows are points of the run, columns the games. `eval_matrix.csv` has the standard deviations and episode counts.\n\n| point |",
+    );
     for g in &matrix.games {
         s.push_str(&format!(" {g} |"));
     }

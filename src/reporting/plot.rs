@@ -1,344 +1,246 @@
-//! Line plots as SVG and PNG, drawn by our own code: reward, duration and loss against episode
-//! with the 100-episode moving average (the paper's figures), and several runs on one game side
-//! by side. One layout feeds both renderers; the PNG's text uses a built-in 5x7 pixel font.
+//! Figures, drawn with `plotters` into SVG and PNG from one description: lines against episode
+//! (raw values faint, the 100-episode moving average bold, as the paper's figures; several runs
+//! on one game side by side) and the evaluation matrix as a heatmap. Text is DejaVu Sans,
+//! embedded, so no system font library is needed.
 
-use std::fmt::Write;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use plotters::style::FontStyle;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 /// One line of a plot.
 pub struct Series {
     pub label: String,
     pub values: Vec<f64>,
-    /// CSS colour.
+    /// CSS colour (`#rrggbb`).
     pub colour: String,
     /// Thin, light line (raw values) rather than a thick one (averages).
     pub faint: bool,
 }
 
-const W: f64 = 720.0;
-const H: f64 = 400.0;
-const L: f64 = 70.0;
-const R: f64 = 20.0;
-const T: f64 = 40.0;
-const B: f64 = 50.0;
-
-/// Colours for runs laid side by side.
+/// Colours for runs laid side by side (matplotlib's first six).
 pub const PALETTE: [&str; 6] = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b"];
 
-fn nice_ticks(lo: f64, hi: f64, n: usize) -> Vec<f64> {
-    let span = (hi - lo).max(1e-9);
-    let raw = span / n as f64;
-    let mag = 10f64.powf(raw.log10().floor());
-    let step = [1.0, 2.0, 5.0, 10.0]
-        .iter()
-        .map(|m| m * mag)
-        .find(|s| span / s <= n as f64)
-        .unwrap_or(10.0 * mag);
-    let mut t = (lo / step).ceil() * step;
-    let mut out = Vec::new();
-    while t <= hi + 1e-9 {
-        out.push(t);
-        t += step;
-    }
-    out
+const LINE_SIZE: (u32, u32) = (800, 450);
+const FONT: &str = "sans-serif";
+
+/// Registers the embedded font once; every drawing calls it first.
+fn fonts() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // The font is embedded and known to parse: a failure here is a build defect.
+        let _ = plotters::style::register_font(FONT, FontStyle::Normal, dejavu::sans::regular());
+        let _ = plotters::style::register_font(FONT, FontStyle::Bold, dejavu::sans::bold());
+    });
 }
 
-/// Where everything goes, in pixels; shared by the SVG and PNG renderers.
-struct Layout {
-    /// `(label, y)` of horizontal grid lines.
-    y_ticks: Vec<(String, f64)>,
-    /// `(label, x)` of x-axis labels.
-    x_ticks: Vec<(String, f64)>,
-    /// Per series: points in pixels.
-    lines: Vec<Vec<(f64, f64)>>,
+fn rgb(css: &str) -> RGBColor {
+    let hex = css.trim_start_matches('#');
+    let byte = |i: usize| u8::from_str_radix(hex.get(i..i + 2).unwrap_or("00"), 16).unwrap_or(0);
+    RGBColor(byte(0), byte(2), byte(4))
 }
 
-fn layout(series: &[Series]) -> Layout {
+/// The y range of every finite value, padded by 5% (a flat line gets a unit range).
+fn y_range(series: &[Series]) -> (f64, f64) {
     let finite = series.iter().flat_map(|s| s.values.iter().copied()).filter(|v| v.is_finite());
-    let (mut lo, mut hi) =
-        finite.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
-    if !lo.is_finite() {
-        (lo, hi) = (0.0, 1.0);
+    let (lo, hi) =
+        finite.fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| (l.min(v), h.max(v)));
+    if lo > hi {
+        return (0.0, 1.0);
     }
-    if hi - lo < 1e-9 {
-        lo -= 1.0;
-        hi += 1.0;
-    }
-    let n = series.iter().map(|s| s.values.len()).max().unwrap_or(1).max(2);
-    let x = |i: usize| L + (W - L - R) * i as f64 / (n - 1) as f64;
-    let y = |v: f64| T + (H - T - B) * (1.0 - (v - lo) / (hi - lo));
-    Layout {
-        y_ticks: nice_ticks(lo, hi, 6).into_iter().map(|t| (fmt_tick(t), y(t))).collect(),
-        x_ticks: nice_ticks(1.0, n as f64, 8)
-            .into_iter()
-            .map(|t| (fmt_tick(t), x(t as usize - 1)))
-            .collect(),
-        lines: series
+    let pad = if hi > lo { (hi - lo) * 0.05 } else { 0.5 };
+    (lo - pad, hi + pad)
+}
+
+fn draw_lines<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+) -> Result<(), String> {
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    root.fill(&WHITE).map_err(err)?;
+    let n = series.iter().map(|s| s.values.len()).max().unwrap_or(0).max(2);
+    let (lo, hi) = y_range(series);
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, (FONT, 20))
+        .margin(12)
+        .x_label_area_size(42)
+        .y_label_area_size(64)
+        .build_cartesian_2d(1f64..n as f64, lo..hi)
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc(x_label)
+        .y_desc(y_label)
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .y_label_formatter(&|y| {
+            if (hi - lo) >= 20.0 { format!("{y:.0}") } else { format!("{y:.2}") }
+        })
+        .label_style((FONT, 13))
+        .axis_desc_style((FONT, 14))
+        .light_line_style(RGBColor(235, 235, 235))
+        .bold_line_style(RGBColor(215, 215, 215))
+        .draw()
+        .map_err(err)?;
+    for s in series {
+        let colour = rgb(&s.colour);
+        let style = if s.faint { colour.mix(0.35).stroke_width(1) } else { colour.stroke_width(2) };
+        let points = s
+            .values
             .iter()
-            .map(|s| {
-                s.values
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, v)| v.is_finite())
-                    .map(|(i, &v)| (x(i), y(v)))
-                    .collect()
-            })
-            .collect(),
+            .enumerate()
+            .filter(|(_, v)| v.is_finite())
+            .map(|(i, &v)| (i as f64 + 1.0, v));
+        chart
+            .draw_series(LineSeries::new(points, style))
+            .map_err(err)?
+            .label(s.label.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], style));
     }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .label_font((FONT, 13))
+        .background_style(WHITE.mix(0.85))
+        .border_style(RGBColor(190, 190, 190))
+        .draw()
+        .map_err(err)?;
+    root.present().map_err(err)
 }
 
-/// An SVG line plot of `series` against their index (episode 1, 2, ...).
+/// A line plot as SVG text.
 pub fn line_plot(title: &str, x_label: &str, y_label: &str, series: &[Series]) -> String {
-    let lay = layout(series);
-    let mut s = String::new();
-    let _ = writeln!(
-        s,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{W}" height="{H}" viewBox="0 0 {W} {H}" font-family="sans-serif" font-size="12">"#
+    fonts();
+    let mut svg = String::new();
+    let drawn = draw_lines(
+        SVGBackend::with_string(&mut svg, LINE_SIZE).into_drawing_area(),
+        title,
+        x_label,
+        y_label,
+        series,
     );
-    let _ = writeln!(s, r#"<rect width="{W}" height="{H}" fill="white"/>"#);
-    let _ = writeln!(
-        s,
-        r#"<text x="{}" y="22" text-anchor="middle" font-size="15">{}</text>"#,
-        W / 2.0,
-        esc(title)
-    );
-    for (label, yy) in &lay.y_ticks {
-        let _ = writeln!(
-            s,
-            r##"<line x1="{L}" y1="{yy:.1}" x2="{}" y2="{yy:.1}" stroke="#e5e5e5"/><text x="{}" y="{:.1}" text-anchor="end">{label}</text>"##,
-            W - R,
-            L - 6.0,
-            yy + 4.0
-        );
-    }
-    for (label, xx) in &lay.x_ticks {
-        let _ = writeln!(
-            s,
-            r#"<text x="{xx:.1}" y="{}" text-anchor="middle">{label}</text>"#,
-            H - B + 18.0
-        );
-    }
-    let _ = writeln!(
-        s,
-        r#"<rect x="{L}" y="{T}" width="{}" height="{}" fill="none" stroke="black"/>"#,
-        W - L - R,
-        H - T - B
-    );
-    let _ = writeln!(
-        s,
-        r#"<text x="{}" y="{}" text-anchor="middle">{}</text>"#,
-        (L + W - R) / 2.0,
-        H - 10.0,
-        esc(x_label)
-    );
-    let _ = writeln!(
-        s,
-        r#"<text x="16" y="{}" text-anchor="middle" transform="rotate(-90 16 {})">{}</text>"#,
-        (T + H - B) / 2.0,
-        (T + H - B) / 2.0,
-        esc(y_label)
-    );
-    for (k, (ser, pts)) in series.iter().zip(&lay.lines).enumerate() {
-        let pts: Vec<String> = pts.iter().map(|(x, y)| format!("{x:.1},{y:.1}")).collect();
-        let (width, opacity) = if ser.faint { (1.0, 0.35) } else { (2.0, 1.0) };
-        let _ = writeln!(
-            s,
-            r#"<polyline fill="none" stroke="{}" stroke-width="{width}" stroke-opacity="{opacity}" points="{}"/>"#,
-            ser.colour,
-            pts.join(" ")
-        );
-        let ly = T + 14.0 + 16.0 * k as f64;
-        let _ = writeln!(
-            s,
-            r#"<line x1="{}" y1="{ly}" x2="{}" y2="{ly}" stroke="{}" stroke-width="2" stroke-opacity="{opacity}"/><text x="{}" y="{}">{}</text>"#,
-            L + 10.0,
-            L + 30.0,
-            ser.colour,
-            L + 36.0,
-            ly + 4.0,
-            esc(&ser.label)
-        );
-    }
-    s.push_str("</svg>\n");
-    s
+    drawn.map(|_| svg).unwrap_or_else(|e| failed_svg(&e))
 }
 
-/// 5x7 glyphs, one row of 5 bits each (high bit left); lowercase letters draw as uppercase.
-const FONT: &[(char, [u8; 7])] = &[
-    ('A', [14, 17, 17, 31, 17, 17, 17]),
-    ('B', [30, 17, 17, 30, 17, 17, 30]),
-    ('C', [14, 17, 16, 16, 16, 17, 14]),
-    ('D', [30, 17, 17, 17, 17, 17, 30]),
-    ('E', [31, 16, 16, 30, 16, 16, 31]),
-    ('F', [31, 16, 16, 30, 16, 16, 16]),
-    ('G', [14, 17, 16, 23, 17, 17, 15]),
-    ('H', [17, 17, 17, 31, 17, 17, 17]),
-    ('I', [14, 4, 4, 4, 4, 4, 14]),
-    ('J', [7, 2, 2, 2, 2, 18, 12]),
-    ('K', [17, 18, 20, 24, 20, 18, 17]),
-    ('L', [16, 16, 16, 16, 16, 16, 31]),
-    ('M', [17, 27, 21, 21, 17, 17, 17]),
-    ('N', [17, 25, 21, 19, 17, 17, 17]),
-    ('O', [14, 17, 17, 17, 17, 17, 14]),
-    ('P', [30, 17, 17, 30, 16, 16, 16]),
-    ('Q', [14, 17, 17, 17, 21, 18, 13]),
-    ('R', [30, 17, 17, 30, 20, 18, 17]),
-    ('S', [15, 16, 16, 14, 1, 1, 30]),
-    ('T', [31, 4, 4, 4, 4, 4, 4]),
-    ('U', [17, 17, 17, 17, 17, 17, 14]),
-    ('V', [17, 17, 17, 17, 17, 10, 4]),
-    ('W', [17, 17, 17, 21, 21, 21, 10]),
-    ('X', [17, 17, 10, 4, 10, 17, 17]),
-    ('Y', [17, 17, 10, 4, 4, 4, 4]),
-    ('Z', [31, 1, 2, 4, 8, 16, 31]),
-    ('0', [14, 17, 19, 21, 25, 17, 14]),
-    ('1', [4, 12, 4, 4, 4, 4, 14]),
-    ('2', [14, 17, 1, 2, 4, 8, 31]),
-    ('3', [31, 2, 4, 2, 1, 17, 14]),
-    ('4', [2, 6, 10, 18, 31, 2, 2]),
-    ('5', [31, 16, 30, 1, 1, 17, 14]),
-    ('6', [6, 8, 16, 30, 17, 17, 14]),
-    ('7', [31, 1, 2, 4, 8, 8, 8]),
-    ('8', [14, 17, 17, 14, 17, 17, 14]),
-    ('9', [14, 17, 17, 15, 1, 2, 12]),
-    ('.', [0, 0, 0, 0, 0, 12, 12]),
-    ('-', [0, 0, 0, 31, 0, 0, 0]),
-    ('+', [0, 4, 4, 31, 4, 4, 0]),
-    ('(', [2, 4, 8, 8, 8, 4, 2]),
-    (')', [8, 4, 2, 2, 2, 4, 8]),
-    (':', [0, 12, 12, 0, 12, 12, 0]),
-    ('/', [0, 1, 2, 4, 8, 16, 0]),
-    ('_', [0, 0, 0, 0, 0, 0, 31]),
-    ('%', [24, 25, 2, 4, 8, 19, 3]),
-    (',', [0, 0, 0, 0, 12, 4, 8]),
-    ('=', [0, 0, 31, 0, 31, 0, 0]),
-    ('k', [16, 16, 18, 20, 24, 20, 18]),
-];
-
-struct Canvas {
-    w: usize,
-    h: usize,
-    rgb: Vec<u8>,
-}
-
-impl Canvas {
-    fn blend(&mut self, x: i64, y: i64, c: [u8; 3], alpha: f32) {
-        if x < 0 || y < 0 || x as usize >= self.w || y as usize >= self.h {
-            return;
-        }
-        let i = (y as usize * self.w + x as usize) * 3;
-        for (dst, &src) in self.rgb[i..i + 3].iter_mut().zip(&c) {
-            *dst = (*dst as f32 * (1.0 - alpha) + src as f32 * alpha).round() as u8;
-        }
-    }
-    fn line(
-        &mut self,
-        (x0, y0): (f64, f64),
-        (x1, y1): (f64, f64),
-        c: [u8; 3],
-        alpha: f32,
-        width: i64,
-    ) {
-        let steps = (x1 - x0).abs().max((y1 - y0).abs()).ceil().max(1.0) as usize;
-        for s in 0..=steps {
-            let t = s as f64 / steps as f64;
-            let (x, y) = ((x0 + (x1 - x0) * t).round() as i64, (y0 + (y1 - y0) * t).round() as i64);
-            for d in 0..width {
-                self.blend(x, y + d, c, alpha);
-            }
-        }
-    }
-    /// Text with its left edge at `x` and top at `y`, `scale` pixels per font pixel.
-    fn text(&mut self, x: f64, y: f64, text: &str, scale: i64) {
-        let mut cx = x.round() as i64;
-        for ch in text.chars() {
-            let up = ch.to_ascii_uppercase();
-            if let Some((_, rows)) = FONT.iter().find(|(g, _)| *g == ch || *g == up) {
-                for (r, bits) in rows.iter().enumerate() {
-                    for col in 0..5 {
-                        if bits & (16 >> col) != 0 {
-                            for dy in 0..scale {
-                                for dx in 0..scale {
-                                    self.blend(
-                                        cx + col * scale + dx,
-                                        y.round() as i64 + r as i64 * scale + dy,
-                                        [0, 0, 0],
-                                        1.0,
-                                    );
-                                }
-                            }
-                        }
-                    }
-                }
-            }
-            cx += 6 * scale;
-        }
-    }
-}
-
-fn text_width(text: &str, scale: i64) -> f64 {
-    (text.chars().count() as i64 * 6 * scale) as f64
-}
-
-fn hex_colour(c: &str) -> [u8; 3] {
-    let v = u32::from_str_radix(c.trim_start_matches('#'), 16).unwrap_or(0);
-    [(v >> 16) as u8, (v >> 8) as u8, v as u8]
-}
-
-/// The same plot as [`line_plot`], as PNG bytes.
+/// The same plot as PNG bytes.
 pub fn line_plot_png(title: &str, x_label: &str, y_label: &str, series: &[Series]) -> Vec<u8> {
-    let lay = layout(series);
-    let mut c =
-        Canvas { w: W as usize, h: H as usize, rgb: vec![255; W as usize * H as usize * 3] };
-    c.text((W - text_width(title, 2)) / 2.0, 8.0, title, 2);
-    for (label, yy) in &lay.y_ticks {
-        c.line((L, *yy), (W - R, *yy), [229, 229, 229], 1.0, 1);
-        c.text(L - 6.0 - text_width(label, 1), yy - 3.0, label, 1);
+    fonts();
+    let (w, h) = LINE_SIZE;
+    let mut rgb = vec![0u8; (w * h * 3) as usize];
+    let _ = draw_lines(
+        BitMapBackend::with_buffer(&mut rgb, LINE_SIZE).into_drawing_area(),
+        title,
+        x_label,
+        y_label,
+        series,
+    );
+    encode_png(&rgb, w, h)
+}
+
+/// A table of numbers as coloured cells: rows down, columns across, each cell coloured by a
+/// value in [-1, 1] (blue above 0, red below, white at 0; `None`: grey) with its text written
+/// in it.
+pub struct Heatmap {
+    pub title: String,
+    /// What the colour means, written under the title.
+    pub subtitle: String,
+    pub rows: Vec<String>,
+    pub columns: Vec<String>,
+    pub colour: Vec<Vec<Option<f64>>>,
+    pub text: Vec<Vec<String>>,
+}
+
+const CELL: (i32, i32) = (130, 44);
+const ROW_LABELS: i32 = 260;
+const HEAD: i32 = 110;
+
+impl Heatmap {
+    fn size(&self) -> (u32, u32) {
+        let w = ROW_LABELS + CELL.0 * self.columns.len() as i32 + 20;
+        let h = HEAD + CELL.1 * self.rows.len() as i32 + 20;
+        (w.max(420) as u32, h as u32)
     }
-    for (label, xx) in &lay.x_ticks {
-        c.text(xx - text_width(label, 1) / 2.0, H - B + 8.0, label, 1);
-    }
-    for (a, b) in [
-        ((L, T), (W - R, T)),
-        ((L, H - B), (W - R, H - B)),
-        ((L, T), (L, H - B)),
-        ((W - R, T), (W - R, H - B)),
-    ] {
-        c.line(a, b, [0, 0, 0], 1.0, 1);
-    }
-    c.text((L + W - R - text_width(x_label, 1)) / 2.0, H - 18.0, x_label, 1);
-    c.text(4.0, T - 12.0, y_label, 1);
-    for (k, (ser, pts)) in series.iter().zip(&lay.lines).enumerate() {
-        let colour = hex_colour(&ser.colour);
-        let (width, alpha) = if ser.faint { (1, 0.35) } else { (2, 1.0) };
-        for w in pts.windows(2) {
-            c.line(w[0], w[1], colour, alpha, width);
+
+    fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), String> {
+        let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+        root.fill(&WHITE).map_err(err)?;
+        let text = |s: &str, size: u32, at: (i32, i32), pos: Pos, colour: RGBColor| {
+            Text::new(s.to_string(), at, (FONT, size).into_font().color(&colour).pos(pos))
+        };
+        let left = Pos::new(HPos::Left, VPos::Center);
+        let centre = Pos::new(HPos::Center, VPos::Center);
+        root.draw(&text(&self.title, 20, (12, 22), left, BLACK)).map_err(err)?;
+        root.draw(&text(&self.subtitle, 13, (12, 48), left, RGBColor(90, 90, 90))).map_err(err)?;
+        for (c, name) in self.columns.iter().enumerate() {
+            let x = ROW_LABELS + CELL.0 * c as i32 + CELL.0 / 2;
+            root.draw(&text(name, 14, (x, HEAD - 18), centre, BLACK)).map_err(err)?;
         }
-        let ly = T + 14.0 + 16.0 * k as f64;
-        c.line((L + 10.0, ly), (L + 30.0, ly), colour, alpha, 2);
-        c.text(L + 36.0, ly - 3.0, &ser.label, 1);
+        for (r, name) in self.rows.iter().enumerate() {
+            let y0 = HEAD + CELL.1 * r as i32;
+            root.draw(&text(name, 14, (12, y0 + CELL.1 / 2), left, BLACK)).map_err(err)?;
+            for c in 0..self.columns.len() {
+                let x0 = ROW_LABELS + CELL.0 * c as i32;
+                let value = self.colour.get(r).and_then(|row| row.get(c)).copied().flatten();
+                let fill = cell_colour(value);
+                root.draw(&Rectangle::new([(x0, y0), (x0 + CELL.0, y0 + CELL.1)], fill.filled()))
+                    .map_err(err)?;
+                root.draw(&Rectangle::new(
+                    [(x0, y0), (x0 + CELL.0, y0 + CELL.1)],
+                    WHITE.stroke_width(2),
+                ))
+                .map_err(err)?;
+                let ink = if value.is_some_and(|v| v.abs() > 0.55) { WHITE } else { BLACK };
+                let label =
+                    self.text.get(r).and_then(|row| row.get(c)).map(String::as_str).unwrap_or("");
+                root.draw(&text(label, 14, (x0 + CELL.0 / 2, y0 + CELL.1 / 2), centre, ink))
+                    .map_err(err)?;
+            }
+        }
+        root.present().map_err(err)
     }
+
+    pub fn svg(&self) -> String {
+        fonts();
+        let mut svg = String::new();
+        let drawn = self.draw(SVGBackend::with_string(&mut svg, self.size()).into_drawing_area());
+        drawn.map(|_| svg).unwrap_or_else(|e| failed_svg(&e))
+    }
+
+    pub fn png(&self) -> Vec<u8> {
+        fonts();
+        let (w, h) = self.size();
+        let mut rgb = vec![0u8; (w * h * 3) as usize];
+        let _ = self.draw(BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area());
+        encode_png(&rgb, w, h)
+    }
+}
+
+/// Diverging blue (1) - white (0) - red (-1); grey where there is no value.
+fn cell_colour(v: Option<f64>) -> RGBColor {
+    let Some(v) = v.filter(|v| v.is_finite()) else { return RGBColor(225, 225, 225) };
+    let t = v.clamp(-1.0, 1.0);
+    let (end, t) = if t >= 0.0 { ((33.0, 102.0, 172.0), t) } else { ((178.0, 24.0, 43.0), -t) };
+    let mix = |e: f64| (247.0 + (e - 247.0) * t).round() as u8;
+    RGBColor(mix(end.0), mix(end.1), mix(end.2))
+}
+
+fn failed_svg(reason: &str) -> String {
+    let reason = reason.replace('&', "&amp;").replace('<', "&lt;");
+    format!(
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"400\" height=\"40\"><text x=\"8\" y=\"24\">figure failed: {reason}</text></svg>"
+    )
+}
+
+fn encode_png(rgb: &[u8], w: u32, h: u32) -> Vec<u8> {
     let mut out = Vec::new();
-    {
-        let mut enc = png::Encoder::new(&mut out, W as u32, H as u32);
-        enc.set_color(png::ColorType::Rgb);
-        enc.set_depth(png::BitDepth::Eight);
-        let mut w = enc.write_header().expect("in-memory PNG header");
-        w.write_image_data(&c.rgb).expect("in-memory PNG data");
+    let mut encoder = png::Encoder::new(&mut out, w, h);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    // Writing to memory cannot fail but for a size mismatch, which the buffer rules out.
+    if let Ok(mut writer) = encoder.write_header() {
+        let _ = writer.write_image_data(rgb);
     }
     out
-}
-
-fn fmt_tick(t: f64) -> String {
-    let t = if t.abs() < 1e-9 { 0.0 } else { t };
-    if t.abs() >= 1e4 {
-        format!("{:.0}k", t / 1e3)
-    } else if t.fract().abs() < 1e-9 {
-        format!("{t:.0}")
-    } else {
-        format!("{t:.2}")
-    }
-}
-
-fn esc(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
 }
