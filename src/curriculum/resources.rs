@@ -14,8 +14,9 @@ use crate::{Error, Result};
 pub const ALE_ENV_BYTES: u64 = 2 << 20;
 /// One toy environment: its frame stack and a little state.
 const TOY_ENV_BYTES: u64 = 2 * OBS_BYTES as u64;
-/// The process before any stage: Python with ale-py, Burn, the binary (measured resident
-/// memory of a started run with the smallest plan).
+/// The process itself: Python with ale-py, Burn, the binary, figures. Measured: the whole quick
+/// look of shooters.toml (2 envs a game, a 70 MB replay) peaked at 252 MB resident; this
+/// leaves room.
 pub const BASE_BYTES: u64 = 400 << 20;
 /// Learner memory per sample of a batch: activations of the online forward and backward and
 /// of the target forward, with the per-thread workspace (an upper bound of the host learner's
