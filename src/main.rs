@@ -39,8 +39,12 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
         /// Override the curriculum's seed.
-        #[arg(long)]
+        #[arg(long, conflicts_with = "seeds")]
         seed: Option<u64>,
+        /// One run per seed, one after another, into one group directory
+        /// (checkpoints/<name>-<date>/s0, s1, ...): `0-4`, `0,3,7`.
+        #[arg(long, value_name = "SEEDS")]
+        seeds: Option<String>,
         /// Override a key of the file: `--set agent.batch_size=32 --set stage.*.env.num_envs=2`.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         overrides: Vec<String>,
@@ -266,9 +270,10 @@ fn main() -> ExitCode {
 
 fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
-        Command::Train { curriculum, scale, quick, out, seed, overrides, ignore_memory } => {
+        Command::Train { curriculum, scale, quick, out, seed, seeds, overrides, ignore_memory } => {
             let scale = scale.unwrap_or(if quick { curriculum::quick::SCALE } else { 1.0 });
-            let options = TrainOptions { out, seed, quick, ignore_memory };
+            let seeds = seeds.map(|s| curriculum::group::parse_seeds(&s)).transpose()?;
+            let options = TrainOptions { out, seed, seeds, quick, ignore_memory };
             train(&curriculum, scale, &overrides, options)
         }
         Command::Resume { run_dir } => resume(&run_dir),
@@ -320,6 +325,7 @@ fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
 struct TrainOptions {
     out: Option<PathBuf>,
     seed: Option<u64>,
+    seeds: Option<Vec<u64>>,
     quick: bool,
     ignore_memory: bool,
 }
@@ -330,7 +336,7 @@ fn train(
     overrides: &[String],
     options: TrainOptions,
 ) -> anyhow::Result<ExitCode> {
-    let TrainOptions { out, seed, quick, ignore_memory } = options;
+    let TrainOptions { out, seed, seeds, quick, ignore_memory } = options;
     let mut plan = curriculum::load_with(curriculum, scale, overrides)?;
     if let Some(s) = seed {
         plan.seed = s;
@@ -345,6 +351,14 @@ fn train(
     if !ignore_memory {
         curriculum::resources::check_memory(&plan)?;
     }
+    if let Some(seeds) = seeds {
+        let path =
+            out.unwrap_or_else(|| checkpoints_root().join(run::RunDir::dated_name(&plan.name)));
+        let group = curriculum::group::Group::create(&path, &plan, &seeds)?;
+        println!("seed group `{}` seeds {seeds:?} -> {}", plan.name, path.display());
+        print!("{}", plan.describe());
+        return train_group(&group, &plan);
+    }
     let run_dir = match out {
         Some(p) => run::RunDir::create_at(&p, &plan)?,
         None => run::RunDir::create(&checkpoints_root(), &plan)?,
@@ -356,7 +370,30 @@ fn train(
     finish_run(result, &run_dir.path)
 }
 
+fn train_group(
+    group: &curriculum::group::Group,
+    plan: &curriculum::Plan,
+) -> anyhow::Result<ExitCode> {
+    install_signal_handlers();
+    let result = group.train(plan, &mut Terminal { bar: None }, &STOP);
+    let summary = result.map(|runs| run::RunSummary {
+        run_dir: group.path.clone(),
+        stage_checkpoints: runs,
+        zero_shot: Vec::new(),
+    });
+    finish_run(summary, &group.path)
+}
+
 fn resume(run_dir: &Path) -> anyhow::Result<ExitCode> {
+    if let Some(group) = curriculum::group::Group::open(run_dir)? {
+        println!(
+            "resuming seed group `{}` seeds {:?} in {}",
+            group.name,
+            group.seeds,
+            run_dir.display()
+        );
+        return train_group(&group, &group.plan()?);
+    }
     let (dir, plan) = run::RunDir::open(run_dir)?;
     println!("resuming run `{}` seed {} in {}", plan.name, plan.seed, dir.path.display());
     install_signal_handlers();
@@ -422,14 +459,31 @@ fn check(curriculum: &Path, scale: f64) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn report(run_dirs: &[PathBuf], out: Option<PathBuf>) -> anyhow::Result<ExitCode> {
-    let out = out.unwrap_or_else(|| run_dirs[0].join("report"));
+fn report(dirs: &[PathBuf], out: Option<PathBuf>) -> anyhow::Result<ExitCode> {
+    let out = out.unwrap_or_else(|| dirs[0].join("report"));
+    // A seed group stands for its runs; its report adds the figures across seeds.
+    let mut run_dirs = Vec::new();
+    let mut groups = Vec::new();
+    for d in dirs {
+        match curriculum::group::Group::open(d)? {
+            Some(g) => {
+                run_dirs.extend(g.runs());
+                groups.push(g);
+            }
+            None => run_dirs.push(d.clone()),
+        }
+    }
+    let run_dirs = &run_dirs[..];
     let md = uga::reporting::write_report(run_dirs, &out)?;
     println!("{md}");
     for dir in run_dirs {
         if let Some(section) = uga::reporting::continual::write(dir)? {
             println!("# {}\n\n{section}", dir.display());
         }
+    }
+    for g in &groups {
+        let section = uga::reporting::continual::write_seeds(&g.path, &g.runs())?;
+        println!("# Seed group {}\n\n{section}", g.path.display());
     }
     eprintln!("written to {}", out.display());
     Ok(ExitCode::SUCCESS)

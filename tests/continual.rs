@@ -154,3 +154,61 @@ fn sequential_toy_training_forgets_the_first_game() {
         report.contains("## Evaluation matrix") && report.contains("## Continual-learning metrics")
     );
 }
+
+/// Stops the run when the group moves on to the seed named.
+struct StopAt<'a> {
+    seed: &'a str,
+    stop: &'a AtomicBool,
+}
+
+impl run::Observer for StopAt<'_> {
+    fn notice(&mut self, message: &str) {
+        if message.starts_with(self.seed) {
+            self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        }
+    }
+}
+
+#[test]
+fn a_seed_group_resumes_after_an_interrupt_and_reports_across_seeds() {
+    use uga::curriculum::group::{Group, parse_seeds};
+    assert_eq!(parse_seeds("0-2,7").unwrap(), [0, 1, 2, 7]);
+    assert!(
+        parse_seeds("3-1").is_err() && parse_seeds("1,1").is_err() && parse_seeds("x").is_err()
+    );
+    // Toy games only, one evaluation episode a game: seconds per seed.
+    let tiny = THREE
+        .replace("budget = { steps = 100 }", "budget = { steps = 48 }")
+        .replace("games = [\"ToyCatch\", \"Breakout\"]", "games = [\"ToyShoot\"]\nepisodes = 1");
+    let tiny = format!("eval_episodes = 1\n{tiny}");
+    let plan = curriculum::parse(&tiny, Path::new("three.toml"), 1.0).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("group");
+    let group = Group::create(&path, &plan, &[0, 1, 2]).unwrap();
+    let stop = AtomicBool::new(false);
+    let err = group.train(&plan, &mut StopAt { seed: "seed 1", stop: &stop }, &stop).unwrap_err();
+    assert!(matches!(err, uga::Error::Interrupted), "{err}");
+    assert!(run::is_finished(&path.join("s0")) && !run::is_finished(&path.join("s1")));
+    assert!(!path.join("s2").exists(), "the third seed had not started");
+
+    let group = Group::open(&path).unwrap().expect("a group");
+    let stop = AtomicBool::new(false);
+    group.train(&group.plan().unwrap(), &mut run::Quiet, &stop).unwrap();
+    for s in ["s0", "s1", "s2"] {
+        assert!(run::is_finished(&path.join(s)), "{s} finished");
+        let plan: uga::curriculum::Plan =
+            serde_json::from_str(&std::fs::read_to_string(path.join(s).join("plan.json")).unwrap())
+                .unwrap();
+        assert_eq!(format!("s{}", plan.seed), s, "each run has its own seed");
+    }
+    let md = uga::reporting::continual::write_seeds(&path, &group.runs()).unwrap();
+    assert!(
+        md.contains("3 seeds") && md.contains("| IQM |") && md.contains("| ToyCatch |"),
+        "{md}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(path.join("seeds.json")).unwrap()).unwrap();
+    let iqm = &json["normalized_final"]["IQM"];
+    assert!(iqm["low"].as_f64().unwrap() <= iqm["point"].as_f64().unwrap());
+    assert!(iqm["point"].as_f64().unwrap() <= iqm["high"].as_f64().unwrap());
+}

@@ -14,6 +14,7 @@
 //! checks the files the plan loads from. [`resources`] estimates what the plan will need.
 
 pub mod file;
+pub mod group;
 pub mod overrides;
 mod plan;
 mod resolve;

@@ -98,6 +98,14 @@ pub struct RunSummary {
     pub zero_shot: Vec<EvalResult>,
 }
 
+/// Written into a run directory when its run has finished: the [`RunSummary`].
+const FINISHED: &str = "finished.json";
+
+/// Whether the run in `dir` trained every stage and evaluated as its plan says.
+pub fn is_finished(dir: &Path) -> bool {
+    dir.join(FINISHED).exists()
+}
+
 /// Trains every stage of `plan` in `run`, then evaluates zero-shot as the plan says.
 pub fn train(
     plan: &Plan,
@@ -222,7 +230,14 @@ impl<'a> Trainer<'a> {
             crate::fsutil::write_atomic(&self.run.path.join("zero_shot.json"), json.as_bytes())?;
             self.write_report()?;
         }
-        Ok(RunSummary { run_dir: self.run.path.clone(), stage_checkpoints: checkpoints, zero_shot })
+        let summary = RunSummary {
+            run_dir: self.run.path.clone(),
+            stage_checkpoints: checkpoints,
+            zero_shot,
+        };
+        let json = serde_json::to_string_pretty(&summary).expect("a summary serializes");
+        crate::fsutil::write_atomic(&self.run.path.join(FINISHED), json.as_bytes())?;
+        Ok(summary)
     }
 
     /// Builds a stage's agent: fresh, then loads and freezes parts as the stage says.

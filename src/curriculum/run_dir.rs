@@ -30,6 +30,15 @@ fn civil_date(secs: u64) -> String {
 }
 
 impl RunDir {
+    /// `<name>-<date>`, the stem of a new run's (or seed group's) directory name.
+    pub fn dated_name(name: &str) -> String {
+        let secs = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
+        format!("{name}-{}", civil_date(secs))
+    }
+
     /// Makes `root/<name>-<date>-s<seed>` and writes the resolved plan into it.
     pub fn create(root: &Path, plan: &Plan) -> Result<Self> {
         let secs = std::time::SystemTime::now()

@@ -62,7 +62,7 @@ pub fn ensure_ready() -> Result<()> {
                         dir.display()
                     ));
                 }
-                pip(&dir, &format!("ale-py=={ALE_PY_VERSION}"))?;
+                pip(&dir, &[&format!("ale-py=={ALE_PY_VERSION}")])?;
                 if !marker.exists() {
                     return Err(format!("pip ran but {} is missing", marker.display()));
                 }
@@ -612,16 +612,21 @@ pub fn ensure_gymnasium() -> Result<()> {
 
 /// `python -m pip install --target DIR SPEC` with uga's interpreter.
 pub fn pip_install(dir: &Path, spec: &str) -> Result<()> {
-    pip(dir, spec).map_err(|reason| Error::AleSetup {
+    pip_install_all(dir, &[spec])
+}
+
+/// Several packages in one `pip install`, so that pip resolves them together.
+pub fn pip_install_all(dir: &Path, specs: &[&str]) -> Result<()> {
+    pip(dir, specs).map_err(|reason| Error::AleSetup {
         reason,
-        command: format!("{PYTHON} -m pip install --target {} {spec}", dir.display()),
+        command: format!("{PYTHON} -m pip install --target {} {}", dir.display(), specs.join(" ")),
     })
 }
 
 /// `pip install --target DIR SPEC`, each line pip prints (what it collects, downloads and
 /// installs) passed on to the notice handler as it comes, so that a long install shows where it
 /// is.
-fn pip(dir: &Path, spec: &str) -> std::result::Result<(), String> {
+fn pip(dir: &Path, specs: &[&str]) -> std::result::Result<(), String> {
     use std::io::BufRead;
     let mut child = std::process::Command::new(PYTHON)
         .args([
@@ -635,7 +640,7 @@ fn pip(dir: &Path, spec: &str) -> std::result::Result<(), String> {
             "--target",
         ])
         .arg(dir)
-        .arg(spec)
+        .args(specs)
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()

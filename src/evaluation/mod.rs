@@ -3,6 +3,7 @@
 
 pub mod continual;
 pub mod record;
+pub mod stats;
 
 use serde::{Deserialize, Serialize};
 

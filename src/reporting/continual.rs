@@ -82,3 +82,99 @@ fn heatmap(name: &str, matrix: &Matrix) -> Heatmap {
         text,
     }
 }
+
+/// The figures of a seed group across its runs: per game the final score, the score after its
+/// own training and the forgetting as mean and IQM over seeds with stratified-bootstrap 95%
+/// intervals, and the aggregates of every game's normalized final score (the method of
+/// `rliable`). Writes `seeds.json` into the group directory; returns the markdown.
+pub fn write_seeds(group_dir: &Path, runs: &[std::path::PathBuf]) -> Result<String> {
+    use crate::evaluation::stats::{Aggregate, Interval, interval};
+    const REPS: usize = 10_000;
+    let mut per_run: Vec<Metrics> = Vec::new();
+    for dir in runs {
+        let (run, plan) = RunDir::open(dir)?;
+        let log = run.episodes_log();
+        let records = if log.exists() { read_log(&log)? } else { Vec::new() };
+        let matrix = Matrix::from_log(&plan, &records);
+        if matrix.stage_ends().count() > 0 {
+            per_run.push(Metrics::compute(&plan, &matrix, &records));
+        }
+    }
+    let mut md = String::from("## Across seeds\n\n");
+    if per_run.is_empty() {
+        md.push_str("No run of the group has a stage-end evaluation yet.\n");
+        return Ok(md);
+    }
+    if per_run.len() == 1 {
+        md.push_str("A single seed: the intervals below are that seed's value, not a confidence interval.\n\n");
+    }
+    md.push_str(&format!("{} seeds; 95% intervals from {REPS} stratified bootstrap resamples of the seeds.\n\n| game | final: mean [95% CI] | final: IQM [95% CI] | after own training: mean [95% CI] | forgetting: mean [95% CI] |\n|---|---|---|---|---|\n", per_run.len()));
+    let show = |i: Option<Interval>| match i {
+        Some(i) => format!("{:.2} [{:.2}, {:.2}]", i.point, i.low, i.high),
+        None => "-".into(),
+    };
+    let games: Vec<String> = per_run[0].games.iter().map(|g| g.game.clone()).collect();
+    let column = |pick: &dyn Fn(&crate::evaluation::continual::GameMetrics) -> Option<f64>,
+                  game: &str| {
+        let values: Option<Vec<Vec<f64>>> = per_run
+            .iter()
+            .map(|m| m.games.iter().find(|g| g.game == game).and_then(pick).map(|v| vec![v]))
+            .collect();
+        values
+    };
+    let mut json_games = Vec::new();
+    for game in &games {
+        let at = |pick: &dyn Fn(&crate::evaluation::continual::GameMetrics) -> Option<f64>,
+                  a: Aggregate| {
+            column(pick, game).map(|table| interval(&table, a, REPS, 0.95, 0))
+        };
+        let final_mean = at(&|g| g.final_score, Aggregate::Mean);
+        let final_iqm = at(&|g| g.final_score, Aggregate::Iqm);
+        let own = at(&|g| g.after_own_training, Aggregate::Mean);
+        let forgetting = at(&|g| g.forgetting, Aggregate::Mean);
+        md.push_str(&format!(
+            "| {game} | {} | {} | {} | {} |\n",
+            show(final_mean),
+            show(final_iqm),
+            show(own),
+            show(forgetting)
+        ));
+        json_games.push(serde_json::json!({
+            "game": game, "final_mean": final_mean, "final_iqm": final_iqm,
+            "after_own_training_mean": own, "forgetting_mean": forgetting,
+        }));
+    }
+    // Every game's final score on one scale: human-normalized where a reference exists,
+    // otherwise over the largest absolute final score any seed reached on it.
+    let normalized: Vec<Vec<f64>> = per_run
+        .iter()
+        .map(|m| {
+            m.games
+                .iter()
+                .map(|g| {
+                    let scale = per_run
+                        .iter()
+                        .filter_map(|r| {
+                            r.games.iter().find(|x| x.game == g.game).and_then(|x| x.final_score)
+                        })
+                        .fold(0.0f64, |a, v| a.max(v.abs()));
+                    g.final_human_normalized
+                        .or(g.final_score.map(|f| if scale > 0.0 { f / scale } else { 0.0 }))
+                        .unwrap_or(0.0)
+                })
+                .collect()
+        })
+        .collect();
+    md.push_str("\nAll games' normalized final scores (human-normalized where a reference exists, else over the largest absolute final score of any seed):\n\n| aggregate | value [95% CI] |\n|---|---|\n");
+    let mut json_aggregates = serde_json::Map::new();
+    for a in Aggregate::ALL {
+        let i = interval(&normalized, a, REPS, 0.95, 0);
+        md.push_str(&format!("| {} | {} |\n", a.name(), show(Some(i))));
+        json_aggregates
+            .insert(a.name().to_string(), serde_json::to_value(i).expect("an interval serializes"));
+    }
+    let json = serde_json::json!({ "seeds": per_run.len(), "games": json_games, "normalized_final": json_aggregates });
+    let text = serde_json::to_string_pretty(&json).expect("figures serialize");
+    crate::fsutil::write_atomic(&group_dir.join("seeds.json"), text.as_bytes())?;
+    Ok(md)
+}

@@ -1,0 +1,136 @@
+//! A seed group: one run per seed of the same plan, one after another, in one directory
+//! (`GROUP/s0`, `GROUP/s1`, ...) with `group.json` naming them. A resume continues the group
+//! where it stopped: finished runs are kept, an interrupted one resumes, the rest start.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+
+use serde::{Deserialize, Serialize};
+
+use super::Plan;
+use super::run::{self, Observer, RunDir};
+use crate::{Error, Result};
+
+/// `group.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Group {
+    pub name: String,
+    pub seeds: Vec<u64>,
+    #[serde(skip)]
+    pub path: PathBuf,
+}
+
+/// Seeds as users write them: `0-4`, `0,3,7`, or both (`0-2,9`).
+pub fn parse_seeds(spec: &str) -> Result<Vec<u64>> {
+    let bad = || {
+        Error::Usage(format!(
+            "--seeds `{spec}`: write a range and/or a list of seeds, e.g. 0-4 or 0,3,7"
+        ))
+    };
+    let mut seeds = Vec::new();
+    for part in spec.split(',').map(str::trim) {
+        match part.split_once('-') {
+            Some((a, b)) => {
+                let (a, b): (u64, u64) =
+                    (a.trim().parse().map_err(|_| bad())?, b.trim().parse().map_err(|_| bad())?);
+                if a > b {
+                    return Err(bad());
+                }
+                seeds.extend(a..=b);
+            }
+            None => seeds.push(part.parse().map_err(|_| bad())?),
+        }
+    }
+    let mut sorted = seeds.clone();
+    sorted.sort_unstable();
+    sorted.dedup();
+    if sorted.len() != seeds.len() {
+        return Err(Error::Usage(format!("--seeds `{spec}` names a seed twice")));
+    }
+    Ok(seeds)
+}
+
+impl Group {
+    /// Makes the group directory `path` (which must not hold a group or run yet).
+    pub fn create(path: &Path, plan: &Plan, seeds: &[u64]) -> Result<Self> {
+        if path.join("group.json").exists() || path.join("plan.json").exists() {
+            return Err(Error::Usage(format!(
+                "{} already holds a run; resume it with `uga resume {}` or pick another --out",
+                path.display(),
+                path.display()
+            )));
+        }
+        std::fs::create_dir_all(path).map_err(|e| Error::io(path, e))?;
+        let group =
+            Self { name: plan.name.clone(), seeds: seeds.to_vec(), path: path.to_path_buf() };
+        let plan_json = serde_json::to_string_pretty(plan).expect("a plan serializes");
+        crate::fsutil::write_atomic(&path.join("group_plan.json"), plan_json.as_bytes())?;
+        let json = serde_json::to_string_pretty(&group).expect("a group serializes");
+        crate::fsutil::write_atomic(&path.join("group.json"), json.as_bytes())?;
+        Ok(group)
+    }
+
+    /// Opens `path` if it is a group directory.
+    pub fn open(path: &Path) -> Result<Option<Self>> {
+        let file = path.join("group.json");
+        if !file.exists() {
+            return Ok(None);
+        }
+        let text = std::fs::read_to_string(&file).map_err(|e| Error::unreadable(&file, e))?;
+        let mut group: Group = serde_json::from_str(&text)
+            .map_err(|e| Error::input(&file, format!("is not a seed group uga can read ({e})")))?;
+        group.path = path.to_path_buf();
+        Ok(Some(group))
+    }
+
+    /// The plan every seed's run trains (its seed aside).
+    pub fn plan(&self) -> Result<Plan> {
+        let file = self.path.join("group_plan.json");
+        let text = std::fs::read_to_string(&file).map_err(|e| Error::unreadable(&file, e))?;
+        serde_json::from_str(&text)
+            .map_err(|e| Error::input(&file, format!("is not a plan uga can read ({e})")))
+    }
+
+    /// The run directory of one seed.
+    pub fn run_dir(&self, seed: u64) -> PathBuf {
+        self.path.join(format!("s{seed}"))
+    }
+
+    /// The run directories that exist, in seed order.
+    pub fn runs(&self) -> Vec<PathBuf> {
+        self.seeds
+            .iter()
+            .map(|&s| self.run_dir(s))
+            .filter(|p| p.join("plan.json").exists())
+            .collect()
+    }
+
+    /// Trains every seed's run that is not finished: resumes one that started, starts the
+    /// rest with `plan` under their seed. `observer.notice` says which run is next.
+    pub fn train(
+        &self,
+        plan: &Plan,
+        observer: &mut dyn Observer,
+        stop: &AtomicBool,
+    ) -> Result<Vec<PathBuf>> {
+        let mut done = Vec::new();
+        for &seed in &self.seeds {
+            let dir = self.run_dir(seed);
+            if run::is_finished(&dir) {
+                done.push(dir);
+                continue;
+            }
+            if dir.join("plan.json").exists() {
+                observer.notice(&format!("seed {seed}: resuming {}", dir.display()));
+                run::resume(&RunDir { path: dir.clone() }, observer, stop)?;
+            } else {
+                observer.notice(&format!("seed {seed}: training into {}", dir.display()));
+                let plan = Plan { seed, ..plan.clone() };
+                let rd = RunDir::create_at(&dir, &plan)?;
+                run::train(&plan, &rd, observer, stop)?;
+            }
+            done.push(dir);
+        }
+        Ok(done)
+    }
+}
