@@ -182,13 +182,35 @@ fn install_signal_handlers() {
 /// Progress bars and episode lines on the terminal.
 struct Terminal {
     bar: Option<ProgressBar>,
+    /// When this session's first progress came, and the run's fraction done then.
+    run_start: Option<(std::time::Instant, f64)>,
+}
+
+impl Terminal {
+    fn new() -> Self {
+        Self { bar: None, run_start: None }
+    }
+
+    /// `run 34% eta 1h05m`: the whole curriculum's progress and the time left at this
+    /// session's pace.
+    fn run_eta(&mut self, done: Option<f64>) -> String {
+        let Some(done) = done else { return String::new() };
+        let (t0, f0) = *self.run_start.get_or_insert((std::time::Instant::now(), done));
+        let elapsed = t0.elapsed().as_secs_f64();
+        let rate = (done - f0) / elapsed.max(1e-9);
+        if rate <= 0.0 || elapsed < 5.0 {
+            return format!(" run {:.0}%", done * 100.0);
+        }
+        let left = ((1.0 - done) / rate) as u64;
+        format!(" run {:.0}% eta {}h{:02}m", done * 100.0, left / 3600, left / 60 % 60)
+    }
 }
 
 impl run::Observer for Terminal {
     fn stage_started(&mut self, index: usize, stage: &curriculum::StagePlan) {
         let bar = ProgressBar::new(1000);
         bar.set_style(
-            ProgressStyle::with_template("{prefix} [{bar:30}] {percent:>3}% eta {eta} {msg}")
+            ProgressStyle::with_template("{prefix} [{bar:30}] {percent:>3}% stage eta {eta} {msg}")
                 .unwrap()
                 .progress_chars("=> "),
         );
@@ -197,12 +219,13 @@ impl run::Observer for Terminal {
         self.bar = Some(bar);
     }
     fn progress(&mut self, p: &run::Progress) {
+        let run = self.run_eta(p.run_done);
         if let Some(bar) = &self.bar {
             bar.set_position((p.done * 1000.0) as u64);
             let ret = p.mean_return.map(|r| format!("{r:.1}")).unwrap_or("-".into());
             let loss = p.loss.map(|l| format!("{l:.4}")).unwrap_or("-".into());
             bar.set_message(format!(
-                "frames {} ep {} {:.0} steps/s return(100) {ret} eps {:.3} loss {loss}",
+                "frames {} ep {} {:.0} steps/s return(100) {ret} eps {:.3} loss {loss}{run}",
                 p.frames, p.episodes, p.steps_per_s, p.epsilon
             ));
         }
@@ -366,7 +389,7 @@ fn train(
     println!("run `{}` seed {} -> {}", plan.name, plan.seed, run_dir.path.display());
     print!("{}", plan.describe());
     install_signal_handlers();
-    let result = run::train(&plan, &run_dir, &mut Terminal { bar: None }, &STOP);
+    let result = run::train(&plan, &run_dir, &mut Terminal::new(), &STOP);
     finish_run(result, &run_dir.path)
 }
 
@@ -375,7 +398,7 @@ fn train_group(
     plan: &curriculum::Plan,
 ) -> anyhow::Result<ExitCode> {
     install_signal_handlers();
-    let result = group.train(plan, &mut Terminal { bar: None }, &STOP);
+    let result = group.train(plan, &mut Terminal::new(), &STOP);
     let summary = result.map(|runs| run::RunSummary {
         run_dir: group.path.clone(),
         stage_checkpoints: runs,
@@ -397,7 +420,7 @@ fn resume(run_dir: &Path) -> anyhow::Result<ExitCode> {
     let (dir, plan) = run::RunDir::open(run_dir)?;
     println!("resuming run `{}` seed {} in {}", plan.name, plan.seed, dir.path.display());
     install_signal_handlers();
-    let result = run::resume(&dir, &mut Terminal { bar: None }, &STOP);
+    let result = run::resume(&dir, &mut Terminal::new(), &STOP);
     finish_run(result, &dir.path)
 }
 

@@ -23,6 +23,7 @@ epsilon_decay_steps = 500
 target_update = { kind = "hard", every = 10 }
 [env]
 num_envs = 4
+max_episode_frames = 4000
 [[stage]]
 name = "source"
 games = ["ToyCatch", "ToyDodge"]

@@ -212,3 +212,32 @@ fn a_seed_group_resumes_after_an_interrupt_and_reports_across_seeds() {
     assert!(iqm["low"].as_f64().unwrap() <= iqm["point"].as_f64().unwrap());
     assert!(iqm["point"].as_f64().unwrap() <= iqm["high"].as_f64().unwrap());
 }
+
+/// Records every progress report.
+struct Record(Vec<run::Progress>);
+
+impl run::Observer for Record {
+    fn progress(&mut self, p: &run::Progress) {
+        self.0.push(p.clone());
+    }
+}
+
+#[test]
+fn progress_covers_the_whole_curriculum() {
+    let tiny = THREE
+        .replace("budget = { steps = 100 }", "budget = { steps = 48 }")
+        .replace("[evaluate]\ngames = [\"ToyCatch\", \"Breakout\"]", "");
+    let plan =
+        curriculum::parse(&format!("eval_games = \"stage\"\n{tiny}"), Path::new("p.toml"), 1.0)
+            .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let rd = run::RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
+    let mut seen = Record(Vec::new());
+    run::train(&plan, &rd, &mut seen, &AtomicBool::new(false)).unwrap();
+    let runs: Vec<f64> =
+        seen.0.iter().map(|p| p.run_done.expect("step budgets are known")).collect();
+    assert!(runs.windows(2).all(|w| w[0] <= w[1] + 1e-12), "never goes back: {runs:?}");
+    let end_of_first = seen.0.iter().rev().find(|p| p.stage == 0).and_then(|p| p.run_done).unwrap();
+    assert!((end_of_first - 1.0 / 3.0).abs() < 1e-9, "three equal stages: {end_of_first}");
+    assert!((runs.last().unwrap() - 1.0).abs() < 1e-9);
+}

@@ -49,6 +49,9 @@ pub struct Progress {
     pub mean_return: Option<f64>,
     pub epsilon: f32,
     pub loss: Option<f32>,
+    /// Fraction of the whole curriculum done, stages weighted by their agent steps (episode
+    /// budgets estimated from the run's mean episode length; `None` until one has finished).
+    pub run_done: Option<f64>,
 }
 
 /// What a checkpoint records about the run, to resume it.
@@ -157,6 +160,8 @@ struct Trainer<'a> {
     log: EpisodeLog,
     state: TrainerState,
     started: Instant,
+    /// Agent steps and count of this session's training episodes, for the run's progress.
+    episode_steps: (u64, u64),
     /// Replay memory saved with the checkpoint a resume starts from.
     resume_replay: Option<PathBuf>,
 }
@@ -169,7 +174,15 @@ fn replay_path(checkpoint: &Path) -> PathBuf {
 
 impl<'a> Trainer<'a> {
     fn new(plan: &'a Plan, run: &'a RunDir, log: EpisodeLog, state: TrainerState) -> Self {
-        Self { plan, run, log, state, started: Instant::now(), resume_replay: None }
+        Self {
+            plan,
+            run,
+            log,
+            state,
+            started: Instant::now(),
+            episode_steps: (0, 0),
+            resume_replay: None,
+        }
     }
 
     fn run(
@@ -468,6 +481,7 @@ impl<'a> Trainer<'a> {
                 self.state.stage_episodes += 1;
                 agent.counters.episodes += 1;
                 meter.returns.push(end.raw_return);
+                self.episode_steps = (self.episode_steps.0 + end.steps, self.episode_steps.1 + 1);
                 let record = EpisodeRecord {
                     mean_loss: meter.mean_loss(),
                     steps_per_s: meter.steps_per_s(self.state.stage_steps),
@@ -550,7 +564,30 @@ impl<'a> Trainer<'a> {
             mean_return: meter.mean_return(),
             epsilon: agent.epsilon(),
             loss: meter.last_loss,
+            run_done: self.run_done(index),
         }
+    }
+
+    /// The whole run's fraction done, stages weighted by their agent steps: step and frame
+    /// budgets are known, episode budgets are estimated from the mean length of this session's
+    /// training episodes (none until one has finished).
+    fn run_done(&self, index: usize) -> Option<f64> {
+        let (sum, n) = self.episode_steps;
+        let mean_len = (n > 0).then(|| sum as f64 / n as f64);
+        let steps = |s: &StagePlan| -> Option<f64> {
+            let b = &s.budget;
+            match (b.frames, b.steps, b.episodes) {
+                (Some(f), _, _) => Some(f as f64 / s.env.frame_skip.max(1) as f64),
+                (_, Some(steps), _) => Some(steps as f64),
+                (_, _, Some(e)) => mean_len.map(|l| e as f64 * l),
+                _ => None,
+            }
+        };
+        let est: Vec<f64> = self.plan.stages.iter().map(steps).collect::<Option<_>>()?;
+        let total: f64 = est.iter().sum();
+        let stage_done = self.budget_done(&self.plan.stages[index]).min(1.0);
+        let done = est[..index].iter().sum::<f64>() + est[index] * stage_done;
+        (total > 0.0).then(|| (done / total).clamp(0.0, 1.0))
     }
 
     /// The one place an episode record is built: the run's counts from the trainer, the
