@@ -85,6 +85,10 @@ enum Command {
         /// Where to write (default: RUN_DIR/report of the first run).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// A scratch run of the same games: adds Continual World's forward transfer of every
+        /// training curve against it.
+        #[arg(long, value_name = "SCRATCH_RUN")]
+        baseline: Option<PathBuf>,
     },
     /// Measure update, acting, replay and environment speed (ratios against ale-py in the same run).
     Bench {
@@ -304,7 +308,7 @@ fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Eval { checkpoint, game, play } => evaluate(&checkpoint, &game, &play),
         Command::Games => list_games(),
         Command::Check { curriculum, scale } => check(&curriculum, scale),
-        Command::Report { run_dirs, out } => report(&run_dirs, out),
+        Command::Report { run_dirs, out, baseline } => report(&run_dirs, out, baseline.as_deref()),
         Command::Bench {
             iters,
             game,
@@ -482,7 +486,11 @@ fn check(curriculum: &Path, scale: f64) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn report(dirs: &[PathBuf], out: Option<PathBuf>) -> anyhow::Result<ExitCode> {
+fn report(
+    dirs: &[PathBuf],
+    out: Option<PathBuf>,
+    baseline: Option<&Path>,
+) -> anyhow::Result<ExitCode> {
     let out = out.unwrap_or_else(|| dirs[0].join("report"));
     // A seed group stands for its runs; its report adds the figures across seeds.
     let mut run_dirs = Vec::new();
@@ -507,6 +515,9 @@ fn report(dirs: &[PathBuf], out: Option<PathBuf>) -> anyhow::Result<ExitCode> {
     for g in &groups {
         let section = uga::reporting::continual::write_seeds(&g.path, &g.runs())?;
         println!("# Seed group {}\n\n{section}", g.path.display());
+    }
+    if let Some(b) = baseline {
+        println!("{}", uga::reporting::continual::forward_transfer_section(run_dirs, b)?);
     }
     eprintln!("written to {}", out.display());
     Ok(ExitCode::SUCCESS)

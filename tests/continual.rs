@@ -206,6 +206,10 @@ fn a_seed_group_resumes_after_an_interrupt_and_reports_across_seeds() {
         md.contains("3 seeds") && md.contains("| IQM |") && md.contains("| ToyCatch |"),
         "{md}"
     );
+    assert!(
+        md.contains("across seeds (stage-end rows)") && md.contains("| after 3. s/ToyShoot |"),
+        "{md}"
+    );
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(path.join("seeds.json")).unwrap()).unwrap();
     let iqm = &json["normalized_final"]["IQM"];
@@ -240,4 +244,29 @@ fn progress_covers_the_whole_curriculum() {
     let end_of_first = seen.0.iter().rev().find(|p| p.stage == 0).and_then(|p| p.run_done).unwrap();
     assert!((end_of_first - 1.0 / 3.0).abs() < 1e-9, "three equal stages: {end_of_first}");
     assert!((runs.last().unwrap() - 1.0).abs() < 1e-9);
+}
+
+#[test]
+fn forward_transfer_on_hand_made_curves() {
+    use uga::evaluation::continual::forward_transfer;
+    let scratch: Vec<f64> = (0..40).map(|i| i as f64 / 4.0).collect(); // 0 .. 9.75, a ramp
+    assert!(forward_transfer(&scratch, &scratch).unwrap().abs() < 1e-12, "the same curve: 0");
+    let best: Vec<f64> = vec![9.75; 40];
+    assert!(
+        (forward_transfer(&best, &scratch).unwrap() - 1.0).abs() < 1e-12,
+        "at the top from the start: 1"
+    );
+    let worst: Vec<f64> = vec![0.0; 40];
+    assert!(forward_transfer(&worst, &scratch).unwrap() < 0.0, "below scratch: negative");
+    // Twice as fast: the ramp reaches the top in half the episodes, then stays.
+    let fast: Vec<f64> = (0..40).map(|i| (i as f64 / 2.0).min(9.75)).collect();
+    let ft = forward_transfer(&fast, &scratch).unwrap();
+    assert!(ft > 0.3 && ft < 1.0, "{ft}");
+    assert_eq!(forward_transfer(&[], &scratch), None);
+    assert_eq!(forward_transfer(&[1.0, 1.0], &[1.0, 1.0]), None, "no variation");
+    // Cut to the common length: extra episodes of the longer curve do not count.
+    assert_eq!(
+        forward_transfer(&fast, &scratch[..20]),
+        forward_transfer(&fast[..20], &scratch[..20])
+    );
 }

@@ -290,6 +290,34 @@ pub fn game_metrics(
     }
 }
 
+/// Continual World's forward transfer of a game's training curve against a scratch curve of
+/// the same game (Wolczyk et al. 2021): `(AUC - AUC_b) / (1 - AUC_b)`, the areas under the two
+/// curves normalized to [0, 1]. Returns are min-max normalized over both curves together, both
+/// are cut to their common length (episodes), and the area is the mean of the normalized
+/// 100-episode moving average (a quarter of the length for shorter curves). 1: the curve is at
+/// the best score from the start; 0: no better than scratch; negative: worse. `None` when a
+/// curve is empty, the scores never vary, or scratch already sits at the top.
+pub fn forward_transfer(run: &[f64], baseline: &[f64]) -> Option<f64> {
+    let n = run.len().min(baseline.len());
+    if n == 0 {
+        return None;
+    }
+    let (run, baseline) = (&run[..n], &baseline[..n]);
+    let lo = run.iter().chain(baseline).copied().fold(f64::INFINITY, f64::min);
+    let hi = run.iter().chain(baseline).copied().fold(f64::NEG_INFINITY, f64::max);
+    if hi.is_nan() || lo.is_nan() || hi <= lo {
+        return None;
+    }
+    let window = 100.min(n / 4).max(1);
+    let auc = |c: &[f64]| {
+        let normalized: Vec<f64> = c.iter().map(|x| (x - lo) / (hi - lo)).collect();
+        let ma = crate::reporting::moving_average(&normalized, window);
+        ma.iter().sum::<f64>() / ma.len() as f64
+    };
+    let (a, b) = (auc(run), auc(baseline));
+    (b < 1.0).then(|| (a - b) / (1.0 - b))
+}
+
 /// The matrix and the metrics as markdown, for `report.md`.
 pub fn markdown(matrix: &Matrix, metrics: &Metrics) -> String {
     let mut s = String::from(

@@ -91,6 +91,7 @@ pub fn write_seeds(group_dir: &Path, runs: &[std::path::PathBuf]) -> Result<Stri
     use crate::evaluation::stats::{Aggregate, Interval, interval};
     const REPS: usize = 10_000;
     let mut per_run: Vec<Metrics> = Vec::new();
+    let mut matrices: Vec<Matrix> = Vec::new();
     for dir in runs {
         let (run, plan) = RunDir::open(dir)?;
         let log = run.episodes_log();
@@ -98,6 +99,7 @@ pub fn write_seeds(group_dir: &Path, runs: &[std::path::PathBuf]) -> Result<Stri
         let matrix = Matrix::from_log(&plan, &records);
         if matrix.stage_ends().count() > 0 {
             per_run.push(Metrics::compute(&plan, &matrix, &records));
+            matrices.push(matrix);
         }
     }
     let mut md = String::from("## Across seeds\n\n");
@@ -173,8 +175,80 @@ pub fn write_seeds(group_dir: &Path, runs: &[std::path::PathBuf]) -> Result<Stri
         json_aggregates
             .insert(a.name().to_string(), serde_json::to_value(i).expect("an interval serializes"));
     }
-    let json = serde_json::json!({ "seeds": per_run.len(), "games": json_games, "normalized_final": json_aggregates });
+    let (cells_md, cells) = matrix_across_seeds(&matrices, REPS);
+    md.push_str(&cells_md);
+    let json = serde_json::json!({
+        "seeds": per_run.len(), "games": json_games, "normalized_final": json_aggregates, "matrix": cells,
+    });
     let text = serde_json::to_string_pretty(&json).expect("figures serialize");
     crate::fsutil::write_atomic(&group_dir.join("seeds.json"), text.as_bytes())?;
+    Ok(md)
+}
+
+/// The stage-end rows of the matrix across seeds: per cell the mean score over the seeds with
+/// its 95% stratified-bootstrap interval. Rows are matched by position (one plan, one row per
+/// stage); a cell some seed lacks is left out.
+fn matrix_across_seeds(matrices: &[Matrix], reps: usize) -> (String, serde_json::Value) {
+    use crate::evaluation::stats::{Aggregate, interval};
+    let Some(first) = matrices.first() else { return (String::new(), serde_json::Value::Null) };
+    let ends: Vec<Vec<&crate::evaluation::continual::Row>> =
+        matrices.iter().map(|m| m.stage_ends().collect()).collect();
+    let rows = ends.iter().map(Vec::len).min().unwrap_or(0);
+    let mut md = String::from(
+        "\nThe evaluation matrix across seeds (stage-end rows): mean raw score [95% CI].\n\n| point |",
+    );
+    for g in &first.games {
+        md.push_str(&format!(" {g} |"));
+    }
+    md.push_str("\n|---|");
+    md.push_str(&"---|".repeat(first.games.len()));
+    md.push('\n');
+    let mut json_rows = Vec::new();
+    for i in 0..rows {
+        md.push_str(&format!("| {} |", ends[0][i].label()));
+        let mut json_cells = Vec::new();
+        for c in 0..first.games.len() {
+            let seeds: Option<Vec<Vec<f64>>> = ends
+                .iter()
+                .map(|rows| rows[i].cells.get(c).cloned().flatten().map(|x| vec![x.mean]))
+                .collect();
+            let cell = seeds.map(|table| interval(&table, Aggregate::Mean, reps, 0.95, 0));
+            match cell {
+                Some(x) => md.push_str(&format!(" {:.1} [{:.1}, {:.1}] |", x.point, x.low, x.high)),
+                None => md.push_str(" - |"),
+            }
+            json_cells.push(serde_json::to_value(cell).expect("an interval serializes"));
+        }
+        md.push('\n');
+        json_rows.push(serde_json::json!({ "point": ends[0][i].label(), "cells": json_cells }));
+    }
+    (md, serde_json::Value::Array(json_rows))
+}
+
+/// Continual World's forward transfer of every training curve of `run_dirs` against the
+/// scratch curve of the same game in `baseline` (its first from-scratch stage of that game, or
+/// else its first stage of it), as markdown.
+pub fn forward_transfer_section(
+    run_dirs: &[std::path::PathBuf],
+    baseline: &Path,
+) -> Result<String> {
+    let base = super::curves(baseline)?;
+    let mut md = format!(
+        "## Forward transfer against {} (Continual World)\n\n`(AUC - AUC_scratch) / (1 - AUC_scratch)` of the training curves, returns normalized to [0, 1] over both (docs/evaluation.md).\n\n| run | stage | game | episodes compared | forward transfer |\n|---|---|---|---|---|\n",
+        baseline.display()
+    );
+    for dir in run_dirs {
+        for c in super::curves(dir)? {
+            let same = base.iter().filter(|b| b.game == c.game);
+            let Some(b) = same.clone().find(|b| b.scratch).or_else(|| same.clone().next()) else {
+                continue;
+            };
+            let n = c.returns.len().min(b.returns.len());
+            let ft = continual::forward_transfer(&c.returns, &b.returns)
+                .map(|f| format!("{f:.3}"))
+                .unwrap_or_else(|| "-".into());
+            md.push_str(&format!("| {} | {} | {} | {n} | {ft} |\n", c.run, c.stage, c.game));
+        }
+    }
     Ok(md)
 }
