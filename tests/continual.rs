@@ -153,6 +153,9 @@ fn sequential_toy_training_forgets_the_first_game() {
     assert!(
         report.contains("## Evaluation matrix") && report.contains("## Continual-learning metrics")
     );
+    for figure in ["eval_matrix.svg", "eval_matrix.png", "eval_over_run.svg", "eval_over_run.png"] {
+        assert!(rd.path.join("report").join(figure).exists(), "{figure}");
+    }
 }
 
 /// Stops the run when the group moves on to the seed named.
@@ -212,6 +215,9 @@ fn a_seed_group_resumes_after_an_interrupt_and_reports_across_seeds() {
     );
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(path.join("seeds.json")).unwrap()).unwrap();
+    let band = std::fs::read_to_string(path.join("report/eval_over_run.svg")).unwrap();
+    assert!(band.contains("<polygon") && band.contains("mean of 3 seeds"), "a seed band");
+    assert!(std::fs::read(path.join("report/eval_over_run.png")).unwrap().starts_with(b"\x89PNG"));
     let iqm = &json["normalized_final"]["IQM"];
     assert!(iqm["low"].as_f64().unwrap() <= iqm["point"].as_f64().unwrap());
     assert!(iqm["point"].as_f64().unwrap() <= iqm["high"].as_f64().unwrap());

@@ -29,6 +29,11 @@ pub fn write(run_dir: &Path) -> Result<Option<String>> {
     let map = heatmap(&plan.name, &matrix);
     crate::fsutil::write_atomic(&figures.join("eval_matrix.svg"), map.svg().as_bytes())?;
     crate::fsutil::write_atomic(&figures.join("eval_matrix.png"), &map.png())?;
+    write_figure(
+        &figures,
+        "eval_over_run",
+        over_run_figure(&plan.name, std::slice::from_ref(&matrix)),
+    )?;
     Ok(Some(continual::markdown(&matrix, &metrics)))
 }
 
@@ -176,6 +181,8 @@ pub fn write_seeds(group_dir: &Path, runs: &[std::path::PathBuf]) -> Result<Stri
             .insert(a.name().to_string(), serde_json::to_value(i).expect("an interval serializes"));
     }
     let (cells_md, cells) = matrix_across_seeds(&matrices, REPS);
+    let name = group_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    write_figure(&group_dir.join("report"), "eval_over_run", over_run_figure(&name, &matrices))?;
     md.push_str(&cells_md);
     let json = serde_json::json!({
         "seeds": per_run.len(), "games": json_games, "normalized_final": json_aggregates, "matrix": cells,
@@ -251,4 +258,74 @@ pub fn forward_transfer_section(
         }
     }
     Ok(md)
+}
+
+/// Every game's evaluation score over the whole run on one figure: human-normalized where a
+/// reference exists, otherwise over the column's largest absolute score; stage ends dashed.
+/// With several seeds (matrices), each point is the mean over the seeds (rows matched by
+/// position, agent steps averaged) with its 95% stratified-bootstrap band.
+pub fn over_run_figure(name: &str, matrices: &[Matrix]) -> Option<(String, Vec<u8>)> {
+    use crate::evaluation::stats::{Aggregate, interval};
+    let first = matrices.first()?;
+    let rows = matrices.iter().map(|m| m.rows.len()).min().unwrap_or(0);
+    if rows == 0 {
+        return None;
+    }
+    let games = first.games.len();
+    let scale: Vec<f64> = (0..games)
+        .map(|c| {
+            let cells = matrices
+                .iter()
+                .flat_map(|m| m.rows.iter().filter_map(move |r| r.cells[c].as_ref()));
+            cells.fold(0.0f64, |a, x| a.max(x.mean.abs()))
+        })
+        .collect();
+    let norm = |c: usize, x: &crate::evaluation::continual::Cell| {
+        x.human_normalized.unwrap_or(if scale[c] > 0.0 { x.mean / scale[c] } else { 0.0 })
+    };
+    let steps = |i: usize| {
+        matrices.iter().map(|m| m.rows[i].agent_steps as f64).sum::<f64>() / matrices.len() as f64
+    };
+    let series = (0..games)
+        .map(|c| {
+            let mut points = Vec::new();
+            let mut band = Vec::new();
+            for i in 0..rows {
+                let seeds: Option<Vec<Vec<f64>>> = matrices
+                    .iter()
+                    .map(|m| m.rows[i].cells[c].as_ref().map(|x| vec![norm(c, x)]))
+                    .collect();
+                let Some(table) = seeds else { continue };
+                let ci = interval(&table, Aggregate::Mean, 2_000, 0.95, 0);
+                points.push((steps(i), ci.point));
+                band.push((ci.low, ci.high));
+            }
+            super::plot::XySeries {
+                label: first.games[c].clone(),
+                points,
+                band: (matrices.len() > 1).then_some(band),
+                colour: super::plot::PALETTE[c % super::plot::PALETTE.len()].into(),
+            }
+        })
+        .collect::<Vec<_>>();
+    let marks: Vec<f64> = (0..rows).filter(|&i| first.rows[i].stage_end).map(steps).collect();
+    let seeds = if matrices.len() > 1 {
+        format!(", mean of {} seeds with 95% band", matrices.len())
+    } else {
+        String::new()
+    };
+    let title = format!("{name}: every game over the run{seeds}");
+    Some(super::plot::xy_plot(
+        &title,
+        ("agent steps (dashed: stage ends)", "normalized score"),
+        &series,
+        &marks,
+    ))
+}
+
+fn write_figure(dir: &Path, stem: &str, figure: Option<(String, Vec<u8>)>) -> Result<()> {
+    let Some((svg, png)) = figure else { return Ok(()) };
+    std::fs::create_dir_all(dir).map_err(|e| crate::Error::io(dir, e))?;
+    crate::fsutil::write_atomic(&dir.join(format!("{stem}.svg")), svg.as_bytes())?;
+    crate::fsutil::write_atomic(&dir.join(format!("{stem}.png")), &png)
 }

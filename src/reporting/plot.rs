@@ -244,3 +244,116 @@ fn encode_png(rgb: &[u8], w: u32, h: u32) -> Vec<u8> {
     }
     out
 }
+
+/// One line of an x-y plot, with an optional band (`low`, `high` per point) around it.
+pub struct XySeries {
+    pub label: String,
+    pub points: Vec<(f64, f64)>,
+    pub band: Option<Vec<(f64, f64)>>,
+    pub colour: String,
+}
+
+fn draw_xy<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    title: &str,
+    axes: (&str, &str),
+    series: &[XySeries],
+    marks: &[f64],
+) -> Result<(), String> {
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    root.fill(&WHITE).map_err(err)?;
+    let xs = series.iter().flat_map(|s| s.points.iter().map(|p| p.0)).chain(marks.iter().copied());
+    let (x0, x1) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), x| (l.min(x), h.max(x)));
+    let (x0, x1) = if x0 < x1 { (x0.min(0.0), x1) } else { (0.0, 1.0) };
+    let ys = series.iter().flat_map(|s| {
+        let band = s.band.iter().flatten().flat_map(|&(l, h)| [l, h]);
+        s.points.iter().map(|p| p.1).chain(band).collect::<Vec<f64>>()
+    });
+    let (lo, hi) = ys
+        .filter(|y| y.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), y| (l.min(y), h.max(y)));
+    let (lo, hi) =
+        if lo < hi { (lo - (hi - lo) * 0.05, hi + (hi - lo) * 0.05) } else { (lo - 0.5, lo + 0.5) };
+    let (lo, hi) = if lo.is_finite() { (lo, hi) } else { (0.0, 1.0) };
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, (FONT, 20))
+        .margin(12)
+        .x_label_area_size(42)
+        .y_label_area_size(64)
+        .build_cartesian_2d(x0..x1, lo..hi)
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc(axes.0)
+        .y_desc(axes.1)
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .y_label_formatter(&|y| format!("{y:.2}"))
+        .label_style((FONT, 13))
+        .axis_desc_style((FONT, 14))
+        .light_line_style(RGBColor(235, 235, 235))
+        .bold_line_style(RGBColor(215, 215, 215))
+        .draw()
+        .map_err(err)?;
+    for &m in marks {
+        let dash = RGBColor(120, 120, 120).stroke_width(1);
+        chart
+            .draw_series(DashedLineSeries::new(vec![(m, lo), (m, hi)], 6, 4, dash))
+            .map_err(err)?;
+    }
+    for s in series {
+        let colour = rgb(&s.colour);
+        if let Some(band) = &s.band {
+            let upper = s.points.iter().zip(band).map(|(p, b)| (p.0, b.1));
+            let lower: Vec<(f64, f64)> =
+                s.points.iter().zip(band).map(|(p, b)| (p.0, b.0)).collect();
+            let outline: Vec<(f64, f64)> = upper.chain(lower.into_iter().rev()).collect();
+            chart
+                .draw_series(std::iter::once(Polygon::new(outline, colour.mix(0.18).filled())))
+                .map_err(err)?;
+        }
+        let style = colour.stroke_width(2);
+        chart
+            .draw_series(LineSeries::new(s.points.iter().copied(), style).point_size(3))
+            .map_err(err)?
+            .label(s.label.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], style));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .label_font((FONT, 13))
+        .background_style(WHITE.mix(0.85))
+        .border_style(RGBColor(190, 190, 190))
+        .draw()
+        .map_err(err)?;
+    root.present().map_err(err)
+}
+
+/// An x-y plot with vertical dashed marks at `marks` (stage boundaries), as SVG and PNG.
+pub fn xy_plot(
+    title: &str,
+    axes: (&str, &str),
+    series: &[XySeries],
+    marks: &[f64],
+) -> (String, Vec<u8>) {
+    fonts();
+    let mut svg = String::new();
+    let drawn = draw_xy(
+        SVGBackend::with_string(&mut svg, LINE_SIZE).into_drawing_area(),
+        title,
+        axes,
+        series,
+        marks,
+    );
+    let svg = drawn.map(|_| svg).unwrap_or_else(|e| failed_svg(&e));
+    let (w, h) = LINE_SIZE;
+    let mut rgb = vec![0u8; (w * h * 3) as usize];
+    let _ = draw_xy(
+        BitMapBackend::with_buffer(&mut rgb, LINE_SIZE).into_drawing_area(),
+        title,
+        axes,
+        series,
+        marks,
+    );
+    (svg, encode_png(&rgb, w, h))
+}
