@@ -34,6 +34,18 @@ fn shooters_is_the_universal_agent() {
     let inter = curriculum::load(Path::new("curricula/shooters_interleaved.toml"), 1.0).unwrap();
     assert_eq!(inter.stages.len(), 1);
     assert_eq!(inter.stages[0].games.len(), 3);
+    // The paper's curricula evaluate every game after every stage out of the box.
+    for p in [
+        "shooters.toml",
+        "shooters_interleaved.toml",
+        "cross_space_invaders_to_assault.toml",
+        "cross_assault_to_space_invaders.toml",
+    ] {
+        let plan = curriculum::load(&Path::new("curricula").join(p), 1.0).unwrap();
+        assert!(plan.eval_after_stages, "{p}");
+    }
+    let labels: Vec<&str> = plan.eval_targets.iter().map(|t| t.label.as_str()).collect();
+    assert_eq!(labels, ["SpaceInvaders", "JourneyEscape", "Phoenix", "DemonAttack"]);
 }
 
 #[test]
