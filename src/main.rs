@@ -513,8 +513,20 @@ fn report(
         }
     }
     for g in &groups {
-        let section = uga::reporting::continual::write_seeds(&g.path, &g.runs())?;
+        let section =
+            uga::reporting::continual::write_seeds(&g.path, &g.path.join("report"), &g.runs())?;
         println!("# Seed group {}\n\n{section}", g.path.display());
+    }
+    // Several run directories of one curriculum are seeds too.
+    if groups.is_empty() && run_dirs.len() > 1 {
+        let names: Vec<String> = run_dirs
+            .iter()
+            .map(|d| run::RunDir::open(d).map(|(_, p)| p.name))
+            .collect::<Result<_, _>>()?;
+        if names.iter().all(|n| *n == names[0]) {
+            let section = uga::reporting::continual::write_seeds(&out, &out, run_dirs)?;
+            println!("# {} runs of `{}`\n\n{section}", run_dirs.len(), names[0]);
+        }
     }
     if let Some(b) = baseline {
         println!("{}", uga::reporting::continual::forward_transfer_section(run_dirs, b)?);

@@ -197,6 +197,8 @@ fn a_seed_group_resumes_after_an_interrupt_and_reports_across_seeds() {
     let group = Group::open(&path).unwrap().expect("a group");
     let stop = AtomicBool::new(false);
     group.train(&group.plan().unwrap(), &mut run::Quiet, &stop).unwrap();
+    let latest = std::fs::read_to_string(dir.path().join("LATEST")).unwrap();
+    assert_eq!(latest, "group/s2", "zero-shot finds the group's newest run");
     for s in ["s0", "s1", "s2"] {
         assert!(run::is_finished(&path.join(s)), "{s} finished");
         let plan: uga::curriculum::Plan =
@@ -204,7 +206,8 @@ fn a_seed_group_resumes_after_an_interrupt_and_reports_across_seeds() {
                 .unwrap();
         assert_eq!(format!("s{}", plan.seed), s, "each run has its own seed");
     }
-    let md = uga::reporting::continual::write_seeds(&path, &group.runs()).unwrap();
+    let md =
+        uga::reporting::continual::write_seeds(&path, &path.join("report"), &group.runs()).unwrap();
     assert!(
         md.contains("3 seeds") && md.contains("| IQM |") && md.contains("| ToyCatch |"),
         "{md}"

@@ -96,6 +96,16 @@ impl Group {
         self.path.join(format!("s{seed}"))
     }
 
+    /// `ROOT/LATEST` (beside the group) names the newest run of the group, so that
+    /// `uga zero-shot` finds it; the group directory's own `LATEST` names the run too.
+    fn point_latest_at(&self, seed: u64) -> Result<()> {
+        let (Some(root), Some(name)) = (self.path.parent(), self.path.file_name()) else {
+            return Ok(());
+        };
+        let latest = format!("{}/s{seed}", name.to_string_lossy());
+        crate::fsutil::write_atomic(&root.join("LATEST"), latest.as_bytes())
+    }
+
     /// The run directories that exist, in seed order.
     pub fn runs(&self) -> Vec<PathBuf> {
         self.seeds
@@ -129,6 +139,7 @@ impl Group {
                 let rd = RunDir::create_at(&dir, &plan)?;
                 run::train(&plan, &rd, observer, stop)?;
             }
+            self.point_latest_at(seed)?;
             done.push(dir);
         }
         Ok(done)

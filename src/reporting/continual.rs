@@ -91,8 +91,10 @@ fn heatmap(name: &str, matrix: &Matrix) -> Heatmap {
 /// The figures of a seed group across its runs: per game the final score, the score after its
 /// own training and the forgetting as mean and IQM over seeds with stratified-bootstrap 95%
 /// intervals, and the aggregates of every game's normalized final score (the method of
-/// `rliable`). Writes `seeds.json` into the group directory; returns the markdown.
-pub fn write_seeds(group_dir: &Path, runs: &[std::path::PathBuf]) -> Result<String> {
+/// `rliable`). Writes `seeds.json` into `out` and the figure into `figures`; returns the
+/// markdown. `runs` are the seeds of one curriculum: a group's runs, or run directories named
+/// together.
+pub fn write_seeds(out: &Path, figures: &Path, runs: &[std::path::PathBuf]) -> Result<String> {
     use crate::evaluation::stats::{Aggregate, Interval, interval};
     const REPS: usize = 10_000;
     let mut per_run: Vec<Metrics> = Vec::new();
@@ -181,14 +183,15 @@ pub fn write_seeds(group_dir: &Path, runs: &[std::path::PathBuf]) -> Result<Stri
             .insert(a.name().to_string(), serde_json::to_value(i).expect("an interval serializes"));
     }
     let (cells_md, cells) = matrix_across_seeds(&matrices, REPS);
-    let name = group_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    write_figure(&group_dir.join("report"), "eval_over_run", over_run_figure(&name, &matrices))?;
+    let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    write_figure(figures, "eval_over_run", over_run_figure(&name, &matrices))?;
     md.push_str(&cells_md);
     let json = serde_json::json!({
         "seeds": per_run.len(), "games": json_games, "normalized_final": json_aggregates, "matrix": cells,
     });
     let text = serde_json::to_string_pretty(&json).expect("figures serialize");
-    crate::fsutil::write_atomic(&group_dir.join("seeds.json"), text.as_bytes())?;
+    std::fs::create_dir_all(out).map_err(|e| crate::Error::io(out, e))?;
+    crate::fsutil::write_atomic(&out.join("seeds.json"), text.as_bytes())?;
     Ok(md)
 }
 
