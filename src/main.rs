@@ -264,10 +264,11 @@ fn checkpoints_root() -> PathBuf {
     PathBuf::from("checkpoints")
 }
 
-fn finish_run(result: uga::Result<run::RunSummary>, run_dir: &Path) -> anyhow::Result<ExitCode> {
+/// Reports how a run (or a seed group) in `run_dir` ended.
+fn finish_run<T>(result: uga::Result<T>, run_dir: &Path) -> anyhow::Result<ExitCode> {
     match result {
-        Ok(s) => {
-            println!("run finished: {}", s.run_dir.display());
+        Ok(_) => {
+            println!("run finished: {}", run_dir.display());
             Ok(ExitCode::SUCCESS)
         }
         Err(uga::Error::Interrupted) => {
@@ -403,12 +404,7 @@ fn train_group(
 ) -> anyhow::Result<ExitCode> {
     install_signal_handlers();
     let result = group.train(plan, &mut Terminal::new(), &STOP);
-    let summary = result.map(|runs| run::RunSummary {
-        run_dir: group.path.clone(),
-        stage_checkpoints: runs,
-        zero_shot: Vec::new(),
-    });
-    finish_run(summary, &group.path)
+    finish_run(result, &group.path)
 }
 
 fn resume(run_dir: &Path) -> anyhow::Result<ExitCode> {

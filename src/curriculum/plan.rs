@@ -34,13 +34,7 @@ pub struct EvalTarget {
 
 impl EvalTarget {
     pub fn new(game: &GameSpec, env: &EnvConfig, trained: bool) -> Self {
-        let flavour: Vec<String> = [
-            env.mode.map(|m| format!("mode {m}")),
-            env.difficulty.map(|d| format!("difficulty {d}")),
-        ]
-        .into_iter()
-        .flatten()
-        .collect();
+        let flavour = env.flavour();
         let label = if flavour.is_empty() {
             game.name.clone()
         } else {
@@ -196,13 +190,7 @@ impl Plan {
             } else {
                 String::new()
             };
-            let flavour: String = [
-                st.env.mode.map(|m| format!("  mode {m}")),
-                st.env.difficulty.map(|d| format!("  difficulty {d}")),
-            ]
-            .into_iter()
-            .flatten()
-            .collect();
+            let flavour: String = st.env.flavour().iter().map(|f| format!("  {f}")).collect();
             let _ = writeln!(
                 s,
                 "  {}. {:<28} {:<40} {:>16}  from {}: encoder {}{}, head {}  envs {} sticky {}{}",

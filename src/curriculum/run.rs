@@ -583,10 +583,11 @@ impl<'a> Trainer<'a> {
                 _ => None,
             }
         };
-        let est: Vec<f64> = self.plan.stages.iter().map(steps).collect::<Option<_>>()?;
-        let total: f64 = est.iter().sum();
-        let stage_done = self.budget_done(&self.plan.stages[index]).min(1.0);
-        let done = est[..index].iter().sum::<f64>() + est[index] * stage_done;
+        // Called every vector step: sums, no allocation.
+        let stages = &self.plan.stages;
+        let total: f64 = stages.iter().map(steps).sum::<Option<f64>>()?;
+        let before: f64 = stages[..index].iter().map(steps).sum::<Option<f64>>()?;
+        let done = before + steps(&stages[index])? * self.budget_done(&stages[index]).min(1.0);
         (total > 0.0).then(|| (done / total).clamp(0.0, 1.0))
     }
 
@@ -631,11 +632,14 @@ impl<'a> Trainer<'a> {
         stage_end: bool,
         observer: &mut dyn Observer,
     ) -> Result<()> {
-        let stage = &self.plan.stages[index];
-        let targets: Vec<EvalTarget> = if self.plan.eval_targets.is_empty() {
-            stage.games.iter().map(|g| EvalTarget::new(g, &stage.env, true)).collect()
+        let plan = self.plan;
+        let stage = &plan.stages[index];
+        let own: Vec<EvalTarget>;
+        let targets: &[EvalTarget] = if plan.eval_targets.is_empty() {
+            own = stage.games.iter().map(|g| EvalTarget::new(g, &stage.env, true)).collect();
+            &own
         } else {
-            self.plan.eval_targets.clone()
+            &plan.eval_targets
         };
         let rng = agent.rng.clone();
         for (g, target) in targets.iter().enumerate() {
@@ -645,9 +649,8 @@ impl<'a> Trainer<'a> {
                 evaluation::evaluate(agent, &target.game, &target.env, episodes, epsilon, seed)?;
             for (k, end) in r.episode_ends(target.env.frame_skip).iter().enumerate() {
                 let record = EpisodeRecord {
-                    game: target.label.clone(),
                     stage_end,
-                    ..self.record("eval", stage, &target.game.name, k as u64 + 1, end, epsilon)
+                    ..self.record("eval", stage, &target.label, k as u64 + 1, end, epsilon)
                 };
                 self.log.append(&record)?;
                 observer.episode(&record);

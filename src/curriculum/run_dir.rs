@@ -41,15 +41,12 @@ impl RunDir {
 
     /// Makes `root/<name>-<date>-s<seed>` and writes the resolved plan into it.
     pub fn create(root: &Path, plan: &Plan) -> Result<Self> {
-        let secs = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_secs())
-            .unwrap_or(0);
-        let mut path = root.join(format!("{}-{}-s{}", plan.name, civil_date(secs), plan.seed));
+        let stem = format!("{}-s{}", Self::dated_name(&plan.name), plan.seed);
+        let mut path = root.join(&stem);
         let mut k = 1;
         while path.exists() {
             k += 1;
-            path = root.join(format!("{}-{}-s{}-{k}", plan.name, civil_date(secs), plan.seed));
+            path = root.join(format!("{stem}-{k}"));
         }
         Self::create_at(&path, plan)
     }

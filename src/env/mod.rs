@@ -73,6 +73,14 @@ impl Default for EnvConfig {
 }
 
 impl EnvConfig {
+    /// The mode and difficulty where they are set: `["mode 4", "difficulty 1"]`.
+    pub fn flavour(&self) -> Vec<String> {
+        [self.mode.map(|m| format!("mode {m}")), self.difficulty.map(|d| format!("difficulty {d}"))]
+            .into_iter()
+            .flatten()
+            .collect()
+    }
+
     /// Problems with the values, each naming its key.
     pub fn problems(&self) -> Vec<String> {
         let mut p = crate::problems::Problems::default();

@@ -11,11 +11,39 @@ use crate::evaluation::continual::{self, Matrix, Metrics};
 
 /// Writes the run's matrix and metrics beside its log; the markdown for its report, or `None`
 /// when the run has no evaluations yet.
-pub fn write(run_dir: &Path) -> Result<Option<String>> {
+/// A run's plan, episode log and evaluation matrix.
+fn load(
+    run_dir: &Path,
+) -> Result<(crate::curriculum::Plan, Vec<crate::reporting::EpisodeRecord>, Matrix)> {
     let (run, plan) = RunDir::open(run_dir)?;
     let log = run.episodes_log();
     let records = if log.exists() { read_log(&log)? } else { Vec::new() };
     let matrix = Matrix::from_log(&plan, &records);
+    Ok((plan, records, matrix))
+}
+
+/// Per column, the largest absolute mean score in any of `matrices`: the scale of games
+/// without a human reference.
+fn column_scales(matrices: &[Matrix]) -> Vec<f64> {
+    let columns = matrices.first().map_or(0, |m| m.games.len());
+    (0..columns)
+        .map(|c| {
+            let cells = matrices
+                .iter()
+                .flat_map(|m| m.rows.iter().filter_map(move |r| r.cells[c].as_ref()));
+            cells.fold(0.0f64, |a, x| a.max(x.mean.abs()))
+        })
+        .collect()
+}
+
+/// A cell on one scale across games: human-normalized where a reference exists, otherwise the
+/// mean over the column's `scale`.
+fn normalized(cell: &crate::evaluation::continual::Cell, scale: f64) -> f64 {
+    cell.human_normalized.unwrap_or(if scale > 0.0 { cell.mean / scale } else { 0.0 })
+}
+
+pub fn write(run_dir: &Path) -> Result<Option<String>> {
+    let (plan, records, matrix) = load(run_dir)?;
     if matrix.rows.is_empty() {
         return Ok(None);
     }
@@ -40,31 +68,15 @@ pub fn write(run_dir: &Path) -> Result<Option<String>> {
 /// The matrix as a heatmap: colour by human-normalized score where a reference exists, else by
 /// the score over the column's largest absolute score; the mean written in each cell.
 fn heatmap(name: &str, matrix: &Matrix) -> Heatmap {
-    let scale: Vec<f64> = (0..matrix.games.len())
-        .map(|c| {
-            matrix
-                .rows
-                .iter()
-                .filter_map(|r| r.cells[c].as_ref())
-                .fold(0.0f64, |m, x| m.max(x.mean.abs()))
-        })
-        .collect();
+    let scale = column_scales(std::slice::from_ref(matrix));
     let colour = matrix
         .rows
         .iter()
         .map(|r| {
             r.cells
                 .iter()
-                .enumerate()
-                .map(|(c, cell)| {
-                    cell.as_ref().map(|x| {
-                        x.human_normalized.unwrap_or(if scale[c] > 0.0 {
-                            x.mean / scale[c]
-                        } else {
-                            0.0
-                        })
-                    })
-                })
+                .zip(&scale)
+                .map(|(cell, &s)| cell.as_ref().map(|x| normalized(x, s)))
                 .collect()
         })
         .collect();
@@ -100,10 +112,7 @@ pub fn write_seeds(out: &Path, figures: &Path, runs: &[std::path::PathBuf]) -> R
     let mut per_run: Vec<Metrics> = Vec::new();
     let mut matrices: Vec<Matrix> = Vec::new();
     for dir in runs {
-        let (run, plan) = RunDir::open(dir)?;
-        let log = run.episodes_log();
-        let records = if log.exists() { read_log(&log)? } else { Vec::new() };
-        let matrix = Matrix::from_log(&plan, &records);
+        let (plan, records, matrix) = load(dir)?;
         if matrix.stage_ends().count() > 0 {
             per_run.push(Metrics::compute(&plan, &matrix, &records));
             matrices.push(matrix);
@@ -275,17 +284,8 @@ pub fn over_run_figure(name: &str, matrices: &[Matrix]) -> Option<(String, Vec<u
         return None;
     }
     let games = first.games.len();
-    let scale: Vec<f64> = (0..games)
-        .map(|c| {
-            let cells = matrices
-                .iter()
-                .flat_map(|m| m.rows.iter().filter_map(move |r| r.cells[c].as_ref()));
-            cells.fold(0.0f64, |a, x| a.max(x.mean.abs()))
-        })
-        .collect();
-    let norm = |c: usize, x: &crate::evaluation::continual::Cell| {
-        x.human_normalized.unwrap_or(if scale[c] > 0.0 { x.mean / scale[c] } else { 0.0 })
-    };
+    let scale = column_scales(matrices);
+    let norm = |c: usize, x: &crate::evaluation::continual::Cell| normalized(x, scale[c]);
     let steps = |i: usize| {
         matrices.iter().map(|m| m.rows[i].agent_steps as f64).sum::<f64>() / matrices.len() as f64
     };
