@@ -12,6 +12,7 @@
 //! - [`curriculum`]: the TOML format, its validation into a plan, and the training run.
 //! - [`evaluation`]: playing an agent for scores, human-normalized scores.
 //! - [`reporting`]: episode logs, tables and transfer metrics.
+//! - [`sweep`]: many runs (seeds x grid values) launched locally or as a Slurm job array.
 
 pub mod agent;
 pub mod bench;
@@ -25,6 +26,7 @@ pub mod model;
 pub(crate) mod problems;
 pub mod reporting;
 mod simd;
+pub mod sweep;
 
 pub use error::{Error, Result};
 

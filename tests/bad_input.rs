@@ -292,7 +292,69 @@ fn other_cases(dir: &Path) -> Vec<Case> {
     std::fs::create_dir_all(&broken_run).unwrap();
     std::fs::write(broken_run.join("plan.json"), "{ not json").unwrap();
     let d = |p: &PathBuf| p.display().to_string();
+    let good = write(dir, "good.toml", GOOD.as_bytes());
+    let sweep = |extra: &[&str]| {
+        let mut a = strings(&["sweep", &good, "--out", "sweep-out"]);
+        a.extend(strings(extra));
+        a
+    };
     vec![
+        Case {
+            what: "a grid without values",
+            args: sweep(&["--grid", "agent.gamma"]),
+            says: "no `=`",
+        },
+        Case {
+            what: "a grid with an empty value",
+            args: sweep(&["--grid", "agent.gamma=0.9,"]),
+            says: "an empty value",
+        },
+        Case {
+            what: "a grid key the file does not have",
+            args: sweep(&["--grid", "agent.gama=0.9,0.99"]),
+            says: "gama",
+        },
+        Case {
+            what: "a grid value out of range",
+            args: sweep(&["--grid", "agent.gamma=0.99,1.5"]),
+            says: "gamma",
+        },
+        Case {
+            what: "a grid key named twice",
+            args: sweep(&["--grid", "agent.gamma=0.9", "--grid", "agent.gamma=0.99"]),
+            says: "twice",
+        },
+        Case { what: "sweep seeds backwards", args: sweep(&["--seeds", "3-1"]), says: "--seeds" },
+        Case {
+            what: "an unknown launcher",
+            args: sweep(&["--launcher", "pbs"]),
+            says: "invalid value 'pbs'",
+        },
+        Case {
+            what: "zero jobs at a time",
+            args: sweep(&["--jobs", "0"]),
+            says: "must be at least 1",
+        },
+        Case {
+            what: "the status of a missing sweep",
+            args: strings(&["sweep", "status", "no-such-sweep"]),
+            says: "no-such-sweep: does not exist",
+        },
+        Case {
+            what: "the status of a directory that is no sweep",
+            args: strings(&["sweep", "status", &d(&plain_dir)]),
+            says: "not a sweep directory",
+        },
+        Case {
+            what: "resuming a directory that is no sweep",
+            args: strings(&["sweep", "resume", &d(&plain_dir)]),
+            says: "not a sweep directory",
+        },
+        Case {
+            what: "running a run of a missing sweep",
+            args: strings(&["sweep", "run", "no-such-sweep", "0"]),
+            says: "does not exist",
+        },
         Case {
             what: "zero evaluation episodes",
             args: strings(&["eval", &corrupt, "ToyShoot", "--episodes", "0"]),

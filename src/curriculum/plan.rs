@@ -120,6 +120,22 @@ pub mod quick {
 }
 
 impl Plan {
+    /// Caps the environment threads of every stage and evaluation at `threads` (a sweep
+    /// run's share of the cores; 0 in a plan means one per core).
+    pub fn limit_threads(&mut self, threads: usize) {
+        let threads = threads.max(1);
+        let cap = |env: &mut EnvConfig| {
+            if env.num_threads == 0 || env.num_threads > threads {
+                env.num_threads = threads;
+            }
+        };
+        self.stages.iter_mut().for_each(|s| cap(&mut s.env));
+        self.eval_targets.iter_mut().for_each(|t| cap(&mut t.env));
+        if let Some(e) = &mut self.evaluate {
+            cap(&mut e.env);
+        }
+    }
+
     /// Shrinks the plan's per-step work for a quick look at the whole pipeline (budgets are
     /// scaled separately): fewer environments, smaller and rarer updates, one evaluation
     /// episode per game. Learning is not meant to show.

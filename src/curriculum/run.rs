@@ -123,9 +123,20 @@ pub fn train(
 /// Continues a run from its newest checkpoint.
 pub fn resume(run: &RunDir, observer: &mut dyn Observer, stop: &AtomicBool) -> Result<RunSummary> {
     let (_, plan) = RunDir::open(&run.path)?;
+    resume_plan(run, &plan, observer, stop)
+}
+
+/// [`resume`] under `plan`, the run's own plan with what may change between sessions changed
+/// (a sweep's share of the cores: [`Plan::limit_threads`]).
+pub fn resume_plan(
+    run: &RunDir,
+    plan: &Plan,
+    observer: &mut dyn Observer,
+    stop: &AtomicBool,
+) -> Result<RunSummary> {
     let Some(latest) = run.latest() else {
         let log = EpisodeLog::open(&run.episodes_log(), Some(0))?;
-        return Trainer::new(&plan, run, log, TrainerState::default()).run(None, observer, stop);
+        return Trainer::new(plan, run, log, TrainerState::default()).run(None, observer, stop);
     };
     let ck = Checkpoint::read(&latest)?;
     let state: TrainerState = serde_json::from_value(ck.meta.trainer.clone())
@@ -146,7 +157,7 @@ pub fn resume(run: &RunDir, observer: &mut dyn Observer, stop: &AtomicBool) -> R
     if state.stage_finished {
         start = state.next_stage();
     }
-    let mut trainer = Trainer::new(&plan, run, log, start);
+    let mut trainer = Trainer::new(plan, run, log, start);
     let replay = replay_path(&latest);
     if !state.stage_finished && replay.exists() {
         trainer.resume_replay = Some(replay);

@@ -55,6 +55,8 @@ pub fn ensure_ready() -> Result<()> {
     READY
         .get_or_init(|| {
             let marker = dir.join(format!("ale_py-{ALE_PY_VERSION}.dist-info"));
+            // Runs of a sweep start together: one installs, the others wait for it.
+            let _lock = if marker.exists() { None } else { Some(install_lock(&dir)?) };
             if !marker.exists() {
                 if let Some(n) = NOTICE.get() {
                     n(&format!(
@@ -82,6 +84,24 @@ pub fn ensure_ready() -> Result<()> {
         })
         .clone()
         .map_err(|reason| Error::AleSetup { reason, command: install_command(&dir) })
+}
+
+/// An exclusive lock on `DIR.lock` beside an install directory, held while the value lives
+/// (closing the file releases it).
+fn install_lock(dir: &Path) -> std::result::Result<std::fs::File, String> {
+    use std::os::fd::AsRawFd;
+    let mut path = dir.as_os_str().to_owned();
+    path.push(".lock");
+    let path = PathBuf::from(path);
+    if let Some(parent) = path.parent() {
+        std::fs::create_dir_all(parent).map_err(|e| format!("{}: {e}", parent.display()))?;
+    }
+    let file = std::fs::File::create(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    // SAFETY: flock on a descriptor this function owns.
+    if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX) } != 0 {
+        return Err(format!("{}: {}", path.display(), std::io::Error::last_os_error()));
+    }
+    Ok(file)
 }
 
 fn format_py_err(py: Python<'_>, err: &PyErr) -> String {

@@ -9,8 +9,6 @@ use crate::Result;
 use crate::curriculum::run::RunDir;
 use crate::evaluation::continual::{self, Matrix, Metrics};
 
-/// Writes the run's matrix and metrics beside its log; the markdown for its report, or `None`
-/// when the run has no evaluations yet.
 /// A run's plan, episode log and evaluation matrix.
 fn load(
     run_dir: &Path,
@@ -42,6 +40,8 @@ fn normalized(cell: &crate::evaluation::continual::Cell, scale: f64) -> f64 {
     cell.human_normalized.unwrap_or(if scale > 0.0 { cell.mean / scale } else { 0.0 })
 }
 
+/// Writes the run's matrix and metrics beside its log; the markdown for its report, or `None`
+/// when the run has no evaluations yet.
 pub fn write(run_dir: &Path) -> Result<Option<String>> {
     let (plan, records, matrix) = load(run_dir)?;
     if matrix.rows.is_empty() {

@@ -187,6 +187,7 @@ mod tests {
 
 pub mod continual;
 pub mod plot;
+pub mod sweep;
 
 /// One learning curve: a stage's training episodes on one game.
 #[derive(Debug, Clone)]
