@@ -21,6 +21,10 @@ impl Problems {
     pub fn unit_open(&mut self, key: &str, v: f32) {
         self.check(key, v, (0.0..1.0).contains(&v), "in [0, 1)");
     }
+    /// In (0, 1) (shares of a batch).
+    pub fn fraction_open(&mut self, key: &str, v: f32) {
+        self.check(key, v, v > 0.0 && v < 1.0, "in (0, 1)");
+    }
     pub fn positive(&mut self, key: &str, v: f32) {
         self.check(key, v, v > 0.0, "positive");
     }

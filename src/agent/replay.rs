@@ -152,6 +152,68 @@ impl Replay {
         }
     }
 
+    /// The newest `capacity` transitions, shared evenly by the streams as [`Replay::new`]
+    /// shares them: what rehearsal keeps of a game when its stage ends. Each stream keeps its
+    /// newest entries in order; the oldest kept entry becomes an episode start, since what led
+    /// to it is gone. Priorities come along.
+    pub fn keep_newest(&self, capacity: usize) -> Replay {
+        let n = self.streams.len();
+        let cap = Self::stream_capacity(capacity, n, self.n_step).min(self.cap);
+        let mut leaves: Vec<(usize, f64)> = Vec::new();
+        let streams = self
+            .streams
+            .iter()
+            .enumerate()
+            .map(|(si, s)| {
+                let keep = (s.written as usize).min(self.cap).min(cap);
+                let first = s.written - keep as u64;
+                let mut out = Stream {
+                    game: s.game,
+                    frames: vec![0; cap * FRAME_PIXELS],
+                    action: vec![0; cap],
+                    reward: vec![0.0; cap],
+                    terminal: vec![false; cap],
+                    start: vec![true; cap],
+                    written: keep as u64,
+                };
+                for k in 0..keep {
+                    let old = ((first + k as u64) % self.cap as u64) as usize;
+                    out.frames[k * FRAME_PIXELS..(k + 1) * FRAME_PIXELS]
+                        .copy_from_slice(&s.frames[old * FRAME_PIXELS..(old + 1) * FRAME_PIXELS]);
+                    out.action[k] = s.action[old];
+                    out.reward[k] = s.reward[old];
+                    out.terminal[k] = s.terminal[old];
+                    out.start[k] = k == 0 || s.start[old];
+                    if let Some(t) = &self.tree {
+                        let p = if out.start[k] { 0.0 } else { t.get(si * self.cap + old) };
+                        leaves.push((si * cap + k, p));
+                    }
+                }
+                out
+            })
+            .collect();
+        let tree = self.tree.as_ref().map(|_| {
+            let mut t = SumTree::new(cap * n);
+            leaves.into_iter().for_each(|(i, p)| t.set(i, p));
+            t
+        });
+        Replay {
+            streams,
+            cap,
+            tree,
+            max_priority: self.max_priority,
+            alpha: self.alpha,
+            gamma: self.gamma,
+            n_step: self.n_step,
+        }
+    }
+
+    /// Tags every transition with `game` (its index among the heads of the stage that samples
+    /// it).
+    pub fn set_game(&mut self, game: u16) {
+        self.streams.iter_mut().for_each(|s| s.game = game);
+    }
+
     /// Records `obs` (one env's stacked observation) as the first of an episode.
     pub fn push_start(&mut self, stream: usize, obs: &[u8]) {
         self.write(stream, obs, true, 0, 0.0, false);
@@ -516,6 +578,32 @@ mod tests {
             Replay::read_from(&mut &bytes[..bytes.len() / 2]).is_err(),
             "a truncated file is an error"
         );
+    }
+
+    #[test]
+    fn keeping_the_newest_transitions_keeps_them_in_order_and_drops_the_rest() {
+        let mut r = Replay::new(20, &[0], true, 0.6, 0.99, 1);
+        r.push_start(0, &obs_with(1));
+        for v in 2..=30 {
+            r.push_step(0, &obs_with(v), v % 4, v as f32, false);
+        }
+        let mut kept = r.keep_newest(8);
+        kept.set_game(3);
+        assert!(kept.bytes() < r.bytes());
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(2);
+        let mut seen = std::collections::BTreeSet::new();
+        for _ in 0..60 {
+            let b = kept.sample(4, 1.0, &mut rng).unwrap();
+            for i in 0..b.len() {
+                let next = b.next_states[i * OBS_BYTES + (STACK - 1) * FRAME_PIXELS];
+                assert_eq!(b.rewards[i], f32::from(next));
+                assert_eq!(b.actions[i] as u8, next % 4);
+                assert_eq!(b.games[i], 3);
+                seen.insert(next);
+            }
+        }
+        // Frames 23..=30 are kept; 23 starts the kept memory, so no transition leads to it.
+        assert_eq!(seen.into_iter().collect::<Vec<_>>(), (24..=30).collect::<Vec<u8>>());
     }
 
     #[test]

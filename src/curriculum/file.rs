@@ -89,6 +89,35 @@ pub struct StageFile {
     pub env: Option<toml::Table>,
     /// Overrides of the curriculum's `[agent]` for this stage.
     pub agent: Option<toml::Table>,
+    /// Replay of earlier games' memories in every batch, against forgetting.
+    pub rehearse: Option<RehearseFile>,
+}
+
+/// `rehearse = { games = "previous", share = 0.25, capacity = 50000 }`: each batch of the stage
+/// draws `share` of its transitions from memories kept of games trained before it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RehearseFile {
+    /// `"previous"` (every game an earlier stage trained) or a list of such games.
+    #[serde(default = "previous_games")]
+    pub games: RehearseGames,
+    /// Share of every batch drawn from the kept memories, split evenly between their games.
+    pub share: f32,
+    /// Transitions kept of each earlier game: the newest, when the stage training it ends.
+    pub capacity: usize,
+}
+
+/// Which earlier games a stage rehearses.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum RehearseGames {
+    /// `"previous"`.
+    Word(String),
+    List(Vec<String>),
+}
+
+fn previous_games() -> RehearseGames {
+    RehearseGames::Word("previous".into())
 }
 
 /// The `[evaluate]` table: zero-shot evaluation on held-out games after training.

@@ -27,9 +27,11 @@ use std::path::Path;
 
 pub use file::{
     Budget, CurriculumFile, EvalGames, EvaluateFile, HeadKind, InitFile, NetworkFile,
-    OnHeadMismatch, PartInit, Schedule, StageFile,
+    OnHeadMismatch, PartInit, RehearseFile, RehearseGames, Schedule, StageFile,
 };
-pub use plan::{EvalTarget, EvaluatePlan, Plan, Source, StagePlan, quick};
+pub use plan::{
+    EvalTarget, EvaluatePlan, Plan, Rehearsal, RehearsedGame, Source, StagePlan, quick,
+};
 
 use crate::{Error, Result};
 

@@ -44,6 +44,30 @@ impl EvalTarget {
     }
 }
 
+/// An earlier game a stage rehearses.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RehearsedGame {
+    /// As an evaluation labels it: the name, with mode and difficulty where not the default.
+    pub label: String,
+    pub game: GameSpec,
+    /// The stage whose memory of it is kept: the last one before that trains it.
+    pub from_stage: usize,
+    /// Its environments there (one replay stream each).
+    pub num_envs: usize,
+}
+
+/// Replay of earlier games in a stage's batches, resolved.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Rehearsal {
+    pub games: Vec<RehearsedGame>,
+    /// Transitions of every batch drawn from the kept memories (the rest from the stage's
+    /// own games), split evenly between them.
+    pub batch: usize,
+    pub share: f32,
+    /// Transitions kept of each game.
+    pub capacity: usize,
+}
+
 /// A validated stage.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StagePlan {
@@ -61,6 +85,8 @@ pub struct StagePlan {
     /// Convolutions that get no gradient.
     pub freeze_layers: usize,
     pub on_head_mismatch: OnHeadMismatch,
+    #[serde(default)]
+    pub rehearse: Option<Rehearsal>,
 }
 
 /// Zero-shot evaluation after training, resolved.
@@ -222,6 +248,17 @@ impl Plan {
                 st.env.repeat_action_probability,
                 flavour
             );
+            if let Some(r) = &st.rehearse {
+                let games: Vec<&str> = r.games.iter().map(|g| g.label.as_str()).collect();
+                let _ = writeln!(
+                    s,
+                    "     rehearses {}: {} of every {} transitions a batch (newest {} kept of each)",
+                    games.join(", "),
+                    r.batch,
+                    st.dqn.batch_size,
+                    r.capacity
+                );
+            }
         }
         if let Some(e) = &self.evaluate {
             let games: Vec<&str> = e.games.iter().map(|g| g.name.as_str()).collect();

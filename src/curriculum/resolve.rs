@@ -50,9 +50,15 @@ pub(super) fn resolve(file: &CurriculumFile, ctx: &Ctx, scale: f64) -> Result<Pl
     for (si, st) in file.stages.iter().enumerate() {
         let plan = resolve_stage(si, st, &stages, &defaults, ctx, scale)?;
         let schedule = st.schedule.unwrap_or(file.schedule);
-        if schedule == Schedule::Sequential && plan.games.len() > 1 {
-            stages.extend(sequential(plan, stages.len()));
+        let expanded = if schedule == Schedule::Sequential && plan.games.len() > 1 {
+            sequential(plan, stages.len())
         } else {
+            vec![plan]
+        };
+        for mut plan in expanded {
+            if let Some(r) = &st.rehearse {
+                plan.rehearse = rehearsal(r, &plan, &stages, ctx)?;
+            }
             stages.push(plan);
         }
     }
@@ -221,7 +227,79 @@ fn resolve_stage(
         head: init.head,
         freeze_layers,
         on_head_mismatch: init.on_head_mismatch,
+        rehearse: None,
     })
+}
+
+/// What `stage` rehearses of the games the `earlier` stages trained (`None`: nothing yet, as
+/// in a sequential stage's first game).
+fn rehearsal(
+    r: &super::RehearseFile,
+    stage: &StagePlan,
+    earlier: &[StagePlan],
+    ctx: &Ctx,
+) -> Result<Option<super::Rehearsal>> {
+    let here = |m: String| ctx.err(&["rehearse"], format!("`{}`: rehearse.{m}", stage.name));
+    let mut p = Problems::default();
+    p.fraction_open("share", r.share);
+    p.at_least_one("capacity", r.capacity as u64);
+    if let Some(m) = p.0.first() {
+        return Err(here(m.clone()));
+    }
+    let batch = (r.share * stage.dqn.batch_size as f32).round() as usize;
+    if batch == 0 || batch >= stage.dqn.batch_size {
+        return Err(here(format!(
+            "share: {} of a batch of {} is {batch} transitions; it must leave at least one for the stage's own games and take at least one",
+            r.share, stage.dqn.batch_size
+        )));
+    }
+    // Every game an earlier stage trained, by label, kept from the last stage that trains it.
+    let mut trained: Vec<super::RehearsedGame> = Vec::new();
+    for (si, s) in earlier.iter().enumerate() {
+        for g in &s.games {
+            let label = EvalTarget::new(g, &s.env, true).label;
+            trained.retain(|t| t.label != label);
+            trained.push(super::RehearsedGame {
+                label,
+                game: g.clone(),
+                from_stage: si,
+                num_envs: s.env.num_envs,
+            });
+        }
+    }
+    let own: Vec<String> =
+        stage.games.iter().map(|g| EvalTarget::new(g, &stage.env, true).label).collect();
+    let games: Vec<super::RehearsedGame> = match &r.games {
+        super::RehearseGames::Word(w) if w == "previous" => {
+            trained.into_iter().filter(|t| !own.contains(&t.label)).collect()
+        }
+        super::RehearseGames::Word(w) => {
+            return Err(here(format!("games: write \"previous\" or a list of games, not \"{w}\"")));
+        }
+        super::RehearseGames::List(names) => {
+            let mut out = Vec::new();
+            for name in names {
+                let spec = resolve_game(name, ctx)?;
+                let found = trained.iter().rev().find(|t| t.game.name == spec.name);
+                match found {
+                    Some(t) if !own.contains(&t.label) => out.push(t.clone()),
+                    Some(_) => {
+                        return Err(here(format!("games: `{name}` is this stage's own game")));
+                    }
+                    None => {
+                        return Err(here(format!(
+                            "games: no stage before this one trains `{name}`"
+                        )));
+                    }
+                }
+            }
+            out
+        }
+    };
+    if games.is_empty() {
+        return Ok(None);
+    }
+    Ok(Some(super::Rehearsal { games, batch, share: r.share, capacity: r.capacity }))
 }
 
 /// Exactly one positive budget, scaled (never below 1).

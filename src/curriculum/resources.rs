@@ -29,6 +29,8 @@ pub struct MemoryEstimate {
     /// The stage with the largest need (index into the plan's stages).
     pub stage: usize,
     pub replay: u64,
+    /// Memories kept of earlier games that the stage rehearses (u8 frames, as the replay).
+    pub rehearsal: u64,
     pub envs: u64,
     /// Parameters, target copy, gradients and Adam's moments, plus the learner's batch buffers.
     pub learner: u64,
@@ -37,14 +39,19 @@ pub struct MemoryEstimate {
 
 impl MemoryEstimate {
     pub fn total(&self) -> u64 {
-        self.replay + self.envs + self.learner + self.base
+        self.replay + self.rehearsal + self.envs + self.learner + self.base
     }
 
     /// `replay 7.1 GiB + environments 0.0 GiB + ...`, for messages and `uga check`.
     pub fn detail(&self) -> String {
         use crate::error::gib;
+        let rehearsal = if self.rehearsal > 0 {
+            format!(" + rehearsal {}", gib(self.rehearsal))
+        } else {
+            String::new()
+        };
         format!(
-            "replay {} + environments {} + learner {} + process {}",
+            "replay {}{rehearsal} + environments {} + learner {} + process {}",
             gib(self.replay),
             gib(self.envs),
             gib(self.learner),
@@ -69,13 +76,21 @@ pub fn estimate(plan: &Plan) -> MemoryEstimate {
                     Replay::bytes_for(capacity, s.env.num_envs, d.prioritized, d.n_step) as u64
                 })
                 .sum();
+            // A kept memory's streams are its source stage's environments.
+            let rehearsal: u64 = s.rehearse.as_ref().map_or(0, |r| {
+                let kept = |g: &super::RehearsedGame| {
+                    let d = &plan.stages[g.from_stage].dqn;
+                    Replay::bytes_for(r.capacity, g.num_envs, d.prioritized, d.n_step) as u64
+                };
+                r.games.iter().map(kept).sum()
+            });
             let per_env = |kind: &GameKind| match kind {
                 GameKind::Toy(_) => TOY_ENV_BYTES,
                 _ => ALE_ENV_BYTES,
             };
             let envs = s.games.iter().map(|g| per_env(&g.kind) * s.env.num_envs as u64).sum();
             let learner = params * 4 * 6 + d.batch_size as u64 * LEARNER_BYTES_PER_SAMPLE;
-            MemoryEstimate { stage: i, replay, envs, learner, base: BASE_BYTES }
+            MemoryEstimate { stage: i, replay, rehearsal, envs, learner, base: BASE_BYTES }
         })
         .max_by_key(MemoryEstimate::total)
         .expect("a plan has stages")

@@ -379,7 +379,7 @@ impl<'a> Trainer<'a> {
         let mut meter = StageMeter::new(self.state.stage_steps);
         while self.budget_done(stage) < 1.0 {
             if stop.load(Ordering::Relaxed) {
-                self.save(&agent, &self.run.progress_checkpoint(), &world.replays)?;
+                self.save(&agent, &self.run.progress_checkpoint(), world.own_replays())?;
                 return Err(Error::Interrupted);
             }
             let steps_before = self.state.stage_steps;
@@ -391,9 +391,10 @@ impl<'a> Trainer<'a> {
                 self.evaluate_all(index, &mut agent, false, observer)?;
             }
             if crossed(steps_before, self.state.stage_steps, self.plan.checkpoint_every) {
-                self.save(&agent, &self.run.progress_checkpoint(), &world.replays)?;
+                self.save(&agent, &self.run.progress_checkpoint(), world.own_replays())?;
             }
         }
+        self.keep_for_rehearsal(index, &world)?;
         Ok(agent)
     }
 
@@ -416,7 +417,10 @@ impl<'a> Trainer<'a> {
                 .iter()
                 .map(|g| GameHead::new(g, agent.num_actions()))
                 .collect::<Result<_>>()?,
-            batch_sizes: batch_shares(dqn.batch_size, &stage.weights),
+            batch_sizes: batch_shares(
+                dqn.batch_size - stage.rehearse.as_ref().map_or(0, |r| r.batch),
+                &stage.weights,
+            ),
             frame_skip: stage.env.frame_skip.max(1) as u64,
             update_every: dqn.update_every,
             pending_updates: 0.0,
@@ -454,7 +458,72 @@ impl<'a> Trainer<'a> {
                 replay.push_start(i, frame);
             }
         }
+        if let Some(r) = &stage.rehearse {
+            self.add_rehearsal(r, dqn.batch_size, agent, &mut world, observer)?;
+        }
         Ok(world)
+    }
+
+    /// Where the memory kept of `game` when stage `from_stage` ended lives.
+    fn kept_memory_path(&self, from_stage: usize, label: &str) -> PathBuf {
+        let safe: String =
+            label.chars().map(|c| if c.is_ascii_alphanumeric() { c } else { '_' }).collect();
+        self.run.path.join("rehearsal").join(format!("stage-{}-{safe}.replay", from_stage + 1))
+    }
+
+    /// The kept memories of the games a stage rehearses, after its own games: each one more
+    /// head (its legal actions) and an even part of the batch's rehearsal share.
+    fn add_rehearsal(
+        &self,
+        r: &super::Rehearsal,
+        batch_size: usize,
+        agent: &Agent,
+        world: &mut World,
+        observer: &mut dyn Observer,
+    ) -> Result<()> {
+        let shares = batch_shares(r.batch, &vec![1.0 / r.games.len() as f32; r.games.len()]);
+        for (kept, share) in r.games.iter().zip(shares) {
+            let path = self.kept_memory_path(kept.from_stage, &kept.label);
+            let mut memory = Self::load_replays(&path, 1)?.pop().expect("one memory");
+            memory.set_game(world.heads.len() as u16);
+            world.heads.push(GameHead::new(&kept.game, agent.num_actions())?);
+            world.replays.push(memory);
+            world.batch_sizes.push(share);
+        }
+        observer.notice(&format!(
+            "rehearsing {} ({} of every {} transitions a batch)",
+            r.games.iter().map(|g| g.label.as_str()).collect::<Vec<_>>().join(", "),
+            r.batch,
+            batch_size
+        ));
+        Ok(())
+    }
+
+    /// At the end of stage `index`, the newest transitions of each of its games that a later
+    /// stage rehearses, written beside the checkpoints (before the stage's own, so that a
+    /// resume after it finds them).
+    fn keep_for_rehearsal(&self, index: usize, world: &World) -> Result<()> {
+        let stage = &self.plan.stages[index];
+        for (g, game) in stage.games.iter().enumerate() {
+            let label = EvalTarget::new(game, &stage.env, true).label;
+            let capacity = self
+                .plan
+                .stages
+                .iter()
+                .filter_map(|s| s.rehearse.as_ref())
+                .filter(|r| r.games.iter().any(|k| k.from_stage == index && k.label == label))
+                .map(|r| r.capacity)
+                .max();
+            if let Some(capacity) = capacity {
+                let kept = world.replays[g].keep_newest(capacity);
+                let path = self.kept_memory_path(index, &label);
+                crate::fsutil::write_atomic_with(&path, |w| {
+                    w.write_all(&1u64.to_le_bytes())?;
+                    kept.write_to(w)
+                })?;
+            }
+        }
+        Ok(())
     }
 
     /// The environments' steps into memory; every count advances, every finished episode is
@@ -728,6 +797,12 @@ struct Acted {
 }
 
 impl World {
+    /// The memories of the stage's own games (kept memories of rehearsed games follow them
+    /// and are saved once, when their stage ends).
+    fn own_replays(&self) -> &[Replay] {
+        &self.replays[..self.envs.len()]
+    }
+
     /// Acts in every game and sends the actions, so that all games' environments step at once
     /// (ale-py's C++ threads).
     fn act_and_send(&mut self, agent: &mut Agent) -> Result<Vec<Acted>> {
