@@ -7,7 +7,7 @@ use std::time::Instant;
 use rand::{Rng, SeedableRng};
 
 use crate::Result;
-use crate::agent::{Agent, DqnConfig, GameHead, LearnerKind, Preset, Replay};
+use crate::agent::{Agent, Batch, DqnConfig, GameHead, LearnerKind, Preset, Replay};
 use crate::env::{self, EnvConfig, OBS_BYTES, toy::ToyGame};
 use crate::model::QNetworkConfig;
 
@@ -269,6 +269,8 @@ fn learner_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Resul
             ],
         ));
     }
+    rehearsal_figures(cfg, &replay, &ours, &agents, report);
+    ewc_figures(cfg, &replay, &head, report);
     let (med, min) = median_min(act_times);
     let mut fields = vec![("median", format!("{med:.2}")), ("min", format!("{min:.2}"))];
     if !act_ratios.is_empty() {
@@ -277,6 +279,106 @@ fn learner_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Resul
     }
     report(&Figure::new("act16_ms", &fields));
     Ok(())
+}
+
+/// What rehearsal adds to an update: a batch drawn from the stage's memory against one drawn
+/// three quarters from it and a quarter from two kept memories of earlier games, next to the
+/// host learner's update at that batch size.
+fn rehearsal_figures(
+    cfg: &BenchConfig,
+    replay: &Replay,
+    update_times: &[Vec<f64>],
+    agents: &[(usize, LearnerKind, Agent)],
+    report: &mut impl FnMut(&Figure),
+) {
+    // The stage's memory (a copy) and two kept memories of earlier games.
+    let memories: Vec<Replay> = (0..=2u16)
+        .map(|g| {
+            let mut k = replay.keep_newest(if g == 0 { 20_000 } else { 10_000 });
+            k.set_game(g);
+            k
+        })
+        .collect();
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(1);
+    let mut time = |memories: &[Replay], sizes: &[usize]| {
+        let mut times = Vec::new();
+        for _ in 0..cfg.iters.max(5) {
+            let t = Instant::now();
+            let batch = crate::curriculum::run::sample_mixed(memories, sizes, 0.4, &mut rng);
+            std::hint::black_box(batch.expect("the memories hold enough"));
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        median_min(times).0
+    };
+    for &batch in &cfg.batches {
+        let rehearsed = (batch as f32 * 0.25).round() as usize;
+        let plain = time(&memories[..1], &[batch]);
+        let mixed = time(&memories, &[batch - rehearsed, rehearsed / 2, rehearsed - rehearsed / 2]);
+        let update = agents
+            .iter()
+            .zip(update_times)
+            .find(|((b, l, _), _)| *b == batch && *l == LearnerKind::Host)
+            .map(|(_, t)| median_min(t.clone()).0);
+        let mut fields = vec![
+            ("batch", batch.to_string()),
+            ("rehearsed", rehearsed.to_string()),
+            ("plain_ms", format!("{plain:.2}")),
+            ("mixed_ms", format!("{mixed:.2}")),
+        ];
+        if let Some(u) = update {
+            fields.push(("update_ms", format!("{u:.1}")));
+            fields.push(("extra_of_update", format!("{:.3}", (mixed - plain) / u)));
+        }
+        report(&Figure::new("rehearsal_batch_ms", &fields));
+    }
+}
+
+/// What elastic weight consolidation adds to an update on the host learner: the same update
+/// with every parameter anchored, against none.
+fn ewc_figures(
+    cfg: &BenchConfig,
+    replay: &Replay,
+    head: &GameHead,
+    report: &mut impl FnMut(&Figure),
+) {
+    let Ok(device) = crate::agent::device("flex") else { return };
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(2);
+    let ewc =
+        crate::agent::ewc::EwcConfig { lambda: 1e6, fisher_batches: 4, online: false, decay: 1.0 };
+    for &batch in &cfg.batches {
+        let dqn = DqnConfig { batch_size: batch, ..DqnConfig::preset(Preset::Paper) };
+        let mut plain =
+            Agent::with_learner(QNetworkConfig::new(), dqn.clone(), &device, 0, LearnerKind::Host);
+        let dqn = DqnConfig { ewc: Some(ewc.clone()), ..dqn };
+        let mut anchored =
+            Agent::with_learner(QNetworkConfig::new(), dqn, &device, 0, LearnerKind::Host);
+        let batches: Vec<Batch> =
+            (0..4).filter_map(|_| replay.sample(batch, 1.0, &mut rng)).collect();
+        let fisher = anchored.fisher(batches, std::slice::from_ref(head));
+        anchored.consolidate(fisher);
+        let time = |agent: &mut Agent, rng: &mut rand_pcg::Pcg64| {
+            let mut times = Vec::new();
+            for i in 0..cfg.iters + 2 {
+                let b = replay.sample(batch, 0.4, rng).expect("replay holds enough");
+                let t = Instant::now();
+                agent.update(b, std::slice::from_ref(head));
+                if i >= 2 {
+                    times.push(t.elapsed().as_secs_f64() * 1e3);
+                }
+            }
+            median_min(times).0
+        };
+        let (p, e) = (time(&mut plain, &mut rng), time(&mut anchored, &mut rng));
+        report(&Figure::new(
+            "ewc_update_ms",
+            &[
+                ("batch", batch.to_string()),
+                ("plain", format!("{p:.1}")),
+                ("ewc", format!("{e:.1}")),
+                ("ratio", format!("{:.3}", e / p)),
+            ],
+        ));
+    }
 }
 
 fn toy_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Result<()> {

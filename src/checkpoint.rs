@@ -32,6 +32,10 @@ pub struct Meta {
     pub frozen_head: bool,
     /// Whatever the trainer needs to resume (stage, progress, run seed).
     pub trainer: serde_json::Value,
+    /// Elastic weight consolidation: each anchored parameter's constant term (its Fisher and
+    /// weighted anchor are the tensors `ewc.fisher.PATH` and `ewc.weighted.PATH`).
+    #[serde(default)]
+    pub ewc_constants: std::collections::BTreeMap<String, f64>,
 }
 
 /// A checkpoint read from disk.
@@ -84,6 +88,15 @@ pub fn save(agent: &Agent, trainer: serde_json::Value, path: &Path) -> Result<()
                 .push((format!("adam.v_max.{path}"), HostTensor { shape, data: m.v_max.clone() }));
         }
     }
+    for (path, a) in &agent.ewc.by_path {
+        let shape = vec![a.fisher.len()];
+        tensors.push((
+            format!("ewc.fisher.{path}"),
+            HostTensor { shape: shape.clone(), data: a.fisher.clone() },
+        ));
+        tensors
+            .push((format!("ewc.weighted.{path}"), HostTensor { shape, data: a.weighted.clone() }));
+    }
     let meta = Meta {
         format: FORMAT,
         net: agent.net.clone(),
@@ -94,6 +107,7 @@ pub fn save(agent: &Agent, trainer: serde_json::Value, path: &Path) -> Result<()
         frozen_conv_layers: agent.frozen_conv_layers,
         frozen_head: agent.frozen_head,
         trainer,
+        ewc_constants: agent.ewc.by_path.iter().map(|(p, a)| (p.clone(), a.constant)).collect(),
     };
     let json = serde_json::to_string(&meta).map_err(|e| Error::checkpoint(path, e.to_string()))?;
     let bytes = serialize(&tensors, Some(HashMap::from([("uga".to_string(), json)])))
@@ -191,7 +205,23 @@ impl Checkpoint {
                 .unwrap_or_default();
             agent.optim.moments.insert(path, optim::Moments { m: m.data, v, v_max });
         }
+        agent.ewc = self.ewc_anchors();
         Ok(agent)
+    }
+
+    /// The elastic-weight-consolidation anchors saved with the agent (empty if none).
+    pub fn ewc_anchors(&self) -> crate::agent::ewc::Anchors {
+        let mut anchors = crate::agent::ewc::Anchors::default();
+        for (path, fisher) in self.prefixed("ewc.fisher.") {
+            let weighted = self.tensors.get(&format!("ewc.weighted.{path}"));
+            let anchor = crate::agent::ewc::Anchor {
+                fisher: fisher.data,
+                weighted: weighted.map(|t| t.data.clone()).unwrap_or_default(),
+                constant: self.meta.ewc_constants.get(&path).copied().unwrap_or(0.0),
+            };
+            anchors.by_path.insert(path, anchor);
+        }
+        anchors
     }
 }
 

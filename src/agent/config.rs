@@ -93,6 +93,8 @@ pub struct DqnConfig {
     pub huber_delta: f32,
     /// Learner sees clipped rewards (sign, as in Nature DQN). Raw scores are always logged.
     pub clip_rewards: bool,
+    /// Elastic weight consolidation against forgetting earlier stages (none by default).
+    pub ewc: Option<super::ewc::EwcConfig>,
 }
 
 impl Default for DqnConfig {
@@ -131,6 +133,7 @@ impl DqnConfig {
                 n_step: 1,
                 huber_delta: 1.0,
                 clip_rewards: true,
+                ewc: None,
             },
             Preset::Nature => Self {
                 batch_size: 32,
@@ -159,6 +162,7 @@ impl DqnConfig {
                 n_step: 1,
                 huber_delta: 1.0,
                 clip_rewards: true,
+                ewc: None,
             },
         }
     }
@@ -217,6 +221,9 @@ impl DqnConfig {
         p.positive("priority_eps", self.priority_eps);
         p.at_least_one("n_step", self.n_step as u64);
         p.positive("huber_delta", self.huber_delta);
+        if let Some(e) = &self.ewc {
+            e.check(&mut p);
+        }
         p.0
     }
 }

@@ -2,6 +2,8 @@
 //! actions, Huber loss weighted by importance weights, a fused Adam step, then the target
 //! network follows (soft or hard).
 
+use std::collections::BTreeMap;
+
 use burn::prelude::*;
 
 use super::config::TargetUpdate;
@@ -25,14 +27,39 @@ fn states(data: &[u8], frame_difference: bool, device: &Device) -> Input {
     Input::from_u8(data, frame_difference, device)
 }
 
+/// Gradients on the host by parameter path.
+pub type Grads = BTreeMap<String, Vec<f32>>;
+
 impl Agent {
-    /// One gradient step on `batch`; `heads[g]` gives game `g`'s legal actions.
+    /// One gradient step on `batch`; `heads[g]` gives game `g`'s legal actions. With anchors
+    /// from earlier stages (elastic weight consolidation) their penalty's gradient joins the
+    /// TD loss's before the optimizer sees it.
     pub fn update(&mut self, batch: Batch, heads: &[GameHead]) -> UpdateStats {
-        let masks: Vec<bool> =
-            batch.games.iter().flat_map(|&g| heads[g as usize].mask.iter().copied()).collect();
-        let stats = match self.nets {
-            Networks::Modules { .. } => self.update_modules(batch, &masks),
-            Networks::Host { .. } => self.update_host(batch, &masks),
+        let (mut stats, mut grads) = self.td_gradients(batch, heads);
+        if let Some(cfg) = &self.dqn.ewc
+            && !self.ewc.by_path.is_empty()
+        {
+            match &self.nets {
+                Networks::Host { online, .. } => {
+                    self.ewc.add_gradient(cfg.lambda, &mut grads, |p| {
+                        online.get(p).map(|t| t.data.as_slice())
+                    })
+                }
+                Networks::Modules { online, .. } => {
+                    let theta = params::collect(&online.valid());
+                    self.ewc.add_gradient(cfg.lambda, &mut grads, |p| {
+                        theta.get(p).map(|t| t.data.as_slice())
+                    })
+                }
+            }
+        }
+        stats.grad_norm = match &mut self.nets {
+            Networks::Host { online, .. } => self.optim.step_host_by_path(online, grads, &self.dqn),
+            Networks::Modules { online, .. } => {
+                let (new_online, norm) = self.optim.step_by_path(online.clone(), grads, &self.dqn);
+                *online = new_online;
+                norm
+            }
         };
         self.counters.updates += 1;
         self.follow_target();
@@ -43,8 +70,46 @@ impl Agent {
         stats
     }
 
+    /// The TD loss's gradients on `batch` by parameter path, and what the loss measured
+    /// (`grad_norm` is left for the optimizer step to fill in). Nothing changes.
+    pub fn td_gradients(&mut self, batch: Batch, heads: &[GameHead]) -> (UpdateStats, Grads) {
+        let masks: Vec<bool> =
+            batch.games.iter().flat_map(|&g| heads[g as usize].mask.iter().copied()).collect();
+        match self.nets {
+            Networks::Modules { .. } => self.gradients_modules(batch, &masks),
+            Networks::Host { .. } => self.gradients_host(batch, &masks),
+        }
+    }
+
+    /// The diagonal Fisher information of the TD loss: the mean of the squared gradients of
+    /// `batches`, by parameter path.
+    pub fn fisher(
+        &mut self,
+        batches: impl IntoIterator<Item = Batch>,
+        heads: &[GameHead],
+    ) -> Grads {
+        let mut sum = Grads::new();
+        let mut n = 0usize;
+        for batch in batches {
+            let (_, grads) = self.td_gradients(batch, heads);
+            super::ewc::accumulate_squares(&mut sum, &grads);
+            n += 1;
+        }
+        let scale = 1.0 / n.max(1) as f32;
+        sum.values_mut().for_each(|v| v.iter_mut().for_each(|x| *x *= scale));
+        sum
+    }
+
+    /// Anchors the current weights with `fisher` for the stages that follow
+    /// ([`super::ewc::Anchors::consolidate`]); a no-op without `agent.ewc`.
+    pub fn consolidate(&mut self, fisher: Grads) {
+        let Some(cfg) = self.dqn.ewc.clone() else { return };
+        let theta = self.online_params();
+        self.ewc.consolidate(fisher, |p| theta.get(p).map(|t| t.data.clone()), &cfg);
+    }
+
     /// The CPU learner: the network's own forward and backward on host memory.
-    fn update_host(&mut self, batch: Batch, masks: &[bool]) -> UpdateStats {
+    fn gradients_host(&mut self, batch: Batch, masks: &[bool]) -> (UpdateStats, Grads) {
         let Networks::Host { online, target } = &mut self.nets else {
             unreachable!("host networks")
         };
@@ -90,12 +155,12 @@ impl Agent {
             .sum::<f32>()
             / b as f32;
         let mean_q = q.iter().sum::<f32>() / q.len() as f32;
-        let grad_norm = self.optim.step_host(online, grads, &self.dqn);
-        UpdateStats { loss, td_errors, grad_norm, mean_q }
+        let grads: Grads = grads.into_iter().map(|(k, t)| (k, t.data)).collect();
+        (UpdateStats { loss, td_errors, grad_norm: 0.0, mean_q }, grads)
     }
 
     /// Burn's autodiff on Burn modules (any backend).
-    fn update_modules(&mut self, batch: Batch, masks: &[bool]) -> UpdateStats {
+    fn gradients_modules(&mut self, batch: Batch, masks: &[bool]) -> (UpdateStats, Grads) {
         let Networks::Modules { online, target } = &mut self.nets else {
             unreachable!("module networks")
         };
@@ -135,10 +200,8 @@ impl Agent {
         let mean_q: f32 =
             q.inner().mean().into_data().convert::<f32>().try_into_vec::<f32>().expect("f32")[0];
 
-        let grads = loss.backward();
-        let (new_online, grad_norm) = self.optim.step(online.clone(), &grads, &self.dqn);
-        *online = new_online;
-        UpdateStats { loss: loss_value, td_errors, grad_norm, mean_q }
+        let grads = super::optim::grads_by_path(online, &loss.backward());
+        (UpdateStats { loss: loss_value, td_errors, grad_norm: 0.0, mean_q }, grads)
     }
 
     fn follow_target(&mut self) {

@@ -2,6 +2,7 @@
 //! per-game legal actions. [`replay`] holds its memory, [`learner`] its update.
 
 pub mod config;
+pub mod ewc;
 pub mod learner;
 pub mod optim;
 pub mod replay;
@@ -160,6 +161,8 @@ pub struct Agent {
     /// Leading conv layers of the encoder that get no gradient (0..=3).
     pub frozen_conv_layers: usize,
     pub frozen_head: bool,
+    /// What earlier stages anchored (elastic weight consolidation); empty: no penalty.
+    pub ewc: ewc::Anchors,
     device: Device,
     recent_losses: Vec<f32>,
     /// The host learner's buffers, kept between updates and acting steps.
@@ -203,6 +206,7 @@ impl Agent {
             frozen_head: false,
             device: device.clone(),
             recent_losses: Vec::new(),
+            ewc: ewc::Anchors::default(),
             workspace: Default::default(),
             online_conv: Default::default(),
         }

@@ -82,13 +82,29 @@ impl ModuleMapper for Apply<'_> {
     }
 }
 
+/// The gradients of `module`'s parameters in `grads`, on the host by parameter path (a frozen
+/// parameter has none).
+pub fn grads_by_path<M: Module>(module: &M, grads: &Gradients) -> BTreeMap<String, Vec<f32>> {
+    let mut by_path = GradsByPath { grads, stack: Vec::new(), out: BTreeMap::new() };
+    module.visit(&mut by_path);
+    by_path.out
+}
+
 impl Adam {
     /// One step on every parameter of `module` that has a gradient. Returns the module and the
     /// gradients' global norm before clipping.
     pub fn step<M: Module>(&mut self, module: M, grads: &Gradients, cfg: &DqnConfig) -> (M, f32) {
-        let mut by_path = GradsByPath { grads, stack: Vec::new(), out: BTreeMap::new() };
-        module.visit(&mut by_path);
-        let grads = by_path.out;
+        let grads = grads_by_path(&module, grads);
+        self.step_by_path(module, grads, cfg)
+    }
+
+    /// [`Adam::step`] with the gradients already on the host by path.
+    pub fn step_by_path<M: Module>(
+        &mut self,
+        module: M,
+        grads: BTreeMap<String, Vec<f32>>,
+        cfg: &DqnConfig,
+    ) -> (M, f32) {
         let (norm, clip) = self.begin_step(&grads, cfg);
         let module = module.map(&mut Apply { opt: self, cfg, clip, grads, stack: Vec::new() });
         (module, norm)
@@ -103,6 +119,16 @@ impl Adam {
     ) -> f32 {
         let grads: BTreeMap<String, Vec<f32>> =
             grads.into_iter().map(|(k, t)| (k, t.data)).collect();
+        self.step_host_by_path(params, grads, cfg)
+    }
+
+    /// [`Adam::step_host`] with the gradients by path.
+    pub fn step_host_by_path(
+        &mut self,
+        params: &mut NamedParams,
+        grads: BTreeMap<String, Vec<f32>>,
+        cfg: &DqnConfig,
+    ) -> f32 {
         let (norm, clip) = self.begin_step(&grads, cfg);
         for (path, g) in grads {
             let p = &mut params

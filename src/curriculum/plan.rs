@@ -248,6 +248,18 @@ impl Plan {
                 st.env.repeat_action_probability,
                 flavour
             );
+            if let Some(e) = &st.dqn.ewc {
+                let online = if e.online {
+                    format!(", online with decay {}", e.decay)
+                } else {
+                    String::new()
+                };
+                let _ = writeln!(
+                    s,
+                    "     elastic weight consolidation: lambda {}, Fisher from {} batches at the stage's end{online}",
+                    e.lambda, e.fisher_batches
+                );
+            }
             if let Some(r) = &st.rehearse {
                 let games: Vec<&str> = r.games.iter().map(|g| g.label.as_str()).collect();
                 let _ = writeln!(

@@ -281,6 +281,10 @@ impl<'a> Trainer<'a> {
             Source::Stage(j) => {
                 let p = self.run.stage_checkpoint(*j);
                 let ck = Checkpoint::read(&p)?;
+                // What the stages before anchored goes on with the weights they trained.
+                if stage.dqn.ewc.is_some() {
+                    agent.ewc = ck.ewc_anchors();
+                }
                 Some((p, ck.online()))
             }
             Source::Checkpoint(p) => Some((p.clone(), Checkpoint::read(p)?.online())),
@@ -395,6 +399,7 @@ impl<'a> Trainer<'a> {
             }
         }
         self.keep_for_rehearsal(index, &world)?;
+        self.consolidate(index, &mut agent, &world)?;
         Ok(agent)
     }
 
@@ -462,6 +467,30 @@ impl<'a> Trainer<'a> {
             self.add_rehearsal(r, dqn.batch_size, agent, &mut world, observer)?;
         }
         Ok(world)
+    }
+
+    /// Elastic weight consolidation at the end of stage `index`: the Fisher information of
+    /// its TD loss over `fisher_batches` batches of its own memories anchors the weights it
+    /// ended with (saved with the stage's checkpoint).
+    fn consolidate(&self, index: usize, agent: &mut Agent, world: &World) -> Result<()> {
+        let Some(cfg) = &self.plan.stages[index].dqn.ewc else { return Ok(()) };
+        let own = world.own_replays();
+        let sizes = &world.batch_sizes[..own.len()];
+        let mut rng = <rand_pcg::Pcg64 as rand::SeedableRng>::seed_from_u64(
+            self.plan.seed.wrapping_add(31 * index as u64),
+        );
+        let batches: Vec<Batch> = (0..cfg.fisher_batches)
+            .filter_map(|_| sample_mixed(own, sizes, 1.0, &mut rng).map(|(b, _)| b))
+            .collect();
+        if batches.is_empty() {
+            return Err(Error::Invalid(format!(
+                "stage `{}` ended with too little memory for elastic weight consolidation's Fisher estimate; raise its budget",
+                self.plan.stages[index].name
+            )));
+        }
+        let fisher = agent.fisher(batches, &world.heads);
+        agent.consolidate(fisher);
+        Ok(())
     }
 
     /// Where the memory kept of `game` when stage `from_stage` ended lives.
@@ -853,8 +882,11 @@ impl StageMeter {
     fn mean_loss(&self) -> Option<f32> {
         (self.loss_n > 0).then(|| (self.loss_sum / self.loss_n as f64) as f32)
     }
+    /// Agent steps per second of the stage so far; 0 in its first half second, when a rate
+    /// over a few steps would mean nothing.
     fn steps_per_s(&self, stage_steps: u64) -> f64 {
-        (stage_steps - self.start_steps) as f64 / self.started.elapsed().as_secs_f64().max(1e-9)
+        let elapsed = self.started.elapsed().as_secs_f64();
+        if elapsed < 0.5 { 0.0 } else { (stage_steps - self.start_steps) as f64 / elapsed }
     }
     /// Mean raw return of the stage's last 100 episodes.
     fn mean_return(&self) -> Option<f64> {
@@ -884,7 +916,7 @@ fn batch_shares(total: usize, weights: &[f32]) -> Vec<usize> {
 }
 
 /// One batch mixing the games' memories by their shares; returns each game's span in it.
-fn sample_mixed(
+pub(crate) fn sample_mixed(
     replays: &[Replay],
     sizes: &[usize],
     beta: f32,
