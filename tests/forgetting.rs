@@ -57,3 +57,78 @@ fn rehearsal_and_ewc_each_forget_less_than_plain_sequential_training() {
     assert!(rehearsal < plain - 2.0, "rehearsal forgets less: {rehearsal} vs {plain}");
     assert!(ewc < plain - 2.0, "EWC forgets less: {ewc} vs {plain}");
 }
+
+const BOTH: &str = r#"
+name = "both"
+seed = 3
+preset = "nature"
+[agent]
+batch_size = 16
+learning_starts = 64
+update_every = 8
+replay_capacity = 4000
+epsilon_decay_steps = 300
+target_update = { kind = "hard", every = 10 }
+ewc = { lambda = 1e6, fisher_batches = 4 }
+[env]
+num_envs = 4
+[[stage]]
+name = "dodge"
+games = ["ToyDodge"]
+budget = { steps = 400 }
+[[stage]]
+name = "shoot"
+games = ["ToyShoot"]
+budget = { steps = 800 }
+init = { from = "previous", encoder = "load", head = "load" }
+rehearse = { share = 0.25, capacity = 200 }
+"#;
+
+/// Stops the run a little way into its second stage and keeps the notices.
+struct StopInSecondStage<'a> {
+    stop: &'a AtomicBool,
+    notices: Vec<String>,
+}
+
+impl run::Observer for StopInSecondStage<'_> {
+    fn progress(&mut self, p: &run::Progress) {
+        if p.stage == 1 && p.steps > 200 {
+            self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        }
+    }
+    fn notice(&mut self, message: &str) {
+        self.notices.push(message.to_string());
+    }
+}
+
+#[test]
+fn an_interrupted_stage_resumes_with_its_kept_memories_and_anchors() {
+    let plan = curriculum::parse(BOTH, Path::new("both.toml"), 1.0).unwrap();
+    let rehearse = plan.stages[1].rehearse.as_ref().expect("the second stage rehearses");
+    assert_eq!((rehearse.games[0].label.as_str(), rehearse.batch), ("ToyDodge", 4));
+    let dir = tempfile::tempdir().unwrap();
+    let rd = run::RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
+    let stop = AtomicBool::new(false);
+    let mut first = StopInSecondStage { stop: &stop, notices: Vec::new() };
+    let err = run::train(&plan, &rd, &mut first, &stop).unwrap_err();
+    assert!(matches!(err, uga::Error::Interrupted), "{err}");
+    let kept = rd.path.join("rehearsal/stage-1-ToyDodge.replay");
+    assert!(kept.exists(), "the first stage kept ToyDodge's memory");
+    let stage1 = uga::checkpoint::Checkpoint::read(&rd.stage_checkpoint(0)).unwrap();
+    assert!(!stage1.ewc_anchors().by_path.is_empty(), "the first stage anchored its weights");
+    let paused = uga::checkpoint::Checkpoint::read(&rd.path.join("in-progress.safetensors"));
+    assert!(paused.unwrap().ewc_anchors() == stage1.ewc_anchors(), "anchors kept mid-stage");
+    let calm = AtomicBool::new(false);
+    let mut second = StopInSecondStage { stop: &AtomicBool::new(false), notices: Vec::new() };
+    run::resume(&rd, &mut second, &calm).unwrap();
+    assert!(run::is_finished(&rd.path));
+    for notices in [&first.notices, &second.notices] {
+        assert!(notices.iter().any(|n| n.starts_with("rehearsing ToyDodge")), "{notices:?}");
+    }
+    let end = uga::checkpoint::Checkpoint::read(&rd.stage_checkpoint(1)).unwrap().ewc_anchors();
+    let start = stage1.ewc_anchors();
+    let path = "encoder.conv1.weight";
+    let (a, b) = (&end.by_path[path].fisher, &start.by_path[path].fisher);
+    assert!(a.iter().zip(b).all(|(x, y)| x >= y), "plain EWC adds the second stage's Fisher");
+    assert!(a.iter().zip(b).any(|(x, y)| x > y));
+}
