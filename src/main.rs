@@ -616,6 +616,7 @@ fn report(
     let md = uga::reporting::write_report(run_dirs, &out)?;
     println!("{md}");
     for dir in run_dirs {
+        uga::reporting::tensorboard::write(dir)?;
         if let Some(section) = uga::reporting::continual::write(dir)? {
             println!("# {}\n\n{section}", dir.display());
         }

@@ -323,6 +323,7 @@ impl<'a> Trainer<'a> {
     fn save(&mut self, agent: &Agent, path: &Path, replays: &[Replay]) -> Result<()> {
         self.log.flush()?;
         self.state.episodes_logged = self.log.count();
+        crate::reporting::tensorboard::write(&self.run.path)?;
         if self.plan.save_replay && !replays.is_empty() {
             // Written first: a checkpoint never points at a memory from another moment.
             crate::fsutil::write_atomic_with(&replay_path(path), |w| {

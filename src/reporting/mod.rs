@@ -188,6 +188,7 @@ mod tests {
 pub mod continual;
 pub mod plot;
 pub mod sweep;
+pub mod tensorboard;
 
 /// One learning curve: a stage's training episodes on one game.
 #[derive(Debug, Clone)]
