@@ -5,6 +5,21 @@ use std::path::Path;
 
 use crate::{Error, Result};
 
+/// `text` as part of a file name: ASCII letters, digits and `.=-_` kept, anything else `_`.
+pub fn file_name_safe(text: &str) -> String {
+    text.chars()
+        .map(|c| if c.is_ascii_alphanumeric() || ".=-_".contains(c) { c } else { '_' })
+        .collect()
+}
+
+/// Seconds since the Unix epoch (0 if the clock is before it).
+pub fn unix_now() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0)
+}
+
 /// Writes `bytes` to `path` atomically (see [`write_atomic_with`]).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     write_atomic_with(path, |w| w.write_all(bytes))

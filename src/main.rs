@@ -370,16 +370,27 @@ fn checkpoints_root() -> PathBuf {
 
 /// Reports how a run (or a seed group) in `run_dir` ended.
 fn finish_run<T>(result: uga::Result<T>, run_dir: &Path) -> anyhow::Result<ExitCode> {
+    let interrupted = format!(
+        "interrupted; checkpoint written. Continue with:\n  uga resume {}",
+        run_dir.display()
+    );
+    report_end(result, &format!("run finished: {}", run_dir.display()), &interrupted)
+}
+
+/// The exit-code contract for work that can be interrupted: `finished` on stdout and 0, the
+/// `interrupted` line on stderr and 130, or the error (1 or 2, decided in `main`).
+fn report_end<T>(
+    result: uga::Result<T>,
+    finished: &str,
+    interrupted: &str,
+) -> anyhow::Result<ExitCode> {
     match result {
         Ok(_) => {
-            println!("run finished: {}", run_dir.display());
+            println!("{finished}");
             Ok(ExitCode::SUCCESS)
         }
         Err(uga::Error::Interrupted) => {
-            eprintln!(
-                "interrupted; checkpoint written. Continue with:\n  uga resume {}",
-                run_dir.display()
-            );
+            eprintln!("{interrupted}");
             Ok(ExitCode::from(130))
         }
         Err(e) => Err(e.into()),
@@ -689,24 +700,18 @@ fn sweep(command: SweepCommand) -> anyhow::Result<ExitCode> {
         Some(SweepAction::Run { dir, index, threads }) => {
             install_signal_handlers();
             let result = uga::sweep::run_one(&dir, index, threads, &mut LogLines::new(), &STOP);
-            match result {
-                Ok(uga::sweep::RunOutcome::AlreadyDone) => {
-                    println!("run {index} of {} had finished", dir.display());
-                    Ok(ExitCode::SUCCESS)
-                }
-                Ok(uga::sweep::RunOutcome::Trained) => {
-                    println!("run {index} of {} finished", dir.display());
-                    Ok(ExitCode::SUCCESS)
-                }
-                Err(uga::Error::Interrupted) => {
-                    eprintln!(
-                        "run {index} interrupted; checkpoint written. The next launch resumes it (`uga sweep resume {}`)",
-                        dir.display()
-                    );
-                    Ok(ExitCode::from(130))
-                }
-                Err(e) => Err(e.into()),
-            }
+            let finished = match result {
+                Ok(uga::sweep::RunOutcome::AlreadyDone) => "had finished",
+                _ => "finished",
+            };
+            report_end(
+                result,
+                &format!("run {index} of {} {finished}", dir.display()),
+                &format!(
+                    "run {index} interrupted; checkpoint written. The next launch resumes it (`uga sweep resume {}`)",
+                    dir.display()
+                ),
+            )
         }
         None => new_sweep(command.new),
     }

@@ -496,8 +496,7 @@ impl<'a> Trainer<'a> {
 
     /// Where the memory kept of `game` when stage `from_stage` ended lives.
     fn kept_memory_path(&self, from_stage: usize, label: &str) -> PathBuf {
-        let safe: String =
-            label.chars().map(|c| if c.is_ascii_alphanumeric() { c } else { '_' }).collect();
+        let safe = crate::fsutil::file_name_safe(label);
         self.run.path.join("rehearsal").join(format!("stage-{}-{safe}.replay", from_stage + 1))
     }
 

@@ -32,11 +32,7 @@ fn civil_date(secs: u64) -> String {
 impl RunDir {
     /// `<name>-<date>`, the stem of a new run's (or seed group's) directory name.
     pub fn dated_name(name: &str) -> String {
-        let secs = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_secs())
-            .unwrap_or(0);
-        format!("{name}-{}", civil_date(secs))
+        format!("{name}-{}", civil_date(crate::fsutil::unix_now()))
     }
 
     /// Makes `root/<name>-<date>-s<seed>` and writes the resolved plan into it.

@@ -134,7 +134,11 @@ pub fn write(sweep: &Sweep, out: &Path) -> Result<String> {
         if dirs.is_empty() {
             continue;
         }
-        let sub = out.join(if label == "-" { "all".into() } else { setting_dir(&label) });
+        let sub = out.join(if label == "-" {
+            "all".into()
+        } else {
+            crate::fsutil::file_name_safe(&label)
+        });
         let section = super::continual::write_seeds(&sub, &sub, &dirs)?;
         md.push_str(&format!("\n# Setting {label}\n\n{section}"));
     }
@@ -150,11 +154,4 @@ pub fn write(sweep: &Sweep, out: &Path) -> Result<String> {
 fn has_stage_end_evaluations(run: &Path) -> bool {
     let log = run.join("episodes.jsonl");
     log.exists() && read_log(&log).is_ok_and(|r| r.iter().any(|r| r.stage_end))
-}
-
-fn setting_dir(label: &str) -> String {
-    label
-        .chars()
-        .map(|c| if c.is_ascii_alphanumeric() || ".=-_".contains(c) { c } else { '_' })
-        .collect()
 }

@@ -126,18 +126,6 @@ pub struct Sweep {
 
 const FILE: &str = "sweep.json";
 
-/// Whether `dir` holds a sweep.
-pub fn is_sweep(dir: &Path) -> bool {
-    dir.join(FILE).exists()
-}
-
-/// The name of a grid value inside a directory name: letters, digits and `.=-_` kept.
-fn dir_safe(text: &str) -> String {
-    text.chars()
-        .map(|c| if c.is_ascii_alphanumeric() || ".=-_".contains(c) { c } else { '_' })
-        .collect()
-}
-
 /// Every run of `spec`, each with its validated plan: the grid's cartesian product (first
 /// axis slowest), each setting under every seed. Nothing is written.
 pub fn expand(spec: &SweepSpec) -> Result<(String, Vec<(RunEntry, Plan)>)> {
@@ -174,7 +162,10 @@ pub fn expand(spec: &SweepSpec) -> Result<(String, Vec<(RunEntry, Plan)>)> {
             let mut dir = format!("{index:03}");
             for s in &setting {
                 let short = s.key.rsplit('.').next().unwrap_or(&s.key);
-                dir.push_str(&format!("-{}", dir_safe(&format!("{short}={}", s.value))));
+                dir.push_str(&format!(
+                    "-{}",
+                    crate::fsutil::file_name_safe(&format!("{short}={}", s.value))
+                ));
             }
             dir.push_str(&format!("-s{seed}"));
             let entry = RunEntry {
@@ -311,11 +302,6 @@ impl Sweep {
         (0..self.runs.len()).filter(|&i| !run::is_finished(&self.run_dir(i))).collect()
     }
 
-    /// Every run's plan, as its run directory holds it.
-    pub fn plans(&self) -> Result<Vec<Plan>> {
-        (0..self.runs.len()).map(|i| RunDir::open(&self.run_dir(i)).map(|(_, p)| p)).collect()
-    }
-
     /// Records a submission in `sweep.json`.
     pub fn record_launch(
         &mut self,
@@ -323,10 +309,7 @@ impl Sweep {
         job_id: Option<String>,
         runs: Vec<usize>,
     ) -> Result<()> {
-        let at = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_secs())
-            .unwrap_or(0);
+        let at = crate::fsutil::unix_now();
         self.launches.push(Launch { launcher: launcher.into(), job_id, at, runs });
         self.save()
     }

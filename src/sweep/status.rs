@@ -65,13 +65,6 @@ const EVERY: Duration = Duration::from_secs(2);
 /// A running status older than this from another host is taken as a lost run.
 const STALE_S: u64 = 600;
 
-fn now() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0)
-}
-
 /// This machine's host name.
 pub fn hostname() -> String {
     let mut buf = [0u8; 256];
@@ -118,12 +111,15 @@ pub fn of_run(sweep: &Sweep, index: usize) -> RunStatus {
         && state == State::Running
     {
         // A run killed without a word (SIGKILL, a dead node) leaves `running` behind.
-        let lost = if f.host == hostname() { !alive(f.pid) } else { now() > f.updated + STALE_S };
+        let lost = if f.host == hostname() {
+            !alive(f.pid)
+        } else {
+            crate::fsutil::unix_now() > f.updated + STALE_S
+        };
         if lost {
             state = State::Interrupted;
         }
     }
-    let file = file.filter(|_| state != State::Pending);
     RunStatus {
         index,
         dir,
@@ -158,7 +154,7 @@ impl<'a> Recorder<'a> {
                 state: State::Running,
                 pid: std::process::id(),
                 host: hostname(),
-                updated: now(),
+                updated: crate::fsutil::unix_now(),
                 stage: 0,
                 stages: plan.stages.len(),
                 done: 0.0,
@@ -175,7 +171,7 @@ impl<'a> Recorder<'a> {
     }
 
     fn write(&mut self) -> Result<()> {
-        self.status.updated = now();
+        self.status.updated = crate::fsutil::unix_now();
         self.last_write = Instant::now();
         let json = serde_json::to_string_pretty(&self.status).expect("a status serializes");
         crate::fsutil::write_atomic(&self.dir.join(FILE), json.as_bytes())
