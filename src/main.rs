@@ -51,6 +51,10 @@ enum Command {
         /// Train even if the plan's memory estimate exceeds the memory available.
         #[arg(long)]
         ignore_memory: bool,
+        /// Start at once, without first measuring a few steps and updates to estimate the
+        /// curriculum's wall-clock time.
+        #[arg(long)]
+        no_estimate: bool,
     },
     /// Evaluate the latest trained agent (or --checkpoint) on a game it never saw.
     ZeroShot {
@@ -413,10 +417,20 @@ fn main() -> ExitCode {
 
 fn real_main(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
-        Command::Train { curriculum, scale, quick, out, seed, seeds, overrides, ignore_memory } => {
+        Command::Train {
+            curriculum,
+            scale,
+            quick,
+            out,
+            seed,
+            seeds,
+            overrides,
+            ignore_memory,
+            no_estimate,
+        } => {
             let scale = scale.unwrap_or(if quick { curriculum::quick::SCALE } else { 1.0 });
             let seeds = seeds.map(|s| curriculum::group::parse_seeds(&s)).transpose()?;
-            let options = TrainOptions { out, seed, seeds, quick, ignore_memory };
+            let options = TrainOptions { out, seed, seeds, quick, ignore_memory, no_estimate };
             train(&curriculum, scale, &overrides, options)
         }
         Command::Resume { run_dir } => resume(&run_dir),
@@ -472,6 +486,7 @@ struct TrainOptions {
     seeds: Option<Vec<u64>>,
     quick: bool,
     ignore_memory: bool,
+    no_estimate: bool,
 }
 
 fn train(
@@ -480,7 +495,7 @@ fn train(
     overrides: &[String],
     options: TrainOptions,
 ) -> anyhow::Result<ExitCode> {
-    let TrainOptions { out, seed, seeds, quick, ignore_memory } = options;
+    let TrainOptions { out, seed, seeds, quick, ignore_memory, no_estimate } = options;
     let mut plan = curriculum::load_with(curriculum, scale, overrides)?;
     if let Some(s) = seed {
         plan.seed = s;
@@ -501,6 +516,9 @@ fn train(
         let group = curriculum::group::Group::create(&path, &plan, &seeds)?;
         println!("seed group `{}` seeds {seeds:?} -> {}", plan.name, path.display());
         print!("{}", plan.describe());
+        if !no_estimate {
+            print_time_estimate(&plan, seeds.len())?;
+        }
         return train_group(&group, &plan);
     }
     let run_dir = match out {
@@ -509,9 +527,41 @@ fn train(
     };
     println!("run `{}` seed {} -> {}", plan.name, plan.seed, run_dir.path.display());
     print!("{}", plan.describe());
+    if !no_estimate {
+        print_time_estimate(&plan, 1)?;
+    }
     install_signal_handlers();
     let result = run::train(&plan, &run_dir, &mut Terminal::new(), &STOP);
     finish_run(result, &run_dir.path)
+}
+
+/// Measures a few steps and updates of every stage and prints the whole curriculum's
+/// estimated wall-clock time on this machine (`runs` of it one after another).
+fn print_time_estimate(plan: &curriculum::Plan, runs: usize) -> anyhow::Result<()> {
+    use curriculum::estimate::{estimate_time, human_duration};
+    let e = estimate_time(plan)?;
+    let stages: Vec<String> =
+        e.stages.iter().map(|s| format!("{} {}", s.name, human_duration(s.seconds))).collect();
+    let zero_shot = if e.zero_shot_s > 0.0 {
+        format!(", zero-shot {}", human_duration(e.zero_shot_s))
+    } else {
+        String::new()
+    };
+    let runs_note =
+        if runs > 1 { format!(" a run, {runs} runs one after another") } else { String::new() };
+    println!(
+        "  time: {}{}{runs_note} on this machine ({}{zero_shot}; measured in {:.0} s)",
+        if e.lower_bound() { "at least " } else { "about " },
+        human_duration(e.total_s()),
+        stages.join(", "),
+        e.measured_in_s,
+    );
+    if e.random_lengths() {
+        println!(
+            "        (episodes counted at random play's length; trained agents often play longer)"
+        );
+    }
+    Ok(())
 }
 
 fn train_group(

@@ -53,6 +53,12 @@ fn train_then_zero_shot_then_resume() {
     assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
     assert!(stdout.contains("seed 2"), "{stdout}");
     assert!(stdout.contains("ToyShoot: mean raw score"), "{stdout}");
+    // The estimate comes before training, by stage, with the zero-shot evaluation.
+    let time = stdout.lines().find(|l| l.trim_start().starts_with("time: ")).expect(&stdout);
+    for part in ["on this machine", "source ", "shoot ", "shoot_scratch ", "zero-shot "] {
+        assert!(time.contains(part), "{time}");
+    }
+    assert!(stdout.find("time: ") < stdout.find("ToyShoot: mean raw score"), "{stdout}");
     for f in [
         "plan.json",
         "curriculum.toml",

@@ -11,8 +11,10 @@
 //! From text to plan in layers, each its own file: [`file`] reads the TOML into the file's
 //! schema, [`overrides`] applies `--set KEY=VALUE` to it first, [`resolve`] checks every value
 //! and resolves stages and sources into a [`Plan`] without touching the disk, and [`sources`]
-//! checks the files the plan loads from. [`resources`] estimates what the plan will need.
+//! checks the files the plan loads from. [`resources`] estimates the memory the plan will
+//! need, [`estimate`] its wall-clock time.
 
+pub mod estimate;
 pub mod file;
 pub mod group;
 pub mod overrides;

@@ -267,13 +267,7 @@ impl<'a> Trainer<'a> {
     /// Builds a stage's agent: fresh, then loads and freezes parts as the stage says.
     fn stage_agent(&self, index: usize, device: &burn::prelude::Device) -> Result<Agent> {
         let stage = &self.plan.stages[index];
-        let net = self.plan.network.clone().with_num_actions(
-            if self.plan.network.num_actions == env::NUM_CANONICAL {
-                env::NUM_CANONICAL
-            } else {
-                stage.games[0].actions.len()
-            },
-        );
+        let net = stage_network(self.plan, stage);
         let seed = self.plan.seed.wrapping_mul(1_000).wrapping_add(index as u64);
         let mut agent = Agent::new(net, stage.dqn.clone(), device, seed);
         let source: Option<(PathBuf, params::NamedParams)> = match &stage.source {
@@ -567,6 +561,7 @@ impl<'a> Trainer<'a> {
         observer: &mut dyn Observer,
     ) -> Result<()> {
         let stage = &self.plan.stages[index];
+        let mut any_finished = false;
         for (g, act) in acted.iter().enumerate() {
             let step = world.envs[g].recv()?;
             for (i, frame) in step.obs.chunks_exact(OBS_BYTES).enumerate().take(act.picks.len()) {
@@ -605,7 +600,11 @@ impl<'a> Trainer<'a> {
                 };
                 self.log.append(&record)?;
                 observer.episode(&record);
+                any_finished = true;
             }
+        }
+        if any_finished {
+            meter.reset_losses();
         }
         Ok(())
     }
@@ -620,7 +619,6 @@ impl<'a> Trainer<'a> {
     ) -> Result<()> {
         let stage = &self.plan.stages[index];
         let dqn = &stage.dqn;
-        meter.start_learning_phase();
         let ready = agent.counters.agent_steps >= dqn.learning_starts
             && world
                 .replays
@@ -855,7 +853,7 @@ struct StageMeter {
     start_steps: u64,
     returns: Vec<f64>,
     last_loss: Option<f32>,
-    /// Losses of the last learning phase, for the episodes that end in the next step.
+    /// Losses of the updates since training episodes last ended, for the next ones that end.
     loss_sum: f64,
     loss_n: u64,
 }
@@ -871,7 +869,7 @@ impl StageMeter {
             loss_n: 0,
         }
     }
-    fn start_learning_phase(&mut self) {
+    fn reset_losses(&mut self) {
         (self.loss_sum, self.loss_n) = (0.0, 0);
     }
     fn add_loss(&mut self, loss: f32) {
@@ -893,6 +891,16 @@ impl StageMeter {
         let recent = &self.returns[self.returns.len().saturating_sub(100)..];
         (!recent.is_empty()).then(|| recent.iter().sum::<f64>() / recent.len() as f64)
     }
+}
+
+/// A stage's network: the plan's, its head as wide as the stage's first game's actions unless
+/// the plan acts through ALE's canonical 18.
+pub(crate) fn stage_network(plan: &Plan, stage: &StagePlan) -> crate::model::QNetworkConfig {
+    plan.network.clone().with_num_actions(if plan.network.num_actions == env::NUM_CANONICAL {
+        env::NUM_CANONICAL
+    } else {
+        stage.games[0].actions.len()
+    })
 }
 
 /// Whether a count going from `before` to `after` passed a multiple of `every` (0: never).

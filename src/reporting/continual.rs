@@ -119,6 +119,13 @@ pub fn write_seeds(out: &Path, figures: &Path, runs: &[std::path::PathBuf]) -> R
         }
     }
     let mut md = String::from("## Across seeds\n\n");
+    let curves = super::write_seed_curves(figures, runs)?;
+    if !curves.is_empty() {
+        md.push_str(&format!(
+            "Training return of every stage and game across the seeds, mean with a 95% bootstrap band: {}.\n\n",
+            curves.iter().map(|c| format!("`{c}.png`")).collect::<Vec<_>>().join(", ")
+        ));
+    }
     if per_run.is_empty() {
         md.push_str("No run of the group has a stage-end evaluation yet.\n");
         return Ok(md);

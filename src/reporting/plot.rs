@@ -16,6 +16,8 @@ pub struct Series {
     pub colour: String,
     /// Thin, light line (raw values) rather than a thick one (averages).
     pub faint: bool,
+    /// A shaded interval around the line (low, high at each point), such as a confidence band.
+    pub band: Option<Vec<(f64, f64)>>,
 }
 
 /// Colours for runs laid side by side (matplotlib's first six).
@@ -40,9 +42,11 @@ fn rgb(css: &str) -> RGBColor {
     RGBColor(byte(0), byte(2), byte(4))
 }
 
-/// The y range of every finite value, padded by 5% (a flat line gets a unit range).
+/// The y range of every finite value and band, padded by 5% (a flat line gets a unit range).
 fn y_range(series: &[Series]) -> (f64, f64) {
-    let finite = series.iter().flat_map(|s| s.values.iter().copied()).filter(|v| v.is_finite());
+    let bands = series.iter().flat_map(|s| s.band.iter().flatten().flat_map(|&(l, h)| [l, h]));
+    let finite =
+        series.iter().flat_map(|s| s.values.iter().copied()).chain(bands).filter(|v| v.is_finite());
     let (lo, hi) =
         finite.fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| (l.min(v), h.max(v)));
     if lo > hi {
@@ -80,10 +84,22 @@ fn draw_lines<DB: DrawingBackend>(
         })
         .label_style((FONT, 13))
         .axis_desc_style((FONT, 14))
-        .light_line_style(RGBColor(235, 235, 235))
+        .light_line_style(TRANSPARENT)
         .bold_line_style(RGBColor(215, 215, 215))
         .draw()
         .map_err(err)?;
+    // Bands first, under every line.
+    for s in series {
+        let Some(band) = &s.band else { continue };
+        let finite = |(_, (l, h)): &(usize, &(f64, f64))| l.is_finite() && h.is_finite();
+        let upper = band.iter().enumerate().filter(finite).map(|(i, &(_, h))| (i as f64 + 1.0, h));
+        let lower = band.iter().enumerate().filter(finite).map(|(i, &(l, _))| (i as f64 + 1.0, l));
+        let mut outline: Vec<(f64, f64)> = upper.collect();
+        outline.extend(lower.collect::<Vec<_>>().into_iter().rev());
+        chart
+            .draw_series(std::iter::once(Polygon::new(outline, rgb(&s.colour).mix(0.2).filled())))
+            .map_err(err)?;
+    }
     for s in series {
         let colour = rgb(&s.colour);
         let style = if s.faint { colour.mix(0.35).stroke_width(1) } else { colour.stroke_width(2) };
@@ -93,11 +109,17 @@ fn draw_lines<DB: DrawingBackend>(
             .enumerate()
             .filter(|(_, v)| v.is_finite())
             .map(|(i, &v)| (i as f64 + 1.0, v));
-        chart
-            .draw_series(LineSeries::new(points, style))
-            .map_err(err)?
-            .label(s.label.clone())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], style));
+        let drawn = chart.draw_series(LineSeries::new(points, style)).map_err(err)?;
+        // An empty label: no legend entry (one entry can stand for several lines).
+        if !s.label.is_empty() {
+            let band = s.band.is_some();
+            drawn.label(s.label.clone()).legend(move |(x, y)| {
+                let fill = if band { colour.mix(0.2).filled() } else { WHITE.mix(0.0).filled() };
+                EmptyElement::at((x, y))
+                    + Rectangle::new([(0, -5), (22, 5)], fill)
+                    + PathElement::new(vec![(0, 0), (22, 0)], style)
+            });
+        }
     }
     chart
         .configure_series_labels()
@@ -290,7 +312,7 @@ fn draw_xy<DB: DrawingBackend>(
         .y_label_formatter(&|y| format!("{y:.2}"))
         .label_style((FONT, 13))
         .axis_desc_style((FONT, 14))
-        .light_line_style(RGBColor(235, 235, 235))
+        .light_line_style(TRANSPARENT)
         .bold_line_style(RGBColor(215, 215, 215))
         .draw()
         .map_err(err)?;

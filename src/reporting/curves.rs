@@ -1,0 +1,214 @@
+//! Learning curves from the episode log: a stage's training returns per game, their moving
+//! averages with confidence bands, and transfer metrics of one curve against another.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::read_log;
+use crate::Result;
+
+/// One learning curve: a stage's training episodes on one game.
+#[derive(Debug, Clone)]
+pub struct Curve {
+    pub run: String,
+    pub stage: String,
+    pub game: String,
+    /// The stage trained from scratch (nothing loaded): the baseline transfer is measured against.
+    pub scratch: bool,
+    pub returns: Vec<f64>,
+    pub lengths: Vec<f64>,
+    pub losses: Vec<f64>,
+}
+
+/// Curves of a run directory, with whether each stage started from scratch.
+pub fn curves(run_dir: &Path) -> Result<Vec<Curve>> {
+    let records = read_log(&run_dir.join("episodes.jsonl"))?;
+    let plan: Option<crate::curriculum::Plan> = std::fs::read_to_string(run_dir.join("plan.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok());
+    let run = run_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let mut out: Vec<Curve> = Vec::new();
+    for r in records.iter().filter(|r| r.kind == "train") {
+        let i = match out.iter().position(|c| c.stage == r.stage && c.game == r.game) {
+            Some(i) => i,
+            None => {
+                let scratch = plan
+                    .as_ref()
+                    .and_then(|p| p.stages.iter().find(|s| s.name == r.stage))
+                    .is_some_and(|s| {
+                        s.source == crate::curriculum::Source::Fresh && s.import_encoder.is_none()
+                    });
+                out.push(Curve {
+                    run: run.clone(),
+                    stage: r.stage.clone(),
+                    game: r.game.clone(),
+                    scratch,
+                    returns: vec![],
+                    lengths: vec![],
+                    losses: vec![],
+                });
+                out.len() - 1
+            }
+        };
+        let c = &mut out[i];
+        c.returns.push(r.raw_return);
+        c.lengths.push(r.length_steps as f64);
+        c.losses.push(r.mean_loss.map_or(f64::NAN, |l| l as f64));
+    }
+    Ok(out)
+}
+
+/// Trailing moving average over `window` values (shorter windows at the start).
+pub fn moving_average(x: &[f64], window: usize) -> Vec<f64> {
+    let mut out = Vec::with_capacity(x.len());
+    let mut sum = 0.0;
+    for i in 0..x.len() {
+        sum += x[i];
+        if i >= window {
+            sum -= x[i - window];
+        }
+        out.push(sum / (i + 1).min(window) as f64);
+    }
+    out
+}
+
+/// The 95% normal interval of the mean of each trailing window of [`moving_average`]:
+/// mean +- 1.96 s / sqrt(n), s the window's sample standard deviation (a one-value window:
+/// the value itself). What the band around a single run's moving average shows.
+pub fn moving_band(x: &[f64], window: usize) -> Vec<(f64, f64)> {
+    let window = window.max(1);
+    let (mut sum, mut sq) = (0.0, 0.0);
+    let mut out = Vec::with_capacity(x.len());
+    for i in 0..x.len() {
+        sum += x[i];
+        sq += x[i] * x[i];
+        if i >= window {
+            sum -= x[i - window];
+            sq -= x[i - window] * x[i - window];
+        }
+        let n = (i + 1).min(window) as f64;
+        let mean = sum / n;
+        let half = if n > 1.0 {
+            let var = ((sq - n * mean * mean) / (n - 1.0)).max(0.0);
+            1.96 * (var / n).sqrt()
+        } else {
+            0.0
+        };
+        out.push((mean - half, mean + half));
+    }
+    out
+}
+
+/// Several seeds' curves of one stage and game as one: at every episode (up to the shortest
+/// seed) the mean over seeds of their moving averages, with its 95% percentile interval from
+/// `reps` bootstrap resamples of the seeds (as `rliable` draws them). One seed: no band.
+pub fn across_seeds(returns: &[&[f64]], window: usize, reps: usize) -> (Vec<f64>, Vec<(f64, f64)>) {
+    use crate::evaluation::stats::{Aggregate, interval};
+    let averages: Vec<Vec<f64>> = returns.iter().map(|r| moving_average(r, window)).collect();
+    let n = averages.iter().map(Vec::len).min().unwrap_or(0);
+    let mut mean = Vec::with_capacity(n);
+    let mut band = Vec::with_capacity(n);
+    for e in 0..n {
+        let at: Vec<Vec<f64>> = averages.iter().map(|a| vec![a[e]]).collect();
+        let i = interval(&at, Aggregate::Mean, reps, 0.95, e as u64);
+        mean.push(i.point);
+        band.push((i.low, i.high));
+    }
+    (mean, band)
+}
+
+/// Transfer metrics of a transfer run against its scratch baseline (Taylor and Stone 2009).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TransferMetrics {
+    /// Mean return of the first `window` episodes, transfer minus scratch.
+    pub jumpstart: f64,
+    /// Mean return of the last `window` episodes, transfer minus scratch.
+    pub asymptotic_gain: f64,
+    /// Area under the transfer curve over area under the scratch curve (common length).
+    pub total_reward_ratio: f64,
+    /// Episodes scratch needs to reach `threshold` (moving average) over those transfer
+    /// needs; `None` if either never reaches it.
+    pub time_to_threshold_speedup: Option<f64>,
+}
+
+/// Computes [`TransferMetrics`] from two per-episode return curves.
+pub fn transfer_metrics(
+    transfer: &[f64],
+    scratch: &[f64],
+    window: usize,
+    threshold: f64,
+) -> TransferMetrics {
+    let n = transfer.len().min(scratch.len());
+    let mean = |x: &[f64]| if x.is_empty() { 0.0 } else { x.iter().sum::<f64>() / x.len() as f64 };
+    let w = window.min(n).max(1);
+    let first = |x: &[f64]| mean(&x[..w.min(x.len())]);
+    let last = |x: &[f64]| mean(&x[n.saturating_sub(w)..n]);
+    let (t, s) = (&transfer[..n], &scratch[..n]);
+    let area_s: f64 = s.iter().sum();
+    let reach =
+        |x: &[f64]| moving_average(x, w).iter().position(|&v| v >= threshold).map(|i| i + 1);
+    TransferMetrics {
+        jumpstart: first(t) - first(s),
+        asymptotic_gain: last(t) - last(s),
+        total_reward_ratio: if area_s != 0.0 { t.iter().sum::<f64>() / area_s } else { f64::NAN },
+        time_to_threshold_speedup: match (reach(t), reach(s)) {
+            (Some(a), Some(b)) => Some(b as f64 / a as f64),
+            _ => None,
+        },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn moving_average_matches_a_direct_computation() {
+        let x: Vec<f64> = (0..250).map(|i| ((i * 37) % 11) as f64).collect();
+        let ma = moving_average(&x, 100);
+        for i in [0usize, 5, 99, 100, 180, 249] {
+            let lo = i.saturating_sub(99);
+            let direct = x[lo..=i].iter().sum::<f64>() / (i - lo + 1) as f64;
+            assert!((ma[i] - direct).abs() < 1e-9, "at {i}");
+        }
+    }
+
+    #[test]
+    fn bands_hold_the_window_mean_and_widen_with_spread() {
+        let flat = vec![3.0; 50];
+        assert!(
+            moving_band(&flat, 10)
+                .iter()
+                .all(|&(l, h)| (l - 3.0).abs() < 1e-9 && (h - 3.0).abs() < 1e-9)
+        );
+        let noisy: Vec<f64> = (0..200).map(|i| if i % 2 == 0 { 0.0 } else { 10.0 }).collect();
+        let band = moving_band(&noisy, 100);
+        let ma = moving_average(&noisy, 100);
+        // Window of 100 alternating 0/10: mean 5, s = sqrt(2500/99) ~ 5.03, half 1.96 s / 10.
+        let (l, h) = band[199];
+        assert!((ma[199] - 5.0).abs() < 1e-9 && l < 5.0 && 5.0 < h);
+        assert!(((h - l) / 2.0 - 1.96 * (2500.0f64 / 99.0).sqrt() / 10.0).abs() < 1e-9);
+        assert_eq!(band[0], (0.0, 0.0), "one value: no spread");
+
+        let a = [1.0; 20];
+        let b = [3.0; 20];
+        let (mean, band) = across_seeds(&[&a, &b[..15]], 5, 500);
+        assert_eq!(mean.len(), 15, "up to the shortest seed");
+        assert!((mean[10] - 2.0).abs() < 1e-9);
+        assert!(band[10].0 >= 1.0 && band[10].1 <= 3.0 && band[10].1 - band[10].0 > 0.5);
+    }
+
+    #[test]
+    fn transfer_metrics_on_hand_made_curves() {
+        let scratch: Vec<f64> = (0..100).map(|i| i as f64).collect();
+        let transfer: Vec<f64> = (0..100).map(|i| i as f64 + 10.0).collect();
+        let m = transfer_metrics(&transfer, &scratch, 10, 50.0);
+        assert!((m.jumpstart - 10.0).abs() < 1e-9);
+        assert!((m.asymptotic_gain - 10.0).abs() < 1e-9);
+        assert!((m.total_reward_ratio - (4950.0 + 1000.0) / 4950.0).abs() < 1e-9);
+        // Moving average (10) of episode i (from 0) is i - 4.5 for scratch, i + 5.5 for
+        // transfer: it first reaches 50 at episode 56 (i = 55) and 46 (i = 45).
+        assert!((m.time_to_threshold_speedup.unwrap() - 56.0 / 46.0).abs() < 1e-9);
+    }
+}
