@@ -235,30 +235,49 @@ const TORCH_NAMES: [(&str, &str); 6] = [
     ("encoder.conv3.bias", "4.bias"),
 ];
 
-/// Writes a checkpoint's encoder as safetensors under PyTorch names (`0.weight`, ...):
+/// Writes a checkpoint's encoder as safetensors. The Nature CNN goes under PyTorch's
+/// `nn.Sequential` names (`0.weight`, ...):
 /// `nn.Sequential(Conv2d(4,32,8,4), ReLU(), Conv2d(32,64,4,2), ReLU(), Conv2d(64,64,3,1), ReLU())`
-/// loads it with `load_state_dict(safetensors.torch.load_file(path))`.
+/// loads it with `load_state_dict(safetensors.torch.load_file(path))`. Any other encoder goes
+/// under its own parameter paths below `encoder.` (`stage1.conv.weight`, ...), the names of a
+/// PyTorch module written with the same attribute names.
 pub fn export_encoder(checkpoint: &Path, out: &Path) -> Result<()> {
     let ck = Checkpoint::read(checkpoint)?;
     let online = ck.online();
-    let tensors: Vec<(String, HostTensor)> = TORCH_NAMES
-        .iter()
-        .map(|(ours, torch)| {
-            online
-                .get(*ours)
-                .map(|t| (torch.to_string(), t.clone()))
-                .ok_or_else(|| Error::checkpoint(checkpoint, format!("has no `{ours}`")))
-        })
-        .collect::<Result<_>>()?;
+    let nature = TORCH_NAMES.iter().all(|(ours, _)| online.contains_key(*ours));
+    let tensors: Vec<(String, HostTensor)> = if nature {
+        TORCH_NAMES.iter().map(|(ours, torch)| (torch.to_string(), online[*ours].clone())).collect()
+    } else {
+        online
+            .iter()
+            .filter_map(|(k, t)| {
+                k.strip_prefix("encoder.").map(|name| (name.to_string(), t.clone()))
+            })
+            .collect()
+    };
+    if tensors.is_empty() {
+        return Err(Error::checkpoint(checkpoint, "has no encoder parameters"));
+    }
     let bytes = serialize(&tensors, None).map_err(|e| Error::checkpoint(out, e))?;
     crate::fsutil::write_atomic(out, &bytes)
+}
+
+/// Reads an encoder saved as safetensors for a network with `encoder`: for the Nature CNN a
+/// PyTorch state_dict ([`import_nature_encoder`]); for any other, the names
+/// [`export_encoder`] writes, each below `encoder.` (the network's load checks paths and shapes).
+pub fn import_encoder(path: &Path, encoder: crate::model::EncoderKind) -> Result<NamedParams> {
+    if encoder == crate::model::EncoderKind::Nature {
+        return import_nature_encoder(path);
+    }
+    let (tensors, _) = read_tensors(path)?;
+    Ok(tensors.into_iter().map(|(k, t)| (format!("encoder.{k}"), t)).collect())
 }
 
 /// Reads a PyTorch Nature-CNN state_dict saved as safetensors and returns its three
 /// convolutions as `encoder.*` parameters. The convolutions are the file's 4-d weights in
 /// layer order (`0.weight`, `features.2.weight`, `conv1.weight`, ... all work), each with the
 /// bias of the same name.
-pub fn import_encoder(path: &Path) -> Result<NamedParams> {
+pub fn import_nature_encoder(path: &Path) -> Result<NamedParams> {
     let (tensors, _) = read_tensors(path)?;
     let mut convs: Vec<(&String, &HostTensor)> =
         tensors.iter().filter(|(k, t)| k.ends_with("weight") && t.shape.len() == 4).collect();

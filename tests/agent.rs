@@ -121,7 +121,7 @@ fn the_encoder_exports_under_pytorch_names_and_imports_back() {
     checkpoint::save(&agent, serde_json::Value::Null, &ck).unwrap();
     let out = dir.path().join("enc.safetensors");
     checkpoint::export_encoder(&ck, &out).unwrap();
-    let imported = checkpoint::import_encoder(&out).unwrap();
+    let imported = checkpoint::import_encoder(&out, uga::model::EncoderKind::Nature).unwrap();
     let own = agent.online_params();
     for k in ["encoder.conv1.weight", "encoder.conv1.bias", "encoder.conv3.weight"] {
         assert_eq!(imported[k], own[k], "{k}");

@@ -37,9 +37,19 @@ fn smallest_margin(net: &uga::model::QNetwork, x: Tensor<4>) -> f32 {
         let max = v.iter().fold(0.0f32, |m, x| m.max(x.abs()));
         v.iter().fold(f32::MAX, |m, x| m.min(x.abs())) / max
     };
-    let pre1 = net.encoder.conv1.forward(x);
-    let pre2 = net.encoder.conv2.forward(burn::tensor::activation::relu(pre1.clone()));
-    let pre3 = net.encoder.conv3.forward(burn::tensor::activation::relu(pre2.clone()));
+    let pre1 = net.encoder.as_nature().unwrap().conv1.forward(x);
+    let pre2 = net
+        .encoder
+        .as_nature()
+        .unwrap()
+        .conv2
+        .forward(burn::tensor::activation::relu(pre1.clone()));
+    let pre3 = net
+        .encoder
+        .as_nature()
+        .unwrap()
+        .conv3
+        .forward(burn::tensor::activation::relu(pre2.clone()));
     relative(&pre1).min(relative(&pre2)).min(relative(&pre3))
 }
 
@@ -73,9 +83,9 @@ fn im2col_path_matches_conv2d_forward_and_gradients() {
     let grads = |g: &burn::tensor::Gradients| -> Vec<(String, Vec<f32>)> {
         let mut out = Vec::new();
         for (path, w) in [
-            ("conv1", net.encoder.conv1.weight.val()),
-            ("conv2", net.encoder.conv2.weight.val()),
-            ("conv3", net.encoder.conv3.weight.val()),
+            ("conv1", net.encoder.as_nature().unwrap().conv1.weight.val()),
+            ("conv2", net.encoder.as_nature().unwrap().conv2.weight.val()),
+            ("conv3", net.encoder.as_nature().unwrap().conv3.weight.val()),
         ] {
             out.push((
                 path.to_string(),
@@ -98,8 +108,8 @@ fn frame_difference_is_the_same_on_both_paths() {
     let obs = random_obs(b, 5);
     let reference =
         net.forward(Tensor::<4>::from_data(TensorData::new(obs.clone(), [b, 4, 84, 84]), &device));
-    let fast = net.forward_input(uga::model::Input::from_f32(obs.clone(), true, &device));
-    let plain = net.forward_input(uga::model::Input::from_f32(obs, false, &device));
+    let fast = net.forward_input(uga::model::Input::from_f32(obs.clone(), true, true, &device));
+    let plain = net.forward_input(uga::model::Input::from_f32(obs, false, true, &device));
     let (r, f, p): (Vec<f32>, Vec<f32>, Vec<f32>) = (
         reference.into_data().try_to_vec().unwrap(),
         fast.into_data().try_to_vec().unwrap(),
@@ -133,12 +143,12 @@ fn u8_and_f32_inputs_give_the_same_q_values() {
     let obs: Vec<u8> = (0..2 * 4 * 84 * 84).map(|i| ((i * 7919) % 251) as u8).collect();
     let f: Vec<f32> = obs.iter().map(|&p| p as f32 * (1.0 / 255.0)).collect();
     let a: Vec<f32> = net
-        .forward_input(uga::model::Input::from_u8(&obs, false, &device))
+        .forward_input(uga::model::Input::from_u8(&obs, false, true, &device))
         .into_data()
         .try_to_vec()
         .unwrap();
     let b: Vec<f32> = net
-        .forward_input(uga::model::Input::from_f32(f, false, &device))
+        .forward_input(uga::model::Input::from_f32(f, false, true, &device))
         .into_data()
         .try_to_vec()
         .unwrap();

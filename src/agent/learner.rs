@@ -23,8 +23,9 @@ pub struct UpdateStats {
     pub mean_q: f32,
 }
 
-fn states(data: &[u8], frame_difference: bool, device: &Device) -> Input {
-    Input::from_u8(data, frame_difference, device)
+fn states(data: &[u8], net: &crate::model::QNetworkConfig, device: &Device) -> Input {
+    let patches = crate::model::takes_patches(net.encoder_kind(), device);
+    Input::from_u8(data, net.frame_difference, patches, device)
 }
 
 /// Gradients on the host by parameter path.
@@ -171,8 +172,8 @@ impl Agent {
         let bias = mask_bias(masks, a, &device);
 
         // Target: r + gamma^m * Q_target(s', argmax over legal actions).
-        let fd = online.frame_difference();
-        let next = states(&batch.next_states, fd, &device);
+        let net = &self.net;
+        let next = states(&batch.next_states, net, &device);
         let q_next_target = target.forward_input(next.clone()) + bias.clone();
         let q_next = if self.dqn.double_dqn {
             let pick = (online.valid().forward_input(next) + bias).argmax(1);
@@ -185,7 +186,7 @@ impl Agent {
             (0..b).map(|i| batch.rewards[i] + batch.discounts[i] * q_next[i]).collect();
         let y = Tensor::<2>::from_data(TensorData::new(y, [b, 1]), &train_device);
 
-        let q = online.forward_input(states(&batch.states, fd, &train_device));
+        let q = online.forward_input(states(&batch.states, net, &train_device));
         let actions =
             Tensor::<2, Int>::from_data(TensorData::new(batch.actions, [b, 1]), &train_device);
         let q_sa = q.clone().gather(1, actions);

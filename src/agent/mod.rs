@@ -119,9 +119,10 @@ pub enum LearnerKind {
 }
 
 impl LearnerKind {
-    /// The default for a device: [`LearnerKind::Host`] on flex, autodiff elsewhere.
-    pub fn for_device(device: &Device) -> Self {
-        if uses_patches(device) { Self::Host } else { Self::Autodiff }
+    /// The default for a network on a device: [`LearnerKind::Host`] on flex for the networks
+    /// it supports ([`host::supports`]), Burn's autodiff for everything else.
+    pub fn for_network(net: &QNetworkConfig, device: &Device) -> Self {
+        if uses_patches(device) && host::supports(net) { Self::Host } else { Self::Autodiff }
     }
 }
 
@@ -158,7 +159,7 @@ pub struct Agent {
     pub optim: optim::Adam,
     pub counters: Counters,
     pub rng: Pcg64,
-    /// Leading conv layers of the encoder that get no gradient (0..=3).
+    /// Leading layers of the encoder that get no gradient (0..=3).
     pub frozen_conv_layers: usize,
     pub frozen_head: bool,
     /// What earlier stages anchored (elastic weight consolidation); empty: no penalty.
@@ -173,12 +174,15 @@ pub struct Agent {
 }
 
 impl Agent {
-    /// A fresh agent trained by the device's default learner ([`LearnerKind::for_device`]).
+    /// A fresh agent trained by the default learner ([`LearnerKind::for_network`]).
     pub fn new(net: QNetworkConfig, dqn: DqnConfig, device: &Device, seed: u64) -> Self {
-        Self::with_learner(net, dqn, device, seed, LearnerKind::for_device(device))
+        let learner = LearnerKind::for_network(&net, device);
+        Self::with_learner(net, dqn, device, seed, learner)
     }
 
-    /// A fresh agent; both learners start from the same weights for the same seed.
+    /// A fresh agent; both learners start from the same weights for the same seed. A network
+    /// the host learner does not support ([`host::supports`]) trains on autodiff whatever
+    /// `learner` asks.
     pub fn with_learner(
         net: QNetworkConfig,
         dqn: DqnConfig,
@@ -188,6 +192,7 @@ impl Agent {
     ) -> Self {
         tune_allocator();
         let online = init_network(&net, device, Some(seed));
+        let learner = if host::supports(&net) { learner } else { LearnerKind::Autodiff };
         let nets = match learner {
             LearnerKind::Autodiff => Networks::Modules { target: online.valid(), online },
             LearnerKind::Host => {
@@ -280,25 +285,19 @@ impl Agent {
         };
     }
 
-    /// Stops gradients into the first `layers` convolutions (3 freezes the whole encoder) and,
-    /// if `head`, into the head.
+    /// Stops gradients into the encoder's first `layers` layers (all of them freeze the whole
+    /// encoder; [`EncoderKind::layers`] names them) and, if `head`, into the head.
     pub fn freeze(&mut self, layers: usize, head: bool) {
+        let prefixes = self.net.encoder_kind().layers();
+        let layers = layers.min(prefixes.len());
         if let Networks::Modules { online, .. } = &mut self.nets {
-            let e = &mut online.encoder;
-            if layers >= 1 {
-                e.conv1 = e.conv1.clone().no_grad();
-            }
-            if layers >= 2 {
-                e.conv2 = e.conv2.clone().no_grad();
-            }
-            if layers >= 3 {
-                e.conv3 = e.conv3.clone().no_grad();
-            }
-            if head {
-                online.head = online.head.clone().no_grad();
-            }
+            let frozen = |path: &str| {
+                prefixes[..layers].iter().any(|p| params::under(path, p))
+                    || (head && params::under(path, "head"))
+            };
+            *online = params::no_grad_where(online.clone(), frozen);
         }
-        self.frozen_conv_layers = layers.min(3);
+        self.frozen_conv_layers = layers;
         self.frozen_head = head;
     }
 

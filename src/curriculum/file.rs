@@ -7,7 +7,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::agent::Preset;
-use crate::model::QNetworkConfig;
+use crate::model::{EncoderKind, QNetworkConfig};
 use crate::{Error, Result};
 
 /// How a stage's games are scheduled.
@@ -143,7 +143,11 @@ pub struct NetworkFile {
     /// `"canonical"`: one 18-action head with per-game legal masks; `"minimal"`: a head over
     /// the first game's minimal action set.
     pub head: HeadKind,
-    pub channels: [usize; 3],
+    /// `"nature"` (the paper's CNN) or `"impala"` (IMPALA's residual encoder).
+    pub encoder: EncoderKind,
+    /// Output channels of the encoder's three layers; unset: the encoder's own
+    /// ([32, 64, 64] Nature, [16, 32, 32] IMPALA).
+    pub channels: Option<[usize; 3]>,
     pub hidden: usize,
     pub dueling: bool,
     pub frame_difference: bool,
@@ -162,7 +166,8 @@ impl Default for NetworkFile {
         let n = QNetworkConfig::new();
         Self {
             head: HeadKind::Canonical,
-            channels: n.channels,
+            encoder: EncoderKind::Nature,
+            channels: None,
             hidden: n.hidden,
             dueling: false,
             frame_difference: false,

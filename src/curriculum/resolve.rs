@@ -19,6 +19,7 @@ use crate::problems::Problems;
 struct Defaults {
     dqn: DqnConfig,
     env: EnvConfig,
+    encoder: crate::model::EncoderKind,
 }
 
 /// Resolves a read file into a plan; `scale` multiplies every budget.
@@ -42,6 +43,7 @@ pub(super) fn resolve(file: &CurriculumFile, ctx: &Ctx, scale: f64) -> Result<Pl
             .map_err(|m| ctx.err(&["[agent]"], m))?,
         env: overlay(&EnvConfig::default(), file.env.as_ref(), "env")
             .map_err(|m| ctx.err(&["[env]"], m))?,
+        encoder: file.network.encoder,
     };
     let device = file.device.clone().unwrap_or_else(|| "flex".into());
     crate::agent::device(&device).map_err(|e| ctx.err(&["device"], e.to_string()))?;
@@ -201,19 +203,25 @@ fn resolve_stage(
     if import_encoder.is_some() && init.head != PartInit::Fresh && source == Source::Fresh {
         return Err(here("an imported PyTorch encoder has no head; use `head = \"fresh\"`".into()));
     }
-    let freeze_layers =
-        match (init.encoder, init.freeze_layers) {
-            (PartInit::LoadFreeze, None) => 3,
-            (PartInit::LoadFreeze, Some(k)) if (1..=3).contains(&k) => k,
-            (PartInit::LoadFreeze, Some(k)) => {
-                return Err(here(format!("`init.freeze_layers` must be 1, 2 or 3, not {k}")));
-            }
-            (_, Some(_)) => return Err(here(
+    // The encoder's layers in input order (Nature: its convolutions; IMPALA: its stages).
+    let layers = defaults.encoder.layers().len();
+    let freeze_layers = match (init.encoder, init.freeze_layers) {
+        (PartInit::LoadFreeze, None) => layers,
+        (PartInit::LoadFreeze, Some(k)) if (1..=layers).contains(&k) => k,
+        (PartInit::LoadFreeze, Some(k)) => {
+            return Err(here(format!(
+                "`init.freeze_layers` must be 1 to {layers} (the {} encoder's layers), not {k}",
+                defaults.encoder.name()
+            )));
+        }
+        (_, Some(_)) => {
+            return Err(here(
                 "`init.freeze_layers` freezes a loaded encoder: set `encoder = \"load+freeze\"`"
                     .into(),
-            )),
-            (_, None) => 0,
-        };
+            ));
+        }
+        (_, None) => 0,
+    };
     Ok(StagePlan {
         name: label,
         games: specs,
@@ -350,12 +358,14 @@ fn resolve_network(
         HeadKind::Canonical => crate::env::NUM_CANONICAL,
         HeadKind::Minimal => stages[0].games[0].actions.len(),
     };
-    if n.channels.contains(&0) || n.hidden == 0 {
+    let channels = n.channels.unwrap_or(n.encoder.default_channels());
+    if channels.contains(&0) || n.hidden == 0 {
         return Err(ctx.err(&["[network]"], "[network] channels and hidden must be positive"));
     }
     let network = QNetworkConfig::new()
         .with_num_actions(num_actions)
-        .with_channels(n.channels)
+        .with_encoder(Some(n.encoder))
+        .with_channels(channels)
         .with_hidden(n.hidden)
         .with_dueling(n.dueling)
         .with_frame_difference(n.frame_difference);

@@ -285,7 +285,7 @@ impl<'a> Trainer<'a> {
         };
         let mut online = agent.online();
         if let Some(p) = &stage.import_encoder {
-            let enc = checkpoint::import_encoder(p)?;
+            let enc = checkpoint::import_encoder(p, self.plan.network.encoder_kind())?;
             online = params::load_matching(online, &enc, &["encoder"])
                 .map_err(|m| Error::checkpoint(p, m))?
                 .0;

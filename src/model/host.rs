@@ -484,6 +484,12 @@ impl Obs<'_> {
     }
 }
 
+/// Whether the host learner runs `net`: the Nature encoder is the one written out here; every
+/// other network trains on Burn's autodiff learner, on the CPU too.
+pub fn supports(net: &QNetworkConfig) -> bool {
+    net.encoder_kind() == super::EncoderKind::Nature
+}
+
 /// The convolutions' weights in their GEMM layouts: conv1 `[256, c1]` with rows (sy, c, dy4,
 /// kx), conv2 `[16 c1, c2]` with rows (ty, tx, dy, dx, c), conv3 `[9 c2, c3]` with rows
 /// (ky, kx, c). Arranging them took 0.18 ms here, a tenth of an acting step on 16

@@ -21,6 +21,7 @@ use burn::prelude::*;
 use burn::tensor::activation::relu;
 use rayon::prelude::*;
 
+use super::encoder::NatureEncoder;
 use super::{Encoder, QNetwork};
 use crate::env::{FRAME_PIXELS, STACK};
 
@@ -125,9 +126,9 @@ fn bias_row(conv: &burn::nn::conv::Conv2d) -> Tensor<2> {
     b.reshape([1, n])
 }
 
-impl Encoder {
+impl NatureEncoder {
     /// The encoder on conv1's patch matrix (see [`conv1_patches`]); `[B, features]` in
-    /// PyTorch's flatten order `(c, y, x)`, as [`Encoder::forward`].
+    /// PyTorch's flatten order `(c, y, x)`, as [`NatureEncoder::forward`].
     pub fn forward_patches(&self, patches: Tensor<2>, batch: usize) -> Tensor<2> {
         let rows = PatchRows::get(batch, &patches.device());
         let w1 = conv1_weight(self.conv1.weight.val());
@@ -150,6 +151,11 @@ impl Encoder {
 impl QNetwork {
     /// Q-values from conv1's patch matrix.
     pub fn forward_patches(&self, patches: Tensor<2>, batch: usize) -> Tensor<2> {
-        self.head.forward(self.encoder.forward_patches(patches, batch))
+        match &self.encoder {
+            Encoder::Nature(e) => self.head.forward(e.forward_patches(patches, batch)),
+            other => {
+                unreachable!("patches are built for the Nature encoder, not {:?}", other.kind())
+            }
+        }
     }
 }

@@ -1,17 +1,20 @@
-//! The paper's Q-network, split into named parts so that transfer loads, freezes and replaces
-//! by name: `encoder` (three convolutions) and `head` (two linear layers).
+//! The Q-network, split into named parts so that transfer loads, freezes and replaces by name:
+//! `encoder` (a choice, [`encoder`]: the paper's Nature CNN or IMPALA's residual encoder) and
+//! `head` (two linear layers).
 //!
 //! The code is device-agnostic (tensor ops only): the same network runs on flex (CPU, the
 //! default), cuda and wgpu.
 
+pub mod encoder;
 pub mod host;
 pub mod im2col;
 pub mod params;
 
-use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::relu;
+
+pub use encoder::{Encoder, EncoderKind};
 
 use crate::env::{FRAME_PIXELS, FRAME_SIDE, STACK};
 
@@ -22,7 +25,11 @@ pub struct QNetworkConfig {
     /// size of one game's minimal action set.
     #[config(default = 18)]
     pub num_actions: usize,
-    /// Output channels of the three convolutions (8x8 s4, 4x4 s2, 3x3 s1).
+    /// The pixel encoder; `None` (what plans and checkpoints written before the choice
+    /// existed hold) is the Nature CNN.
+    pub encoder: Option<EncoderKind>,
+    /// Output channels of the encoder's three layers (Nature: the convolutions 8x8 s4, 4x4 s2,
+    /// 3x3 s1; IMPALA: its stages).
     #[config(default = "[32, 64, 64]")]
     pub channels: [usize; 3],
     /// Width of the head's hidden layer.
@@ -35,19 +42,6 @@ pub struct QNetworkConfig {
     /// previous frame, so motion is explicit.
     #[config(default = false)]
     pub frame_difference: bool,
-}
-
-/// Features the encoder emits for an 84x84 input: channels[2] x 7 x 7 (3136 for the paper's).
-pub fn encoder_features(channels: [usize; 3]) -> usize {
-    channels[2] * 7 * 7
-}
-
-/// Pixel encoder: conv 8x8 s4, conv 4x4 s2, conv 3x3 s1, each followed by ReLU.
-#[derive(Module, Debug)]
-pub struct Encoder {
-    pub conv1: Conv2d,
-    pub conv2: Conv2d,
-    pub conv3: Conv2d,
 }
 
 /// Q-value head: features -> hidden (ReLU) -> actions; with a value stream when dueling.
@@ -68,16 +62,21 @@ pub struct QNetwork {
 }
 
 impl QNetworkConfig {
+    pub fn encoder_kind(&self) -> EncoderKind {
+        self.encoder.unwrap_or_default()
+    }
+
+    /// Features the encoder emits for an 84x84 input (3136 for the paper's).
+    pub fn features(&self) -> usize {
+        self.encoder_kind().features(self.channels)
+    }
+
     /// Trainable parameters (weights and biases) of the network this config builds.
     pub fn num_params(&self) -> usize {
-        let [c1, c2, c3] = self.channels;
-        let conv = |i: usize, o: usize, k: usize| i * o * k * k + o;
         let linear = |i: usize, o: usize| i * o + o;
         let value = if self.dueling { linear(self.hidden, 1) } else { 0 };
-        conv(STACK, c1, 8)
-            + conv(c1, c2, 4)
-            + conv(c2, c3, 3)
-            + linear(encoder_features(self.channels), self.hidden)
+        self.encoder_kind().num_params(self.channels)
+            + linear(self.features(), self.hidden)
             + linear(self.hidden, self.num_actions)
             + value
     }
@@ -88,14 +87,9 @@ impl QNetworkConfig {
     }
 
     pub fn init(&self, device: &Device) -> QNetwork {
-        let [c1, c2, c3] = self.channels;
-        let features = encoder_features(self.channels);
+        let features = self.features();
         QNetwork {
-            encoder: Encoder {
-                conv1: Conv2dConfig::new([STACK, c1], [8, 8]).with_stride([4, 4]).init(device),
-                conv2: Conv2dConfig::new([c1, c2], [4, 4]).with_stride([2, 2]).init(device),
-                conv3: Conv2dConfig::new([c2, c3], [3, 3]).init(device),
-            },
+            encoder: self.encoder_kind().init(self.channels, device),
             head: Head {
                 fc: LinearConfig::new(features, self.hidden).init(device),
                 out: LinearConfig::new(self.hidden, self.num_actions).init(device),
@@ -103,16 +97,6 @@ impl QNetworkConfig {
             },
             frame_difference: self.frame_difference,
         }
-    }
-}
-
-impl Encoder {
-    /// `[B, 4, 84, 84]` in [0, 1] -> `[B, features]`.
-    pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
-        let x = relu(self.conv1.forward(x));
-        let x = relu(self.conv2.forward(x));
-        let x = relu(self.conv3.forward(x));
-        x.flatten(1, 3)
     }
 }
 
@@ -142,7 +126,8 @@ impl QNetwork {
 
     /// Q-values for raw u8 observations (`[B, 4, 84, 84]`, flattened).
     pub fn q_values(&self, obs: &[u8], device: &Device) -> Tensor<2> {
-        self.forward_input(Input::from_u8(obs, self.frame_difference, device))
+        let patches = takes_patches(self.encoder.kind(), device);
+        self.forward_input(Input::from_u8(obs, self.frame_difference, patches, device))
     }
 
     /// Q-values for an input built by [`Input`].
@@ -178,21 +163,27 @@ pub enum Input {
     Patches { patches: Tensor<2>, batch: usize },
 }
 
-/// Whether `device` runs the host-im2col fast path.
+/// Whether `device` is the CPU backend (flex), where the Nature encoder has its fast paths.
 pub fn uses_patches(device: &Device) -> bool {
     format!("{device:?}").to_ascii_lowercase().contains("flex")
 }
 
+/// Whether an encoder takes conv1's host-built patches on `device` (the Nature CNN on flex).
+pub fn takes_patches(encoder: EncoderKind, device: &Device) -> bool {
+    encoder == EncoderKind::Nature && uses_patches(device)
+}
+
 impl Input {
-    /// From stacked u8 observations, scaled to [0, 1] while conv1's patches are gathered.
-    pub fn from_u8(obs: &[u8], frame_difference: bool, device: &Device) -> Self {
-        if uses_patches(device) && !frame_difference {
+    /// From stacked u8 observations, scaled to [0, 1] while conv1's patches are gathered when
+    /// `patches` ([`takes_patches`]).
+    pub fn from_u8(obs: &[u8], frame_difference: bool, patches: bool, device: &Device) -> Self {
+        if patches && !frame_difference {
             let b = obs.len() / (STACK * FRAME_PIXELS);
             let patches = im2col::conv1_patches(obs, b, |p| p as f32 * (1.0 / 255.0));
             return Self::patches(patches, b, device);
         }
         let f: Vec<f32> = obs.iter().map(|&p| p as f32 * (1.0 / 255.0)).collect();
-        Self::from_f32(f, frame_difference, device)
+        Self::from_f32(f, frame_difference, patches, device)
     }
 
     fn patches(patches: Vec<f32>, batch: usize, device: &Device) -> Self {
@@ -207,9 +198,14 @@ impl Input {
     }
 
     /// From stacked observations already scaled to [0, 1].
-    pub fn from_f32(mut obs: Vec<f32>, frame_difference: bool, device: &Device) -> Self {
+    pub fn from_f32(
+        mut obs: Vec<f32>,
+        frame_difference: bool,
+        patches: bool,
+        device: &Device,
+    ) -> Self {
         let b = obs.len() / (STACK * FRAME_PIXELS);
-        if uses_patches(device) {
+        if patches {
             if frame_difference {
                 difference_in_place(&mut obs);
             }

@@ -21,6 +21,21 @@ fn path_of(stack: &[String]) -> String {
     stack.join(".")
 }
 
+/// Enters a module level of a parameter path. An enum's variant is no level: the paths of
+/// `encoder: Encoder::Nature(..)` are `encoder.conv1.weight`, not `encoder.Nature.conv1...`,
+/// so that a path names the part, whichever encoder holds it.
+fn enter(stack: &mut Vec<String>, name: &str, container: &str) {
+    if !container.starts_with("Enum:") {
+        stack.push(name.to_string());
+    }
+}
+
+fn exit(stack: &mut Vec<String>, container: &str) {
+    if !container.starts_with("Enum:") {
+        stack.pop();
+    }
+}
+
 /// Copies every float parameter of `module` to the host, by path.
 pub fn collect<M: Module>(module: &M) -> NamedParams {
     struct Collect {
@@ -28,11 +43,11 @@ pub fn collect<M: Module>(module: &M) -> NamedParams {
         out: NamedParams,
     }
     impl ModuleVisitor for Collect {
-        fn enter_module(&mut self, name: &str, _: &str) {
-            self.stack.push(name.to_string());
+        fn enter_module(&mut self, name: &str, container: &str) {
+            enter(&mut self.stack, name, container);
         }
-        fn exit_module(&mut self, _: &str, _: &str) {
-            self.stack.pop();
+        fn exit_module(&mut self, _: &str, container: &str) {
+            exit(&mut self.stack, container);
         }
         fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
             let t = param.val();
@@ -66,11 +81,11 @@ pub fn shapes<M: Module>(module: &M) -> BTreeMap<String, Vec<usize>> {
         out: BTreeMap<String, Vec<usize>>,
     }
     impl ModuleVisitor for Shapes {
-        fn enter_module(&mut self, name: &str, _: &str) {
-            self.stack.push(name.to_string());
+        fn enter_module(&mut self, name: &str, container: &str) {
+            enter(&mut self.stack, name, container);
         }
-        fn exit_module(&mut self, _: &str, _: &str) {
-            self.stack.pop();
+        fn exit_module(&mut self, _: &str, container: &str) {
+            exit(&mut self.stack, container);
         }
         fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
             self.out.insert(path_of(&self.stack), param.val().dims().to_vec());
@@ -88,11 +103,11 @@ pub fn tensors<M: Module>(module: &M) -> BTreeMap<String, Tensor<1>> {
         out: BTreeMap<String, Tensor<1>>,
     }
     impl ModuleVisitor for Tensors {
-        fn enter_module(&mut self, name: &str, _: &str) {
-            self.stack.push(name.to_string());
+        fn enter_module(&mut self, name: &str, container: &str) {
+            enter(&mut self.stack, name, container);
         }
-        fn exit_module(&mut self, _: &str, _: &str) {
-            self.stack.pop();
+        fn exit_module(&mut self, _: &str, container: &str) {
+            exit(&mut self.stack, container);
         }
         fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
             let t = param.val();
@@ -113,11 +128,11 @@ pub fn map_params<M: Module>(module: M, f: impl FnMut(&str, Tensor<1>) -> Option
         f: F,
     }
     impl<F: FnMut(&str, Tensor<1>) -> Option<Tensor<1>>> ModuleMapper for Map<F> {
-        fn enter_module(&mut self, name: &str, _: &str) {
-            self.stack.push(name.to_string());
+        fn enter_module(&mut self, name: &str, container: &str) {
+            enter(&mut self.stack, name, container);
         }
-        fn exit_module(&mut self, _: &str, _: &str) {
-            self.stack.pop();
+        fn exit_module(&mut self, _: &str, container: &str) {
+            exit(&mut self.stack, container);
         }
         fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
             let (id, tensor, mapper) = param.consume();
@@ -143,6 +158,32 @@ pub fn map_params<M: Module>(module: M, f: impl FnMut(&str, Tensor<1>) -> Option
     module.map(&mut Map { stack: Vec::new(), f })
 }
 
+/// Stops gradients into every parameter whose path `frozen` picks (freezing a part by name).
+pub fn no_grad_where<M: Module>(module: M, frozen: impl Fn(&str) -> bool) -> M {
+    struct NoGrad<F> {
+        stack: Vec<String>,
+        frozen: F,
+    }
+    impl<F: Fn(&str) -> bool> ModuleMapper for NoGrad<F> {
+        fn enter_module(&mut self, name: &str, container: &str) {
+            enter(&mut self.stack, name, container);
+        }
+        fn exit_module(&mut self, _: &str, container: &str) {
+            exit(&mut self.stack, container);
+        }
+        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+            if (self.frozen)(&path_of(&self.stack)) { param.set_require_grad(false) } else { param }
+        }
+    }
+    module.map(&mut NoGrad { stack: Vec::new(), frozen })
+}
+
+/// Whether `path` is `prefix` or lies under it (`encoder.conv1` holds `encoder.conv1.weight`,
+/// not `encoder.conv10.weight`).
+pub fn under(path: &str, prefix: &str) -> bool {
+    path == prefix || path.strip_prefix(prefix).is_some_and(|rest| rest.starts_with('.'))
+}
+
 /// Loads the parameters of `source` whose paths start with one of `prefixes` into `module`.
 /// Shapes must match; returns the paths loaded.
 pub fn load_matching<M: Module>(
@@ -150,8 +191,7 @@ pub fn load_matching<M: Module>(
     source: &NamedParams,
     prefixes: &[&str],
 ) -> Result<(M, Vec<String>), String> {
-    let wanted =
-        |p: &str| prefixes.iter().any(|pre| p == *pre || p.starts_with(&format!("{pre}.")));
+    let wanted = |p: &str| prefixes.iter().any(|pre| under(p, pre));
     let own = shapes(&module);
     for (path, shape) in &own {
         if !wanted(path) {
