@@ -271,6 +271,7 @@ fn learner_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Resul
     }
     rehearsal_figures(cfg, &replay, &ours, &agents, report);
     ewc_figures(cfg, &replay, &head, report);
+    encoder_figures(cfg, &replay, &head, &ours, &agents, report);
     let (med, min) = median_min(act_times);
     let mut fields = vec![("median", format!("{med:.2}")), ("min", format!("{min:.2}"))];
     if !act_ratios.is_empty() {
@@ -279,6 +280,69 @@ fn learner_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Resul
     }
     report(&Figure::new("act16_ms", &fields));
     Ok(())
+}
+
+/// IMPALA's residual encoder, which trains on Burn's autodiff learner (the host learner runs
+/// the Nature CNN only): its update beside the Nature CNN's on the host learner at each batch
+/// size, and its acting step on 16 observations. A GPU-first encoder: about 6x the Nature
+/// CNN's arithmetic per sample.
+fn encoder_figures(
+    cfg: &BenchConfig,
+    replay: &Replay,
+    head: &GameHead,
+    update_times: &[Vec<f64>],
+    agents: &[(usize, LearnerKind, Agent)],
+    report: &mut impl FnMut(&Figure),
+) {
+    let device = agents[0].2.device().clone();
+    let net = QNetworkConfig::new()
+        .with_encoder(Some(crate::model::EncoderKind::Impala))
+        .with_channels(crate::model::EncoderKind::Impala.default_channels());
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(5);
+    let iters = cfg.iters.clamp(1, 5);
+    for &batch in &cfg.batches {
+        let dqn = DqnConfig { batch_size: batch, ..DqnConfig::preset(Preset::Paper) };
+        let mut agent = Agent::new(net.clone(), dqn, &device, 0);
+        let mut times = Vec::new();
+        for i in 0..=iters {
+            let b = replay.sample(batch, 0.4, &mut rng).expect("replay holds enough");
+            let t = Instant::now();
+            agent.update(b, std::slice::from_ref(head));
+            if i > 0 {
+                times.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        let (med, min) = median_min(times);
+        let mut fields = vec![
+            ("batch", batch.to_string()),
+            ("learner", learner_name(agent.learner()).into()),
+            ("median", format!("{med:.1}")),
+            ("min", format!("{min:.1}")),
+        ];
+        let nature = agents.iter().position(|(b, l, _)| *b == batch && *l == LearnerKind::Host);
+        if let Some(k) = nature {
+            let (nature_med, _) = median_min(update_times[k].clone());
+            fields.push(("nature_host_median", format!("{nature_med:.1}")));
+            fields.push(("ratio", format!("{:.2}", med / nature_med)));
+        }
+        report(&Figure::new("impala_update_ms", &fields));
+        if batch == cfg.batches[0] {
+            let obs = replay.sample(16, 0.4, &mut rng).expect("replay holds enough").states;
+            let mut times = Vec::new();
+            for i in 0..=iters {
+                let t = Instant::now();
+                agent.act(&obs, head, 0.0);
+                if i > 0 {
+                    times.push(t.elapsed().as_secs_f64() * 1e3);
+                }
+            }
+            let (med, min) = median_min(times);
+            report(&Figure::new(
+                "impala_act16_ms",
+                &[("median", format!("{med:.2}")), ("min", format!("{min:.2}"))],
+            ));
+        }
+    }
 }
 
 /// What rehearsal adds to an update: a batch drawn from the stage's memory against one drawn

@@ -101,3 +101,70 @@ fn impala_trains_on_autodiff_freezes_by_stage_and_round_trips() {
         after["encoder.stage2.res1.conv2.weight"]
     );
 }
+
+/// IMPALA through a curriculum: trained on ToyCatch, then carried to ToyDodge with its first
+/// two stages frozen and a fresh head. Small channels keep it to seconds here: on Burn's
+/// autodiff learner the full-size encoder's update is about 40x the host Nature update
+/// (docs/performance.md).
+const TRANSFER: &str = r#"
+name = "impala_transfer"
+seed = 4
+preset = "nature"
+[network]
+encoder = "impala"
+channels = [4, 8, 8]
+[agent]
+batch_size = 8
+learning_starts = 200
+update_every = 8
+replay_capacity = 4000
+epsilon_decay_steps = 500
+target_update = { kind = "hard", every = 20 }
+[env]
+num_envs = 4
+[[stage]]
+name = "catch"
+games = ["ToyCatch"]
+budget = { steps = 800 }
+[[stage]]
+name = "dodge"
+games = ["ToyDodge"]
+budget = { steps = 400 }
+init = { from = "previous", encoder = "load+freeze", freeze_layers = 2, head = "fresh" }
+[evaluate]
+games = ["ToyShoot"]
+episodes = 2
+"#;
+
+#[test]
+fn a_curriculum_trains_impala_and_transfers_it_with_frozen_stages() {
+    use std::sync::atomic::AtomicBool;
+    use uga::curriculum::{self, run};
+    let dir = tempfile::tempdir().unwrap();
+    let plan = curriculum::parse(TRANSFER, std::path::Path::new("impala.toml"), 1.0).unwrap();
+    assert_eq!(plan.network.encoder_kind(), EncoderKind::Impala);
+    assert_eq!(plan.stages[1].freeze_layers, 2);
+    let rd = run::RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
+    let summary = run::train(&plan, &rd, &mut run::Quiet, &AtomicBool::new(false)).unwrap();
+    let first = Checkpoint::read(&summary.stage_checkpoints[0]).unwrap().online();
+    let second = Checkpoint::read(&summary.stage_checkpoints[1]).unwrap().online();
+    // The weights stage one started from: the trainer seeds stage i's network with
+    // seed x 1000 + i.
+    let device = uga::agent::device("flex").unwrap();
+    let start = uga::agent::init_network(&plan.network, &device, Some(plan.seed * 1000));
+    let fresh = params::collect(&start);
+    for (path, t) in &second {
+        let frozen = params::under(path, "encoder.stage1") || params::under(path, "encoder.stage2");
+        if frozen {
+            assert_eq!(t, &first[path], "{path} was frozen");
+        } else {
+            assert_ne!(t, &first[path], "{path} trained on ToyDodge");
+        }
+        // Stage one trained every parameter away from its initialisation.
+        assert_ne!(first[path].data, fresh[path].data, "{path} trained on ToyCatch");
+    }
+    let records = uga::reporting::read_log(&rd.path.join("episodes.jsonl")).unwrap();
+    let losses: Vec<f32> = records.iter().filter_map(|r| r.mean_loss).collect();
+    assert!(!losses.is_empty() && losses.iter().all(|l| l.is_finite()), "{losses:?}");
+    assert_eq!(summary.zero_shot[0].episodes, 2);
+}

@@ -188,10 +188,12 @@ impl Plan {
         let mut s = String::new();
         let _ = writeln!(
             s,
-            "curriculum `{}`  seed {}  device {}  head {} actions{}",
+            "curriculum `{}`  seed {}  device {}  encoder {} {}  head {} actions{}",
             self.name,
             self.seed,
             self.device,
+            self.network.encoder_kind().name(),
+            self.network.channels.map(|c| c.to_string()).join("/"),
             self.network.num_actions,
             if self.network.dueling { ", dueling" } else { "" }
         );
