@@ -181,13 +181,11 @@ impl Checkpoint {
     pub fn restore(&self, device: &burn::prelude::Device) -> Result<Agent> {
         let mut agent = Agent::new(self.meta.net.clone(), self.meta.dqn.clone(), device, 0);
         let err = |m: String| Error::checkpoint(&self.path, m);
-        let (online, _) =
-            params::load_matching(agent.online(), &self.online(), &["encoder", "head"])
-                .map_err(err)?;
-        let (target, _) =
-            params::load_matching(agent.target(), &self.prefixed("target."), &["encoder", "head"])
-                .map_err(err)?;
-        agent.set_networks(online, target);
+        let (mut online, mut target) = (agent.online_params(), agent.target_params());
+        params::merge_matching(&mut online, &self.online(), &["encoder", "head"]).map_err(err)?;
+        params::merge_matching(&mut target, &self.prefixed("target."), &["encoder", "head"])
+            .map_err(err)?;
+        agent.set_params(online, target);
         agent.freeze(self.meta.frozen_conv_layers, self.meta.frozen_head);
         agent.counters = self.meta.counters;
         agent.rng = self.meta.rng.clone();

@@ -184,12 +184,17 @@ fn host_matches_burn(config: QNetworkConfig) {
         stack: Vec<String>,
         out: Vec<(String, Vec<f32>)>,
     }
+    // Paths as uga names them: an enum's variant (the encoder's) is no level.
     impl burn::module::ModuleVisitor for Grads<'_> {
-        fn enter_module(&mut self, name: &str, _: &str) {
-            self.stack.push(name.to_string());
+        fn enter_module(&mut self, name: &str, container: &str) {
+            if !container.starts_with("Enum:") {
+                self.stack.push(name.to_string());
+            }
         }
-        fn exit_module(&mut self, _: &str, _: &str) {
-            self.stack.pop();
+        fn exit_module(&mut self, _: &str, container: &str) {
+            if !container.starts_with("Enum:") {
+                self.stack.pop();
+            }
         }
         fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
             let g = param.val().grad(self.g).expect("a gradient");

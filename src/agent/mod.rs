@@ -273,6 +273,20 @@ impl Agent {
         }
     }
 
+    /// Replaces both networks' weights by path (the paths and shapes of this agent's own, as
+    /// [`params::merge_matching`] makes them): kept as they are by the host learner, loaded
+    /// into its modules by autodiff. Call [`Agent::freeze`] after.
+    pub fn set_params(&mut self, online: NamedParams, target: NamedParams) {
+        *self.online_conv.get_mut().unwrap_or_else(|e| e.into_inner()) = None;
+        self.nets = match self.nets {
+            Networks::Host { .. } => Networks::Host { online, target },
+            Networks::Modules { .. } => {
+                let target = self.module_from(&target).valid();
+                Networks::Modules { online: self.module_from(&online), target }
+            }
+        };
+    }
+
     /// Replaces both networks (their shapes must be this agent's); call [`Agent::freeze`] after.
     pub fn set_networks(&mut self, online: QNetwork, target: QNetwork) {
         *self.online_conv.get_mut().unwrap_or_else(|e| e.into_inner()) = None;

@@ -34,11 +34,11 @@ struct GradsByPath<'a> {
     out: BTreeMap<String, Vec<f32>>,
 }
 impl ModuleVisitor for GradsByPath<'_> {
-    fn enter_module(&mut self, name: &str, _: &str) {
-        self.stack.push(name.to_string());
+    fn enter_module(&mut self, name: &str, container: &str) {
+        crate::model::params::enter(&mut self.stack, name, container);
     }
-    fn exit_module(&mut self, _: &str, _: &str) {
-        self.stack.pop();
+    fn exit_module(&mut self, _: &str, container: &str) {
+        crate::model::params::exit(&mut self.stack, container);
     }
     fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
         if let Some(g) = param.val().grad(self.grads) {
@@ -56,11 +56,11 @@ struct Apply<'a> {
     stack: Vec<String>,
 }
 impl ModuleMapper for Apply<'_> {
-    fn enter_module(&mut self, name: &str, _: &str) {
-        self.stack.push(name.to_string());
+    fn enter_module(&mut self, name: &str, container: &str) {
+        crate::model::params::enter(&mut self.stack, name, container);
     }
-    fn exit_module(&mut self, _: &str, _: &str) {
-        self.stack.pop();
+    fn exit_module(&mut self, _: &str, container: &str) {
+        crate::model::params::exit(&mut self.stack, container);
     }
     fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
         let path = self.stack.join(".");

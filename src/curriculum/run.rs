@@ -16,7 +16,6 @@ use crate::evaluation::{self, EvalResult};
 use crate::model::params;
 use crate::reporting::{EpisodeLog, EpisodeRecord};
 use crate::{Error, Result};
-use burn::module::Module;
 
 pub use super::run_dir::{RunDir, latest_run};
 
@@ -283,22 +282,21 @@ impl<'a> Trainer<'a> {
             }
             Source::Checkpoint(p) => Some((p.clone(), Checkpoint::read(p)?.online())),
         };
-        let mut online = agent.online();
+        let mut online = agent.online_params();
         if let Some(p) = &stage.import_encoder {
             let enc = checkpoint::import_encoder(p, self.plan.network.encoder_kind())?;
-            online = params::load_matching(online, &enc, &["encoder"])
-                .map_err(|m| Error::checkpoint(p, m))?
-                .0;
+            params::merge_matching(&mut online, &enc, &["encoder"])
+                .map_err(|m| Error::checkpoint(p, m))?;
         }
         if let Some((path, src)) = &source {
             if stage.encoder != PartInit::Fresh && stage.import_encoder.is_none() {
-                online = params::load_matching(online, src, &["encoder"])
-                    .map_err(|m| Error::checkpoint(path, m))?
-                    .0;
+                params::merge_matching(&mut online, src, &["encoder"])
+                    .map_err(|m| Error::checkpoint(path, m))?;
             }
             if stage.head != PartInit::Fresh {
-                match params::load_matching(online.clone(), src, &["head"]) {
-                    Ok((o, _)) => online = o,
+                // A head that does not fit is refused whole: the fresh one stays.
+                match params::merge_matching(&mut online, src, &["head"]) {
+                    Ok(_) => {}
                     Err(m) if stage.on_head_mismatch == OnHeadMismatch::Error => {
                         return Err(Error::checkpoint(
                             path,
@@ -309,7 +307,7 @@ impl<'a> Trainer<'a> {
                 }
             }
         }
-        agent.set_networks(online.clone(), online.valid());
+        agent.set_params(online.clone(), online);
         agent.freeze(stage.freeze_layers, false);
         Ok(agent)
     }

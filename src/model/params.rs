@@ -21,16 +21,17 @@ fn path_of(stack: &[String]) -> String {
     stack.join(".")
 }
 
-/// Enters a module level of a parameter path. An enum's variant is no level: the paths of
-/// `encoder: Encoder::Nature(..)` are `encoder.conv1.weight`, not `encoder.Nature.conv1...`,
-/// so that a path names the part, whichever encoder holds it.
-fn enter(stack: &mut Vec<String>, name: &str, container: &str) {
+/// Enters a module level of a parameter path, for every visitor and mapper that names
+/// parameters. An enum's variant is no level: the paths of `encoder: Encoder::Nature(..)` are
+/// `encoder.conv1.weight`, not `encoder.Nature.conv1...`, so that a path names the part,
+/// whichever encoder holds it.
+pub(crate) fn enter(stack: &mut Vec<String>, name: &str, container: &str) {
     if !container.starts_with("Enum:") {
         stack.push(name.to_string());
     }
 }
 
-fn exit(stack: &mut Vec<String>, container: &str) {
+pub(crate) fn exit(stack: &mut Vec<String>, container: &str) {
     if !container.starts_with("Enum:") {
         stack.pop();
     }
@@ -182,6 +183,35 @@ pub fn no_grad_where<M: Module>(module: M, frozen: impl Fn(&str) -> bool) -> M {
 /// not `encoder.conv10.weight`).
 pub fn under(path: &str, prefix: &str) -> bool {
     path == prefix || path.strip_prefix(prefix).is_some_and(|rest| rest.starts_with('.'))
+}
+
+/// Copies the parameters of `source` whose paths lie under one of `prefixes` into `own`, on
+/// the host: the one place a part is loaded by name, whichever learner holds the weights.
+/// Every such path of `own` must be in `source` with its shape; returns the paths copied.
+pub fn merge_matching(
+    own: &mut NamedParams,
+    source: &NamedParams,
+    prefixes: &[&str],
+) -> Result<Vec<String>, String> {
+    let wanted = |p: &str| prefixes.iter().any(|pre| under(p, pre));
+    for (path, t) in own.iter().filter(|(p, _)| wanted(p)) {
+        match source.get(path) {
+            None => return Err(format!("has no parameter `{path}`")),
+            Some(s) if s.shape != t.shape => {
+                return Err(format!(
+                    "`{path}` has shape {:?}, the network here needs {:?}",
+                    s.shape, t.shape
+                ));
+            }
+            _ => {}
+        }
+    }
+    let mut copied = Vec::new();
+    for (path, t) in own.iter_mut().filter(|(p, _)| wanted(p)) {
+        t.data.clone_from(&source[path].data);
+        copied.push(path.clone());
+    }
+    Ok(copied)
 }
 
 /// Loads the parameters of `source` whose paths start with one of `prefixes` into `module`.
