@@ -14,7 +14,7 @@ use std::time::Instant;
 
 use rand::{Rng, SeedableRng};
 
-use super::{EvalTarget, Plan, StagePlan};
+use super::{Plan, StagePlan};
 use crate::Result;
 use crate::agent::{Agent, GameHead, Replay};
 use crate::env::{self, EnvConfig, GameSpec, OBS_BYTES};
@@ -136,18 +136,12 @@ pub fn estimate_time(plan: &Plan) -> Result<TimeEstimate> {
             + fisher;
 
         // Evaluations: every `eval_every` steps, and after the stage when the plan asks.
-        let own: Vec<EvalTarget>;
-        let targets: &[EvalTarget] = if plan.eval_targets.is_empty() {
-            own = stage.games.iter().map(|g| EvalTarget::new(g, &stage.env, true)).collect();
-            &own
-        } else {
-            &plan.eval_targets
-        };
+        let targets = plan.evaluation_targets(index);
         let evals =
             if plan.eval_every > 0 { (steps / plan.eval_every as f64).floor() } else { 0.0 }
                 + f64::from(u8::from(plan.eval_after_stages));
         if evals > 0.0 {
-            for t in targets {
+            for t in targets.iter() {
                 let env = evaluation_env(&t.env, plan.eval_episodes);
                 let p = probe(&t.game, &env)?;
                 lower_bound |= p.episode_steps.is_none();

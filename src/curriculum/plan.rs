@@ -182,6 +182,16 @@ impl Plan {
         }
     }
 
+    /// What an evaluation during stage `index` plays: the evaluation matrix's columns, or the
+    /// stage's own games when the plan has none.
+    pub fn evaluation_targets(&self, index: usize) -> std::borrow::Cow<'_, [EvalTarget]> {
+        if !self.eval_targets.is_empty() {
+            return std::borrow::Cow::Borrowed(&self.eval_targets);
+        }
+        let stage = &self.stages[index];
+        stage.games.iter().map(|g| EvalTarget::new(g, &stage.env, true)).collect()
+    }
+
     /// A human summary: stages, games, budgets, what is loaded and frozen.
     pub fn describe(&self) -> String {
         use std::fmt::Write;

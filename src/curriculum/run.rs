@@ -739,13 +739,7 @@ impl<'a> Trainer<'a> {
     ) -> Result<()> {
         let plan = self.plan;
         let stage = &plan.stages[index];
-        let own: Vec<EvalTarget>;
-        let targets: &[EvalTarget] = if plan.eval_targets.is_empty() {
-            own = stage.games.iter().map(|g| EvalTarget::new(g, &stage.env, true)).collect();
-            &own
-        } else {
-            &plan.eval_targets
-        };
+        let targets = plan.evaluation_targets(index);
         let rng = agent.rng.clone();
         for (g, target) in targets.iter().enumerate() {
             let seed = self.plan.seed.wrapping_add(77_777 + self.state.run_steps + g as u64);

@@ -27,7 +27,8 @@ pub struct EpisodeRecord {
     pub length_steps: u64,
     pub length_frames: u64,
     pub truncated: bool,
-    /// Mean loss of the updates since the previous episode (None before learning starts).
+    /// Mean loss of the updates since training episodes last ended (None before learning
+    /// starts and for evaluation episodes).
     pub mean_loss: Option<f32>,
     pub epsilon: f32,
     /// Seconds since the run (or resume) started.

@@ -42,13 +42,64 @@ fn rgb(css: &str) -> RGBColor {
     RGBColor(byte(0), byte(2), byte(4))
 }
 
-/// The y range of every finite value and band, padded by 5% (a flat line gets a unit range).
-fn y_range(series: &[Series]) -> (f64, f64) {
-    let bands = series.iter().flat_map(|s| s.band.iter().flatten().flat_map(|&(l, h)| [l, h]));
-    let finite =
-        series.iter().flat_map(|s| s.values.iter().copied()).chain(bands).filter(|v| v.is_finite());
-    let (lo, hi) =
-        finite.fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| (l.min(v), h.max(v)));
+/// What both kinds of line figure draw: points, an optional band `(x, low, high)` under them.
+struct Line {
+    label: String,
+    points: Vec<(f64, f64)>,
+    band: Option<Vec<(f64, f64, f64)>>,
+    colour: RGBColor,
+    faint: bool,
+    /// Marks at the points (evaluation points), not just the line through them.
+    dots: bool,
+}
+
+impl Line {
+    /// A [`Series`] against episode (1, 2, ...), non-finite values left out.
+    fn from_series(s: &Series) -> Self {
+        let finite = |v: f64| v.is_finite();
+        let x = |i: usize| i as f64 + 1.0;
+        Self {
+            label: s.label.clone(),
+            points: s
+                .values
+                .iter()
+                .enumerate()
+                .filter(|(_, v)| finite(**v))
+                .map(|(i, &v)| (x(i), v))
+                .collect(),
+            band: s.band.as_ref().map(|b| {
+                b.iter()
+                    .enumerate()
+                    .filter(|(_, (l, h))| finite(*l) && finite(*h))
+                    .map(|(i, &(l, h))| (x(i), l, h))
+                    .collect()
+            }),
+            colour: rgb(&s.colour),
+            faint: s.faint,
+            dots: false,
+        }
+    }
+
+    fn from_xy(s: &XySeries) -> Self {
+        Self {
+            label: s.label.clone(),
+            points: s.points.clone(),
+            band: s
+                .band
+                .as_ref()
+                .map(|b| s.points.iter().zip(b).map(|(p, &(l, h))| (p.0, l, h)).collect()),
+            colour: rgb(&s.colour),
+            faint: false,
+            dots: true,
+        }
+    }
+}
+
+/// The range of `values`, padded by 5% (a flat line gets a unit range, nothing finite 0..1).
+fn padded_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (lo, hi) = values
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| (l.min(v), h.max(v)));
     if lo > hi {
         return (0.0, 1.0);
     }
@@ -56,31 +107,41 @@ fn y_range(series: &[Series]) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
-fn draw_lines<DB: DrawingBackend>(
+/// One line figure: the styled mesh, dashed vertical `marks`, every band under every line,
+/// a legend entry per labelled line (an empty label: none, so one entry can stand for several
+/// lines).
+fn draw<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     title: &str,
-    x_label: &str,
-    y_label: &str,
-    series: &[Series],
+    axes: (&str, &str),
+    x_range: (f64, f64),
+    lines: &[Line],
+    marks: &[f64],
 ) -> Result<(), String> {
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     root.fill(&WHITE).map_err(err)?;
-    let n = series.iter().map(|s| s.values.len()).max().unwrap_or(0).max(2);
-    let (lo, hi) = y_range(series);
+    let ys = lines.iter().flat_map(|l| {
+        let band = l.band.iter().flatten().flat_map(|&(_, lo, hi)| [lo, hi]);
+        l.points.iter().map(|p| p.1).chain(band).collect::<Vec<f64>>()
+    });
+    let (lo, hi) = padded_range(ys);
     let mut chart = ChartBuilder::on(&root)
         .caption(title, (FONT, 20))
         .margin(12)
         .x_label_area_size(42)
         .y_label_area_size(64)
-        .build_cartesian_2d(1f64..n as f64, lo..hi)
+        .build_cartesian_2d(x_range.0..x_range.1, lo..hi)
         .map_err(err)?;
     chart
         .configure_mesh()
-        .x_desc(x_label)
-        .y_desc(y_label)
+        .x_desc(axes.0)
+        .y_desc(axes.1)
         .x_label_formatter(&|x| format!("{x:.0}"))
         .y_label_formatter(&|y| {
-            if (hi - lo) >= 20.0 { format!("{y:.0}") } else { format!("{y:.2}") }
+            // Rounded first: a tick a hair below zero reads 0, not -0.00.
+            let (digits, unit) = if (hi - lo) >= 20.0 { (0, 1.0) } else { (2, 0.01) };
+            let y = (y / unit).round() * unit + 0.0;
+            format!("{y:.digits$}")
         })
         .label_style((FONT, 13))
         .axis_desc_style((FONT, 14))
@@ -88,32 +149,29 @@ fn draw_lines<DB: DrawingBackend>(
         .bold_line_style(RGBColor(215, 215, 215))
         .draw()
         .map_err(err)?;
-    // Bands first, under every line.
-    for s in series {
-        let Some(band) = &s.band else { continue };
-        let finite = |(_, (l, h)): &(usize, &(f64, f64))| l.is_finite() && h.is_finite();
-        let upper = band.iter().enumerate().filter(finite).map(|(i, &(_, h))| (i as f64 + 1.0, h));
-        let lower = band.iter().enumerate().filter(finite).map(|(i, &(l, _))| (i as f64 + 1.0, l));
-        let mut outline: Vec<(f64, f64)> = upper.collect();
-        outline.extend(lower.collect::<Vec<_>>().into_iter().rev());
+    for &m in marks {
+        let dash = RGBColor(120, 120, 120).stroke_width(1);
         chart
-            .draw_series(std::iter::once(Polygon::new(outline, rgb(&s.colour).mix(0.2).filled())))
+            .draw_series(DashedLineSeries::new(vec![(m, lo), (m, hi)], 6, 4, dash))
             .map_err(err)?;
     }
-    for s in series {
-        let colour = rgb(&s.colour);
-        let style = if s.faint { colour.mix(0.35).stroke_width(1) } else { colour.stroke_width(2) };
-        let points = s
-            .values
-            .iter()
-            .enumerate()
-            .filter(|(_, v)| v.is_finite())
-            .map(|(i, &v)| (i as f64 + 1.0, v));
-        let drawn = chart.draw_series(LineSeries::new(points, style)).map_err(err)?;
-        // An empty label: no legend entry (one entry can stand for several lines).
-        if !s.label.is_empty() {
-            let band = s.band.is_some();
-            drawn.label(s.label.clone()).legend(move |(x, y)| {
+    for l in lines {
+        let Some(band) = &l.band else { continue };
+        let mut outline: Vec<(f64, f64)> = band.iter().map(|&(x, _, h)| (x, h)).collect();
+        outline.extend(band.iter().rev().map(|&(x, lo, _)| (x, lo)));
+        chart
+            .draw_series(std::iter::once(Polygon::new(outline, l.colour.mix(0.2).filled())))
+            .map_err(err)?;
+    }
+    for l in lines {
+        let colour = l.colour;
+        let style = if l.faint { colour.mix(0.35).stroke_width(1) } else { colour.stroke_width(2) };
+        let series = LineSeries::new(l.points.iter().copied(), style);
+        let series = if l.dots { series.point_size(3) } else { series };
+        let drawn = chart.draw_series(series).map_err(err)?;
+        if !l.label.is_empty() {
+            let band = l.band.is_some();
+            drawn.label(l.label.clone()).legend(move |(x, y)| {
                 let fill = if band { colour.mix(0.2).filled() } else { WHITE.mix(0.0).filled() };
                 EmptyElement::at((x, y))
                     + Rectangle::new([(0, -5), (22, 5)], fill)
@@ -132,33 +190,36 @@ fn draw_lines<DB: DrawingBackend>(
     root.present().map_err(err)
 }
 
-/// A line plot as SVG text.
-pub fn line_plot(title: &str, x_label: &str, y_label: &str, series: &[Series]) -> String {
+/// The figure as SVG text and PNG bytes.
+fn render(
+    title: &str,
+    axes: (&str, &str),
+    x_range: (f64, f64),
+    lines: &[Line],
+    marks: &[f64],
+) -> (String, Vec<u8>) {
     fonts();
     let mut svg = String::new();
-    let drawn = draw_lines(
-        SVGBackend::with_string(&mut svg, LINE_SIZE).into_drawing_area(),
-        title,
-        x_label,
-        y_label,
-        series,
-    );
-    drawn.map(|_| svg).unwrap_or_else(|e| failed_svg(&e))
-}
-
-/// The same plot as PNG bytes.
-pub fn line_plot_png(title: &str, x_label: &str, y_label: &str, series: &[Series]) -> Vec<u8> {
-    fonts();
+    let area = SVGBackend::with_string(&mut svg, LINE_SIZE).into_drawing_area();
+    let drawn = draw(area, title, axes, x_range, lines, marks);
+    let svg = drawn.map(|_| svg).unwrap_or_else(|e| failed_svg(&e));
     let (w, h) = LINE_SIZE;
     let mut rgb = vec![0u8; (w * h * 3) as usize];
-    let _ = draw_lines(
-        BitMapBackend::with_buffer(&mut rgb, LINE_SIZE).into_drawing_area(),
-        title,
-        x_label,
-        y_label,
-        series,
-    );
-    encode_png(&rgb, w, h)
+    let area = BitMapBackend::with_buffer(&mut rgb, LINE_SIZE).into_drawing_area();
+    let _ = draw(area, title, axes, x_range, lines, marks);
+    (svg, encode_png(&rgb, w, h))
+}
+
+/// Lines against episode, as SVG text and PNG bytes.
+pub fn line_plot(
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+) -> (String, Vec<u8>) {
+    let n = series.iter().map(|s| s.values.len()).max().unwrap_or(0).max(2);
+    let lines: Vec<Line> = series.iter().map(Line::from_series).collect();
+    render(title, (x_label, y_label), (1.0, n as f64), &lines, &[])
 }
 
 /// A table of numbers as coloured cells: rows down, columns across, each cell coloured by a
@@ -275,82 +336,6 @@ pub struct XySeries {
     pub colour: String,
 }
 
-fn draw_xy<DB: DrawingBackend>(
-    root: DrawingArea<DB, Shift>,
-    title: &str,
-    axes: (&str, &str),
-    series: &[XySeries],
-    marks: &[f64],
-) -> Result<(), String> {
-    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
-    root.fill(&WHITE).map_err(err)?;
-    let xs = series.iter().flat_map(|s| s.points.iter().map(|p| p.0)).chain(marks.iter().copied());
-    let (x0, x1) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), x| (l.min(x), h.max(x)));
-    let (x0, x1) = if x0 < x1 { (x0.min(0.0), x1) } else { (0.0, 1.0) };
-    let ys = series.iter().flat_map(|s| {
-        let band = s.band.iter().flatten().flat_map(|&(l, h)| [l, h]);
-        s.points.iter().map(|p| p.1).chain(band).collect::<Vec<f64>>()
-    });
-    let (lo, hi) = ys
-        .filter(|y| y.is_finite())
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), y| (l.min(y), h.max(y)));
-    let (lo, hi) =
-        if lo < hi { (lo - (hi - lo) * 0.05, hi + (hi - lo) * 0.05) } else { (lo - 0.5, lo + 0.5) };
-    let (lo, hi) = if lo.is_finite() { (lo, hi) } else { (0.0, 1.0) };
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, (FONT, 20))
-        .margin(12)
-        .x_label_area_size(42)
-        .y_label_area_size(64)
-        .build_cartesian_2d(x0..x1, lo..hi)
-        .map_err(err)?;
-    chart
-        .configure_mesh()
-        .x_desc(axes.0)
-        .y_desc(axes.1)
-        .x_label_formatter(&|x| format!("{x:.0}"))
-        .y_label_formatter(&|y| format!("{y:.2}"))
-        .label_style((FONT, 13))
-        .axis_desc_style((FONT, 14))
-        .light_line_style(TRANSPARENT)
-        .bold_line_style(RGBColor(215, 215, 215))
-        .draw()
-        .map_err(err)?;
-    for &m in marks {
-        let dash = RGBColor(120, 120, 120).stroke_width(1);
-        chart
-            .draw_series(DashedLineSeries::new(vec![(m, lo), (m, hi)], 6, 4, dash))
-            .map_err(err)?;
-    }
-    for s in series {
-        let colour = rgb(&s.colour);
-        if let Some(band) = &s.band {
-            let upper = s.points.iter().zip(band).map(|(p, b)| (p.0, b.1));
-            let lower: Vec<(f64, f64)> =
-                s.points.iter().zip(band).map(|(p, b)| (p.0, b.0)).collect();
-            let outline: Vec<(f64, f64)> = upper.chain(lower.into_iter().rev()).collect();
-            chart
-                .draw_series(std::iter::once(Polygon::new(outline, colour.mix(0.18).filled())))
-                .map_err(err)?;
-        }
-        let style = colour.stroke_width(2);
-        chart
-            .draw_series(LineSeries::new(s.points.iter().copied(), style).point_size(3))
-            .map_err(err)?
-            .label(s.label.clone())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], style));
-    }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .label_font((FONT, 13))
-        .background_style(WHITE.mix(0.85))
-        .border_style(RGBColor(190, 190, 190))
-        .draw()
-        .map_err(err)?;
-    root.present().map_err(err)
-}
-
 /// An x-y plot with vertical dashed marks at `marks` (stage boundaries), as SVG and PNG.
 pub fn xy_plot(
     title: &str,
@@ -358,24 +343,9 @@ pub fn xy_plot(
     series: &[XySeries],
     marks: &[f64],
 ) -> (String, Vec<u8>) {
-    fonts();
-    let mut svg = String::new();
-    let drawn = draw_xy(
-        SVGBackend::with_string(&mut svg, LINE_SIZE).into_drawing_area(),
-        title,
-        axes,
-        series,
-        marks,
-    );
-    let svg = drawn.map(|_| svg).unwrap_or_else(|e| failed_svg(&e));
-    let (w, h) = LINE_SIZE;
-    let mut rgb = vec![0u8; (w * h * 3) as usize];
-    let _ = draw_xy(
-        BitMapBackend::with_buffer(&mut rgb, LINE_SIZE).into_drawing_area(),
-        title,
-        axes,
-        series,
-        marks,
-    );
-    (svg, encode_png(&rgb, w, h))
+    let xs = series.iter().flat_map(|s| s.points.iter().map(|p| p.0)).chain(marks.iter().copied());
+    let (x0, x1) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), x| (l.min(x), h.max(x)));
+    let x_range = if x0 < x1 { (x0.min(0.0), x1) } else { (0.0, 1.0) };
+    let lines: Vec<Line> = series.iter().map(Line::from_xy).collect();
+    render(title, axes, x_range, &lines, marks)
 }

@@ -127,9 +127,8 @@ fn write_line_figure(
     y_label: &str,
     series: &[plot::Series],
 ) -> Result<()> {
-    let svg = plot::line_plot(title, "episode", y_label, series);
+    let (svg, png) = plot::line_plot(title, "episode", y_label, series);
     crate::fsutil::write_atomic(&dir.join(format!("{stem}.svg")), svg.as_bytes())?;
-    let png = plot::line_plot_png(title, "episode", y_label, series);
     crate::fsutil::write_atomic(&dir.join(format!("{stem}.png")), &png)
 }
 

@@ -1,0 +1,66 @@
+//! Atari games through ale-py. This folder is the only place that touches Python (pyo3):
+//! [`install`] puts the pinned ale-py (and what tests and benchmarks need) into uga's own
+//! directory, [`catalog`] reads games from its ROMs, [`vector`] steps its native vector env,
+//! [`flavour`] plays another mode or difficulty, [`reference`] is ale-py's own Python wrapper
+//! that benchmarks measure against.
+//!
+//! The step loop drives ale-py's native C++ vector interface (`ALEVectorInterface`, the engine
+//! behind `AtariVectorEnv`): emulation, frame skip, max-pooling, resizing, grayscale and frame
+//! stacking run in its C++ threads. Per batched step Rust makes two Python calls (`send`,
+//! `recv`) and copies each returned array once into its own buffers; nothing per env or per
+//! pixel goes through Python. Rewards come back unclipped, so raw game scores are exact; the
+//! learner clips on the Rust side.
+
+mod catalog;
+mod flavour;
+mod install;
+mod reference;
+mod vector;
+
+use std::path::PathBuf;
+use std::sync::OnceLock;
+
+use pyo3::prelude::*;
+
+pub use catalog::{catalog, game_spec, rom_ids};
+pub use flavour::AleFlavourEnv;
+pub use install::{
+    ALE_PY_VERSION, announce_install, ensure_gymnasium, ensure_ready, pip_install, pip_install_all,
+};
+pub use reference::ReferenceVectorEnv;
+pub use vector::AleVecEnv;
+
+use crate::Error;
+
+/// The Python interpreter pyo3 was linked against; pip must install for this one.
+const PYTHON: &str = env!("UGA_PYTHON");
+
+type Notice = Box<dyn Fn(&str) + Send + Sync>;
+static NOTICE: OnceLock<Notice> = OnceLock::new();
+
+/// Lets the application say something when ale-py is installed on first use (the library
+/// itself never prints).
+pub fn set_notice_handler(f: impl Fn(&str) + Send + Sync + 'static) {
+    let _ = NOTICE.set(Box::new(f));
+}
+
+/// Where uga keeps its own Python packages: `$UGA_HOME/python`, by default `.uga/python` in the
+/// project directory.
+pub fn python_dir() -> PathBuf {
+    crate::uga_home().join("python")
+}
+
+fn format_py_err(py: Python<'_>, err: &PyErr) -> String {
+    let tb = err.traceback(py).and_then(|t| t.format().ok()).unwrap_or_default();
+    format!("{tb}{err}")
+}
+
+fn py_err(context: impl Into<String>) -> impl FnOnce(PyErr) -> Error {
+    let context = context.into();
+    move |e| Error::Python { context, message: Python::attach(|py| format_py_err(py, &e)) }
+}
+
+/// The Python interpreter uga runs ale-py in.
+pub fn python_executable() -> &'static str {
+    PYTHON
+}
