@@ -18,10 +18,18 @@ const TOY_ENV_BYTES: u64 = 2 * OBS_BYTES as u64;
 /// look of shooters.toml (2 envs a game, a 70 MB replay) peaked at 252 MB resident; this
 /// leaves room.
 pub const BASE_BYTES: u64 = 400 << 20;
-/// Learner memory per sample of a batch: activations of the online forward and backward and
-/// of the target forward, with the per-thread workspace (an upper bound of the host learner's
-/// buffers at batch 32 and 128).
+/// Learner memory per sample of a batch, at least: activations of the online forward and
+/// backward and of the target forward, with the per-thread workspace (an upper bound of the
+/// host learner's buffers at batch 32 and 128).
 const LEARNER_BYTES_PER_SAMPLE: u64 = 1 << 20;
+
+/// Learner memory per sample for `network`: [`LEARNER_BYTES_PER_SAMPLE`], or 4 bytes for every
+/// float its encoder's forward produces when that is more (IMPALA's: 2.8 MiB; measured, a
+/// batch-128 IMPALA run on a toy game peaked at 493 MB resident, process included).
+fn learner_bytes_per_sample(network: &crate::model::QNetworkConfig) -> u64 {
+    let activations = network.encoder_kind().activations(network.channels) as u64;
+    LEARNER_BYTES_PER_SAMPLE.max(4 * activations)
+}
 
 /// The peak memory of a plan, by part, in bytes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -89,7 +97,8 @@ pub fn estimate(plan: &Plan) -> MemoryEstimate {
                 _ => ALE_ENV_BYTES,
             };
             let envs = s.games.iter().map(|g| per_env(&g.kind) * s.env.num_envs as u64).sum();
-            let learner = params * 4 * 6 + d.batch_size as u64 * LEARNER_BYTES_PER_SAMPLE;
+            let learner =
+                params * 4 * 6 + d.batch_size as u64 * learner_bytes_per_sample(&plan.network);
             MemoryEstimate { stage: i, replay, rehearsal, envs, learner, base: BASE_BYTES }
         })
         .max_by_key(MemoryEstimate::total)

@@ -77,6 +77,20 @@ impl EncoderKind {
         }
     }
 
+    /// Floats its forward produces per sample (every layer's output, residual blocks' inner
+    /// ones too): what autodiff keeps for the backward, for memory estimates.
+    pub fn activations(self, [c1, c2, c3]: [usize; 3]) -> usize {
+        match self {
+            Self::Nature => c1 * 20 * 20 + c2 * 9 * 9 + c3 * 7 * 7,
+            // Per stage: conv at the input size, pool, then 2 blocks of 4 tensors at the
+            // pooled size (relu, conv, relu, conv) and their sum.
+            Self::Impala => [(c1, 84, 42), (c2, 42, 21), (c3, 21, 11)]
+                .iter()
+                .map(|&(c, before, after)| c * (before * before + 11 * after * after))
+                .sum(),
+        }
+    }
+
     pub fn init(self, channels: [usize; 3], device: &Device) -> Encoder {
         match self {
             Self::Nature => Encoder::Nature(NatureEncoder::new(channels, device)),
