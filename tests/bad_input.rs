@@ -273,6 +273,18 @@ fn curriculum_cases(dir: &Path) -> Vec<Case> {
             "ewc.decay must be in (0, 1]",
         ),
         (
+            "an unknown encoder",
+            "end",
+            "[network]\nencoder = \"resnet\"",
+            "unknown variant `resnet`, expected `nature` or `impala`",
+        ),
+        (
+            "freezing more layers than IMPALA's encoder has",
+            "end",
+            "[network]\nencoder = \"impala\"\n[[stage]]\nname = \"dodge\"\ngames = [\"ToyDodge\"]\nbudget = { steps = 100 }\ninit = { from = \"previous\", encoder = \"load+freeze\", freeze_layers = 4 }",
+            "must be 1 to 3 (the impala encoder's layers), not 4",
+        ),
+        (
             "an unknown table",
             "[evaluate]",
             "env = { mode = 0 }\n[unknown]",
