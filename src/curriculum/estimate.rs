@@ -116,10 +116,13 @@ pub fn estimate_time(plan: &Plan) -> Result<TimeEstimate> {
         Ok(p)
     };
     let mut stages = Vec::with_capacity(plan.stages.len());
+    // The last stage's acting time stands for the zero-shot evaluation's (the trained agent).
+    let mut last_act_s = 0.0;
     for (index, stage) in plan.stages.iter().enumerate() {
         let game_probes: Vec<Probe> =
             stage.games.iter().map(|g| probe(g, &stage.env)).collect::<Result<_>>()?;
         let (act_s, update_s) = time_learner(plan, index, &game_probes[0].frames, &device)?;
+        last_act_s = act_s;
         let (steps, mut random_lengths) = stage_steps(stage, &game_probes);
         let mut lower_bound =
             random_lengths && game_probes.iter().any(|p| p.episode_steps.is_none());
@@ -153,12 +156,10 @@ pub fn estimate_time(plan: &Plan) -> Result<TimeEstimate> {
     }
     let (mut zero_shot_s, mut zero_shot_lower_bound) = (0.0, false);
     if let Some(e) = &plan.evaluate {
-        let last = plan.stages.len().saturating_sub(1);
         for game in &e.games {
             let env = evaluation_env(&e.env, e.episodes);
             let p = probe(game, &env)?;
-            let (act_s, _) = time_learner(plan, last, &p.frames, &device)?;
-            zero_shot_s += evaluation_s(&p, &env, e.episodes, act_s);
+            zero_shot_s += evaluation_s(&p, &env, e.episodes, last_act_s);
             zero_shot_lower_bound |= p.episode_steps.is_none();
         }
     }
@@ -208,21 +209,12 @@ fn probe_env(game: &GameSpec, config: &EnvConfig, seed: u64) -> Result<Probe> {
 }
 
 /// The agent steps a stage's budget means, and whether they were counted at the probes'
-/// episode lengths.
+/// episode lengths. Games step together, `n` envs each, so episodes end at sum_g n / len_g per
+/// vector step: an episode budget is that many episodes at the lengths' harmonic mean.
 fn stage_steps(stage: &StagePlan, probes: &[Probe]) -> (f64, bool) {
-    let b = &stage.budget;
-    match (b.frames, b.steps, b.episodes) {
-        (Some(f), _, _) => (f as f64 / stage.env.frame_skip.max(1) as f64, false),
-        (_, Some(s), _) => (s as f64, false),
-        (_, _, Some(e)) => {
-            // Games step together, `n` envs each: episodes end at sum_g n / len_g per vector
-            // step.
-            let n = stage.env.num_envs as f64;
-            let rate: f64 = probes.iter().map(|p| n / length_or_probe(p)).sum();
-            (e as f64 / rate * n * probes.len() as f64, true)
-        }
-        _ => (0.0, false),
-    }
+    let inverse: f64 = probes.iter().map(|p| 1.0 / length_or_probe(p)).sum();
+    let harmonic = (inverse > 0.0).then(|| probes.len() as f64 / inverse);
+    (stage.agent_steps(harmonic).unwrap_or(0.0), stage.budget_in_episodes())
 }
 
 /// The random policy's episode length, or the steps one env played when none ended in time
@@ -258,7 +250,7 @@ fn time_learner(
     device: &burn::prelude::Device,
 ) -> Result<(f64, f64)> {
     let stage = &plan.stages[index];
-    let net = super::run::stage_network(plan, stage);
+    let net = plan.stage_network(index);
     let mut agent = Agent::new(net, stage.dqn.clone(), device, plan.seed);
     let heads: Vec<GameHead> =
         stage.games.iter().map(|g| GameHead::new(g, agent.num_actions())).collect::<Result<_>>()?;

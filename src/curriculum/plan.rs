@@ -89,6 +89,26 @@ pub struct StagePlan {
     pub rehearse: Option<Rehearsal>,
 }
 
+impl StagePlan {
+    /// The agent steps its budget means: frames over the frame skip, steps as they are,
+    /// episodes at `episode_steps` agent steps each (None when that is not known yet).
+    pub fn agent_steps(&self, episode_steps: Option<f64>) -> Option<f64> {
+        let b = &self.budget;
+        match (b.frames, b.steps, b.episodes) {
+            (Some(f), _, _) => Some(f as f64 / self.env.frame_skip.max(1) as f64),
+            (_, Some(steps), _) => Some(steps as f64),
+            (_, _, Some(e)) => episode_steps.map(|l| e as f64 * l),
+            _ => None,
+        }
+    }
+
+    /// Whether its budget counts episodes (so its length in steps depends on the play).
+    pub fn budget_in_episodes(&self) -> bool {
+        let b = &self.budget;
+        b.frames.is_none() && b.steps.is_none() && b.episodes.is_some()
+    }
+}
+
 /// Zero-shot evaluation after training, resolved.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvaluatePlan {
@@ -180,6 +200,18 @@ impl Plan {
             e.episodes = e.episodes.min(quick::ZERO_SHOT_EPISODES);
             e.env.max_episode_frames = e.env.max_episode_frames.min(quick::EVAL_MAX_FRAMES);
         }
+    }
+
+    /// Stage `index`'s network: the plan's, its head as wide as the stage's first game's
+    /// actions unless the plan acts through ALE's canonical 18.
+    pub fn stage_network(&self, index: usize) -> QNetworkConfig {
+        let canonical = crate::env::NUM_CANONICAL;
+        let actions = if self.network.num_actions == canonical {
+            canonical
+        } else {
+            self.stages[index].games[0].actions.len()
+        };
+        self.network.clone().with_num_actions(actions)
     }
 
     /// What an evaluation during stage `index` plays: the evaluation matrix's columns, or the

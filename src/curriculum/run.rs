@@ -266,7 +266,7 @@ impl<'a> Trainer<'a> {
     /// Builds a stage's agent: fresh, then loads and freezes parts as the stage says.
     fn stage_agent(&self, index: usize, device: &burn::prelude::Device) -> Result<Agent> {
         let stage = &self.plan.stages[index];
-        let net = stage_network(self.plan, stage);
+        let net = self.plan.stage_network(index);
         let seed = self.plan.seed.wrapping_mul(1_000).wrapping_add(index as u64);
         let mut agent = Agent::new(net, stage.dqn.clone(), device, seed);
         let source: Option<(PathBuf, params::NamedParams)> = match &stage.source {
@@ -679,15 +679,7 @@ impl<'a> Trainer<'a> {
     fn run_done(&self, index: usize) -> Option<f64> {
         let (sum, n) = self.episode_steps;
         let mean_len = (n > 0).then(|| sum as f64 / n as f64);
-        let steps = |s: &StagePlan| -> Option<f64> {
-            let b = &s.budget;
-            match (b.frames, b.steps, b.episodes) {
-                (Some(f), _, _) => Some(f as f64 / s.env.frame_skip.max(1) as f64),
-                (_, Some(steps), _) => Some(steps as f64),
-                (_, _, Some(e)) => mean_len.map(|l| e as f64 * l),
-                _ => None,
-            }
-        };
+        let steps = |s: &StagePlan| s.agent_steps(mean_len);
         // Called every vector step: sums, no allocation.
         let stages = &self.plan.stages;
         let total: f64 = stages.iter().map(steps).sum::<Option<f64>>()?;
@@ -883,16 +875,6 @@ impl StageMeter {
         let recent = &self.returns[self.returns.len().saturating_sub(100)..];
         (!recent.is_empty()).then(|| recent.iter().sum::<f64>() / recent.len() as f64)
     }
-}
-
-/// A stage's network: the plan's, its head as wide as the stage's first game's actions unless
-/// the plan acts through ALE's canonical 18.
-pub(crate) fn stage_network(plan: &Plan, stage: &StagePlan) -> crate::model::QNetworkConfig {
-    plan.network.clone().with_num_actions(if plan.network.num_actions == env::NUM_CANONICAL {
-        env::NUM_CANONICAL
-    } else {
-        stage.games[0].actions.len()
-    })
 }
 
 /// Whether a count going from `before` to `after` passed a multiple of `every` (0: never).

@@ -33,16 +33,10 @@ pub(super) fn check(plan: &Plan, ctx: &Ctx) -> Result<()> {
             ));
         }
     }
-    for s in &plan.stages {
+    for (index, s) in plan.stages.iter().enumerate() {
         let Source::Checkpoint(p) = &s.source else { continue };
-        let net = &plan.network;
-        let num_actions = if net.num_actions == crate::env::NUM_CANONICAL {
-            net.num_actions
-        } else {
-            s.games[0].actions.len()
-        };
         let want = crate::model::params::shapes(&crate::agent::init_network(
-            &net.clone().with_num_actions(num_actions),
+            &plan.stage_network(index),
             &burn::prelude::Device::flex(),
             None,
         ));

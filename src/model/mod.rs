@@ -138,10 +138,6 @@ impl QNetwork {
         }
     }
 
-    pub fn frame_difference(&self) -> bool {
-        self.frame_difference
-    }
-
     pub fn num_actions(&self) -> usize {
         self.head.num_actions()
     }

@@ -185,6 +185,17 @@ pub fn under(path: &str, prefix: &str) -> bool {
     path == prefix || path.strip_prefix(prefix).is_some_and(|rest| rest.starts_with('.'))
 }
 
+/// Whether `source` holds `path` with `shape`, the message saying which does not.
+fn fits(source: &NamedParams, path: &str, shape: &[usize]) -> Result<(), String> {
+    match source.get(path) {
+        None => Err(format!("has no parameter `{path}`")),
+        Some(t) if t.shape != shape => {
+            Err(format!("`{path}` has shape {:?}, the network here needs {:?}", t.shape, shape))
+        }
+        _ => Ok(()),
+    }
+}
+
 /// Copies the parameters of `source` whose paths lie under one of `prefixes` into `own`, on
 /// the host: the one place a part is loaded by name, whichever learner holds the weights.
 /// Every such path of `own` must be in `source` with its shape; returns the paths copied.
@@ -195,16 +206,7 @@ pub fn merge_matching(
 ) -> Result<Vec<String>, String> {
     let wanted = |p: &str| prefixes.iter().any(|pre| under(p, pre));
     for (path, t) in own.iter().filter(|(p, _)| wanted(p)) {
-        match source.get(path) {
-            None => return Err(format!("has no parameter `{path}`")),
-            Some(s) if s.shape != t.shape => {
-                return Err(format!(
-                    "`{path}` has shape {:?}, the network here needs {:?}",
-                    s.shape, t.shape
-                ));
-            }
-            _ => {}
-        }
+        fits(source, path, &t.shape)?;
     }
     let mut copied = Vec::new();
     for (path, t) in own.iter_mut().filter(|(p, _)| wanted(p)) {
@@ -222,21 +224,8 @@ pub fn load_matching<M: Module>(
     prefixes: &[&str],
 ) -> Result<(M, Vec<String>), String> {
     let wanted = |p: &str| prefixes.iter().any(|pre| under(p, pre));
-    let own = shapes(&module);
-    for (path, shape) in &own {
-        if !wanted(path) {
-            continue;
-        }
-        match source.get(path) {
-            None => return Err(format!("has no parameter `{path}`")),
-            Some(t) if &t.shape != shape => {
-                return Err(format!(
-                    "`{path}` has shape {:?}, the network here needs {:?}",
-                    t.shape, shape
-                ));
-            }
-            _ => {}
-        }
+    for (path, shape) in shapes(&module).iter().filter(|(p, _)| wanted(p)) {
+        fits(source, path, shape)?;
     }
     let mut loaded = Vec::new();
     let module = map_params(module, |path, current| {

@@ -29,8 +29,6 @@ pub enum EncoderKind {
 }
 
 impl EncoderKind {
-    pub const ALL: [EncoderKind; 2] = [EncoderKind::Nature, EncoderKind::Impala];
-
     pub fn name(self) -> &'static str {
         match self {
             Self::Nature => "nature",
@@ -96,16 +94,6 @@ impl EncoderKind {
             Self::Nature => Encoder::Nature(NatureEncoder::new(channels, device)),
             Self::Impala => Encoder::Impala(ImpalaEncoder::new(channels, device)),
         }
-    }
-}
-
-impl std::str::FromStr for EncoderKind {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Self::ALL.into_iter().find(|k| k.name() == s).ok_or_else(|| {
-            let names: Vec<&str> = Self::ALL.iter().map(|k| k.name()).collect();
-            format!("unknown encoder `{s}`; one of {}", names.join(", "))
-        })
     }
 }
 
