@@ -40,6 +40,7 @@ fn eval(stage: &str, game: &str, steps: u64, score: f64, stage_end: bool) -> Epi
         length_frames: 40,
         truncated: false,
         mean_loss: None,
+        ewc_penalty: None,
         epsilon: 0.0,
         wall_s: 0.0,
         steps_per_s: 0.0,

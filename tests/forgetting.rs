@@ -32,6 +32,18 @@ fn forgetting(file: &str, seed: u64) -> f64 {
     assert_eq!(dodge["game"], "ToyDodge");
     let after = dodge["after_own_training"].as_f64().unwrap();
     assert!(after > 5.0, "{file} seed {seed}: ToyDodge is learned first ({after})");
+    // With EWC, every training episode after the first stage logs the penalty it trains
+    // under, and none before (nothing is anchored yet).
+    let ewc = plan.stages[0].dqn.ewc.is_some();
+    let records = uga::reporting::read_log(&rd.path.join("episodes.jsonl")).unwrap();
+    let train: Vec<_> = records.iter().filter(|r| r.kind == "train").collect();
+    for r in &train {
+        let anchored = ewc && r.stage != plan.stages[0].name;
+        assert_eq!(r.ewc_penalty.is_some(), anchored, "{file}: {} episode {}", r.stage, r.episode);
+    }
+    if ewc {
+        assert!(train.iter().filter_map(|r| r.ewc_penalty).any(|p| p > 0.0 && p.is_finite()));
+    }
     dodge["forgetting"].as_f64().unwrap()
 }
 

@@ -1,36 +1,19 @@
 //! Training survives interrupts and kills, and the same seed gives the same run.
 
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
+
+mod common;
+use common::uga;
 
 use uga::curriculum::{self, run};
 use uga::reporting::read_log;
 
-const CURRICULUM: &str = r#"
-name = "rely"
-seed = 4
-preset = "nature"
-checkpoint_every = 200
-[agent]
-batch_size = 16
-learning_starts = 64
-update_every = 16
-replay_capacity = 4000
-epsilon_decay_steps = 500
-target_update = { kind = "hard", every = 10 }
-[env]
-num_envs = 4
-[[stage]]
-name = "dodge"
-games = ["ToyDodge"]
-budget = { steps = 2400 }
-"#;
-
+/// A ToyDodge run of 2,400 agent steps that checkpoints every 200.
 fn write_curriculum(dir: &Path) -> std::path::PathBuf {
-    let p = dir.join("rely.toml");
-    std::fs::write(&p, CURRICULUM).unwrap();
-    p
+    let text = common::toy_dodge("rely", 4, 2400, 16, "checkpoint_every = 200");
+    common::write_curriculum(dir, "rely", &text)
 }
 
 fn wait_for_checkpoint(run: &Path, child: &mut std::process::Child) {
@@ -56,7 +39,7 @@ fn interrupt_writes_a_checkpoint_and_resume_finishes() {
     let dir = tempfile::tempdir().unwrap();
     let file = write_curriculum(dir.path());
     let run = dir.path().join("run");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_uga"))
+    let mut child = uga()
         .arg("train")
         .arg(&file)
         .arg("--out")
@@ -70,7 +53,7 @@ fn interrupt_writes_a_checkpoint_and_resume_finishes() {
     let out = child.wait_with_output().unwrap();
     assert_eq!(out.status.code(), Some(130), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(String::from_utf8_lossy(&out.stderr).contains("uga resume"));
-    let out = Command::new(env!("CARGO_BIN_EXE_uga")).arg("resume").arg(&run).output().unwrap();
+    let out = uga().arg("resume").arg(&run).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(run.join("stage-1.safetensors").exists());
     assert_log_is_whole(&run);
@@ -81,7 +64,7 @@ fn kill_9_then_resume_continues_from_the_last_checkpoint() {
     let dir = tempfile::tempdir().unwrap();
     let file = write_curriculum(dir.path());
     let run = dir.path().join("run");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_uga"))
+    let mut child = uga()
         .arg("train")
         .arg(&file)
         .arg("--out")
@@ -96,7 +79,7 @@ fn kill_9_then_resume_continues_from_the_last_checkpoint() {
     let ck = uga::checkpoint::Checkpoint::read(&run.join("in-progress.safetensors")).unwrap();
     let steps_at_checkpoint = ck.meta.counters.agent_steps;
     assert!(steps_at_checkpoint > 0);
-    let out = Command::new(env!("CARGO_BIN_EXE_uga")).arg("resume").arg(&run).output().unwrap();
+    let out = uga().arg("resume").arg(&run).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(String::from_utf8_lossy(&out.stderr).contains("resuming from"));
     let done = uga::checkpoint::Checkpoint::read(&run.join("stage-1.safetensors")).unwrap();
@@ -140,13 +123,7 @@ fn an_unwritable_run_directory_is_a_clear_error() {
     let file = write_curriculum(dir.path());
     let blocker = dir.path().join("blocked");
     std::fs::write(&blocker, "not a directory").unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_uga"))
-        .arg("train")
-        .arg(&file)
-        .arg("--out")
-        .arg(blocker.join("run"))
-        .output()
-        .unwrap();
+    let out = uga().arg("train").arg(&file).arg("--out").arg(blocker.join("run")).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(err.contains("blocked/run") && !err.contains("panicked"), "{err}");
@@ -158,7 +135,7 @@ fn a_diverging_loss_stops_with_a_diagnostic_and_keeps_the_last_checkpoint() {
     let file = write_curriculum(dir.path());
     let run = dir.path().join("run");
     // A learning rate this large blows the network up within a few updates.
-    let out = Command::new(env!("CARGO_BIN_EXE_uga"))
+    let out = uga()
         .arg("train")
         .arg(&file)
         .arg("--out")
@@ -225,7 +202,7 @@ fn with_save_replay_a_resume_gets_its_memory_back() {
     let dir = tempfile::tempdir().unwrap();
     let file = write_curriculum(dir.path());
     let run = dir.path().join("run");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_uga"))
+    let mut child = uga()
         .arg("train")
         .arg(&file)
         .arg("--out")
@@ -239,7 +216,7 @@ fn with_save_replay_a_resume_gets_its_memory_back() {
     child.kill().unwrap();
     child.wait().unwrap();
     assert!(run.join("in-progress.safetensors.replay").exists());
-    let out = Command::new(env!("CARGO_BIN_EXE_uga")).arg("resume").arg(&run).output().unwrap();
+    let out = uga().arg("resume").arg(&run).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
     assert!(err.contains("replay memory restored"), "{err}");

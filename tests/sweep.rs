@@ -6,38 +6,17 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
+mod common;
+use common::uga;
+
 use uga::reporting::read_log;
 use uga::sweep::slurm::array_spec;
 use uga::sweep::{GridAxis, Sweep, SweepSpec, expand};
 
-const CURRICULUM: &str = r#"
-name = "sw"
-seed = 4
-preset = "nature"
-checkpoint_every = 200
-[agent]
-batch_size = 16
-learning_starts = 64
-update_every = 16
-replay_capacity = 4000
-epsilon_decay_steps = 500
-target_update = { kind = "hard", every = 10 }
-[env]
-num_envs = 4
-[[stage]]
-name = "dodge"
-games = ["ToyDodge"]
-budget = { steps = 2400 }
-"#;
-
-fn uga() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_uga"))
-}
-
+/// A ToyDodge run of `steps` agent steps that checkpoints every 200.
 fn write_curriculum(dir: &Path, steps: u64) -> PathBuf {
-    let p = dir.join("sw.toml");
-    std::fs::write(&p, CURRICULUM.replace("steps = 2400", &format!("steps = {steps}"))).unwrap();
-    p
+    let text = common::toy_dodge("sw", 4, steps, 16, "checkpoint_every = 200");
+    common::write_curriculum(dir, "sw", &text)
 }
 
 fn text(out: &Output) -> String {

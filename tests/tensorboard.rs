@@ -4,28 +4,9 @@
 
 use std::process::Command;
 
-use uga::reporting::read_log;
+mod common;
 
-const CURRICULUM: &str = r#"
-name = "tb"
-seed = 5
-preset = "nature"
-eval_every = 600
-eval_episodes = 3
-[agent]
-batch_size = 16
-learning_starts = 64
-update_every = 4
-replay_capacity = 4000
-epsilon_decay_steps = 500
-target_update = { kind = "hard", every = 10 }
-[env]
-num_envs = 4
-[[stage]]
-name = "dodge"
-games = ["ToyDodge"]
-budget = { steps = 1200 }
-"#;
+use uga::reporting::read_log;
 
 /// Prints every scalar tag's `[step, value]` pairs as JSON, through TensorBoard's
 /// `EventAccumulator` keeping all of them.
@@ -40,16 +21,10 @@ print(json.dumps({t: [[e.step, e.value] for e in acc.Scalars(t)] for t in acc.Ta
 #[test]
 fn tensorboard_reads_back_the_episode_log() {
     let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("tb.toml");
-    std::fs::write(&file, CURRICULUM).unwrap();
+    let text = common::toy_dodge("tb", 5, 1200, 4, "eval_every = 600\neval_episodes = 3");
+    let file = common::write_curriculum(dir.path(), "tb", &text);
     let run = dir.path().join("run");
-    let out = Command::new(env!("CARGO_BIN_EXE_uga"))
-        .arg("train")
-        .arg(&file)
-        .arg("--out")
-        .arg(&run)
-        .output()
-        .unwrap();
+    let out = common::uga().arg("train").arg(&file).arg("--out").arg(&run).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let events = run.join("tb/events.out.tfevents.uga");
     assert!(events.exists());

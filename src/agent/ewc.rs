@@ -95,21 +95,25 @@ impl Anchors {
         }
     }
 
-    /// `lambda / 2 * sum (F theta^2 - 2 G theta + C)` over the paths of `theta`.
-    pub fn penalty(&self, lambda: f32, theta: &BTreeMap<String, Vec<f32>>) -> f64 {
+    /// `lambda / 2 * sum (F theta^2 - 2 G theta + C)` over the anchored paths that `theta`
+    /// gives values for (summed in f64: near the anchor the terms nearly cancel).
+    pub fn penalty<'a>(&self, lambda: f32, theta: impl Fn(&str) -> Option<&'a [f32]>) -> f64 {
         let mut sum = 0.0f64;
-        for (path, t) in theta {
-            if let Some(a) = self.by_path.get(path) {
-                let q: f64 = t
-                    .iter()
-                    .zip(&a.fisher)
-                    .zip(&a.weighted)
-                    .map(|((&t, &f), &g)| f64::from(f * t * t - 2.0 * g * t))
-                    .sum();
-                sum += q + a.constant;
-            }
+        for (path, a) in &self.by_path {
+            let Some(t) = theta(path) else { continue };
+            let q: f64 = t
+                .iter()
+                .zip(&a.fisher)
+                .zip(&a.weighted)
+                .map(|((&t, &f), &g)| {
+                    let (t, f, g) = (f64::from(t), f64::from(f), f64::from(g));
+                    f * t * t - 2.0 * g * t
+                })
+                .sum();
+            sum += q + a.constant;
         }
-        0.5 * f64::from(lambda) * sum
+        // A sum of squares; rounding in the stored G and C can leave it a hair below zero.
+        0.5 * f64::from(lambda) * sum.max(0.0)
     }
 
     /// Adds the penalty's gradient `lambda (F theta - G)` to every gradient in `grads` (the
@@ -148,6 +152,10 @@ mod tests {
         v.iter().map(|(k, x)| (k.to_string(), x.clone())).collect()
     }
 
+    fn at(a: &Anchors, lambda: f32, theta: &BTreeMap<String, Vec<f32>>) -> f64 {
+        a.penalty(lambda, |p| theta.get(p).map(Vec::as_slice))
+    }
+
     #[test]
     fn the_gradient_is_the_penalty_s_derivative_and_stages_add_up() {
         let cfg = EwcConfig { lambda: 3.0, fisher_batches: 1, online: false, decay: 1.0 };
@@ -167,7 +175,7 @@ mod tests {
             })
             .sum::<f64>()
             * 1.5;
-        assert!((anchors.penalty(3.0, &theta) - direct).abs() < 1e-5, "{direct}");
+        assert!((at(&anchors, 3.0, &theta) - direct).abs() < 1e-5, "{direct}");
         let mut grads = map(&[("w", vec![0.0; 3])]);
         anchors.add_gradient(3.0, &mut grads, |p| theta.get(p).map(Vec::as_slice));
         for (i, &analytic) in grads["w"].iter().enumerate() {
@@ -176,14 +184,13 @@ mod tests {
             up.get_mut("w").unwrap()[i] += h;
             let mut down = theta.clone();
             down.get_mut("w").unwrap()[i] -= h;
-            let numeric =
-                (anchors.penalty(3.0, &up) - anchors.penalty(3.0, &down)) / f64::from(2.0 * h);
+            let numeric = (at(&anchors, 3.0, &up) - at(&anchors, 3.0, &down)) / f64::from(2.0 * h);
             assert!((f64::from(analytic) - numeric).abs() < 1e-3, "{i}: {numeric}");
         }
         // At the anchor of a single stage the penalty and its gradient are zero.
         let mut one = Anchors::default();
         one.consolidate(map(&[("w", vec![0.5, 0.1, 2.0])]), |p| stage1.get(p).cloned(), &cfg);
-        assert!(one.penalty(3.0, &stage1).abs() < 1e-6);
+        assert!(at(&one, 3.0, &stage1).abs() < 1e-6);
     }
 
     #[test]
@@ -196,6 +203,6 @@ mod tests {
         a.consolidate(map(&[("w", vec![1.0])]), |p| t2.get(p).cloned(), &cfg);
         let anchor = &a.by_path["w"];
         assert_eq!(anchor.fisher, vec![2.0], "0.5 * 2 + 1");
-        assert!(a.penalty(1.0, &t2).abs() < 1e-9, "anchored at the newest weights");
+        assert!(at(&a, 1.0, &t2).abs() < 1e-9, "anchored at the newest weights");
     }
 }

@@ -365,4 +365,22 @@ impl Agent {
     pub fn recent_losses(&self) -> &[f32] {
         &self.recent_losses
     }
+
+    /// The elastic-weight-consolidation penalty `lambda / 2 * sum F (theta - theta*)^2` at the
+    /// online network's weights now; None without EWC or before a stage has anchored any.
+    pub fn ewc_penalty(&self) -> Option<f64> {
+        let cfg = self.dqn.ewc.as_ref()?;
+        if self.ewc.by_path.is_empty() {
+            return None;
+        }
+        let theta = match &self.nets {
+            Networks::Host { online, .. } => {
+                return Some(
+                    self.ewc.penalty(cfg.lambda, |p| online.get(p).map(|t| t.data.as_slice())),
+                );
+            }
+            Networks::Modules { online, .. } => params::collect(&online.valid()),
+        };
+        Some(self.ewc.penalty(cfg.lambda, |p| theta.get(p).map(|t| t.data.as_slice())))
+    }
 }

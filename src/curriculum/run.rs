@@ -560,6 +560,8 @@ impl<'a> Trainer<'a> {
     ) -> Result<()> {
         let stage = &self.plan.stages[index];
         let mut any_finished = false;
+        // Measured once for the episodes that end together (a pass over every weight).
+        let mut ewc_penalty = None;
         for (g, act) in acted.iter().enumerate() {
             let step = world.envs[g].recv()?;
             for (i, frame) in step.obs.chunks_exact(OBS_BYTES).enumerate().take(act.picks.len()) {
@@ -584,8 +586,12 @@ impl<'a> Trainer<'a> {
                 agent.counters.episodes += 1;
                 meter.returns.push(end.raw_return);
                 self.episode_steps = (self.episode_steps.0 + end.steps, self.episode_steps.1 + 1);
+                if !any_finished {
+                    ewc_penalty = agent.ewc_penalty().map(|p| p as f32);
+                }
                 let record = EpisodeRecord {
                     mean_loss: meter.mean_loss(),
+                    ewc_penalty,
                     steps_per_s: meter.steps_per_s(self.state.stage_steps),
                     ..self.record(
                         "train",
@@ -712,6 +718,7 @@ impl<'a> Trainer<'a> {
             length_frames: end.frames,
             truncated: end.truncated,
             mean_loss: None,
+            ewc_penalty: None,
             epsilon,
             wall_s: self.started.elapsed().as_secs_f64(),
             steps_per_s: 0.0,

@@ -30,6 +30,10 @@ pub struct EpisodeRecord {
     /// Mean loss of the updates since training episodes last ended (None before learning
     /// starts and for evaluation episodes).
     pub mean_loss: Option<f32>,
+    /// The elastic-weight-consolidation penalty at the weights when the episode ended, on the
+    /// TD loss's scale (runs with `agent.ewc`, after a stage has anchored; absent otherwise).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ewc_penalty: Option<f32>,
     pub epsilon: f32,
     /// Seconds since the run (or resume) started.
     pub wall_s: f64,

@@ -65,6 +65,9 @@ fn scalars(records: &[EpisodeRecord]) -> Vec<(f64, u64, String, f32)> {
         if let Some(loss) = r.mean_loss {
             out.push((t, s, "train/loss".into(), loss));
         }
+        if let Some(penalty) = r.ewc_penalty {
+            out.push((t, s, "train/ewc_penalty".into(), penalty));
+        }
         i += 1;
     }
     out
@@ -143,5 +146,33 @@ mod tests {
         let mut v = Vec::new();
         varint(&mut v, 300);
         assert_eq!(v, [0xac, 0x02]);
+    }
+
+    #[test]
+    fn a_training_episode_gives_its_loss_and_ewc_penalty_where_it_has_them() {
+        let record = |ewc_penalty| EpisodeRecord {
+            kind: "train".into(),
+            stage: "b".into(),
+            game: "ToyShoot".into(),
+            episode: 1,
+            agent_steps: 40,
+            frames: 40,
+            raw_return: 2.0,
+            clipped_return: 2.0,
+            length_steps: 10,
+            length_frames: 10,
+            truncated: false,
+            mean_loss: Some(0.5),
+            ewc_penalty,
+            epsilon: 0.1,
+            wall_s: 1.0,
+            steps_per_s: 40.0,
+            stage_end: false,
+        };
+        let tags = |r| scalars(&[r]).into_iter().map(|s| (s.2, s.3)).collect::<Vec<_>>();
+        let with = tags(record(Some(0.25)));
+        assert!(with.contains(&("train/loss".into(), 0.5)), "{with:?}");
+        assert!(with.contains(&("train/ewc_penalty".into(), 0.25)), "{with:?}");
+        assert!(!tags(record(None)).iter().any(|t| t.0 == "train/ewc_penalty"));
     }
 }

@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# The scaled ALE comparison of docs/curricula.md ("Against forgetting"): shooters.toml,
+# shooters_rehearsal.toml and shooters_ewc.toml, each under seeds 0-2, at a budget that fits a
+# small machine: 15,000 agent steps a game and Nature DQN's update rate (a batch of 32 every 4
+# agent steps instead of the paper's 128 every step, 1/16 of its learner cost), everything else
+# as the files say. The nine runs go to Slurm as three array jobs of one core a task, so the
+# scheduler keeps every core busy across the three sweeps; then one report per variant.
+# Usage: bench/forgetting/ale.sh OUT_DIR [UGA_BINARY]   (needs sbatch: scripts/slurm-single-node.sh start)
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+out=${1:?usage: bench/forgetting/ale.sh OUT_DIR [UGA_BINARY]}
+uga=${2:-target/release/uga}
+settings=(--set agent.batch_size=32 --set agent.update_every=4 --set 'stage.*.budget={steps=15000}')
+mkdir -p "$out"
+for variant in shooters shooters_rehearsal shooters_ewc; do
+    "$uga" sweep "curricula/$variant.toml" --seeds 0-2 "${settings[@]}" \
+        --launcher slurm --cpus-per-task 1 --time 04:00:00 --out "$out/$variant"
+done
+# Wait for the three arrays, then report each variant over its seeds.
+while squeue -h -o %i | grep -q .; do sleep 30; done
+for variant in shooters shooters_rehearsal shooters_ewc; do
+    "$uga" sweep status "$out/$variant"
+    "$uga" report "$out/$variant"
+done
