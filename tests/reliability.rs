@@ -222,3 +222,59 @@ fn with_save_replay_a_resume_gets_its_memory_back() {
     assert!(err.contains("replay memory restored"), "{err}");
     assert_log_is_whole(&run);
 }
+
+/// Sets `stop` the moment the first stage's training reaches its budget, so that the stop
+/// lands in the stage-end evaluation.
+struct StopAtFirstStageEnd<'a> {
+    stop: &'a std::sync::atomic::AtomicBool,
+    budget: u64,
+}
+
+impl run::Observer for StopAtFirstStageEnd<'_> {
+    fn progress(&mut self, p: &run::Progress) {
+        if p.stage == 0 && p.steps >= self.budget {
+            self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        }
+    }
+}
+
+#[test]
+fn an_interrupt_in_a_stage_end_evaluation_keeps_the_stage_and_the_resume_evaluates_once() {
+    let text = format!(
+        "{}{}",
+        common::toy_dodge("evalstop", 6, 400, 16, "eval_episodes = 2"),
+        "[[stage]]\nname = \"catch\"\ngames = [\"ToyCatch\"]\nbudget = { steps = 400 }\n\
+         init = { from = \"previous\", encoder = \"load\", head = \"load\" }\n"
+    );
+    let plan = curriculum::parse(&text, Path::new("evalstop.toml"), 1.0).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let rd = run::RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let mut observer = StopAtFirstStageEnd { stop: &stop, budget: 400 };
+    let err = run::train(&plan, &rd, &mut observer, &stop).unwrap_err();
+    assert!(matches!(err, uga::Error::Interrupted), "{err}");
+
+    // The trained stage is on disk, its evaluation marked as still to do, none of it logged.
+    let ck = uga::checkpoint::Checkpoint::read(&rd.stage_checkpoint(0)).unwrap();
+    let state: run::TrainerState = serde_json::from_value(ck.meta.trainer.clone()).unwrap();
+    assert!(state.stage_finished && state.evaluation_pending, "{state:?}");
+    let before = read_log(&rd.path.join("episodes.jsonl")).unwrap();
+    assert!(before.iter().all(|r| r.kind == "train"), "no evaluation row yet");
+
+    run::resume(&rd, &mut run::Quiet, &std::sync::atomic::AtomicBool::new(false)).unwrap();
+    let after = read_log(&rd.path.join("episodes.jsonl")).unwrap();
+    let train = |stage: &str, log: &[uga::reporting::EpisodeRecord]| {
+        log.iter().filter(|r| r.kind == "train" && r.stage == stage).count()
+    };
+    assert_eq!(train("dodge", &after), train("dodge", &before), "the stage was not trained again");
+    for game in ["ToyDodge", "ToyCatch"] {
+        for stage in ["dodge", "catch"] {
+            let rows = after
+                .iter()
+                .filter(|r| r.kind == "eval" && r.stage_end && r.stage == stage && r.game == game)
+                .count();
+            assert_eq!(rows, 2, "{game} after {stage}: one evaluation of 2 episodes");
+        }
+    }
+    assert!(run::is_finished(&rd.path));
+}

@@ -64,6 +64,10 @@ pub struct TrainerState {
     pub run_steps: u64,
     pub run_frames: u64,
     pub episodes_logged: u64,
+    /// The stage's training is done and its checkpoint written, its stage-end evaluation not
+    /// yet: a resume evaluates, then goes on to the next stage.
+    #[serde(default)]
+    pub evaluation_pending: bool,
 }
 
 impl TrainerState {
@@ -84,6 +88,7 @@ impl TrainerState {
         Self {
             stage: self.stage + 1,
             stage_finished: false,
+            evaluation_pending: false,
             stage_steps: 0,
             stage_frames: 0,
             stage_episodes: 0,
@@ -147,15 +152,9 @@ pub fn resume_plan(
         state.stage + 1,
         state.stage_steps
     ));
-    let agent = if state.stage_finished {
-        None
-    } else {
-        Some(ck.restore(&crate::agent::device(&plan.device)?)?)
-    };
-    let mut start = state.clone();
-    if state.stage_finished {
-        start = state.next_stage();
-    }
+    let done = state.stage_finished && !state.evaluation_pending;
+    let agent = if done { None } else { Some(ck.restore(&crate::agent::device(&plan.device)?)?) };
+    let start = if done { state.next_stage() } else { state.clone() };
     let mut trainer = Trainer::new(plan, run, log, start);
     let replay = replay_path(&latest);
     if !state.stage_finished && replay.exists() {
@@ -211,14 +210,26 @@ impl<'a> Trainer<'a> {
                 Some(a) => a,
                 None => self.stage_agent(index, &device)?,
             };
-            observer.stage_started(index, stage);
-            let mut a = self.train_stage(index, a, observer, stop)?;
-            if self.plan.eval_after_stages {
-                // Before the stage's checkpoint, which then counts these records as logged.
-                self.evaluate_all(index, &mut a, true, observer)?;
-            }
+            // A resume can start between a stage's training and its evaluation.
+            let mut a = if self.state.stage_finished {
+                a
+            } else {
+                observer.stage_started(index, stage);
+                self.train_stage(index, a, observer, stop)?
+            };
             let path = self.run.stage_checkpoint(index);
             self.state.stage_finished = true;
+            if self.plan.eval_after_stages {
+                // The trained weights are saved first: an evaluation can take minutes, and an
+                // interrupt then costs only the evaluation, which the resume repeats. Its rows
+                // count as logged in the checkpoint written after it.
+                if !self.state.evaluation_pending {
+                    self.state.evaluation_pending = true;
+                    self.save(&a, &path, &[])?;
+                }
+                self.evaluate_all(index, &mut a, true, observer, stop)?;
+                self.state.evaluation_pending = false;
+            }
             self.save(&a, &path, &[])?;
             checkpoints.push(path.clone());
             observer.stage_finished(index, &path);
@@ -238,13 +249,14 @@ impl<'a> Trainer<'a> {
                 .restore(&device)?,
             };
             for (gi, game) in eval.games.iter().enumerate() {
-                let r = evaluation::evaluate(
+                let r = evaluation::evaluate_or_stop(
                     &mut a,
                     game,
                     &eval.env,
                     eval.episodes,
                     eval.epsilon,
                     self.plan.seed.wrapping_add(10_000 + gi as u64),
+                    stop,
                 )?;
                 observer.evaluated(&r);
                 zero_shot.push(r);
@@ -385,7 +397,14 @@ impl<'a> Trainer<'a> {
             self.learn(index, &mut agent, &mut world, &mut meter)?;
             observer.progress(&self.progress(index, &agent, &meter));
             if crossed(steps_before, self.state.stage_steps, self.plan.eval_every) {
-                self.evaluate_all(index, &mut agent, false, observer)?;
+                match self.evaluate_all(index, &mut agent, false, observer, stop) {
+                    Err(Error::Interrupted) => {
+                        observer.notice("evaluation interrupted: its point is left out of the run");
+                        self.save(&agent, &self.run.progress_checkpoint(), world.own_replays())?;
+                        return Err(Error::Interrupted);
+                    }
+                    r => r?,
+                }
             }
             if crossed(steps_before, self.state.stage_steps, self.plan.checkpoint_every) {
                 self.save(&agent, &self.run.progress_checkpoint(), world.own_replays())?;
@@ -728,33 +747,46 @@ impl<'a> Trainer<'a> {
 
     /// Evaluates the agent (fresh envs, evaluation epsilon) on every game of the plan's
     /// evaluation matrix, or on the stage's own games when it has none, and logs each episode as
-    /// `eval`; exploration and learning state are left as they were.
+    /// `eval`; exploration and learning state are left as they were. Nothing is logged until
+    /// every game is played, so an interrupt (`stop`) leaves no partial evaluation behind.
     fn evaluate_all(
         &mut self,
         index: usize,
         agent: &mut Agent,
         stage_end: bool,
         observer: &mut dyn Observer,
+        stop: &AtomicBool,
     ) -> Result<()> {
         let plan = self.plan;
         let stage = &plan.stages[index];
         let targets = plan.evaluation_targets(index);
         let rng = agent.rng.clone();
+        let (episodes, epsilon) = (plan.eval_episodes, plan.eval_epsilon);
+        let mut records = Vec::new();
         for (g, target) in targets.iter().enumerate() {
-            let seed = self.plan.seed.wrapping_add(77_777 + self.state.run_steps + g as u64);
-            let (episodes, epsilon) = (self.plan.eval_episodes, self.plan.eval_epsilon);
-            let r =
-                evaluation::evaluate(agent, &target.game, &target.env, episodes, epsilon, seed)?;
+            let seed = plan.seed.wrapping_add(77_777 + self.state.run_steps + g as u64);
+            let (game, env) = (&target.game, &target.env);
+            let played =
+                evaluation::evaluate_or_stop(agent, game, env, episodes, epsilon, seed, stop);
+            let r = match played {
+                Ok(r) => r,
+                Err(e) => {
+                    agent.rng = rng;
+                    return Err(e);
+                }
+            };
             for (k, end) in r.episode_ends(target.env.frame_skip).iter().enumerate() {
-                let record = EpisodeRecord {
+                records.push(EpisodeRecord {
                     stage_end,
                     ..self.record("eval", stage, &target.label, k as u64 + 1, end, epsilon)
-                };
-                self.log.append(&record)?;
-                observer.episode(&record);
+                });
             }
         }
         agent.rng = rng;
+        for record in &records {
+            self.log.append(record)?;
+            observer.episode(record);
+        }
         Ok(())
     }
 

@@ -5,11 +5,13 @@ pub mod continual;
 pub mod record;
 pub mod stats;
 
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use serde::{Deserialize, Serialize};
 
-use crate::Result;
 use crate::agent::{Agent, GameHead};
 use crate::env::{self, EnvConfig, GameSpec};
+use crate::{Error, Result};
 
 /// Random-agent and human scores (DQN Zoo's table, the one the DQN literature uses).
 const BASELINES: &str = include_str!("../../data/atari-baselines.csv");
@@ -83,6 +85,20 @@ pub fn evaluate(
     epsilon: f32,
     seed: u64,
 ) -> Result<EvalResult> {
+    evaluate_or_stop(agent, spec, config, episodes, epsilon, seed, &AtomicBool::new(false))
+}
+
+/// [`evaluate`], giving up with [`Error::Interrupted`] as soon as `stop` is set: an episode
+/// can last 108,000 frames, too long to keep a signal waiting.
+pub fn evaluate_or_stop(
+    agent: &mut Agent,
+    spec: &GameSpec,
+    config: &EnvConfig,
+    episodes: usize,
+    epsilon: f32,
+    seed: u64,
+    stop: &AtomicBool,
+) -> Result<EvalResult> {
     let mut config = config.clone();
     config.num_envs = config.num_envs.clamp(1, episodes.max(1));
     let n = config.num_envs;
@@ -95,6 +111,9 @@ pub fn evaluate(
     let mut clipped = Vec::with_capacity(episodes);
     let mut obs = env.reset(seed)?.to_vec();
     while scores.len() < episodes {
+        if stop.load(Ordering::Relaxed) {
+            return Err(Error::Interrupted);
+        }
         let picks = agent.act(&obs, &head, epsilon);
         let actions: Vec<u32> = picks.iter().map(|&a| head.to_env[a].unwrap_or(0)).collect();
         let step = env.step(&actions)?;
