@@ -56,7 +56,7 @@ fn smallest_margin(net: &uga::model::QNetwork, x: Tensor<4>) -> f32 {
 #[test]
 fn im2col_path_matches_conv2d_forward_and_gradients() {
     let base = Device::flex();
-    assert!(uga::model::uses_patches(&base) && uga::model::uses_patches(&base.clone().autodiff()));
+    assert!(uga::model::is_cpu_flex(&base) && uga::model::is_cpu_flex(&base.clone().autodiff()));
     let device = base.autodiff();
     let net = seeded(&QNetworkConfig::new(), 21);
     let b = 3;

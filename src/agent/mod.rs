@@ -18,7 +18,7 @@ pub use replay::{Batch, Replay};
 
 use crate::env::{GameSpec, NUM_CANONICAL};
 use crate::model::params::{self, NamedParams};
-use crate::model::{QNetwork, QNetworkConfig, greedy, host, uses_patches};
+use crate::model::{QNetwork, QNetworkConfig, greedy, host, is_cpu_flex};
 use crate::{Error, Result};
 
 /// How a head's outputs map onto one game's actions.
@@ -122,7 +122,7 @@ impl LearnerKind {
     /// The default for a network on a device: [`LearnerKind::Host`] on flex for the networks
     /// it supports ([`host::supports`]), Burn's autodiff for everything else.
     pub fn for_network(net: &QNetworkConfig, device: &Device) -> Self {
-        if uses_patches(device) && host::supports(net) { Self::Host } else { Self::Autodiff }
+        if is_cpu_flex(device) && host::supports(net) { Self::Host } else { Self::Autodiff }
     }
 }
 

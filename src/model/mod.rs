@@ -160,13 +160,13 @@ pub enum Input {
 }
 
 /// Whether `device` is the CPU backend (flex), where the Nature encoder has its fast paths.
-pub fn uses_patches(device: &Device) -> bool {
+pub fn is_cpu_flex(device: &Device) -> bool {
     format!("{device:?}").to_ascii_lowercase().contains("flex")
 }
 
 /// Whether an encoder takes conv1's host-built patches on `device` (the Nature CNN on flex).
 pub fn takes_patches(encoder: EncoderKind, device: &Device) -> bool {
-    encoder == EncoderKind::Nature && uses_patches(device)
+    encoder == EncoderKind::Nature && is_cpu_flex(device)
 }
 
 impl Input {
