@@ -181,6 +181,10 @@ fn ctrl_c_checkpoints_every_run_and_the_same_command_continues_the_sweep() {
         assert!(child.try_wait().unwrap().is_none(), "the sweep ended before its checkpoints");
         checkpointed(0) && checkpointed(1)
     });
+    // A second process for a run that is training is refused before it touches the run.
+    let twice = uga().args(["sweep", "run"]).arg(&sweep_dir).arg("0").output().unwrap();
+    assert_eq!(twice.status.code(), Some(2), "{}", text(&twice));
+    assert!(text(&twice).contains("already running"), "{}", text(&twice));
     unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
     let out = child.wait_with_output().unwrap();
     let all = text(&out);

@@ -362,6 +362,14 @@ pub fn run_one(
     if run::is_finished(&run_path) {
         return Ok(RunOutcome::AlreadyDone);
     }
+    if let Some(pid) = status::running_here(&run_path) {
+        // Two processes training one run directory would corrupt it.
+        return Err(Error::Usage(format!(
+            "run {index} of {} is already running (pid {pid} on this host); let it finish or \
+             stop it (kill -TERM {pid}) before launching it again",
+            dir.display()
+        )));
+    }
     let (run_dir, mut plan) = RunDir::open(&run_path)?;
     if let Some(t) = threads {
         plan.limit_threads(t);

@@ -3,7 +3,9 @@
 //! is done.
 
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
@@ -60,7 +62,7 @@ pub struct StatusFile {
 }
 
 const FILE: &str = "status.json";
-/// How often a running run rewrites its status.
+/// How often a running run rewrites its status (a heartbeat).
 const EVERY: Duration = Duration::from_secs(2);
 /// A running status older than this from another host is taken as a lost run.
 const STALE_S: u64 = 600;
@@ -78,6 +80,19 @@ fn alive(pid: u32) -> bool {
     // SAFETY: signal 0 only checks that the process exists.
     let r = unsafe { libc::kill(pid as libc::pid_t, 0) };
     r == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
+}
+
+/// The pid of another process of this host that is running the run in `dir` now, if any: its
+/// status says `running` here and that process is alive and is uga (a reused pid is not).
+pub fn running_here(dir: &Path) -> Option<u32> {
+    let f = read_file(dir)?;
+    let own = std::process::id();
+    let is_uga = || {
+        std::fs::read(format!("/proc/{}/cmdline", f.pid))
+            .map_or(true, |c| String::from_utf8_lossy(&c).contains("uga"))
+    };
+    (f.state == State::Running && f.host == hostname() && f.pid != own && alive(f.pid) && is_uga())
+        .then_some(f.pid)
 }
 
 fn read_file(dir: &Path) -> Option<StatusFile> {
@@ -136,11 +151,14 @@ pub fn read(sweep: &Sweep) -> Vec<RunStatus> {
     (0..sweep.runs.len()).map(|i| of_run(sweep, i)).collect()
 }
 
-/// An observer that keeps `status.json` up to date and passes everything on to `inner`.
+/// An observer that keeps `status.json` up to date and passes everything on to `inner`. A
+/// heartbeat thread rewrites the file every [`EVERY`] whatever the run is doing (training, an
+/// evaluation whose episode runs 108,000 frames, a checkpoint), so that a status goes stale only
+/// when its process is gone.
 pub struct Recorder<'a> {
     dir: PathBuf,
-    status: StatusFile,
-    last_write: Instant,
+    status: Arc<Mutex<StatusFile>>,
+    heartbeat: Option<(Arc<AtomicBool>, std::thread::JoinHandle<()>)>,
     inner: &'a mut dyn Observer,
 }
 
@@ -148,68 +166,94 @@ impl<'a> Recorder<'a> {
     /// Marks the run in `dir` running.
     pub fn start(dir: &Path, plan: &Plan, inner: &'a mut dyn Observer) -> Result<Self> {
         let sessions = read_file(dir).map(|f| f.sessions + 1).unwrap_or(0);
-        let mut r = Self {
-            dir: dir.to_path_buf(),
-            status: StatusFile {
-                state: State::Running,
-                pid: std::process::id(),
-                host: hostname(),
-                updated: crate::fsutil::unix_now(),
-                stage: 0,
-                stages: plan.stages.len(),
-                done: 0.0,
-                steps_per_s: 0.0,
-                mean_return: None,
-                sessions,
-                error: None,
-            },
-            last_write: Instant::now(),
-            inner,
+        let status = StatusFile {
+            state: State::Running,
+            pid: std::process::id(),
+            host: hostname(),
+            updated: crate::fsutil::unix_now(),
+            stage: 0,
+            stages: plan.stages.len(),
+            done: 0.0,
+            steps_per_s: 0.0,
+            mean_return: None,
+            sessions,
+            error: None,
         };
-        r.write()?;
-        Ok(r)
+        let status = Arc::new(Mutex::new(status));
+        write(dir, &status)?;
+        let (quit, shared, path) =
+            (Arc::new(AtomicBool::new(false)), status.clone(), dir.to_owned());
+        let beating = quit.clone();
+        let thread = std::thread::spawn(move || {
+            while !beating.load(Ordering::Relaxed) {
+                std::thread::park_timeout(EVERY);
+                // A status that cannot be written must not stop training; the next beat tries.
+                let _ = write(&path, &shared);
+            }
+        });
+        Ok(Self { dir: dir.to_path_buf(), status, heartbeat: Some((quit, thread)), inner })
     }
 
-    fn write(&mut self) -> Result<()> {
-        self.status.updated = crate::fsutil::unix_now();
-        self.last_write = Instant::now();
-        let json = serde_json::to_string_pretty(&self.status).expect("a status serializes");
-        crate::fsutil::write_atomic(&self.dir.join(FILE), json.as_bytes())
+    fn update(&self, change: impl FnOnce(&mut StatusFile)) {
+        change(&mut self.status.lock().unwrap_or_else(|e| e.into_inner()));
     }
 
     /// Records how the session ended.
     pub fn finish<T>(&mut self, result: &Result<T>) -> Result<()> {
-        self.status.state = match result {
-            Ok(_) => State::Done,
-            Err(Error::Interrupted) => State::Interrupted,
-            Err(_) => State::Failed,
-        };
-        if let Err(e) = result
-            && !matches!(e, Error::Interrupted)
-        {
-            self.status.error = Some(e.to_string());
-        }
-        if self.status.state == State::Done {
-            self.status.done = 1.0;
-        }
-        self.write()
+        self.stop_heartbeat();
+        self.update(|s| {
+            s.state = match result {
+                Ok(_) => State::Done,
+                Err(Error::Interrupted) => State::Interrupted,
+                Err(_) => State::Failed,
+            };
+            if let Err(e) = result
+                && !matches!(e, Error::Interrupted)
+            {
+                s.error = Some(e.to_string());
+            }
+            if s.state == State::Done {
+                s.done = 1.0;
+            }
+        });
+        write(&self.dir, &self.status)
     }
+
+    fn stop_heartbeat(&mut self) {
+        if let Some((quit, thread)) = self.heartbeat.take() {
+            quit.store(true, Ordering::Relaxed);
+            thread.thread().unpark();
+            let _ = thread.join();
+        }
+    }
+}
+
+impl Drop for Recorder<'_> {
+    fn drop(&mut self) {
+        self.stop_heartbeat();
+    }
+}
+
+fn write(dir: &Path, status: &Mutex<StatusFile>) -> Result<()> {
+    let json = {
+        let mut s = status.lock().unwrap_or_else(|e| e.into_inner());
+        s.updated = crate::fsutil::unix_now();
+        serde_json::to_string_pretty(&*s).expect("a status serializes")
+    };
+    crate::fsutil::write_atomic(&dir.join(FILE), json.as_bytes())
 }
 
 impl Observer for Recorder<'_> {
     fn stage_started(&mut self, index: usize, stage: &StagePlan) {
-        self.status.stage = index;
+        self.update(|s| s.stage = index);
         self.inner.stage_started(index, stage);
     }
     fn progress(&mut self, p: &Progress) {
-        let n = self.status.stages.max(1) as f64;
-        self.status.done = p.run_done.unwrap_or((p.stage as f64 + p.done) / n);
-        self.status.steps_per_s = p.steps_per_s;
-        self.status.mean_return = p.mean_return;
-        // A status that cannot be written must not stop training; the next write tries again.
-        if self.last_write.elapsed() >= EVERY {
-            let _ = self.write();
-        }
+        self.update(|s| {
+            s.done = p.run_done.unwrap_or((p.stage as f64 + p.done) / s.stages.max(1) as f64);
+            s.steps_per_s = p.steps_per_s;
+            s.mean_return = p.mean_return;
+        });
         self.inner.progress(p);
     }
     fn episode(&mut self, r: &EpisodeRecord) {
@@ -223,5 +267,26 @@ impl Observer for Recorder<'_> {
     }
     fn notice(&mut self, message: &str) {
         self.inner.notice(message);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_heartbeat_rewrites_the_status_while_nothing_reports_progress() {
+        let text = "name = \"hb\"\n[[stage]]\nname = \"a\"\ngames = [\"ToyDodge\"]\nbudget = { steps = 10 }\n";
+        let plan = crate::curriculum::parse(text, Path::new("hb.toml"), 1.0).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let mut quiet = run::Quiet;
+        let mut recorder = Recorder::start(dir.path(), &plan, &mut quiet).unwrap();
+        let first = read_file(dir.path()).unwrap().updated;
+        std::thread::sleep(EVERY * 2 + Duration::from_millis(200));
+        let later = read_file(dir.path()).unwrap();
+        assert!(later.updated > first && later.state == State::Running, "{first} {later:?}");
+        assert_eq!(running_here(dir.path()), None, "this process's own run is not another's");
+        recorder.finish(&Ok(())).unwrap();
+        assert_eq!(read_file(dir.path()).unwrap().state, State::Done);
     }
 }
