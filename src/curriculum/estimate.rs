@@ -25,8 +25,9 @@ const PROBE_MAX_STEPS: usize = 200;
 /// How long one environment may play for a random episode's length (an ALE episode takes
 /// 0.2-1 s here).
 const LENGTH_PROBE_SECONDS: f64 = 2.0;
-/// Updates timed per stage, after one that warms the learner up.
-const TIMED_UPDATES: usize = 3;
+/// Updates timed per stage, after one that warms the learner up; the median counts (a mean of
+/// three gave stages of one network 1.6x apart from one run to the next on a quiet machine).
+const TIMED_UPDATES: usize = 5;
 
 /// What was measured of one game's vector env.
 #[derive(Debug, Clone, PartialEq)]
@@ -259,10 +260,16 @@ fn time_learner(
     let obs: Vec<u8> = (0..n)
         .flat_map(|i| frames[(i % available) * OBS_BYTES..][..OBS_BYTES].iter().copied())
         .collect();
-    let t0 = Instant::now();
     let _ = agent.act(&obs, &heads[0], 0.0);
-    let _ = agent.act(&obs, &heads[0], 0.0);
-    let act_s = t0.elapsed().as_secs_f64() / 2.0;
+    let act_s = median(
+        (0..3)
+            .map(|_| {
+                let t = Instant::now();
+                let _ = agent.act(&obs, &heads[0], 0.0);
+                t.elapsed().as_secs_f64()
+            })
+            .collect(),
+    );
 
     let dqn = &stage.dqn;
     let mut replay = Replay::new(
@@ -281,16 +288,22 @@ fn time_learner(
             replay.push_step(0, f, action, rng.random_range(-1.0..=1.0), false);
         }
     }
-    let mut update_s = 0.0;
+    let mut updates = Vec::with_capacity(TIMED_UPDATES);
     for k in 0..=TIMED_UPDATES {
         let Some(batch) = replay.sample(dqn.batch_size, 0.4, &mut rng) else { break };
         let t = Instant::now();
         let _ = agent.update(batch, &heads);
         if k > 0 {
-            update_s += t.elapsed().as_secs_f64() / TIMED_UPDATES as f64;
+            updates.push(t.elapsed().as_secs_f64());
         }
     }
-    Ok((act_s, update_s))
+    Ok((act_s, median(updates)))
+}
+
+/// The middle value (0 for none): one slow timing, another process's moment, does not count.
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(0.0)
 }
 
 #[cfg(test)]
