@@ -15,12 +15,22 @@ uga=${2:-target/release/uga}
 settings=(--set agent.batch_size=32 --set agent.update_every=4 --set 'stage.*.budget={steps=12000}'
     --set env.max_episode_frames=18000)
 mkdir -p "$out"
+jobs=()
 for variant in shooters shooters_rehearsal shooters_ewc; do
-    "$uga" sweep "curricula/$variant.toml" --seeds 0-2 "${settings[@]}" \
-        --launcher slurm --cpus-per-task 1 --time 04:00:00 --out "$out/$variant"
+    printed=$("$uga" sweep "curricula/$variant.toml" --seeds 0-2 "${settings[@]}" \
+        --launcher slurm --cpus-per-task 1 --time 04:00:00 --out "$out/$variant")
+    echo "$printed"
+    jobs+=("$(sed -n 's/^submitted job \([0-9]*\):.*/\1/p' <<<"$printed")")
 done
-# Wait for the three arrays, then report each variant over its seeds.
-while squeue -h -o %i | grep -q .; do sleep 30; done
+# Wait for these three arrays (one at a time: squeue fails for a job Slurm has forgotten), then
+# report each variant over its seeds.
+queued() {
+    for job in "${jobs[@]}"; do
+        squeue -h -j "$job" -o %i 2>/dev/null | grep -q . && return 0
+    done
+    return 1
+}
+while queued; do sleep 30; done
 for variant in shooters shooters_rehearsal shooters_ewc; do
     "$uga" sweep status "$out/$variant"
     "$uga" report "$out/$variant"
