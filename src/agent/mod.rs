@@ -373,14 +373,12 @@ impl Agent {
         if self.ewc.by_path.is_empty() {
             return None;
         }
-        let theta = match &self.nets {
-            Networks::Host { online, .. } => {
-                return Some(
-                    self.ewc.penalty(cfg.lambda, |p| online.get(p).map(|t| t.data.as_slice())),
-                );
-            }
-            Networks::Modules { online, .. } => params::collect(&online.valid()),
+        let penalty = |theta: &params::NamedParams| {
+            self.ewc.penalty(cfg.lambda, |p| theta.get(p).map(|t| t.data.as_slice()))
         };
-        Some(self.ewc.penalty(cfg.lambda, |p| theta.get(p).map(|t| t.data.as_slice())))
+        Some(match &self.nets {
+            Networks::Host { online, .. } => penalty(online),
+            Networks::Modules { online, .. } => penalty(&params::collect(&online.valid())),
+        })
     }
 }

@@ -762,30 +762,25 @@ impl<'a> Trainer<'a> {
         let targets = plan.evaluation_targets(index);
         let rng = agent.rng.clone();
         let (episodes, epsilon) = (plan.eval_episodes, plan.eval_epsilon);
-        let mut records = Vec::new();
-        for (g, target) in targets.iter().enumerate() {
-            let seed = plan.seed.wrapping_add(77_777 + self.state.run_steps + g as u64);
-            let (game, env) = (&target.game, &target.env);
-            let played =
-                evaluation::evaluate_or_stop(agent, game, env, episodes, epsilon, seed, stop);
-            let r = match played {
-                Ok(r) => r,
-                Err(e) => {
-                    agent.rng = rng;
-                    return Err(e);
-                }
-            };
+        let run_steps = self.state.run_steps;
+        let played: Result<Vec<EvalResult>> = targets
+            .iter()
+            .enumerate()
+            .map(|(g, t)| {
+                let seed = plan.seed.wrapping_add(77_777 + run_steps + g as u64);
+                evaluation::evaluate_or_stop(agent, &t.game, &t.env, episodes, epsilon, seed, stop)
+            })
+            .collect();
+        agent.rng = rng;
+        for (target, r) in targets.iter().zip(played?) {
             for (k, end) in r.episode_ends(target.env.frame_skip).iter().enumerate() {
-                records.push(EpisodeRecord {
+                let record = EpisodeRecord {
                     stage_end,
                     ..self.record("eval", stage, &target.label, k as u64 + 1, end, epsilon)
-                });
+                };
+                self.log.append(&record)?;
+                observer.episode(&record);
             }
-        }
-        agent.rng = rng;
-        for record in &records {
-            self.log.append(record)?;
-            observer.episode(record);
         }
         Ok(())
     }
