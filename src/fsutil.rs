@@ -5,10 +5,20 @@ use std::path::Path;
 
 use crate::{Error, Result};
 
-/// `text` as part of a file name: ASCII letters, digits and `.=-_` kept, anything else `_`.
+/// The longest part of a file name [`file_name_safe`] makes (a grid value can be any length;
+/// a file name has 255 bytes).
+const FILE_NAME_PART: usize = 96;
+
+/// `text` as part of a file name: ASCII letters, digits and `.=-_` kept, anything else `_`,
+/// at most [`FILE_NAME_PART`] characters, never starting with `.` (so never `.` or `..`).
 pub fn file_name_safe(text: &str) -> String {
     text.chars()
-        .map(|c| if c.is_ascii_alphanumeric() || ".=-_".contains(c) { c } else { '_' })
+        .take(FILE_NAME_PART)
+        .enumerate()
+        .map(|(i, c)| {
+            let kept = c.is_ascii_alphanumeric() || (".=-_".contains(c) && !(i == 0 && c == '.'));
+            if kept { c } else { '_' }
+        })
         .collect()
 }
 
@@ -51,4 +61,17 @@ pub fn write_atomic_with(
         let _ = std::fs::remove_file(&tmp);
         Error::io(path, e)
     })
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn file_name_parts_stay_one_short_component() {
+        use super::file_name_safe;
+        assert_eq!(file_name_safe("learning_rate=0.001"), "learning_rate=0.001");
+        assert_eq!(file_name_safe(".."), "_.");
+        assert_eq!(file_name_safe("../../etc/x"), "_._.._etc_x");
+        assert_eq!(file_name_safe("a\nb $(id)"), "a_b___id_");
+        assert_eq!(file_name_safe(&"x".repeat(1000)).len(), super::FILE_NAME_PART);
+    }
 }

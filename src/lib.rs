@@ -12,6 +12,8 @@
 //! - [`curriculum`]: the TOML format, its validation into a plan, and the training run.
 //! - [`evaluation`]: playing an agent for scores, human-normalized scores.
 //! - [`reporting`]: episode logs, tables and transfer metrics.
+//! - [`names`]: names from files and flags checked, values quoted, before they reach a file
+//!   name or a script.
 //! - [`sweep`]: many runs (seeds x grid values) launched locally or as a Slurm job array.
 
 pub mod agent;
@@ -23,6 +25,7 @@ pub mod error;
 pub mod evaluation;
 pub(crate) mod fsutil;
 pub mod model;
+pub mod names;
 pub(crate) mod problems;
 pub mod reporting;
 mod simd;

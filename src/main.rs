@@ -362,8 +362,14 @@ fn print_eval(r: &EvalResult) {
         Some(h) => format!("human-normalized {h:.3}"),
         None => "no random/human reference for this game".into(),
     };
+    let cut = r.truncated.iter().filter(|&&t| t).count();
+    let cut = if cut > 0 {
+        format!("; {cut} cut at the frame cap (their scores are lower bounds)")
+    } else {
+        String::new()
+    };
     println!(
-        "{}: mean raw score {:.1} ± {:.1} over {} episodes (epsilon {}), {hns}",
+        "{}: mean raw score {:.1} ± {:.1} over {} episodes (epsilon {}), {hns}{cut}",
         r.game, r.mean, r.std, r.episodes, r.epsilon
     );
 }
@@ -507,6 +513,7 @@ fn train(
             curriculum::quick::EVAL_MAX_FRAMES
         );
     }
+    plan.check_feasible()?;
     if !ignore_memory {
         curriculum::resources::check_memory(&plan)?;
     }
@@ -636,6 +643,7 @@ fn list_games() -> anyhow::Result<ExitCode> {
 
 fn check(curriculum: &Path, scale: f64) -> anyhow::Result<ExitCode> {
     let plan = curriculum::load(curriculum, scale)?;
+    plan.check_feasible()?;
     let memory = curriculum::resources::check_memory(&plan)?;
     println!("{}: ok", curriculum.display());
     print!("{}", plan.describe());
@@ -792,6 +800,10 @@ fn new_sweep(args: NewSweep) -> anyhow::Result<ExitCode> {
         uga::sweep::check_memory(&plans, parallel)?;
     }
     let dir = args.out.unwrap_or_else(|| checkpoints_root().join(format!("{name}-sweep")));
+    if args.launch.launcher == Launcher::Slurm {
+        // Refused before the sweep directory exists: what the batch script could not carry.
+        uga::sweep::slurm::check_options(&dir, &slurm_options(&args.launch))?;
+    }
     let sweep = match uga::sweep::Sweep::create_or_continue(&dir, &spec, &name, &runs)? {
         uga::sweep::Opened::Created(s) => {
             println!("sweep `{name}`: {} runs -> {}", s.runs.len(), dir.display());
@@ -813,6 +825,19 @@ fn new_sweep(args: NewSweep) -> anyhow::Result<ExitCode> {
     launch_sweep(sweep, &args.launch)
 }
 
+fn slurm_options(launch: &LaunchArgs) -> uga::sweep::slurm::SlurmOptions {
+    uga::sweep::slurm::SlurmOptions {
+        partition: launch.partition.clone(),
+        time: launch.time.clone(),
+        cpus_per_task: launch.cpus_per_task,
+        mem: launch.mem.clone(),
+        gres: launch.gres.clone(),
+        max_parallel: launch.max_parallel,
+        extra: launch.sbatch_args.clone(),
+        signal_lead_s: launch.signal_lead,
+    }
+}
+
 fn launch_sweep(mut sweep: uga::sweep::Sweep, launch: &LaunchArgs) -> anyhow::Result<ExitCode> {
     let left = sweep.unfinished();
     if left.is_empty() {
@@ -821,16 +846,7 @@ fn launch_sweep(mut sweep: uga::sweep::Sweep, launch: &LaunchArgs) -> anyhow::Re
     }
     let program = std::env::current_exe()?;
     if launch.launcher == Launcher::Slurm {
-        let options = uga::sweep::slurm::SlurmOptions {
-            partition: launch.partition.clone(),
-            time: launch.time.clone(),
-            cpus_per_task: launch.cpus_per_task,
-            mem: launch.mem.clone(),
-            gres: launch.gres.clone(),
-            max_parallel: launch.max_parallel,
-            extra: launch.sbatch_args.clone(),
-            signal_lead_s: launch.signal_lead,
-        };
+        let options = slurm_options(launch);
         let (script, job) = uga::sweep::slurm::submit(&mut sweep, &options, &program)?;
         println!("{}:\n{script}", sweep.path.join("sweep.sbatch").display());
         println!(

@@ -1,6 +1,7 @@
 //! The learner: checkpoints round-trip exactly, frozen parts stay put, encoders transfer by name,
 //! and the CPU host learner computes what Burn's autodiff computes.
 
+use rand::{Rng, SeedableRng};
 use uga::agent::{Agent, DqnConfig, GameHead, LearnerKind, Preset, Replay, TargetUpdate};
 use uga::checkpoint::{self, Checkpoint};
 use uga::env::{self, EnvConfig, OBS_BYTES, toy::ToyGame};
@@ -395,5 +396,50 @@ fn both_learners_estimate_the_same_fisher_and_take_the_same_penalized_steps() {
         let y = &b[path];
         assert!(x.fisher == y.fisher && x.weighted == y.weighted, "`{path}` restored exactly");
         assert_eq!(x.constant, y.constant, "`{path}` constant");
+    }
+}
+
+/// An evaluation episode cut by the frame cap says so (its score is only a lower bound), and
+/// one the game ends does not: ToyCatch lasts 180-270 agent steps of 4 frames.
+#[test]
+fn evaluation_episodes_cut_by_the_frame_cap_are_marked_truncated() {
+    let device = uga::agent::device("flex").unwrap();
+    let spec = ToyGame::Catch.spec();
+    let network = QNetworkConfig::new().with_num_actions(spec.actions.len());
+    let mut agent = Agent::new(network, small_dqn(), &device, 8);
+    let capped = EnvConfig {
+        num_envs: 2,
+        max_episode_frames: 100,
+        repeat_action_probability: 0.0,
+        ..Default::default()
+    };
+    let cut = uga::evaluation::evaluate(&mut agent, &spec, &capped, 4, 1.0, 3).unwrap();
+    assert_eq!(cut.truncated, vec![true; 4], "lengths {:?}", cut.lengths);
+    assert!(cut.lengths.iter().all(|&f| (100..104).contains(&f)), "{:?}", cut.lengths);
+    let ends = cut.episode_ends(4);
+    assert!(ends.iter().all(|e| e.truncated));
+    let whole = EnvConfig { max_episode_frames: 4000, ..capped };
+    let full = uga::evaluation::evaluate(&mut agent, &spec, &whole, 4, 1.0, 3).unwrap();
+    assert_eq!(full.truncated, vec![false; 4], "lengths {:?}", full.lengths);
+    assert!(full.episode_ends(4).iter().all(|e| !e.truncated));
+}
+
+/// Acting over more environments than one forward pass takes (in chunks, so acting memory
+/// stays bounded) gives each environment the Q-values it gets alone.
+#[test]
+fn acting_over_many_environments_matches_acting_one_by_one() {
+    let device = uga::agent::device("flex").unwrap();
+    let agent = Agent::new(QNetworkConfig::new(), small_dqn(), &device, 9);
+    let n = uga::agent::ACT_CHUNK + 9;
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(5);
+    let obs: Vec<u8> = (0..n * OBS_BYTES).map(|_| rng.random::<u8>()).collect();
+    let all = agent.q_values(&obs);
+    let actions = all.len() / n;
+    assert_eq!(all.len(), n * actions);
+    for i in [0, 1, uga::agent::ACT_CHUNK - 1, uga::agent::ACT_CHUNK, n - 1] {
+        let alone = agent.q_values(&obs[i * OBS_BYTES..(i + 1) * OBS_BYTES]);
+        for (a, b) in all[i * actions..(i + 1) * actions].iter().zip(&alone) {
+            assert!((a - b).abs() <= 1e-4 * (1.0 + b.abs()), "env {i}: {a} vs {b}");
+        }
     }
 }

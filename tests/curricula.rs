@@ -12,7 +12,13 @@ fn every_shipped_curriculum_validates() {
     for entry in std::fs::read_dir("curricula").unwrap() {
         let path = entry.unwrap().path();
         if path.extension().is_some_and(|e| e == "toml") {
-            curriculum::load(&path, 1.0).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            let plan =
+                curriculum::load(&path, 1.0).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            plan.check_feasible().unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            // What `--quick` runs must be feasible too.
+            let mut quick = curriculum::load(&path, curriculum::quick::SCALE).unwrap();
+            quick.quick_look();
+            quick.check_feasible().unwrap_or_else(|e| panic!("{} --quick: {e}", path.display()));
             n += 1;
         }
     }
@@ -162,4 +168,38 @@ fn a_checkpoint_that_does_not_fit_is_refused_before_training() {
     uga::checkpoint::save(&fits, serde_json::Value::Null, &dir.path().join("small.safetensors"))
         .unwrap();
     curriculum::load(&path, 1.0).unwrap();
+}
+
+/// The shipped EWC curriculum's quick look used to train its first stage, then fail (exit 1)
+/// for too little memory for the Fisher estimate; now the quick look gives each EWC stage the
+/// steps it needs and the whole run finishes. A budget the plan can see is too small is
+/// refused before work starts (exit 2).
+#[test]
+fn the_ewc_curriculum_runs_its_quick_look_and_a_too_small_budget_is_refused_up_front() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_uga"))
+        .args(["train", "curricula/toy_sequential_ewc.toml", "--quick", "--no-estimate", "--out"])
+        .arg(dir.path().join("run"))
+        .output()
+        .unwrap();
+    let all =
+        format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{all}");
+    assert!(uga::curriculum::run::is_finished(&dir.path().join("run")), "{all}");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_uga"))
+        .args([
+            "train",
+            "curricula/toy_sequential_ewc.toml",
+            "--scale",
+            "0.001",
+            "--no-estimate",
+            "--out",
+        ])
+        .arg(dir.path().join("small"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("Fisher estimate") && err.contains("at least"), "{err}");
+    assert!(!dir.path().join("small").exists(), "refused before the run directory");
 }

@@ -151,6 +151,12 @@ pub fn init_network(net: &QNetworkConfig, device: &Device, seed: Option<u64>) ->
     network
 }
 
+/// Observations one acting forward pass takes at most. A forward pass holds about 1 MiB of
+/// activations an observation (conv1's patches alone are 0.4 MB), so 100,000 toy environments
+/// acting at once needed 70+ GB; in chunks of 256 it is about 0.25 GiB, and a batch of 256 is
+/// already wide enough for the matrix products to run at full speed.
+pub const ACT_CHUNK: usize = 256;
+
 /// A DQN agent.
 pub struct Agent {
     pub net: QNetworkConfig,
@@ -320,8 +326,17 @@ impl Agent {
         self.dqn.epsilon(self.counters.agent_steps)
     }
 
-    /// Greedy Q-values of a batch of `[n, 4, 84, 84]` observations.
+    /// Greedy Q-values of a batch of `[n, 4, 84, 84]` observations, [`ACT_CHUNK`] at a time
+    /// (acting memory stays that of one chunk however many environments act).
     pub fn q_values(&self, obs: &[u8]) -> Vec<f32> {
+        if obs.len() <= ACT_CHUNK * crate::env::OBS_BYTES {
+            return self.q_values_of(obs);
+        }
+        obs.chunks(ACT_CHUNK * crate::env::OBS_BYTES).flat_map(|c| self.q_values_of(c)).collect()
+    }
+
+    /// [`Self::q_values`] in one forward pass.
+    fn q_values_of(&self, obs: &[u8]) -> Vec<f32> {
         match &self.nets {
             Networks::Modules { online, .. } => online
                 .valid()

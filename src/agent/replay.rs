@@ -606,6 +606,41 @@ mod tests {
         assert_eq!(seen.into_iter().collect::<Vec<_>>(), (24..=30).collect::<Vec<u8>>());
     }
 
+    /// An episode cut by a time limit (the trainer pushes its last step with `terminal =
+    /// false`, then the next episode's start) bootstraps from its last state; a terminated one
+    /// does not. With 3-step returns, a transition two steps before the end takes two rewards.
+    #[test]
+    fn a_cut_episode_bootstraps_and_a_terminated_one_does_not() {
+        for terminated in [false, true] {
+            let mut r = Replay::new(64, &[0], false, 0.6, 0.9, 3);
+            r.push_start(0, &obs_with(10));
+            for v in 11..=14 {
+                r.push_step(0, &obs_with(v), 0, 1.0, terminated && v == 14);
+            }
+            r.push_start(0, &obs_with(20));
+            r.push_step(0, &obs_with(21), 0, 1.0, false);
+            let mut rng = rand_pcg::Pcg64::seed_from_u64(1);
+            let mut checked = 0;
+            for _ in 0..50 {
+                let b = r.sample(2, 1.0, &mut rng).unwrap();
+                for i in 0..b.len() {
+                    let next = b.next_states[i * OBS_BYTES + (STACK - 1) * FRAME_PIXELS];
+                    let first = b.states[i * OBS_BYTES + (STACK - 1) * FRAME_PIXELS];
+                    if first != 12 {
+                        continue;
+                    }
+                    // 12 -> 13 -> 14, then the episode ends: two rewards, next state 14.
+                    checked += 1;
+                    assert_eq!(next, 14);
+                    assert!((b.rewards[i] - 1.9).abs() < 1e-6, "{}", b.rewards[i]);
+                    let want = if terminated { 0.0 } else { 0.81 };
+                    assert!((b.discounts[i] - want).abs() < 1e-6, "{}", b.discounts[i]);
+                }
+            }
+            assert!(checked > 0, "the transition from frame 12 was drawn");
+        }
+    }
+
     #[test]
     fn stacks_never_cross_episode_starts() {
         let mut r = Replay::new(64, &[0], false, 0.6, 0.99, 1);

@@ -102,6 +102,15 @@ impl StagePlan {
         }
     }
 
+    /// The agent steps its budget must reach for elastic weight consolidation's Fisher estimate
+    /// (batches of the stage's own memory at its end: every game's share of the steps must
+    /// hold a batch, and each environment's first frame is no transition); None without EWC.
+    pub fn ewc_min_steps(&self) -> Option<u64> {
+        self.dqn.ewc.as_ref()?;
+        let games = self.games.len() as u64;
+        Some(games * (self.dqn.batch_size as u64 + self.env.num_envs as u64))
+    }
+
     /// Whether its budget counts episodes (so its length in steps depends on the play).
     pub fn budget_in_episodes(&self) -> bool {
         let b = &self.budget;
@@ -190,6 +199,16 @@ impl Plan {
             s.env.num_envs = s.env.num_envs.min(quick::NUM_ENVS);
             s.dqn.batch_size = s.dqn.batch_size.min(quick::BATCH_SIZE);
             s.dqn.update_every = s.dqn.update_every.max(quick::UPDATE_EVERY);
+            // A quick look still consolidates: enough steps for one Fisher batch.
+            if let Some(need) = s.ewc_min_steps() {
+                let skip = u64::from(s.env.frame_skip.max(1));
+                let b = &mut s.budget;
+                if let Some(f) = &mut b.frames {
+                    *f = (*f).max(need * skip);
+                } else if let Some(steps) = &mut b.steps {
+                    *steps = (*steps).max(need);
+                }
+            }
         }
         for t in &mut self.eval_targets {
             t.env.num_envs = t.env.num_envs.min(quick::NUM_ENVS);
@@ -200,6 +219,28 @@ impl Plan {
             e.episodes = e.episodes.min(quick::ZERO_SHOT_EPISODES);
             e.env.max_episode_frames = e.env.max_episode_frames.min(quick::EVAL_MAX_FRAMES);
         }
+    }
+
+    /// Refuses (exit 2) what the plan can know will fail after work starts: a stage with
+    /// elastic weight consolidation whose budget cannot fill one batch of memory for the
+    /// Fisher estimate. Budgets in episodes are checked when the stage ends.
+    pub fn check_feasible(&self) -> crate::Result<()> {
+        for s in &self.stages {
+            let (Some(need), Some(steps)) = (s.ewc_min_steps(), s.agent_steps(None)) else {
+                continue;
+            };
+            if steps < need as f64 {
+                let file = self
+                    .source_file
+                    .as_ref()
+                    .map_or(String::new(), |f| format!("{}: ", f.display()));
+                return Err(crate::Error::Usage(format!(
+                    "{file}stage `{}` has a budget of {steps:.0} agent steps, too few for elastic weight consolidation's Fisher estimate, which samples batches of {} from each game's memory at the stage's end; give it at least {need} steps (or fewer envs, a smaller batch)",
+                    s.name, s.dqn.batch_size
+                )));
+            }
+        }
+        Ok(())
     }
 
     /// Stage `index`'s network: the plan's, its head as wide as the stage's first game's

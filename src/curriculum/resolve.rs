@@ -38,6 +38,7 @@ pub(super) fn resolve(file: &CurriculumFile, ctx: &Ctx, scale: f64) -> Result<Pl
             ctx.err(&[], "a curriculum needs at least one [[stage]] with games and a budget")
         );
     }
+    let name = plan_name(file, ctx)?;
     let defaults = Defaults {
         dqn: overlay(&DqnConfig::preset(file.preset), file.agent.as_ref(), "agent")
             .map_err(|m| ctx.err(&["[agent]"], m))?,
@@ -84,9 +85,7 @@ pub(super) fn resolve(file: &CurriculumFile, ctx: &Ctx, scale: f64) -> Result<Pl
         EvalGames::All => eval_targets(&stages, evaluate.as_ref()),
     };
     Ok(Plan {
-        name: file.name.clone().unwrap_or_else(|| {
-            ctx.path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or("run".into())
-        }),
+        name,
         seed: file.seed,
         device,
         network,
@@ -101,6 +100,32 @@ pub(super) fn resolve(file: &CurriculumFile, ctx: &Ctx, scale: f64) -> Result<Pl
         evaluate,
         source_file: Some(ctx.path.to_path_buf()),
     })
+}
+
+/// What a name may hold, for messages.
+const NAME_RULE: &str = "use ASCII letters, digits and `._+-`, starting with a letter or a digit, at most 64 characters";
+
+/// The curriculum's name: `name`, else the file's stem. It names run and sweep directories and
+/// Slurm jobs, so it must be a safe name ([`crate::names`]).
+fn plan_name(file: &CurriculumFile, ctx: &Ctx) -> Result<String> {
+    if let Some(name) = &file.name {
+        if let Some(why) = crate::names::unsafe_name(name) {
+            return Err(
+                ctx.err(&["name"], format!("`name = {name:?}` is refused: {why}; {NAME_RULE}"))
+            );
+        }
+        return Ok(name.clone());
+    }
+    let stem = ctx.path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    match crate::names::unsafe_name(&stem) {
+        None => Ok(stem),
+        Some(why) => Err(ctx.err(
+            &[],
+            format!(
+                "the curriculum has no `name`, and its file name {stem:?} cannot stand for one ({why}); add `name = \"...\"` to the file ({NAME_RULE})"
+            ),
+        )),
+    }
 }
 
 /// Every game of the curriculum once, in the order stages first train it, then the held-out
@@ -133,6 +158,13 @@ fn resolve_stage(
     ctx: &Ctx,
     scale: f64,
 ) -> Result<StagePlan> {
+    if let Some(why) = st.name.as_deref().and_then(crate::names::unsafe_name) {
+        let name = st.name.as_deref().unwrap_or_default();
+        return Err(ctx.err(
+            &["[[stage]]"],
+            format!("[[stage]] {}: `name = {name:?}` is refused: {why}; {NAME_RULE}", si + 1),
+        ));
+    }
     let label = st.name.clone().unwrap_or_else(|| format!("stage {}", si + 1));
     let here =
         |m: String| ctx.err(&[&format!("name = \"{label}\"")], format!("[[stage]] `{label}`: {m}"));

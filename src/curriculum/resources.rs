@@ -42,12 +42,15 @@ pub struct MemoryEstimate {
     pub envs: u64,
     /// Parameters, target copy, gradients and Adam's moments, plus the learner's batch buffers.
     pub learner: u64,
+    /// The acting forward pass's activations: one chunk of at most
+    /// [`crate::agent::ACT_CHUNK`] environments at a time.
+    pub acting: u64,
     pub base: u64,
 }
 
 impl MemoryEstimate {
     pub fn total(&self) -> u64 {
-        self.replay + self.rehearsal + self.envs + self.learner + self.base
+        self.replay + self.rehearsal + self.envs + self.learner + self.acting + self.base
     }
 
     /// `replay 7.1 GiB + environments 0.0 GiB + ...`, for messages and `uga check`.
@@ -59,10 +62,11 @@ impl MemoryEstimate {
             String::new()
         };
         format!(
-            "replay {}{rehearsal} + environments {} + learner {} + process {}",
+            "replay {}{rehearsal} + environments {} + learner {} + acting {} + process {}",
             gib(self.replay),
             gib(self.envs),
             gib(self.learner),
+            gib(self.acting),
             gib(self.base)
         )
     }
@@ -97,9 +101,10 @@ pub fn estimate(plan: &Plan) -> MemoryEstimate {
                 _ => ALE_ENV_BYTES,
             };
             let envs = s.games.iter().map(|g| per_env(&g.kind) * s.env.num_envs as u64).sum();
-            let learner =
-                params * 4 * 6 + d.batch_size as u64 * learner_bytes_per_sample(&plan.network);
-            MemoryEstimate { stage: i, replay, rehearsal, envs, learner, base: BASE_BYTES }
+            let per_sample = learner_bytes_per_sample(&plan.network);
+            let learner = params * 4 * 6 + d.batch_size as u64 * per_sample;
+            let acting = s.env.num_envs.min(crate::agent::ACT_CHUNK) as u64 * per_sample;
+            MemoryEstimate { stage: i, replay, rehearsal, envs, learner, acting, base: BASE_BYTES }
         })
         .max_by_key(MemoryEstimate::total)
         .expect("a plan has stages")
@@ -127,4 +132,29 @@ pub fn check_memory(plan: &Plan) -> Result<MemoryEstimate> {
         });
     }
     Ok(e)
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    /// The case that was killed for memory: 100,000 toy environments. Acting goes in chunks, so
+    /// its part of the estimate is one chunk's, whatever the number of environments.
+    #[test]
+    fn acting_memory_is_one_chunk_of_environments() {
+        let text = |envs: usize| {
+            format!(
+                "name = \"wide\"\n[env]\nnum_envs = {envs}\n[[stage]]\nname = \"a\"\ngames = [\"ToyCatch\"]\nbudget = {{ steps = 1000 }}\n"
+            )
+        };
+        let plan =
+            |envs| crate::curriculum::parse(&text(envs), Path::new("wide.toml"), 1.0).unwrap();
+        let small = super::estimate(&plan(8));
+        let wide = super::estimate(&plan(100_000));
+        let chunk = super::estimate(&plan(crate::agent::ACT_CHUNK));
+        assert_eq!(small.acting * crate::agent::ACT_CHUNK as u64, chunk.acting * 8);
+        assert_eq!(wide.acting, chunk.acting);
+        assert!(wide.acting >= 256 << 20, "{}", wide.detail());
+        assert!(wide.detail().contains("acting"), "{}", wide.detail());
+    }
 }

@@ -120,6 +120,7 @@ pub fn train(
     observer: &mut dyn Observer,
     stop: &AtomicBool,
 ) -> Result<RunSummary> {
+    plan.check_feasible()?;
     let log = EpisodeLog::open(&run.episodes_log(), Some(0))?;
     Trainer::new(plan, run, log, TrainerState::default()).run(None, observer, stop)
 }

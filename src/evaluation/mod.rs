@@ -42,6 +42,10 @@ pub struct EvalResult {
     pub clipped_scores: Vec<f64>,
     /// Episode lengths in emulator frames.
     pub lengths: Vec<u64>,
+    /// Whether each episode was cut by the frame cap (`env.max_episode_frames`) rather than
+    /// ended by the game: its score is a lower bound of the whole episode's.
+    #[serde(default)]
+    pub truncated: Vec<bool>,
     pub mean: f64,
     pub std: f64,
     /// `None` where no random/human reference exists.
@@ -50,7 +54,7 @@ pub struct EvalResult {
 
 impl EvalResult {
     /// Each evaluation episode as an episode end (lengths in agent steps of `frame_skip`
-    /// frames; evaluation episodes are never truncated by uga).
+    /// frames), cut by the frame cap where it was.
     pub fn episode_ends(&self, frame_skip: u32) -> Vec<crate::env::EpisodeEnd> {
         let skip = frame_skip.max(1) as u64;
         (0..self.scores.len())
@@ -60,7 +64,7 @@ impl EvalResult {
                 clipped_return: self.clipped_scores[k],
                 steps: self.lengths[k] / skip,
                 frames: self.lengths[k],
-                truncated: false,
+                truncated: self.truncated.get(k).copied().unwrap_or(false),
             })
             .collect()
     }
@@ -109,6 +113,7 @@ pub fn evaluate_or_stop(
     let mut scores = Vec::with_capacity(episodes);
     let mut lengths = Vec::with_capacity(episodes);
     let mut clipped = Vec::with_capacity(episodes);
+    let mut truncated = Vec::with_capacity(episodes);
     let mut obs = env.reset(seed)?.to_vec();
     while scores.len() < episodes {
         if stop.load(Ordering::Relaxed) {
@@ -123,6 +128,7 @@ pub fn evaluate_or_stop(
                 scores.push(e.raw_return);
                 clipped.push(e.clipped_return);
                 lengths.push(e.frames);
+                truncated.push(e.truncated);
             }
         }
         obs.copy_from_slice(step.obs);
@@ -136,6 +142,7 @@ pub fn evaluate_or_stop(
         scores,
         clipped_scores: clipped,
         lengths,
+        truncated,
         mean,
         std,
         human_normalized: human_normalized(&spec.id, mean),

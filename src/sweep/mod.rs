@@ -158,6 +158,7 @@ pub fn expand(spec: &SweepSpec) -> Result<(String, Vec<(RunEntry, Plan)>)> {
             if spec.quick {
                 plan.quick_look();
             }
+            plan.check_feasible()?;
             let index = runs.len();
             let mut dir = format!("{index:03}");
             for s in &setting {

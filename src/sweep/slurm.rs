@@ -23,7 +23,8 @@ pub struct SlurmOptions {
     pub gres: Option<String>,
     /// Array tasks running at once (`%K`).
     pub max_parallel: Option<usize>,
-    /// Passed to sbatch as they are, one `#SBATCH` line each.
+    /// Passed to sbatch as they are, one `#SBATCH` line each (no white space or control
+    /// characters: [`check_options`]).
     pub extra: Vec<String>,
     /// Seconds before the time limit that Slurm warns the task.
     pub signal_lead_s: u32,
@@ -49,13 +50,78 @@ pub fn array_spec(runs: &[usize], max_parallel: Option<usize>) -> String {
 }
 
 fn quote(path: &Path) -> String {
-    format!("'{}'", path.display().to_string().replace('\'', r"'\''"))
+    crate::names::shell_quote(&path.display().to_string())
+}
+
+/// Refuses what the batch script could not carry as written: a sweep name that is not a safe
+/// name (`sweep.json` may come from elsewhere), a directory that a `#SBATCH` line cannot hold,
+/// an option value with white space, quotes or a control character, an extra option on more
+/// than one line. Nothing a user passes may become a command of the script.
+fn check(sweep: &Sweep, dir: &Path, options: &SlurmOptions) -> Result<()> {
+    if let Some(why) = crate::names::unsafe_name(&sweep.name) {
+        return Err(Error::Usage(format!(
+            "sweep {}: its name {:?} cannot be a Slurm job name ({why})",
+            sweep.path.display(),
+            sweep.name
+        )));
+    }
+    check_options(dir, options)
+}
+
+/// The part of [`check`] that needs no sweep yet: the sweep directory `dir` (made absolute as
+/// the script will write it) and the options.
+pub fn check_options(dir: &Path, options: &SlurmOptions) -> Result<()> {
+    let dir = std::path::absolute(dir).unwrap_or_else(|_| dir.to_path_buf());
+    if let Some(why) = crate::names::unsafe_script_path(&dir) {
+        return Err(Error::Usage(format!(
+            "the sweep directory {dir:?} cannot be written into a #SBATCH line ({why}); pick an --out of plain characters"
+        )));
+    }
+    for (flag, value) in [
+        ("partition", &options.partition),
+        ("time", &options.time),
+        ("mem", &options.mem),
+        ("gres", &options.gres),
+    ] {
+        let Some(v) = value else { continue };
+        let bad =
+            v.chars().find(|&c| c.is_whitespace() || c.is_control() || "'\"`$;\\".contains(c));
+        if v.is_empty() || bad.is_some() {
+            let why = bad.map_or("it is empty".to_string(), |c| format!("it holds {c:?}"));
+            return Err(Error::Usage(format!("--{flag} {v:?} is refused: {why}")));
+        }
+    }
+    for arg in &options.extra {
+        if let Some(why) = crate::names::unsafe_script_line(arg) {
+            return Err(Error::Usage(format!(
+                "--sbatch-arg {arg:?} is refused: {why}; pass one option per --sbatch-arg"
+            )));
+        }
+        if arg.chars().any(char::is_whitespace) {
+            return Err(Error::Usage(format!(
+                "--sbatch-arg {arg:?} is refused: sbatch splits a #SBATCH line at white space"
+            )));
+        }
+        if !arg.starts_with('-') {
+            return Err(Error::Usage(format!(
+                "--sbatch-arg {arg:?} is refused: an sbatch option starts with `-` (--sbatch-arg=--account=rl)"
+            )));
+        }
+    }
+    Ok(())
 }
 
 /// The batch script of an array job over `runs` of `sweep`, run by `program` (an absolute path
-/// to `uga`, which every node must see, as it must see the sweep directory).
-pub fn script(sweep: &Sweep, runs: &[usize], options: &SlurmOptions, program: &Path) -> String {
+/// to `uga`, which every node must see, as it must see the sweep directory). Refuses (exit 2)
+/// names, paths and options that the script could not carry as data ([`check`]).
+pub fn script(
+    sweep: &Sweep,
+    runs: &[usize],
+    options: &SlurmOptions,
+    program: &Path,
+) -> Result<String> {
     let dir = sweep.path.canonicalize().unwrap_or_else(|_| sweep.path.clone());
+    check(sweep, &dir, options)?;
     let logs = dir.join("logs");
     let mut s = String::from("#!/bin/bash\n");
     s.push_str(&format!("#SBATCH --job-name=uga-{}\n", sweep.name));
@@ -111,7 +177,7 @@ exit $rc
         program = quote(program),
         dir_q = quote(&dir),
     ));
-    s
+    Ok(s)
 }
 
 /// Writes `DIR/sweep.sbatch` for the unfinished runs and submits it; returns the script and
@@ -125,7 +191,7 @@ pub fn submit(
     if runs.is_empty() {
         return Err(Error::Usage(format!("every run of {} has finished", sweep.path.display())));
     }
-    let text = script(sweep, &runs, options, program);
+    let text = script(sweep, &runs, options, program)?;
     let file = sweep.path.join("sweep.sbatch");
     crate::fsutil::write_atomic(&file, text.as_bytes())?;
     let out = Command::new("sbatch").arg("--parsable").arg(&file).output().map_err(|e| {
