@@ -186,6 +186,14 @@ fn learner_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Resul
     if cfg.autodiff {
         learners.push(LearnerKind::Autodiff);
     }
+    // oneDNN beside the host learner in the same sitting, where it loads (first use installs it).
+    let onednn = crate::model::onednn::Onednn::get().ok();
+    if let Some(d) = onednn {
+        learners.push(LearnerKind::Onednn(crate::agent::Precision::F32));
+        if d.has_bf16() {
+            learners.push(LearnerKind::Onednn(crate::agent::Precision::Bf16));
+        }
+    }
     let mut agents: Vec<(usize, LearnerKind, Agent)> = Vec::new();
     for &batch in &cfg.batches {
         for &learner in &learners {
@@ -237,6 +245,10 @@ fn learner_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Resul
             torch_act.push(act);
         }
     }
+    let host_median = |batch: usize| {
+        let k = agents.iter().position(|(b, l, _)| *b == batch && *l == LearnerKind::Host)?;
+        Some(median_min(ours[k].clone()).0)
+    };
     for (k, (batch, learner, _)) in agents.iter().enumerate() {
         let (med, min) = median_min(ours[k].clone());
         let mut fields = vec![
@@ -245,6 +257,12 @@ fn learner_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Resul
             ("median", format!("{med:.1}")),
             ("min", format!("{min:.1}")),
         ];
+        if let (LearnerKind::Onednn(_), Some(host), Some(d)) =
+            (learner, host_median(*batch), onednn)
+        {
+            fields.push(("vs_host", format!("{:.2}", med / host)));
+            fields.push(("isa", d.isa_name().into()));
+        }
         if *learner == LearnerKind::Host && !ratios[k].is_empty() {
             fields.push(("torch_median", format!("{:.1}", median_min(torch_medians[k].clone()).0)));
             fields.push(("ratio", format!("{:.2}", median_min(ratios[k].clone()).0)));
@@ -559,6 +577,8 @@ fn learner_name(l: LearnerKind) -> &'static str {
     match l {
         LearnerKind::Host => "host",
         LearnerKind::Autodiff => "autodiff",
+        LearnerKind::Onednn(crate::agent::Precision::F32) => "onednn_f32",
+        LearnerKind::Onednn(crate::agent::Precision::Bf16) => "onednn_bf16",
     }
 }
 

@@ -39,6 +39,35 @@ pub enum TargetUpdate {
     Hard { every: u64 },
 }
 
+/// Which code computes the learner's forward and backward passes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum LearnerChoice {
+    /// The host learner on the CPU for the networks it supports, Burn's autodiff for the
+    /// others and on a GPU device (oneDNN is not yet faster than the host learner:
+    /// docs/performance.md).
+    #[default]
+    Auto,
+    /// oneDNN's kernels (installed on first use); the host learner if it cannot load.
+    Onednn,
+    /// The network written out on host memory (`model::host`).
+    Host,
+    /// Burn's autodiff on Burn modules (any backend).
+    Autodiff,
+}
+
+/// Numeric precision of the learner's products (oneDNN only; the others compute in float32).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    #[default]
+    F32,
+    /// bfloat16 inputs and weights into float32 accumulation: master weights, Adam's state,
+    /// the loss and every gradient stay float32, as mixed-precision training does. On a CPU
+    /// without bfloat16 instructions, float32 with a notice.
+    Bf16,
+}
+
 /// The DQN learner's hyperparameters. Steps are agent steps: one action of one environment.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -95,6 +124,10 @@ pub struct DqnConfig {
     pub clip_rewards: bool,
     /// Elastic weight consolidation against forgetting earlier stages (none by default).
     pub ewc: Option<super::ewc::EwcConfig>,
+    /// Which code learns: `auto`, `onednn`, `host` or `autodiff`.
+    pub learner: LearnerChoice,
+    /// `f32` or `bf16` (oneDNN's products).
+    pub precision: Precision,
 }
 
 impl Default for DqnConfig {
@@ -134,6 +167,8 @@ impl DqnConfig {
                 huber_delta: 1.0,
                 clip_rewards: true,
                 ewc: None,
+                learner: LearnerChoice::Auto,
+                precision: Precision::F32,
             },
             Preset::Nature => Self {
                 batch_size: 32,
@@ -163,6 +198,8 @@ impl DqnConfig {
                 huber_delta: 1.0,
                 clip_rewards: true,
                 ewc: None,
+                learner: LearnerChoice::Auto,
+                precision: Precision::F32,
             },
         }
     }
@@ -187,6 +224,11 @@ impl DqnConfig {
     pub fn problems(&self) -> Vec<String> {
         let mut p = Problems::default();
         p.at_least_one("batch_size", self.batch_size as u64);
+        if self.precision == Precision::Bf16 && self.learner != LearnerChoice::Onednn {
+            p.0.push(
+                "precision = \"bf16\" is the oneDNN learner's: set learner = \"onednn\" too".into(),
+            );
+        }
         p.unit("gamma", self.gamma);
         p.positive("learning_rate", self.learning_rate);
         p.unit_open("adam_betas[0]", self.adam_betas[0]);

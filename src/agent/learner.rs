@@ -78,6 +78,7 @@ impl Agent {
             batch.games.iter().flat_map(|&g| heads[g as usize].mask.iter().copied()).collect();
         match self.nets {
             Networks::Modules { .. } => self.gradients_modules(batch, &masks),
+            Networks::Host { .. } if self.onednn.is_some() => self.gradients_onednn(batch, &masks),
             Networks::Host { .. } => self.gradients_host(batch, &masks),
         }
     }
@@ -147,6 +148,47 @@ impl Agent {
             });
             (q, y, grads)
         };
+        let td_errors: Vec<f32> =
+            (0..b).map(|i| q[i * a + batch.actions[i] as usize] - y[i]).collect();
+        let loss = td_errors
+            .iter()
+            .zip(&batch.weights)
+            .map(|(&td, &w)| w * huber_value(td, delta))
+            .sum::<f32>()
+            / b as f32;
+        let mean_q = q.iter().sum::<f32>() / q.len() as f32;
+        let grads: Grads = grads.into_iter().map(|(k, t)| (k, t.data)).collect();
+        (UpdateStats { loss, td_errors, grad_norm: 0.0, mean_q }, grads)
+    }
+
+    /// The host-held weights' passes on oneDNN ([`crate::model::onednn::nature::Net`]): the
+    /// same target, loss and gradients as [`Self::gradients_host`].
+    fn gradients_onednn(&mut self, batch: Batch, masks: &[bool]) -> (UpdateStats, Grads) {
+        let Networks::Host { online, target } = &self.nets else { unreachable!("host networks") };
+        let net = self.onednn.as_ref().expect("a oneDNN learner").clone();
+        let (b, a) = (batch.len(), self.net.num_actions);
+        let frozen = host::Frozen { conv_layers: self.frozen_conv_layers, head: self.frozen_head };
+        let delta = self.dqn.huber_delta;
+        let fail = |e: String| -> ! { panic!("oneDNN learner: {e}") };
+        let qt = net.forward(target, &batch.next_states, b).unwrap_or_else(|e| fail(e));
+        let pick = if self.dqn.double_dqn {
+            greedy(
+                &net.forward(online, &batch.next_states, b).unwrap_or_else(|e| fail(e)),
+                masks,
+                a,
+            )
+        } else {
+            greedy(&qt, masks, a)
+        };
+        let y: Vec<f32> =
+            (0..b).map(|i| batch.rewards[i] + batch.discounts[i] * qt[i * a + pick[i]]).collect();
+        let (q, grads) = net
+            .forward_backward(online, &batch.states, b, frozen, |i, q, dq| {
+                let td = q[batch.actions[i] as usize] - y[i];
+                dq[batch.actions[i] as usize] =
+                    batch.weights[i] * td.clamp(-delta, delta) / b as f32;
+            })
+            .unwrap_or_else(|e| fail(e));
         let td_errors: Vec<f32> =
             (0..b).map(|i| q[i * a + batch.actions[i] as usize] - y[i]).collect();
         let loss = td_errors

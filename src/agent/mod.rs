@@ -12,13 +12,13 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 
-pub use config::{DqnConfig, EpsilonDecay, Preset, TargetUpdate};
+pub use config::{DqnConfig, EpsilonDecay, LearnerChoice, Precision, Preset, TargetUpdate};
 pub use learner::UpdateStats;
 pub use replay::{Batch, Replay};
 
 use crate::env::{GameSpec, NUM_CANONICAL};
 use crate::model::params::{self, NamedParams};
-use crate::model::{QNetwork, QNetworkConfig, greedy, host, is_cpu_flex};
+use crate::model::{QNetwork, QNetworkConfig, greedy, host, is_cpu_flex, onednn};
 use crate::{Error, Result};
 
 /// How a head's outputs map onto one game's actions.
@@ -114,8 +114,11 @@ pub enum LearnerKind {
     /// Burn's autodiff on Burn modules: any backend (the GPU path).
     Autodiff,
     /// The network's forward and backward written out on host memory ([`host`]): the fast
-    /// path on CPU, the default on flex.
+    /// float32 path on CPU, the default on flex.
     Host,
+    /// The convolutions on oneDNN's kernels ([`crate::model::onednn`]), weights on the host as
+    /// for [`LearnerKind::Host`].
+    Onednn(Precision),
 }
 
 impl LearnerKind {
@@ -123,6 +126,62 @@ impl LearnerKind {
     /// it supports ([`host::supports`]), Burn's autodiff for everything else.
     pub fn for_network(net: &QNetworkConfig, device: &Device) -> Self {
         if is_cpu_flex(device) && host::supports(net) { Self::Host } else { Self::Autodiff }
+    }
+
+    /// What `dqn.learner` asks for on `device`. `auto` is [`LearnerKind::for_network`]: the
+    /// oneDNN learner is not yet faster than the host learner on any CPU measured
+    /// (docs/performance.md), so it runs only when asked for.
+    pub fn from_config(net: &QNetworkConfig, dqn: &DqnConfig, device: &Device) -> Self {
+        let cpu = is_cpu_flex(device) && host::supports(net);
+        match dqn.learner {
+            LearnerChoice::Autodiff => Self::Autodiff,
+            LearnerChoice::Onednn if cpu => Self::Onednn(dqn.precision),
+            _ => Self::for_network(net, device),
+        }
+    }
+}
+
+/// oneDNN's network for `net` at `precision`, or what to use instead: float32 where this CPU
+/// has no bfloat16 instructions or oneDNN has no bfloat16 kernel for it, nothing (the host
+/// learner) where oneDNN cannot load; each with one notice.
+fn onednn_net(net: &QNetworkConfig, precision: Precision) -> Option<onednn::nature::Net> {
+    use crate::env::ale::notice;
+    if !onednn::nature::supports(net) {
+        notice(
+            "oneDNN learner: it computes the Nature encoder on raw frames only; the host learner trains this network",
+        );
+        return None;
+    }
+    let dnnl = match onednn::Onednn::get() {
+        Ok(d) => d,
+        Err(e) => {
+            notice(&format!("oneDNN learner unavailable, the host learner trains instead: {e}"));
+            return None;
+        }
+    };
+    if precision == Precision::Bf16 {
+        if !dnnl.has_bf16() {
+            notice(&format!(
+                "bf16: this CPU has no bfloat16 instructions (oneDNN's ISA: {}); training in f32",
+                dnnl.isa_name()
+            ));
+        } else {
+            match onednn::nature::Net::new(net, Precision::Bf16) {
+                Ok(n) => return Some(n),
+                Err(e) => {
+                    notice(&format!("bf16: oneDNN has no kernel here ({e}); training in f32"))
+                }
+            }
+        }
+    }
+    match onednn::nature::Net::new(net, Precision::F32) {
+        Ok(n) => Some(n),
+        Err(e) => {
+            notice(&format!(
+                "oneDNN learner failed to start, the host learner trains instead: {e}"
+            ));
+            None
+        }
     }
 }
 
@@ -177,12 +236,14 @@ pub struct Agent {
     /// The online network's convolutions in GEMM layout while its weights stay the same
     /// (acting between updates, evaluation); dropped whenever they change.
     online_conv: std::sync::Mutex<Option<host::ConvWeights>>,
+    /// The oneDNN network when it computes the host-held weights' passes.
+    onednn: Option<std::sync::Arc<onednn::nature::Net>>,
 }
 
 impl Agent {
-    /// A fresh agent trained by the default learner ([`LearnerKind::for_network`]).
+    /// A fresh agent trained by the learner its config asks for ([`LearnerKind::from_config`]).
     pub fn new(net: QNetworkConfig, dqn: DqnConfig, device: &Device, seed: u64) -> Self {
-        let learner = LearnerKind::for_network(&net, device);
+        let learner = LearnerKind::from_config(&net, &dqn, device);
         Self::with_learner(net, dqn, device, seed, learner)
     }
 
@@ -199,9 +260,13 @@ impl Agent {
         tune_allocator();
         let online = init_network(&net, device, Some(seed));
         let learner = if host::supports(&net) { learner } else { LearnerKind::Autodiff };
+        let onednn = match learner {
+            LearnerKind::Onednn(precision) => onednn_net(&net, precision).map(std::sync::Arc::new),
+            _ => None,
+        };
         let nets = match learner {
             LearnerKind::Autodiff => Networks::Modules { target: online.valid(), online },
-            LearnerKind::Host => {
+            LearnerKind::Host | LearnerKind::Onednn(_) => {
                 let p = params::collect(&online);
                 Networks::Host { target: p.clone(), online: p }
             }
@@ -220,6 +285,7 @@ impl Agent {
             ewc: ewc::Anchors::default(),
             workspace: Default::default(),
             online_conv: Default::default(),
+            onednn,
         }
     }
 
@@ -229,9 +295,10 @@ impl Agent {
     }
 
     pub fn learner(&self) -> LearnerKind {
-        match self.nets {
-            Networks::Modules { .. } => LearnerKind::Autodiff,
-            Networks::Host { .. } => LearnerKind::Host,
+        match (&self.nets, &self.onednn) {
+            (Networks::Modules { .. }, _) => LearnerKind::Autodiff,
+            (Networks::Host { .. }, Some(n)) => LearnerKind::Onednn(n.precision),
+            (Networks::Host { .. }, None) => LearnerKind::Host,
         }
     }
 
@@ -345,6 +412,11 @@ impl Agent {
                 .convert::<f32>()
                 .try_into_vec::<f32>()
                 .expect("f32 Q-values"),
+            Networks::Host { online, .. } if self.onednn.is_some() => {
+                let net = self.onednn.as_ref().expect("checked");
+                net.forward(online, obs, obs.len() / crate::env::OBS_BYTES)
+                    .unwrap_or_else(|e| panic!("oneDNN forward: {e}"))
+            }
             Networks::Host { online, .. } => {
                 let mut ws = self.workspace.lock().unwrap_or_else(|e| e.into_inner());
                 let mut conv = self.online_conv.lock().unwrap_or_else(|e| e.into_inner());

@@ -8,6 +8,7 @@
 pub mod encoder;
 pub mod host;
 pub mod im2col;
+pub mod onednn;
 pub mod params;
 
 use burn::nn::{Linear, LinearConfig};

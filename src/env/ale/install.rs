@@ -59,7 +59,7 @@ pub fn ensure_ready() -> Result<()> {
 
 /// An exclusive lock on `DIR.lock` beside an install directory, held while the value lives
 /// (closing the file releases it).
-fn install_lock(dir: &Path) -> std::result::Result<std::fs::File, String> {
+pub(crate) fn install_lock(dir: &Path) -> std::result::Result<std::fs::File, String> {
     use std::os::fd::AsRawFd;
     let mut path = dir.as_os_str().to_owned();
     path.push(".lock");
@@ -102,6 +102,16 @@ pub fn pip_install_all(dir: &Path, specs: &[&str]) -> Result<()> {
 /// installs) passed on to the notice handler as it comes, so that a long install shows where it
 /// is.
 fn pip(dir: &Path, specs: &[&str]) -> std::result::Result<(), String> {
+    pip_into("--target", dir, specs)
+}
+
+/// `pip install --prefix DIR SPEC...` (a package whose files go beside `lib/`, as oneDNN's
+/// shared library does, which `--target` drops), its lines reported as [`pip`]'s are.
+pub(crate) fn pip_prefix(dir: &Path, specs: &[&str]) -> std::result::Result<(), String> {
+    pip_into("--prefix", dir, specs)
+}
+
+fn pip_into(flag: &str, dir: &Path, specs: &[&str]) -> std::result::Result<(), String> {
     use std::io::BufRead;
     let mut child = std::process::Command::new(PYTHON)
         .args([
@@ -112,7 +122,7 @@ fn pip(dir: &Path, specs: &[&str]) -> std::result::Result<(), String> {
             "off",
             "--disable-pip-version-check",
             "--no-warn-script-location",
-            "--target",
+            flag,
         ])
         .arg(dir)
         .args(specs)

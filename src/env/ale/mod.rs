@@ -27,6 +27,7 @@ pub use flavour::AleFlavourEnv;
 pub use install::{
     ALE_PY_VERSION, announce_install, ensure_gymnasium, ensure_ready, pip_install, pip_install_all,
 };
+pub(crate) use install::{install_lock, pip_prefix};
 pub use reference::ReferenceVectorEnv;
 pub use vector::AleVecEnv;
 
@@ -42,6 +43,13 @@ static NOTICE: OnceLock<Notice> = OnceLock::new();
 /// itself never prints).
 pub fn set_notice_handler(f: impl Fn(&str) + Send + Sync + 'static) {
     let _ = NOTICE.set(Box::new(f));
+}
+
+/// Passes `message` to the application's notice handler, if it set one.
+pub(crate) fn notice(message: &str) {
+    if let Some(n) = NOTICE.get() {
+        n(message);
+    }
 }
 
 /// Where uga keeps its own Python packages: `$UGA_HOME/python`, by default `.uga/python` in the

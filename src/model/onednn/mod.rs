@@ -1,0 +1,156 @@
+//! oneDNN, the CPU kernel library under PyTorch and TensorFlow, as the learner's convolutions:
+//! it compiles its kernels at run time for the CPU it finds (AMX, AVX512-BF16, AVX-512, AVX2).
+//!
+//! Installed on first use from PyPI into `$UGA_HOME/onednn` (the pinned
+//! `onednn-cpu-gomp` wheel, 39 MB, under the same lock and pip as ale-py) and loaded with
+//! libloading through [`ffi`]: `cargo build` stays pure Rust. `UGA_ONEDNN_LIB` names another
+//! `libdnnl.so.3` to load instead. [`Onednn::get`] loads it once per process and says what
+//! failed if it cannot; the learner then keeps the host learner ([`crate::agent::Learner`]).
+//!
+//! [`nature::Net`] runs the Nature CNN's convolutions (forward, backward data, backward
+//! weights) on it in float32 or bfloat16 with float32 accumulation, activations channels-last.
+
+pub mod ffi;
+pub mod nature;
+
+use std::path::PathBuf;
+use std::sync::{Mutex, OnceLock};
+
+use ffi::{Api, Handle};
+
+/// The oneDNN release uga loads and is tested against (PyPI's `onednn-cpu-gomp`, whose
+/// wheel of this version holds `libdnnl.so.3.2`).
+pub const ONEDNN_WHEEL: &str = "onednn-cpu-gomp==2023.2.0";
+const ONEDNN_VERSION: (i32, i32) = (3, 2);
+
+/// Where uga installs oneDNN: `$UGA_HOME/onednn` (a pip `--prefix`).
+pub fn install_dir() -> PathBuf {
+    crate::uga_home().join("onednn")
+}
+
+/// The library to load: `UGA_ONEDNN_LIB`, else the installed one.
+fn library_path() -> PathBuf {
+    match std::env::var_os("UGA_ONEDNN_LIB") {
+        Some(p) if !p.is_empty() => PathBuf::from(p),
+        _ => install_dir().join("lib").join("libdnnl.so.3"),
+    }
+}
+
+pub use crate::agent::Precision;
+
+/// A loaded oneDNN with one CPU engine and stream.
+pub struct Onednn {
+    pub api: Api,
+    engine: Handle,
+    stream: Mutex<Handle>,
+    /// `dnnl_get_effective_cpu_isa()`.
+    pub isa: i32,
+    pub version: String,
+}
+
+// SAFETY: oneDNN engines are thread-safe; the stream is used under its mutex only.
+unsafe impl Send for Onednn {}
+unsafe impl Sync for Onednn {}
+
+static LOADED: OnceLock<Result<Onednn, String>> = OnceLock::new();
+
+impl Onednn {
+    /// The process's oneDNN, installed (first use) and loaded once; the error says why not.
+    pub fn get() -> Result<&'static Onednn, String> {
+        LOADED.get_or_init(Self::load).as_ref().map_err(Clone::clone)
+    }
+
+    fn load() -> Result<Onednn, String> {
+        let path = library_path();
+        if !path.exists() && std::env::var_os("UGA_ONEDNN_LIB").is_none() {
+            install()?;
+        }
+        let api = Api::load(&path)?;
+        // SAFETY: dnnl_version returns a pointer to a static struct.
+        let v = unsafe { &*(api.version)() };
+        if (v.major, v.minor) < ONEDNN_VERSION || v.major != ONEDNN_VERSION.0 {
+            return Err(format!(
+                "{} is oneDNN {}.{}.{}; uga needs {}.{} or a later 3.x",
+                path.display(),
+                v.major,
+                v.minor,
+                v.patch,
+                ONEDNN_VERSION.0,
+                ONEDNN_VERSION.1
+            ));
+        }
+        let version = format!("{}.{}.{}", v.major, v.minor, v.patch);
+        let mut engine: Handle = std::ptr::null_mut();
+        let mut stream: Handle = std::ptr::null_mut();
+        // SAFETY: out-pointers to locals; the engine outlives the stream (both live forever).
+        unsafe {
+            check((api.engine_create)(&mut engine, ffi::CPU, 0), "engine_create")?;
+            check((api.stream_create)(&mut stream, engine, 1), "stream_create")?;
+        }
+        // SAFETY: no arguments.
+        let isa = unsafe { (api.get_effective_cpu_isa)() };
+        Ok(Onednn { api, engine, stream: Mutex::new(stream), isa, version })
+    }
+
+    /// Whether this CPU runs bfloat16 products natively (oneDNN's effective ISA has
+    /// AVX512-BF16, AMX or AVX2-VNNI-2).
+    pub fn has_bf16(&self) -> bool {
+        let has = |bits: i32| self.isa & bits == bits;
+        has(ffi::ISA_AVX512_CORE_BF16) || has(ffi::ISA_AVX2_VNNI_2)
+    }
+
+    /// Whether its ISA has AMX tiles.
+    pub fn has_amx(&self) -> bool {
+        self.isa & ffi::ISA_AVX512_CORE_AMX == ffi::ISA_AVX512_CORE_AMX
+    }
+
+    /// A short name of the ISA, for notices and benchmarks.
+    pub fn isa_name(&self) -> &'static str {
+        if self.has_amx() {
+            "avx512_core_amx"
+        } else if self.has(ffi::ISA_AVX512_CORE_BF16) {
+            "avx512_core_bf16"
+        } else if self.has(0x27) {
+            "avx512_core"
+        } else if self.has(ffi::ISA_AVX2_VNNI_2) {
+            "avx2_vnni_2"
+        } else if self.has(0x7) {
+            "avx2"
+        } else {
+            "older than avx2"
+        }
+    }
+
+    fn has(&self, bits: i32) -> bool {
+        self.isa & bits == bits
+    }
+}
+
+/// Installs the pinned wheel into [`install_dir`] under the install lock.
+fn install() -> Result<(), String> {
+    let dir = install_dir();
+    let _lock = crate::env::ale::install_lock(&dir)?;
+    if dir.join("lib").join("libdnnl.so.3").exists() {
+        return Ok(());
+    }
+    crate::env::ale::notice(&format!(
+        "installing oneDNN ({ONEDNN_WHEEL}) into {} (first use only)",
+        dir.display()
+    ));
+    crate::env::ale::pip_prefix(&dir, &["--no-deps", ONEDNN_WHEEL]).map_err(|e| {
+        format!(
+            "{e}\n  install it by hand with: {} -m pip install --no-deps --prefix {} {ONEDNN_WHEEL}",
+            crate::env::ale::python_executable(),
+            dir.display()
+        )
+    })
+}
+
+/// A oneDNN status as a Rust error naming the call.
+fn check(status: ffi::Status, what: &str) -> Result<(), String> {
+    if status == ffi::SUCCESS {
+        Ok(())
+    } else {
+        Err(format!("oneDNN dnnl_{what} failed (status {status})"))
+    }
+}

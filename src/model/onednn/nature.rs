@@ -1,0 +1,702 @@
+//! The Nature CNN on oneDNN: its three convolutions forward, backward-data and
+//! backward-weights as oneDNN primitives (float32, or bfloat16 inputs with float32
+//! accumulation and outputs), activations channels-last (`nhwc`) in float32 between them, ReLU
+//! and the head's two fully connected layers on the host (multi-threaded GEMMs). Weights come
+//! in and gradients go out in the parameters' own layout and names ([`NamedParams`]), so the
+//! optimizer, checkpoints and transfer are the host learner's; tests/onednn.rs holds both
+//! equal. Primitives are built once per batch size (oneDNN compiles a kernel for each).
+
+use std::collections::HashMap;
+use std::ffi::c_void;
+use std::sync::{Arc, Mutex};
+
+use super::ffi::{self, Handle};
+use super::{Onednn, Precision, check};
+use crate::env::{FRAME_SIDE, STACK};
+use crate::model::QNetworkConfig;
+use crate::model::host::Frozen;
+use crate::model::params::{HostTensor, NamedParams};
+
+/// One convolution's geometry.
+#[derive(Debug, Clone, Copy)]
+struct Geometry {
+    cin: usize,
+    cout: usize,
+    k: usize,
+    stride: usize,
+    side_in: usize,
+    side_out: usize,
+}
+
+fn geometries(c: [usize; 3]) -> [Geometry; 3] {
+    let g = |cin, cout, k, stride, side_in: usize| Geometry {
+        cin,
+        cout,
+        k,
+        stride,
+        side_in,
+        side_out: (side_in - k) / stride + 1,
+    };
+    let g1 = g(STACK, c[0], 8, 4, FRAME_SIDE);
+    let g2 = g(c[0], c[1], 4, 2, g1.side_out);
+    let g3 = g(c[1], c[2], 3, 1, g2.side_out);
+    [g1, g2, g3]
+}
+
+/// An owned memory descriptor.
+struct Md(Handle);
+/// An owned primitive descriptor.
+struct Pd(Handle);
+/// An owned primitive.
+struct Prim(Handle);
+
+impl Drop for Md {
+    fn drop(&mut self) {
+        // SAFETY: created or cloned by this module, destroyed once.
+        unsafe { (api().memory_desc_destroy)(self.0) };
+    }
+}
+impl Drop for Pd {
+    fn drop(&mut self) {
+        // SAFETY: as for Md.
+        unsafe { (api().primitive_desc_destroy)(self.0) };
+    }
+}
+impl Drop for Prim {
+    fn drop(&mut self) {
+        // SAFETY: as for Md.
+        unsafe { (api().primitive_destroy)(self.0) };
+    }
+}
+
+fn api() -> &'static ffi::Api {
+    &Onednn::get().expect("oneDNN is loaded before any of its objects exist").api
+}
+
+fn dnnl() -> &'static Onednn {
+    Onednn::get().expect("oneDNN is loaded")
+}
+
+fn md(dims: &[usize], dt: i32, tag: i32) -> Result<Md, String> {
+    let d: Vec<i64> = dims.iter().map(|&x| x as i64).collect();
+    let mut h: Handle = std::ptr::null_mut();
+    // SAFETY: `d` holds `dims.len()` dims.
+    check(
+        unsafe { (api().memory_desc_create_with_tag)(&mut h, d.len() as i32, d.as_ptr(), dt, tag) },
+        "memory_desc_create_with_tag",
+    )?;
+    Ok(Md(h))
+}
+
+/// An owned copy of the descriptor a primitive descriptor chose for `what`.
+fn query(pd: &Pd, what: i32) -> Result<Md, String> {
+    // SAFETY: the queried descriptor lives as long as `pd`; the clone is ours.
+    unsafe {
+        let q = (api().primitive_desc_query_md)(pd.0, what, 0);
+        if q.is_null() {
+            return Err(format!("oneDNN has no descriptor for query {what}"));
+        }
+        let mut h: Handle = std::ptr::null_mut();
+        check((api().memory_desc_clone)(&mut h, q), "memory_desc_clone")?;
+        Ok(Md(h))
+    }
+}
+
+fn prim(pd: &Pd) -> Result<Prim, String> {
+    let mut h: Handle = std::ptr::null_mut();
+    // SAFETY: a valid primitive descriptor.
+    check(unsafe { (api().primitive_create)(&mut h, pd.0) }, "primitive_create")?;
+    Ok(Prim(h))
+}
+
+fn reorder(from: &Md, to: &Md) -> Result<Prim, String> {
+    let e = dnnl().engine;
+    let mut pd: Handle = std::ptr::null_mut();
+    // SAFETY: valid descriptors and engine; no attributes.
+    check(
+        unsafe {
+            (api().reorder_primitive_desc_create)(&mut pd, from.0, e, to.0, e, std::ptr::null_mut())
+        },
+        "reorder_primitive_desc_create",
+    )?;
+    prim(&Pd(pd))
+}
+
+fn size_of(m: &Md) -> usize {
+    // SAFETY: a valid descriptor.
+    unsafe { (api().memory_desc_get_size)(m.0) }
+}
+
+/// Runs `p` on oneDNN's stream with `args` (argument, descriptor, data) and waits.
+fn exec(p: &Prim, args: &[(i32, &Md, *mut c_void)]) -> Result<(), String> {
+    let d = dnnl();
+    let stream = d.stream.lock().unwrap_or_else(|e| e.into_inner());
+    let mut mems = Vec::with_capacity(args.len());
+    let mut exec_args = Vec::with_capacity(args.len());
+    for &(arg, m, data) in args {
+        let mut mem: Handle = std::ptr::null_mut();
+        // SAFETY: `data` holds at least size_of(m) bytes for the duration of the call.
+        check(unsafe { (d.api.memory_create)(&mut mem, m.0, d.engine, data) }, "memory_create")?;
+        mems.push(mem);
+        exec_args.push(ffi::ExecArg { arg, memory: mem });
+    }
+    // SAFETY: every argument the primitive needs is given, each buffer large enough.
+    let status = unsafe {
+        let s = (d.api.primitive_execute)(p.0, *stream, exec_args.len() as i32, exec_args.as_ptr());
+        if s == ffi::SUCCESS { (d.api.stream_wait)(*stream) } else { s }
+    };
+    for m in mems {
+        // SAFETY: created above, destroyed once.
+        unsafe { (d.api.memory_destroy)(m) };
+    }
+    check(status, "primitive_execute")
+}
+
+/// Bytes aligned to 64 (oneDNN's blocked weight formats are read with aligned loads).
+#[repr(C, align(64))]
+#[derive(Clone, Copy)]
+struct Line([u8; 64]);
+
+struct Buf(Vec<Line>);
+impl Buf {
+    fn new(bytes: usize) -> Self {
+        Buf(vec![Line([0; 64]); bytes.div_ceil(64)])
+    }
+    fn ptr(&mut self) -> *mut c_void {
+        self.0.as_mut_ptr().cast()
+    }
+}
+
+/// bfloat16 of `x`, rounded to nearest even (branch-free so that it vectorizes; activations
+/// and gradients are finite, the learner stops on a non-finite loss).
+fn bf16(x: f32) -> u16 {
+    let b = x.to_bits();
+    (b.wrapping_add(0x7fff + ((b >> 16) & 1)) >> 16) as u16
+}
+
+/// [`bf16`] of every element, on every core.
+fn to_bf16(x: &[f32]) -> Vec<u16> {
+    use rayon::prelude::*;
+    let mut out = vec![0u16; x.len()];
+    out.par_chunks_mut(1 << 14).zip(x.par_chunks(1 << 14)).for_each(|(o, i)| {
+        o.iter_mut().zip(i).for_each(|(o, &v)| *o = bf16(v));
+    });
+    out
+}
+
+/// A float32 buffer as oneDNN reads it for `precision`: borrowed as it is, or a bfloat16 copy.
+enum Input<'a> {
+    F32(&'a [f32]),
+    Bf16(Vec<u16>),
+}
+
+impl Input<'_> {
+    /// For oneDNN's source arguments, which it only reads.
+    fn ptr(&self) -> *mut c_void {
+        match self {
+            Input::F32(x) => x.as_ptr() as *mut c_void,
+            Input::Bf16(x) => x.as_ptr() as *mut c_void,
+        }
+    }
+}
+
+fn input(x: &[f32], precision: Precision) -> Input<'_> {
+    match precision {
+        Precision::F32 => Input::F32(x),
+        Precision::Bf16 => Input::Bf16(to_bf16(x)),
+    }
+}
+
+/// One convolution for one batch size: its three primitives, the weight layouts they chose,
+/// and the reorders into and out of the parameters' `oihw`.
+struct Conv {
+    g: Geometry,
+    src: Md,
+    dst: Md,
+    diff_dst: Md,
+    bias: Md,
+    fwd: Prim,
+    fwd_w: Md,
+    to_fwd_w: Prim,
+    bwd_data: Prim,
+    bwd_data_w: Md,
+    to_bwd_data_w: Prim,
+    diff_src: Md,
+    bwd_w: Prim,
+    diff_w: Md,
+    from_diff_w: Prim,
+    user_w: Md,
+}
+
+impl Conv {
+    fn new(g: Geometry, n: usize, precision: Precision) -> Result<Self, String> {
+        let dt = match precision {
+            Precision::F32 => ffi::F32,
+            Precision::Bf16 => ffi::BF16,
+        };
+        let e = dnnl().engine;
+        let src = md(&[n, g.cin, g.side_in, g.side_in], dt, ffi::TAG_ACDB)?;
+        let dst = md(&[n, g.cout, g.side_out, g.side_out], ffi::F32, ffi::TAG_ACDB)?;
+        let diff_dst = md(&[n, g.cout, g.side_out, g.side_out], dt, ffi::TAG_ACDB)?;
+        let diff_src = md(&[n, g.cin, g.side_in, g.side_in], ffi::F32, ffi::TAG_ACDB)?;
+        let any_w = md(&[g.cout, g.cin, g.k, g.k], dt, ffi::TAG_ANY)?;
+        let any_dw = md(&[g.cout, g.cin, g.k, g.k], ffi::F32, ffi::TAG_ANY)?;
+        let user_w = md(&[g.cout, g.cin, g.k, g.k], ffi::F32, ffi::TAG_ABCD)?;
+        let bias = md(&[g.cout], ffi::F32, ffi::TAG_A)?;
+        let s = [g.stride as i64, g.stride as i64];
+        let zero = [0i64; 2];
+        let null = std::ptr::null_mut();
+        let (mut f, mut bd, mut bw) = (null, null, null);
+        // SAFETY: valid descriptors, engine, 2-d strides/dilations/paddings; no attributes.
+        unsafe {
+            let a = api();
+            check(
+                (a.convolution_forward_primitive_desc_create)(
+                    &mut f,
+                    e,
+                    ffi::FORWARD_TRAINING,
+                    ffi::CONVOLUTION_DIRECT,
+                    src.0,
+                    any_w.0,
+                    bias.0,
+                    dst.0,
+                    s.as_ptr(),
+                    zero.as_ptr(),
+                    zero.as_ptr(),
+                    zero.as_ptr(),
+                    null,
+                ),
+                "convolution_forward_primitive_desc_create",
+            )?;
+            let f = Pd(f);
+            check(
+                (a.convolution_backward_data_primitive_desc_create)(
+                    &mut bd,
+                    e,
+                    ffi::CONVOLUTION_DIRECT,
+                    diff_src.0,
+                    any_w.0,
+                    diff_dst.0,
+                    s.as_ptr(),
+                    zero.as_ptr(),
+                    zero.as_ptr(),
+                    zero.as_ptr(),
+                    f.0,
+                    null,
+                ),
+                "convolution_backward_data_primitive_desc_create",
+            )?;
+            let bd = Pd(bd);
+            check(
+                (a.convolution_backward_weights_primitive_desc_create)(
+                    &mut bw,
+                    e,
+                    ffi::CONVOLUTION_DIRECT,
+                    src.0,
+                    any_dw.0,
+                    bias.0,
+                    diff_dst.0,
+                    s.as_ptr(),
+                    zero.as_ptr(),
+                    zero.as_ptr(),
+                    zero.as_ptr(),
+                    f.0,
+                    null,
+                ),
+                "convolution_backward_weights_primitive_desc_create",
+            )?;
+            let bw = Pd(bw);
+            let fwd_w = query(&f, ffi::QUERY_WEIGHTS_MD)?;
+            let bwd_data_w = query(&bd, ffi::QUERY_WEIGHTS_MD)?;
+            let diff_w = query(&bw, ffi::QUERY_DIFF_WEIGHTS_MD)?;
+            Ok(Conv {
+                g,
+                to_fwd_w: reorder(&user_w, &fwd_w)?,
+                to_bwd_data_w: reorder(&user_w, &bwd_data_w)?,
+                from_diff_w: reorder(&diff_w, &user_w)?,
+                fwd: prim(&f)?,
+                bwd_data: prim(&bd)?,
+                bwd_w: prim(&bw)?,
+                src,
+                dst,
+                diff_dst,
+                bias,
+                fwd_w,
+                bwd_data_w,
+                diff_src,
+                diff_w,
+                user_w,
+            })
+        }
+    }
+
+    /// `w` (`oihw` float32) in the layout `to` reorders it into.
+    fn weights(&self, w: &[f32], to: &Prim, layout: &Md) -> Result<Buf, String> {
+        let mut out = Buf::new(size_of(layout));
+        let src = w.as_ptr() as *mut c_void;
+        exec(to, &[(ffi::ARG_SRC, &self.user_w, src), (ffi::ARG_DST, layout, out.ptr())])?;
+        Ok(out)
+    }
+
+    /// `y = conv(x) + b` (`x` as oneDNN reads it: float32 or bfloat16 `nhwc`).
+    fn forward(&self, x: &Input, w: &[f32], b: &[f32], y: &mut [f32]) -> Result<(), String> {
+        let mut wf = self.weights(w, &self.to_fwd_w, &self.fwd_w)?;
+        exec(
+            &self.fwd,
+            &[
+                (ffi::ARG_SRC, &self.src, x.ptr()),
+                (ffi::ARG_WEIGHTS, &self.fwd_w, wf.ptr()),
+                (ffi::ARG_BIAS, &self.bias, b.as_ptr() as *mut c_void),
+                (ffi::ARG_DST, &self.dst, y.as_mut_ptr().cast()),
+            ],
+        )
+    }
+
+    /// The input gradient `dx` (float32 `nhwc`) of output gradient `dy` (as oneDNN reads it).
+    fn backward_data(&self, dy: &Input, w: &[f32], dx: &mut [f32]) -> Result<(), String> {
+        let mut wb = self.weights(w, &self.to_bwd_data_w, &self.bwd_data_w)?;
+        exec(
+            &self.bwd_data,
+            &[
+                (ffi::ARG_DIFF_DST, &self.diff_dst, dy.ptr()),
+                (ffi::ARG_WEIGHTS, &self.bwd_data_w, wb.ptr()),
+                (ffi::ARG_DIFF_SRC, &self.diff_src, dx.as_mut_ptr().cast()),
+            ],
+        )
+    }
+
+    /// Weight (`oihw`) and bias gradients from input `x` and output gradient `dy`.
+    fn backward_weights(&self, x: &Input, dy: &Input) -> Result<(Vec<f32>, Vec<f32>), String> {
+        let g = self.g;
+        let mut dw = Buf::new(size_of(&self.diff_w));
+        let mut db = vec![0.0f32; g.cout];
+        exec(
+            &self.bwd_w,
+            &[
+                (ffi::ARG_SRC, &self.src, x.ptr()),
+                (ffi::ARG_DIFF_DST, &self.diff_dst, dy.ptr()),
+                (ffi::ARG_DIFF_WEIGHTS, &self.diff_w, dw.ptr()),
+                (ffi::ARG_DIFF_BIAS, &self.bias, db.as_mut_ptr().cast()),
+            ],
+        )?;
+        let mut w = vec![0.0f32; g.cout * g.cin * g.k * g.k];
+        exec(
+            &self.from_diff_w,
+            &[
+                (ffi::ARG_SRC, &self.diff_w, dw.ptr()),
+                (ffi::ARG_DST, &self.user_w, w.as_mut_ptr().cast()),
+            ],
+        )?;
+        Ok((w, db))
+    }
+}
+
+/// The three convolutions for one batch size.
+struct Layers([Conv; 3]);
+
+// SAFETY: oneDNN primitives and descriptors are immutable once created and may be used from
+// any thread; every execution goes through the one stream under its mutex ([`exec`]).
+unsafe impl Send for Layers {}
+unsafe impl Sync for Layers {}
+
+/// The Nature Q-network on oneDNN for one network configuration and precision.
+pub struct Net {
+    c: [usize; 3],
+    hidden: usize,
+    actions: usize,
+    dueling: bool,
+    pub precision: Precision,
+    layers: Mutex<HashMap<usize, Arc<Layers>>>,
+}
+
+/// Whether [`Net`] computes `config`'s network: the Nature encoder on raw stacked frames.
+pub fn supports(config: &QNetworkConfig) -> bool {
+    crate::model::host::supports(config) && !config.frame_difference
+}
+
+fn get<'a>(p: &'a NamedParams, path: &str) -> &'a [f32] {
+    &p.get(path).unwrap_or_else(|| panic!("parameter {path} missing")).data
+}
+
+/// Activations of one forward pass, float32 `nhwc`, kept for the backward.
+struct Activations {
+    x0: Vec<f32>,
+    h: [Vec<f32>; 3],
+    x4: Vec<f32>,
+    h4: Vec<f32>,
+    q: Vec<f32>,
+}
+
+impl Net {
+    /// Builds (and tries) the primitives for `config` at `precision`; the error says what
+    /// oneDNN could not do (e.g. bfloat16 on a CPU it has no kernel for).
+    pub fn new(config: &QNetworkConfig, precision: Precision) -> Result<Self, String> {
+        Onednn::get()?;
+        let net = Net {
+            c: config.channels,
+            hidden: config.hidden,
+            actions: config.num_actions,
+            dueling: config.dueling,
+            precision,
+            layers: Mutex::new(HashMap::new()),
+        };
+        net.layers(1)?;
+        Ok(net)
+    }
+
+    fn layers(&self, n: usize) -> Result<Arc<Layers>, String> {
+        let mut cache = self.layers.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(l) = cache.get(&n) {
+            return Ok(l.clone());
+        }
+        let [g1, g2, g3] = geometries(self.c);
+        let l = Arc::new(Layers([
+            Conv::new(g1, n, self.precision)?,
+            Conv::new(g2, n, self.precision)?,
+            Conv::new(g3, n, self.precision)?,
+        ]));
+        cache.insert(n, l.clone());
+        Ok(l)
+    }
+
+    fn features(&self) -> usize {
+        let [.., g3] = geometries(self.c);
+        self.c[2] * g3.side_out * g3.side_out
+    }
+
+    fn forward_acts(&self, p: &NamedParams, obs: &[u8], n: usize) -> Result<Activations, String> {
+        let layers = self.layers(n)?;
+        let (h, a, f) = (self.hidden, self.actions, self.features());
+        // u8 [n, 4, 84, 84] -> float [n, 84, 84, 4] in [0, 1].
+        let px = FRAME_SIDE * FRAME_SIDE;
+        let mut x = vec![0.0f32; n * px * STACK];
+        {
+            use rayon::prelude::*;
+            x.par_chunks_mut(px * STACK).zip(obs.par_chunks(px * STACK)).for_each(|(xs, o)| {
+                for (i, pixel) in xs.chunks_exact_mut(STACK).enumerate() {
+                    for (c, v) in pixel.iter_mut().enumerate() {
+                        *v = f32::from(o[c * px + i]) * (1.0 / 255.0);
+                    }
+                }
+            });
+        }
+        let x0 = x;
+        let mut hs: [Vec<f32>; 3] = Default::default();
+        for (l, conv) in layers.0.iter().enumerate() {
+            let g = conv.g;
+            let mut y = vec![0.0f32; n * g.side_out * g.side_out * g.cout];
+            let w = get(p, &format!("encoder.conv{}.weight", l + 1));
+            let bias = get(p, &format!("encoder.conv{}.bias", l + 1));
+            let src = if l == 0 { &x0 } else { &hs[l - 1] };
+            conv.forward(&input(src, self.precision), w, bias, &mut y)?;
+            y.iter_mut().for_each(|v| *v = v.max(0.0));
+            hs[l] = y;
+        }
+        // PyTorch's flatten order (c, y, x) from channels-last.
+        let (c3, pos) = (self.c[2], f / self.c[2]);
+        let mut x4 = vec![0.0f32; n * f];
+        for b in 0..n {
+            for q in 0..pos {
+                for c in 0..c3 {
+                    x4[b * f + c * pos + q] = hs[2][(b * pos + q) * c3 + c];
+                }
+            }
+        }
+        let mut h4 = vec![0.0f32; n * h];
+        mm(n, h, f, &mut h4, &x4, false, get(p, "head.fc.weight"), false);
+        bias_rows(&mut h4, get(p, "head.fc.bias"), true);
+        let mut q = vec![0.0f32; n * a];
+        mm(n, a, h, &mut q, &h4, false, get(p, "head.out.weight"), false);
+        bias_rows(&mut q, get(p, "head.out.bias"), false);
+        if self.dueling {
+            let (vw, vb) = (get(p, "head.value.weight"), get(p, "head.value.bias"));
+            for (row, hrow) in q.chunks_exact_mut(a).zip(h4.chunks_exact(h)) {
+                let v = vb[0] + hrow.iter().zip(vw).map(|(x, w)| x * w).sum::<f32>();
+                let mean = row.iter().sum::<f32>() / a as f32;
+                row.iter_mut().for_each(|x| *x += v - mean);
+            }
+        }
+        Ok(Activations { x0, h: hs, x4, h4, q })
+    }
+
+    /// Q-values `[B, A]` of `batch` stacked u8 observations `[B, 4, 84, 84]`.
+    pub fn forward(&self, p: &NamedParams, obs: &[u8], batch: usize) -> Result<Vec<f32>, String> {
+        Ok(self.forward_acts(p, obs, batch)?.q)
+    }
+
+    /// Forward and backward as [`crate::model::host::Net::forward_backward`] does: the same
+    /// `loss_grad` contract, the gradients of every parameter that is not frozen, by path.
+    pub fn forward_backward(
+        &self,
+        p: &NamedParams,
+        obs: &[u8],
+        n: usize,
+        frozen: Frozen,
+        loss_grad: impl Fn(usize, &[f32], &mut [f32]),
+    ) -> Result<(Vec<f32>, NamedParams), String> {
+        let acts = self.forward_acts(p, obs, n)?;
+        let layers = self.layers(n)?;
+        let (h, a, f) = (self.hidden, self.actions, self.features());
+        let mut da = vec![0.0f32; n * a];
+        let mut dv = vec![0.0f32; n];
+        for (j, (q, d)) in acts.q.chunks_exact(a).zip(da.chunks_exact_mut(a)).enumerate() {
+            loss_grad(j, q, d);
+        }
+        // Dueling: Q = V + A - mean(A), so dA = dQ - mean(dQ) and dV = sum(dQ).
+        for (row, v) in da.chunks_exact_mut(a).zip(dv.iter_mut()) {
+            let sum: f32 = row.iter().sum();
+            *v = sum;
+            if self.dueling {
+                row.iter_mut().for_each(|x| *x -= sum / a as f32);
+            }
+        }
+        let mut grads = NamedParams::new();
+        let mut put = |path: &str, shape: Vec<usize>, data: Vec<f32>| {
+            grads.insert(path.to_string(), HostTensor { shape, data });
+        };
+        let mut dh4 = vec![0.0f32; n * h];
+        mm(n, h, a, &mut dh4, &da, false, get(p, "head.out.weight"), true);
+        if self.dueling {
+            let vw = get(p, "head.value.weight");
+            for (drow, &v) in dh4.chunks_exact_mut(h).zip(&dv) {
+                drow.iter_mut().zip(vw).for_each(|(d, &w)| *d += v * w);
+            }
+        }
+        let fc_b = relu_back(&mut dh4, &acts.h4, h);
+        if !frozen.head {
+            let mut fc_w = vec![0.0f32; f * h];
+            mm(f, h, n, &mut fc_w, &acts.x4, true, &dh4, false);
+            put("head.fc.weight", vec![f, h], fc_w);
+            put("head.fc.bias", vec![h], fc_b);
+            let mut out_w = vec![0.0f32; h * a];
+            mm(h, a, n, &mut out_w, &acts.h4, true, &da, false);
+            put("head.out.weight", vec![h, a], out_w);
+            put("head.out.bias", vec![a], col_sums(&da, a));
+            if self.dueling {
+                let mut vw = vec![0.0f32; h];
+                for (hrow, &v) in acts.h4.chunks_exact(h).zip(&dv) {
+                    vw.iter_mut().zip(hrow).for_each(|(g, &x)| *g += x * v);
+                }
+                put("head.value.weight", vec![h, 1], vw);
+                put("head.value.bias", vec![1], vec![dv.iter().sum()]);
+            }
+        }
+        if frozen.conv_layers >= 3 {
+            return Ok((acts.q, grads));
+        }
+        let mut dx4 = vec![0.0f32; n * f];
+        mm(n, f, h, &mut dx4, &dh4, false, get(p, "head.fc.weight"), true);
+        let (c3, pos) = (self.c[2], f / self.c[2]);
+        let mut dy = vec![0.0f32; n * f];
+        for b in 0..n {
+            for q in 0..pos {
+                for c in 0..c3 {
+                    dy[(b * pos + q) * c3 + c] = dx4[b * f + c * pos + q];
+                }
+            }
+        }
+        // Down from conv3: each layer's output gradient masked by its ReLU, then its weight
+        // gradient, then (unless the layer below is frozen) its input gradient.
+        for l in (frozen.conv_layers..3).rev() {
+            relu_mask(&mut dy, &acts.h[l]);
+            let conv = &layers.0[l];
+            let dy_in = input(&dy, self.precision);
+            let src = if l == 0 { &acts.x0 } else { &acts.h[l - 1] };
+            let (w, b) = conv.backward_weights(&input(src, self.precision), &dy_in)?;
+            let g = conv.g;
+            put(&format!("encoder.conv{}.weight", l + 1), vec![g.cout, g.cin, g.k, g.k], w);
+            put(&format!("encoder.conv{}.bias", l + 1), vec![g.cout], b);
+            if l > frozen.conv_layers {
+                let mut dx = vec![0.0f32; acts.h[l - 1].len()];
+                let weights = get(p, &format!("encoder.conv{}.weight", l + 1));
+                conv.backward_data(&dy_in, weights, &mut dx)?;
+                dy = dx;
+            }
+        }
+        Ok((acts.q, grads))
+    }
+}
+
+/// `C[m, n] = A[m, k] B[k, n]` on every core; `a_t`: A stored `[k, m]`; `b_t`: B stored `[n, k]`.
+#[allow(clippy::too_many_arguments)]
+fn mm(m: usize, n: usize, k: usize, c: &mut [f32], a: &[f32], a_t: bool, b: &[f32], b_t: bool) {
+    assert!(c.len() >= m * n && a.len() >= m * k && b.len() >= k * n, "gemm operands too small");
+    if m == 0 || n == 0 || k == 0 {
+        c[..m * n].fill(0.0);
+        return;
+    }
+    let (a_rs, a_cs) = if a_t { (1, m as isize) } else { (k as isize, 1) };
+    let (b_rs, b_cs) = if b_t { (1, k as isize) } else { (n as isize, 1) };
+    let par = gemm::Parallelism::Rayon(rayon::current_num_threads());
+    // SAFETY: the strides address exactly the m*k, k*n and m*n elements checked above.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            c.as_mut_ptr(),
+            1,
+            n as isize,
+            false,
+            a.as_ptr(),
+            a_cs,
+            a_rs,
+            b.as_ptr(),
+            b_cs,
+            b_rs,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            par,
+        )
+    }
+}
+
+fn bias_rows(x: &mut [f32], bias: &[f32], relu: bool) {
+    for row in x.chunks_exact_mut(bias.len()) {
+        for (v, &b) in row.iter_mut().zip(bias) {
+            *v += b;
+            if relu {
+                *v = v.max(0.0);
+            }
+        }
+    }
+}
+
+/// `dh *= (h > 0)` in place; returns the column sums (the bias gradient).
+fn relu_back(dh: &mut [f32], h: &[f32], cols: usize) -> Vec<f32> {
+    relu_mask(dh, h);
+    col_sums(dh, cols)
+}
+
+fn relu_mask(dh: &mut [f32], h: &[f32]) {
+    dh.iter_mut().zip(h).for_each(|(d, &v)| {
+        if v <= 0.0 {
+            *d = 0.0
+        }
+    });
+}
+
+fn col_sums(d: &[f32], cols: usize) -> Vec<f32> {
+    let mut s = vec![0.0f32; cols];
+    for row in d.chunks_exact(cols) {
+        s.iter_mut().zip(row).for_each(|(g, &v)| *g += v);
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn bfloat16_rounds_to_nearest_even() {
+        use super::bf16;
+        assert_eq!(bf16(1.0), 0x3f80);
+        assert_eq!(bf16(-2.5), 0xc020);
+        // 1 + 2^-8 is halfway between 1 and 1 + 2^-7: even (1.0) wins; a hair above rounds up.
+        assert_eq!(bf16(1.0 + 1.0 / 256.0), 0x3f80);
+        assert_eq!(bf16(f32::from_bits(0x3f80_8001)), 0x3f81);
+        assert_eq!(super::to_bf16(&[0.0, -0.0, 1.0]), vec![0, 0x8000, 0x3f80]);
+    }
+}

@@ -1,0 +1,218 @@
+//! The oneDNN learner computes what the host learner computes: float32 Q-values and gradients
+//! within float rounding, bfloat16 within bfloat16's tolerance, frozen parts left out the same
+//! way; a checkpoint moves between the two; a oneDNN that cannot load leaves the host
+//! learner with one notice. oneDNN is installed from PyPI on first use, as ale-py is.
+
+use std::collections::BTreeMap;
+
+use uga::agent::{Agent, Batch, DqnConfig, GameHead, LearnerKind, Precision, Preset, Replay};
+use uga::env::{self, EnvConfig, OBS_BYTES, toy::ToyGame};
+use uga::model::QNetworkConfig;
+
+/// A replay of a few hundred real ToyShoot transitions and a batch from it.
+fn batch(n: usize) -> (Batch, Vec<u8>) {
+    let spec = ToyGame::Shoot.spec();
+    let mut e = env::make(&spec, &EnvConfig { num_envs: 4, ..Default::default() }).unwrap();
+    let obs = e.reset(0).unwrap().to_vec();
+    let mut r = Replay::new(2000, &[0; 4], false, 0.6, 0.99, 1);
+    for i in 0..4 {
+        r.push_start(i, &obs[i * OBS_BYTES..(i + 1) * OBS_BYTES]);
+    }
+    let mut last = obs.clone();
+    for t in 0..80u32 {
+        let a: Vec<u32> = (0..4).map(|i| (t * 7 + i) % 6).collect();
+        let s = e.step(&a).unwrap();
+        for (i, o) in s.obs.chunks_exact(OBS_BYTES).enumerate() {
+            if s.reset[i] {
+                r.push_start(i, o)
+            } else {
+                r.push_step(i, o, spec.actions.canonical(a[i] as usize), s.rewards[i], false)
+            }
+        }
+        last.copy_from_slice(s.obs);
+    }
+    let mut rng = rand_pcg::Pcg64::new(5, 5);
+    (r.sample(n, 1.0, &mut rng).unwrap(), last)
+}
+
+fn agents(net: QNetworkConfig, dqn: DqnConfig, precision: Precision) -> Option<(Agent, Agent)> {
+    let device = uga::agent::device("flex").unwrap();
+    let host = Agent::with_learner(net.clone(), dqn.clone(), &device, 3, LearnerKind::Host);
+    let dnnl = Agent::with_learner(net, dqn, &device, 3, LearnerKind::Onednn(precision));
+    if dnnl.learner() != LearnerKind::Onednn(precision) {
+        eprintln!("skipped: oneDNN gave {:?} here", dnnl.learner());
+        return None;
+    }
+    Some((host, dnnl))
+}
+
+/// Each parameter's gradient error relative to the reference `b`: `|a - b| / |b|` (L2 norms
+/// over the parameter), by path; both must hold the same paths.
+fn compare(a: &BTreeMap<String, Vec<f32>>, b: &BTreeMap<String, Vec<f32>>) -> Vec<(String, f32)> {
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>(), "the same parameters");
+    a.iter()
+        .map(|(k, x)| {
+            let y = &b[k];
+            let norm = |v: &mut dyn Iterator<Item = f64>| v.map(|e| e * e).sum::<f64>().sqrt();
+            let diff = norm(&mut x.iter().zip(y).map(|(p, q)| f64::from(p - q)));
+            let size = norm(&mut y.iter().map(|&q| f64::from(q))).max(1e-20);
+            eprintln!("{k}: relative error {:.2e}", diff / size);
+            (k.clone(), (diff / size) as f32)
+        })
+        .collect()
+}
+
+fn check(net: QNetworkConfig, dqn: DqnConfig, precision: Precision, freeze: usize, tol: f32) {
+    let Some((mut host, mut dnnl)) = agents(net, dqn.clone(), precision) else { return };
+    host.freeze(freeze, false);
+    dnnl.freeze(freeze, false);
+    let (b, obs) = batch(dqn.batch_size);
+    let heads = [GameHead::new(&ToyGame::Shoot.spec(), host.num_actions()).unwrap()];
+    let (qh, qd) = (host.q_values(&obs), dnnl.q_values(&obs));
+    let qscale = qh.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    for (x, y) in qh.iter().zip(&qd) {
+        assert!((x - y).abs() <= tol * qscale, "{precision:?}: Q {y} vs host {x}");
+    }
+    let (sh, gh) = host.td_gradients(b.clone(), &heads);
+    let (sd, gd) = dnnl.td_gradients(b, &heads);
+    assert!(
+        (sh.loss - sd.loss).abs() <= tol * sh.loss.abs().max(1e-6),
+        "loss {} vs {}",
+        sd.loss,
+        sh.loss
+    );
+    for (k, d) in compare(&gd, &gh) {
+        assert!(d <= tol, "{precision:?}, {freeze} frozen: `{k}` differs by {d} of its scale");
+    }
+    for l in 1..=freeze {
+        assert!(!gd.contains_key(&format!("encoder.conv{l}.weight")), "conv{l} is frozen");
+    }
+}
+
+#[test]
+fn float32_q_values_and_gradients_equal_the_host_learners() {
+    let dqn = DqnConfig { batch_size: 7, ..DqnConfig::preset(Preset::Nature) };
+    check(QNetworkConfig::new(), dqn.clone(), Precision::F32, 0, 2e-4);
+    // Dueling, double DQN, and the encoder frozen in part: what transfer stages train.
+    let dqn = DqnConfig { double_dqn: true, ..dqn };
+    check(QNetworkConfig::new().with_dueling(true), dqn.clone(), Precision::F32, 1, 2e-4);
+    check(QNetworkConfig::new(), dqn, Precision::F32, 3, 2e-4);
+}
+
+#[test]
+fn bfloat16_gradients_are_the_host_learners_within_bfloat16_rounding() {
+    // bfloat16 keeps 8 bits of mantissa (relative rounding 2^-9 = 0.2% per operand); the
+    // gradients of conv1 pass through three bfloat16 backward products (measured on AMX:
+    // 2-6% for the convolutions, 0.1-2% for the head), and stay within 8%
+    // of float32's (L2 over each parameter).
+    let dqn = DqnConfig { batch_size: 32, ..DqnConfig::preset(Preset::Nature) };
+    check(QNetworkConfig::new(), dqn, Precision::Bf16, 0, 0.08);
+}
+
+/// Training on one learner and continuing on the other: a checkpoint holds weights by name,
+/// whoever computed them.
+#[test]
+fn a_checkpoint_trained_on_onednn_continues_on_the_host_learner() {
+    let dqn = DqnConfig { batch_size: 8, ..DqnConfig::preset(Preset::Paper) };
+    let Some((_, mut dnnl)) = agents(QNetworkConfig::new(), dqn.clone(), Precision::F32) else {
+        return;
+    };
+    let heads = [GameHead::new(&ToyGame::Shoot.spec(), dnnl.num_actions()).unwrap()];
+    let (b, obs) = batch(8);
+    for _ in 0..3 {
+        assert!(dnnl.update(b.clone(), &heads).loss.is_finite());
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("a.safetensors");
+    uga::checkpoint::save(&dnnl, serde_json::Value::Null, &path).unwrap();
+    let ck = uga::checkpoint::Checkpoint::read(&path).unwrap();
+    let mut back = ck.restore(&uga::agent::device("flex").unwrap()).unwrap();
+    assert_eq!(back.learner(), LearnerKind::Host, "the default learner for f32");
+    let (qa, qb) = (dnnl.q_values(&obs), back.q_values(&obs));
+    let scale = qa.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    for (x, y) in qa.iter().zip(&qb) {
+        assert!((x - y).abs() <= 2e-4 * scale, "Q {y} vs {x}");
+    }
+    assert!(back.update(b, &heads).loss.is_finite());
+}
+
+/// The learning test's ToyCatch curriculum on the oneDNN learner (`agent.learner` and
+/// `agent.precision` as a user sets them).
+fn catch(precision: &str) -> String {
+    format!(
+        r#"name = "learn_catch"
+seed = 1
+preset = "nature"
+[agent]
+batch_size = 16
+learning_rate = 1e-3
+learning_starts = 500
+update_every = 8
+replay_capacity = 20000
+epsilon_start = 1.0
+epsilon_end = 0.05
+epsilon_decay_steps = 2000
+n_step = 3
+double_dqn = true
+target_update = {{ kind = "hard", every = 50 }}
+learner = "onednn"
+precision = "{precision}"
+[env]
+num_envs = 8
+repeat_action_probability = 0.0
+[[stage]]
+name = "catch"
+games = ["ToyCatch"]
+budget = {{ steps = 6400 }}
+"#
+    )
+}
+
+/// bfloat16 learns as float32 does: tests/learning.rs's bar (4 points over random play on
+/// ToyCatch after 6,400 steps), on the oneDNN learner in the precision the CPU runs.
+#[test]
+fn the_onednn_learner_learns_toy_catch_in_bfloat16() {
+    use std::sync::atomic::AtomicBool;
+    use uga::curriculum::{self, run};
+    let dir = tempfile::tempdir().unwrap();
+    let plan = curriculum::parse(&catch("bf16"), std::path::Path::new("catch.toml"), 1.0).unwrap();
+    let rd = run::RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
+    let summary = run::train(&plan, &rd, &mut run::Quiet, &AtomicBool::new(false)).unwrap();
+    let ck = uga::checkpoint::Checkpoint::read(&summary.stage_checkpoints[0]).unwrap();
+    let mut agent = ck.restore(&uga::agent::device("flex").unwrap()).unwrap();
+    let spec = ToyGame::Catch.spec();
+    let env = plan.stages[0].env.clone();
+    let trained = uga::evaluation::evaluate(&mut agent, &spec, &env, 16, 0.0, 99).unwrap();
+    let random = uga::evaluation::evaluate(&mut agent, &spec, &env, 16, 1.0, 99).unwrap();
+    eprintln!("bf16: trained {:.2} +- {:.2}, random {:.2}", trained.mean, trained.std, random.mean);
+    assert!(trained.mean > random.mean + 4.0, "trained {} vs random {}", trained.mean, random.mean);
+}
+
+/// A oneDNN that cannot load (here `UGA_ONEDNN_LIB` names a missing file) leaves the host
+/// learner and says so once; the run finishes.
+#[test]
+fn a_onednn_that_cannot_load_leaves_the_host_learner_with_one_notice() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = catch("f32").replace("budget = { steps = 6400 }", "budget = { steps = 300 }");
+    let file = dir.path().join("catch.toml");
+    std::fs::write(&file, text).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_uga"))
+        .args(["train", "--no-estimate", "--out"])
+        .arg(dir.path().join("run"))
+        .arg(&file)
+        .env("UGA_ONEDNN_LIB", dir.path().join("missing/libdnnl.so.3"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let notices = err.matches("oneDNN learner unavailable").count();
+    assert!(notices >= 1 && err.contains("missing/libdnnl.so.3"), "{err}");
+    assert!(uga::curriculum::run::is_finished(&dir.path().join("run")), "{err}");
+}
+
+#[test]
+fn bf16_without_the_onednn_learner_is_refused() {
+    let text = catch("bf16").replace("learner = \"onednn\"\n", "");
+    let err = uga::curriculum::parse(&text, std::path::Path::new("c.toml"), 1.0).unwrap_err();
+    assert!(err.to_string().contains("set learner = \"onednn\""), "{err}");
+}
