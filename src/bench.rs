@@ -634,7 +634,7 @@ fn run_torch(script: &str, args: &[String]) -> Result<String> {
             "installing PyTorch (CPU, about 5 GB with its libraries; several minutes) into {} for the side-by-side benchmark (first use only)",
             torch_dir.display()
         ));
-        ale::pip_install(&torch_dir, "torch")?;
+        ale::install_group("torch", &torch_dir, ale::Location::Target)?;
     }
     let out = std::process::Command::new(python)
         .arg(torch_script(script))

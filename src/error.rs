@@ -22,8 +22,9 @@ pub enum Error {
     #[error("ale-py failed while {context}:\n{message}")]
     Python { context: String, message: String },
 
-    #[error("could not set up ale-py: {reason}\n  install it by hand with:\n    {command}")]
-    AleSetup { reason: String, command: String },
+    /// A run-time Python install (through the lock, `env::ale::pip`) that failed.
+    #[error("could not install {group}: {reason}\n  install it by hand with:\n    {command}")]
+    Install { group: String, reason: String, command: String },
 
     /// A curriculum or config file that does not parse or does not validate.
     #[error("{path}{location}: {message}", path = path.display())]

@@ -29,7 +29,7 @@ fn aggregates_and_intervals_agree_with_rliable() {
     let dir = uga::uga_home().join("rliable");
     if !dir.join("rliable").exists() {
         uga::env::ale::ensure_ready().unwrap(); // numpy comes with ale-py; rliable brings scipy
-        uga::env::ale::pip_install_all(&dir, &["rliable", "pandas<3"]).unwrap();
+        uga::env::ale::install_group("rliable", &dir, uga::env::ale::Location::Target).unwrap();
     }
     let tmp = tempfile::tempdir().unwrap();
     let table = tmp.path().join("scores.json");

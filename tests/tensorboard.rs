@@ -32,7 +32,8 @@ fn tensorboard_reads_back_the_episode_log() {
     let site = uga::uga_home().join("tensorboard");
     if !site.join("tensorboard").exists() {
         uga::env::ale::ensure_ready().unwrap();
-        uga::env::ale::pip_install(&site, "tensorboard==2.20.0").unwrap();
+        uga::env::ale::install_group("tensorboard", &site, uga::env::ale::Location::Target)
+            .unwrap();
     }
     let script = dir.path().join("read_tb.py");
     std::fs::write(&script, READER).unwrap();

@@ -14,6 +14,7 @@
 mod catalog;
 mod flavour;
 mod install;
+pub mod pip;
 mod reference;
 mod vector;
 
@@ -24,10 +25,9 @@ use pyo3::prelude::*;
 
 pub use catalog::{catalog, game_spec, rom_ids};
 pub use flavour::AleFlavourEnv;
-pub use install::{
-    ALE_PY_VERSION, announce_install, ensure_gymnasium, ensure_ready, pip_install, pip_install_all,
-};
-pub(crate) use install::{install_lock, pip_prefix};
+pub(crate) use install::install_lock;
+pub use install::{ALE_PY_VERSION, announce_install, ensure_gymnasium, ensure_ready};
+pub use pip::{Location, install_group, install_group_from};
 pub use reference::ReferenceVectorEnv;
 pub use vector::AleVecEnv;
 

@@ -20,6 +20,8 @@ pub const F32: c_int = 3;
 // dnnl_format_tag_t
 pub const TAG_ANY: c_int = 1;
 pub const TAG_A: c_int = 2;
+pub const TAG_AB: c_int = 3; // nc
+pub const TAG_BA: c_int = 14; // io: Burn's Linear weight [in, out] as oneDNN's [out, in]
 pub const TAG_ABCD: c_int = 5; // nchw, oihw
 pub const TAG_ACDB: c_int = 22; // nhwc
 
@@ -126,6 +128,30 @@ pub struct Api {
         Handle,
         Handle,
     ) -> Status,
+    #[allow(clippy::type_complexity)]
+    pub inner_product_forward_primitive_desc_create: unsafe extern "C" fn(
+        *mut Handle,
+        Handle,
+        c_int,
+        Handle,
+        Handle,
+        Handle,
+        Handle,
+        Handle,
+    ) -> Status,
+    pub inner_product_backward_data_primitive_desc_create:
+        unsafe extern "C" fn(*mut Handle, Handle, Handle, Handle, Handle, Handle, Handle) -> Status,
+    #[allow(clippy::type_complexity)]
+    pub inner_product_backward_weights_primitive_desc_create: unsafe extern "C" fn(
+        *mut Handle,
+        Handle,
+        Handle,
+        Handle,
+        Handle,
+        Handle,
+        Handle,
+        Handle,
+    ) -> Status,
     pub reorder_primitive_desc_create:
         unsafe extern "C" fn(*mut Handle, Handle, Handle, Handle, Handle, Handle) -> Status,
     pub primitive_desc_query_md: unsafe extern "C" fn(Handle, c_int, c_int) -> Handle,
@@ -172,6 +198,15 @@ impl Api {
             ),
             convolution_backward_weights_primitive_desc_create: sym!(
                 "convolution_backward_weights_primitive_desc_create"
+            ),
+            inner_product_forward_primitive_desc_create: sym!(
+                "inner_product_forward_primitive_desc_create"
+            ),
+            inner_product_backward_data_primitive_desc_create: sym!(
+                "inner_product_backward_data_primitive_desc_create"
+            ),
+            inner_product_backward_weights_primitive_desc_create: sym!(
+                "inner_product_backward_weights_primitive_desc_create"
             ),
             reorder_primitive_desc_create: sym!("reorder_primitive_desc_create"),
             primitive_desc_query_md: sym!("primitive_desc_query_md"),

@@ -1,8 +1,9 @@
 //! oneDNN, the CPU kernel library under PyTorch and TensorFlow, as the learner's convolutions:
 //! it compiles its kernels at run time for the CPU it finds (AMX, AVX512-BF16, AVX-512, AVX2).
 //!
-//! Installed on first use from PyPI into `$UGA_HOME/onednn` (the pinned
-//! `onednn-cpu-gomp` wheel, 39 MB, under the same lock and pip as ale-py) and loaded with
+//! Installed on first use from PyPI into `$UGA_HOME/onednn` (the Python lock's `onednn` group:
+//! the `onednn-cpu-gomp` wheel, 39 MB, pinned by version and sha256, under the same file lock
+//! and pip as ale-py) and loaded with
 //! libloading through [`ffi`]: `cargo build` stays pure Rust. `UGA_ONEDNN_LIB` names another
 //! `libdnnl.so.3` to load instead. [`Onednn::get`] loads it once per process and says what
 //! failed if it cannot; the learner then keeps the host learner ([`crate::agent::Learner`]).
@@ -137,13 +138,8 @@ fn install() -> Result<(), String> {
         "installing oneDNN ({ONEDNN_WHEEL}) into {} (first use only)",
         dir.display()
     ));
-    crate::env::ale::pip_prefix(&dir, &["--no-deps", ONEDNN_WHEEL]).map_err(|e| {
-        format!(
-            "{e}\n  install it by hand with: {} -m pip install --no-deps --prefix {} {ONEDNN_WHEEL}",
-            crate::env::ale::python_executable(),
-            dir.display()
-        )
-    })
+    crate::env::ale::install_group("onednn", &dir, crate::env::ale::Location::Prefix)
+        .map_err(|e| e.to_string())
 }
 
 /// A oneDNN status as a Rust error naming the call.

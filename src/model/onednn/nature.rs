@@ -1,7 +1,8 @@
 //! The Nature CNN on oneDNN: its three convolutions forward, backward-data and
 //! backward-weights as oneDNN primitives (float32, or bfloat16 inputs with float32
-//! accumulation and outputs), activations channels-last (`nhwc`) in float32 between them, ReLU
-//! and the head's two fully connected layers on the host (multi-threaded GEMMs). Weights come
+//! accumulation and outputs), activations channels-last (`nhwc`) in float32 between them; the
+//! head's hidden layer as a oneDNN inner product, its small output layer and the ReLUs on the
+//! host. Weights come
 //! in and gradients go out in the parameters' own layout and names ([`NamedParams`]), so the
 //! optimizer, checkpoints and transfer are the host learner's; tests/onednn.rs holds both
 //! equal. Primitives are built once per batch size (oneDNN compiles a kernel for each).
@@ -391,8 +392,161 @@ impl Conv {
     }
 }
 
-/// The three convolutions for one batch size.
-struct Layers([Conv; 3]);
+/// The head's hidden layer (`head.fc`, `[in, out]` as Burn stores it) for one batch size:
+/// an inner product forward, backward-data and backward-weights.
+struct Fc {
+    src: Md,
+    dst: Md,
+    diff_dst: Md,
+    diff_src: Md,
+    bias: Md,
+    user_w: Md,
+    fwd: Prim,
+    fwd_w: Md,
+    to_fwd_w: Prim,
+    bwd_data: Prim,
+    bwd_data_w: Md,
+    to_bwd_data_w: Prim,
+    bwd_w: Prim,
+    diff_w: Md,
+    from_diff_w: Prim,
+    size: (usize, usize),
+}
+
+impl Fc {
+    fn new(n: usize, ic: usize, oc: usize, precision: Precision) -> Result<Self, String> {
+        let dt = match precision {
+            Precision::F32 => ffi::F32,
+            Precision::Bf16 => ffi::BF16,
+        };
+        let e = dnnl().engine;
+        let src = md(&[n, ic], dt, ffi::TAG_AB)?;
+        let dst = md(&[n, oc], ffi::F32, ffi::TAG_AB)?;
+        let diff_dst = md(&[n, oc], dt, ffi::TAG_AB)?;
+        let diff_src = md(&[n, ic], ffi::F32, ffi::TAG_AB)?;
+        let any_w = md(&[oc, ic], dt, ffi::TAG_ANY)?;
+        let any_dw = md(&[oc, ic], ffi::F32, ffi::TAG_ANY)?;
+        let user_w = md(&[oc, ic], ffi::F32, ffi::TAG_BA)?;
+        let bias = md(&[oc], ffi::F32, ffi::TAG_A)?;
+        let null = std::ptr::null_mut();
+        let (mut f, mut bd, mut bw) = (null, null, null);
+        // SAFETY: valid descriptors and engine; no attributes.
+        unsafe {
+            let a = api();
+            check(
+                (a.inner_product_forward_primitive_desc_create)(
+                    &mut f,
+                    e,
+                    ffi::FORWARD_TRAINING,
+                    src.0,
+                    any_w.0,
+                    bias.0,
+                    dst.0,
+                    null,
+                ),
+                "inner_product_forward_primitive_desc_create",
+            )?;
+            let f = Pd(f);
+            check(
+                (a.inner_product_backward_data_primitive_desc_create)(
+                    &mut bd, e, diff_src.0, any_w.0, diff_dst.0, f.0, null,
+                ),
+                "inner_product_backward_data_primitive_desc_create",
+            )?;
+            let bd = Pd(bd);
+            check(
+                (a.inner_product_backward_weights_primitive_desc_create)(
+                    &mut bw, e, src.0, any_dw.0, bias.0, diff_dst.0, f.0, null,
+                ),
+                "inner_product_backward_weights_primitive_desc_create",
+            )?;
+            let bw = Pd(bw);
+            let fwd_w = query(&f, ffi::QUERY_WEIGHTS_MD)?;
+            let bwd_data_w = query(&bd, ffi::QUERY_WEIGHTS_MD)?;
+            let diff_w = query(&bw, ffi::QUERY_DIFF_WEIGHTS_MD)?;
+            Ok(Fc {
+                to_fwd_w: reorder(&user_w, &fwd_w)?,
+                to_bwd_data_w: reorder(&user_w, &bwd_data_w)?,
+                from_diff_w: reorder(&diff_w, &user_w)?,
+                fwd: prim(&f)?,
+                bwd_data: prim(&bd)?,
+                bwd_w: prim(&bw)?,
+                src,
+                dst,
+                diff_dst,
+                diff_src,
+                bias,
+                user_w,
+                fwd_w,
+                bwd_data_w,
+                diff_w,
+                size: (ic, oc),
+            })
+        }
+    }
+
+    fn weights(&self, w: &[f32], to: &Prim, layout: &Md) -> Result<Buf, String> {
+        let mut out = Buf::new(size_of(layout));
+        let src = w.as_ptr() as *mut c_void;
+        exec(to, &[(ffi::ARG_SRC, &self.user_w, src), (ffi::ARG_DST, layout, out.ptr())])?;
+        Ok(out)
+    }
+
+    /// `y = x w + b`.
+    fn forward(&self, x: &Input, w: &[f32], b: &[f32], y: &mut [f32]) -> Result<(), String> {
+        let mut wf = self.weights(w, &self.to_fwd_w, &self.fwd_w)?;
+        exec(
+            &self.fwd,
+            &[
+                (ffi::ARG_SRC, &self.src, x.ptr()),
+                (ffi::ARG_WEIGHTS, &self.fwd_w, wf.ptr()),
+                (ffi::ARG_BIAS, &self.bias, b.as_ptr() as *mut c_void),
+                (ffi::ARG_DST, &self.dst, y.as_mut_ptr().cast()),
+            ],
+        )
+    }
+
+    /// `dx = dy w^T`.
+    fn backward_data(&self, dy: &Input, w: &[f32], dx: &mut [f32]) -> Result<(), String> {
+        let mut wb = self.weights(w, &self.to_bwd_data_w, &self.bwd_data_w)?;
+        exec(
+            &self.bwd_data,
+            &[
+                (ffi::ARG_DIFF_DST, &self.diff_dst, dy.ptr()),
+                (ffi::ARG_WEIGHTS, &self.bwd_data_w, wb.ptr()),
+                (ffi::ARG_DIFF_SRC, &self.diff_src, dx.as_mut_ptr().cast()),
+            ],
+        )
+    }
+
+    /// Weight (`[in, out]`) and bias gradients.
+    fn backward_weights(&self, x: &Input, dy: &Input) -> Result<(Vec<f32>, Vec<f32>), String> {
+        let (ic, oc) = self.size;
+        let mut dw = Buf::new(size_of(&self.diff_w));
+        let mut db = vec![0.0f32; oc];
+        exec(
+            &self.bwd_w,
+            &[
+                (ffi::ARG_SRC, &self.src, x.ptr()),
+                (ffi::ARG_DIFF_DST, &self.diff_dst, dy.ptr()),
+                (ffi::ARG_DIFF_WEIGHTS, &self.diff_w, dw.ptr()),
+                (ffi::ARG_DIFF_BIAS, &self.bias, db.as_mut_ptr().cast()),
+            ],
+        )?;
+        let mut w = vec![0.0f32; ic * oc];
+        exec(
+            &self.from_diff_w,
+            &[
+                (ffi::ARG_SRC, &self.diff_w, dw.ptr()),
+                (ffi::ARG_DST, &self.user_w, w.as_mut_ptr().cast()),
+            ],
+        )?;
+        Ok((w, db))
+    }
+}
+
+/// The three convolutions and the head's hidden layer for one batch size.
+struct Layers([Conv; 3], Fc);
 
 // SAFETY: oneDNN primitives and descriptors are immutable once created and may be used from
 // any thread; every execution goes through the one stream under its mutex ([`exec`]).
@@ -450,11 +604,14 @@ impl Net {
             return Ok(l.clone());
         }
         let [g1, g2, g3] = geometries(self.c);
-        let l = Arc::new(Layers([
-            Conv::new(g1, n, self.precision)?,
-            Conv::new(g2, n, self.precision)?,
-            Conv::new(g3, n, self.precision)?,
-        ]));
+        let l = Arc::new(Layers(
+            [
+                Conv::new(g1, n, self.precision)?,
+                Conv::new(g2, n, self.precision)?,
+                Conv::new(g3, n, self.precision)?,
+            ],
+            Fc::new(n, self.features(), self.hidden, self.precision)?,
+        ));
         cache.insert(n, l.clone());
         Ok(l)
     }
@@ -503,11 +660,12 @@ impl Net {
             }
         }
         let mut h4 = vec![0.0f32; n * h];
-        mm(n, h, f, &mut h4, &x4, false, get(p, "head.fc.weight"), false);
-        bias_rows(&mut h4, get(p, "head.fc.bias"), true);
+        let (fc_w, fc_b) = (get(p, "head.fc.weight"), get(p, "head.fc.bias"));
+        layers.1.forward(&input(&x4, self.precision), fc_w, fc_b, &mut h4)?;
+        h4.iter_mut().for_each(|v| *v = v.max(0.0));
         let mut q = vec![0.0f32; n * a];
         mm(n, a, h, &mut q, &h4, false, get(p, "head.out.weight"), false);
-        bias_rows(&mut q, get(p, "head.out.bias"), false);
+        bias_rows(&mut q, get(p, "head.out.bias"));
         if self.dueling {
             let (vw, vb) = (get(p, "head.value.weight"), get(p, "head.value.bias"));
             for (row, hrow) in q.chunks_exact_mut(a).zip(h4.chunks_exact(h)) {
@@ -562,10 +720,11 @@ impl Net {
                 drow.iter_mut().zip(vw).for_each(|(d, &w)| *d += v * w);
             }
         }
-        let fc_b = relu_back(&mut dh4, &acts.h4, h);
+        relu_mask(&mut dh4, &acts.h4);
+        let dh4_in = input(&dh4, self.precision);
         if !frozen.head {
-            let mut fc_w = vec![0.0f32; f * h];
-            mm(f, h, n, &mut fc_w, &acts.x4, true, &dh4, false);
+            let (fc_w, fc_b) =
+                layers.1.backward_weights(&input(&acts.x4, self.precision), &dh4_in)?;
             put("head.fc.weight", vec![f, h], fc_w);
             put("head.fc.bias", vec![h], fc_b);
             let mut out_w = vec![0.0f32; h * a];
@@ -585,7 +744,7 @@ impl Net {
             return Ok((acts.q, grads));
         }
         let mut dx4 = vec![0.0f32; n * f];
-        mm(n, f, h, &mut dx4, &dh4, false, get(p, "head.fc.weight"), true);
+        layers.1.backward_data(&dh4_in, get(p, "head.fc.weight"), &mut dx4)?;
         let (c3, pos) = (self.c[2], f / self.c[2]);
         let mut dy = vec![0.0f32; n * f];
         for b in 0..n {
@@ -617,7 +776,9 @@ impl Net {
     }
 }
 
-/// `C[m, n] = A[m, k] B[k, n]` on every core; `a_t`: A stored `[k, m]`; `b_t`: B stored `[n, k]`.
+/// `C[m, n] = A[m, k] B[k, n]` on this thread (the output layer's products are small, and
+/// handing them to other threads costs more than they do); `a_t`: A stored `[k, m]`; `b_t`: B
+/// stored `[n, k]`.
 #[allow(clippy::too_many_arguments)]
 fn mm(m: usize, n: usize, k: usize, c: &mut [f32], a: &[f32], a_t: bool, b: &[f32], b_t: bool) {
     assert!(c.len() >= m * n && a.len() >= m * k && b.len() >= k * n, "gemm operands too small");
@@ -627,7 +788,7 @@ fn mm(m: usize, n: usize, k: usize, c: &mut [f32], a: &[f32], a_t: bool, b: &[f3
     }
     let (a_rs, a_cs) = if a_t { (1, m as isize) } else { (k as isize, 1) };
     let (b_rs, b_cs) = if b_t { (1, k as isize) } else { (n as isize, 1) };
-    let par = gemm::Parallelism::Rayon(rayon::current_num_threads());
+    let par = gemm::Parallelism::None;
     // SAFETY: the strides address exactly the m*k, k*n and m*n elements checked above.
     unsafe {
         gemm::gemm(
@@ -654,21 +815,10 @@ fn mm(m: usize, n: usize, k: usize, c: &mut [f32], a: &[f32], a_t: bool, b: &[f3
     }
 }
 
-fn bias_rows(x: &mut [f32], bias: &[f32], relu: bool) {
+fn bias_rows(x: &mut [f32], bias: &[f32]) {
     for row in x.chunks_exact_mut(bias.len()) {
-        for (v, &b) in row.iter_mut().zip(bias) {
-            *v += b;
-            if relu {
-                *v = v.max(0.0);
-            }
-        }
+        row.iter_mut().zip(bias).for_each(|(v, &b)| *v += b);
     }
-}
-
-/// `dh *= (h > 0)` in place; returns the column sums (the bias gradient).
-fn relu_back(dh: &mut [f32], h: &[f32], cols: usize) -> Vec<f32> {
-    relu_mask(dh, h);
-    col_sums(dh, cols)
 }
 
 fn relu_mask(dh: &mut [f32], h: &[f32]) {
