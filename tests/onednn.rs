@@ -210,9 +210,16 @@ fn a_onednn_that_cannot_load_leaves_the_host_learner_with_one_notice() {
     assert!(uga::curriculum::run::is_finished(&dir.path().join("run")), "{err}");
 }
 
+/// bfloat16 is oneDNN's: `auto` takes it, `host` and `autodiff` refuse it before work starts.
 #[test]
-fn bf16_without_the_onednn_learner_is_refused() {
-    let text = catch("bf16").replace("learner = \"onednn\"\n", "");
+fn bf16_picks_the_onednn_learner_and_the_others_refuse_it() {
+    let text = catch("bf16").replace("learner = \"onednn\"\n", "learner = \"host\"\n");
     let err = uga::curriculum::parse(&text, std::path::Path::new("c.toml"), 1.0).unwrap_err();
-    assert!(err.to_string().contains("set learner = \"onednn\""), "{err}");
+    assert!(err.to_string().contains("set learner = \"onednn\" or \"auto\""), "{err}");
+    let device = uga::agent::device("flex").unwrap();
+    let dqn = DqnConfig { precision: Precision::Bf16, ..DqnConfig::preset(Preset::Nature) };
+    let agent = Agent::new(QNetworkConfig::new(), dqn, &device, 1);
+    assert!(matches!(agent.learner(), LearnerKind::Onednn(_)), "{:?}", agent.learner());
+    let f32 = Agent::new(QNetworkConfig::new(), DqnConfig::default(), &device, 1);
+    assert_eq!(f32.learner(), LearnerKind::Host, "auto in f32 keeps the host learner");
 }

@@ -43,9 +43,9 @@ pub enum TargetUpdate {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum LearnerChoice {
-    /// The host learner on the CPU for the networks it supports, Burn's autodiff for the
-    /// others and on a GPU device (oneDNN is not yet faster than the host learner:
-    /// docs/performance.md).
+    /// In float32 the host learner on the CPU for the networks it supports (oneDNN's float32
+    /// is slower than it), Burn's autodiff for the others and on a GPU device; in bfloat16
+    /// oneDNN (docs/performance.md).
     #[default]
     Auto,
     /// oneDNN's kernels (installed on first use); the host learner if it cannot load.
@@ -224,10 +224,11 @@ impl DqnConfig {
     pub fn problems(&self) -> Vec<String> {
         let mut p = Problems::default();
         p.at_least_one("batch_size", self.batch_size as u64);
-        if self.precision == Precision::Bf16 && self.learner != LearnerChoice::Onednn {
-            p.0.push(
-                "precision = \"bf16\" is the oneDNN learner's: set learner = \"onednn\" too".into(),
-            );
+        if self.precision == Precision::Bf16
+            && matches!(self.learner, LearnerChoice::Host | LearnerChoice::Autodiff)
+        {
+            let why = "precision = \"bf16\" is the oneDNN learner's: set learner = \"onednn\" or \"auto\"";
+            p.0.push(why.into());
         }
         p.unit("gamma", self.gamma);
         p.positive("learning_rate", self.learning_rate);

@@ -128,14 +128,18 @@ impl LearnerKind {
         if is_cpu_flex(device) && host::supports(net) { Self::Host } else { Self::Autodiff }
     }
 
-    /// What `dqn.learner` asks for on `device`. `auto` is [`LearnerKind::for_network`]: the
-    /// oneDNN learner is not yet faster than the host learner on any CPU measured
-    /// (docs/performance.md), so it runs only when asked for.
+    /// What `dqn.learner` and `dqn.precision` ask for on `device`. `auto` in float32 is
+    /// [`LearnerKind::for_network`] (oneDNN's float32 is slower than the host learner on every
+    /// CPU measured); `auto` in bfloat16 is oneDNN, the only bfloat16 learner, which is no
+    /// slower than the host learner's float32 (docs/performance.md).
     pub fn from_config(net: &QNetworkConfig, dqn: &DqnConfig, device: &Device) -> Self {
         let cpu = is_cpu_flex(device) && host::supports(net);
         match dqn.learner {
             LearnerChoice::Autodiff => Self::Autodiff,
             LearnerChoice::Onednn if cpu => Self::Onednn(dqn.precision),
+            LearnerChoice::Auto if cpu && dqn.precision == Precision::Bf16 => {
+                Self::Onednn(Precision::Bf16)
+            }
             _ => Self::for_network(net, device),
         }
     }

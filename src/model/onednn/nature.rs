@@ -189,6 +189,7 @@ fn to_bf16(x: &[f32]) -> Vec<u16> {
 enum Input<'a> {
     F32(&'a [f32]),
     Bf16(Vec<u16>),
+    Bf16Of(&'a [u16]),
 }
 
 impl Input<'_> {
@@ -197,8 +198,14 @@ impl Input<'_> {
         match self {
             Input::F32(x) => x.as_ptr() as *mut c_void,
             Input::Bf16(x) => x.as_ptr() as *mut c_void,
+            Input::Bf16Of(x) => x.as_ptr() as *mut c_void,
         }
     }
+}
+
+/// [`bf16`] of `x` into `out` (of the same length).
+fn bf16_into(x: &[f32], out: &mut [u16]) {
+    out.iter_mut().zip(x).for_each(|(o, &v)| *o = bf16(v));
 }
 
 fn input(x: &[f32], precision: Precision) -> Input<'_> {
@@ -561,6 +568,8 @@ pub struct Net {
     dueling: bool,
     pub precision: Precision,
     layers: Mutex<HashMap<usize, Arc<Layers>>>,
+    /// Spare activation buffers by batch size.
+    pool: Mutex<HashMap<usize, Vec<Activations>>>,
 }
 
 /// Whether [`Net`] computes `config`'s network: the Nature encoder on raw stacked frames.
@@ -572,13 +581,60 @@ fn get<'a>(p: &'a NamedParams, path: &str) -> &'a [f32] {
     &p.get(path).unwrap_or_else(|| panic!("parameter {path} missing")).data
 }
 
-/// Activations of one forward pass, float32 `nhwc`, kept for the backward.
+/// Activations of one forward pass, float32 `nhwc`, kept for the backward; allocated once per
+/// batch size and reused ([`Net::take`]), since fresh zeroed buffers every pass cost more than
+/// the bfloat16 convolutions.
 struct Activations {
     x0: Vec<f32>,
     h: [Vec<f32>; 3],
     x4: Vec<f32>,
     h4: Vec<f32>,
     q: Vec<f32>,
+    /// bfloat16 copies of the inputs of conv1, conv2, conv3 and fc (bfloat16 only): the
+    /// forward and the weight gradients read the same ones.
+    bf: [Vec<u16>; 4],
+}
+
+impl Activations {
+    fn new(net: &Net, n: usize) -> Self {
+        let [g1, g2, g3] = geometries(net.c);
+        let side = |g: Geometry| n * g.side_out * g.side_out * g.cout;
+        let x0 = vec![0.0; n * g1.side_in * g1.side_in * g1.cin];
+        let f = net.features();
+        let bf = match net.precision {
+            Precision::F32 => Default::default(),
+            Precision::Bf16 => {
+                [vec![0; x0.len()], vec![0; side(g1)], vec![0; side(g2)], vec![0; n * f]]
+            }
+        };
+        Activations {
+            x0,
+            h: [vec![0.0; side(g1)], vec![0.0; side(g2)], vec![0.0; side(g3)]],
+            x4: vec![0.0; n * f],
+            h4: vec![0.0; n * net.hidden],
+            q: vec![0.0; n * net.actions],
+            bf,
+        }
+    }
+
+    /// Layer `k`'s input (0: the frames, 1-2: conv1-2's outputs, 3: the flattened features)
+    /// as oneDNN reads it, converted to bfloat16 first if `convert`.
+    fn input(&mut self, k: usize, precision: Precision, convert: bool) -> Input<'_> {
+        let src: &[f32] = match k {
+            0 => &self.x0,
+            1 | 2 => &self.h[k - 1],
+            _ => &self.x4,
+        };
+        match precision {
+            Precision::F32 => Input::F32(src),
+            Precision::Bf16 => {
+                if convert {
+                    bf16_into(src, &mut self.bf[k]);
+                }
+                Input::Bf16Of(&self.bf[k])
+            }
+        }
+    }
 }
 
 impl Net {
@@ -593,6 +649,7 @@ impl Net {
             dueling: config.dueling,
             precision,
             layers: Mutex::new(HashMap::new()),
+            pool: Mutex::new(HashMap::new()),
         };
         net.layers(1)?;
         Ok(net)
@@ -621,65 +678,70 @@ impl Net {
         self.c[2] * g3.side_out * g3.side_out
     }
 
+    fn take(&self, n: usize) -> Activations {
+        let mut pool = self.pool.lock().unwrap_or_else(|e| e.into_inner());
+        pool.get_mut(&n).and_then(Vec::pop).unwrap_or_else(|| Activations::new(self, n))
+    }
+
+    fn give_back(&self, n: usize, acts: Activations) {
+        let mut pool = self.pool.lock().unwrap_or_else(|e| e.into_inner());
+        pool.entry(n).or_default().push(acts);
+    }
+
     fn forward_acts(&self, p: &NamedParams, obs: &[u8], n: usize) -> Result<Activations, String> {
         let layers = self.layers(n)?;
         let (h, a, f) = (self.hidden, self.actions, self.features());
+        let mut acts = self.take(n);
         // u8 [n, 4, 84, 84] -> float [n, 84, 84, 4] in [0, 1].
         let px = FRAME_SIDE * FRAME_SIDE;
-        let mut x = vec![0.0f32; n * px * STACK];
-        {
-            use rayon::prelude::*;
-            x.par_chunks_mut(px * STACK).zip(obs.par_chunks(px * STACK)).for_each(|(xs, o)| {
-                for (i, pixel) in xs.chunks_exact_mut(STACK).enumerate() {
-                    for (c, v) in pixel.iter_mut().enumerate() {
-                        *v = f32::from(o[c * px + i]) * (1.0 / 255.0);
-                    }
-                }
-            });
-        }
-        let x0 = x;
-        let mut hs: [Vec<f32>; 3] = Default::default();
-        for (l, conv) in layers.0.iter().enumerate() {
-            let g = conv.g;
-            let mut y = vec![0.0f32; n * g.side_out * g.side_out * g.cout];
-            let w = get(p, &format!("encoder.conv{}.weight", l + 1));
-            let bias = get(p, &format!("encoder.conv{}.bias", l + 1));
-            let src = if l == 0 { &x0 } else { &hs[l - 1] };
-            conv.forward(&input(src, self.precision), w, bias, &mut y)?;
-            y.iter_mut().for_each(|v| *v = v.max(0.0));
-            hs[l] = y;
-        }
-        // PyTorch's flatten order (c, y, x) from channels-last.
-        let (c3, pos) = (self.c[2], f / self.c[2]);
-        let mut x4 = vec![0.0f32; n * f];
-        for b in 0..n {
-            for q in 0..pos {
-                for c in 0..c3 {
-                    x4[b * f + c * pos + q] = hs[2][(b * pos + q) * c3 + c];
+        for (xs, o) in acts.x0.chunks_exact_mut(px * STACK).zip(obs.chunks_exact(px * STACK)) {
+            for (i, pixel) in xs.chunks_exact_mut(STACK).enumerate() {
+                for (c, v) in pixel.iter_mut().enumerate() {
+                    *v = f32::from(o[c * px + i]) * (1.0 / 255.0);
                 }
             }
         }
-        let mut h4 = vec![0.0f32; n * h];
+        for (l, conv) in layers.0.iter().enumerate() {
+            let w = get(p, &format!("encoder.conv{}.weight", l + 1));
+            let bias = get(p, &format!("encoder.conv{}.bias", l + 1));
+            let mut y = std::mem::take(&mut acts.h[l]);
+            conv.forward(&acts.input(l, self.precision, true), w, bias, &mut y)?;
+            y.iter_mut().for_each(|v| *v = v.max(0.0));
+            acts.h[l] = y;
+        }
+        // PyTorch's flatten order (c, y, x) from channels-last.
+        let (c3, pos) = (self.c[2], f / self.c[2]);
+        for b in 0..n {
+            for q in 0..pos {
+                for c in 0..c3 {
+                    acts.x4[b * f + c * pos + q] = acts.h[2][(b * pos + q) * c3 + c];
+                }
+            }
+        }
         let (fc_w, fc_b) = (get(p, "head.fc.weight"), get(p, "head.fc.bias"));
-        layers.1.forward(&input(&x4, self.precision), fc_w, fc_b, &mut h4)?;
+        let mut h4 = std::mem::take(&mut acts.h4);
+        layers.1.forward(&acts.input(3, self.precision, true), fc_w, fc_b, &mut h4)?;
         h4.iter_mut().for_each(|v| *v = v.max(0.0));
-        let mut q = vec![0.0f32; n * a];
-        mm(n, a, h, &mut q, &h4, false, get(p, "head.out.weight"), false);
-        bias_rows(&mut q, get(p, "head.out.bias"));
+        acts.h4 = h4;
+        mm(n, a, h, &mut acts.q, &acts.h4, false, get(p, "head.out.weight"), false);
+        bias_rows(&mut acts.q, get(p, "head.out.bias"));
         if self.dueling {
             let (vw, vb) = (get(p, "head.value.weight"), get(p, "head.value.bias"));
-            for (row, hrow) in q.chunks_exact_mut(a).zip(h4.chunks_exact(h)) {
+            for (row, hrow) in acts.q.chunks_exact_mut(a).zip(acts.h4.chunks_exact(h)) {
                 let v = vb[0] + hrow.iter().zip(vw).map(|(x, w)| x * w).sum::<f32>();
                 let mean = row.iter().sum::<f32>() / a as f32;
                 row.iter_mut().for_each(|x| *x += v - mean);
             }
         }
-        Ok(Activations { x0, h: hs, x4, h4, q })
+        Ok(acts)
     }
 
     /// Q-values `[B, A]` of `batch` stacked u8 observations `[B, 4, 84, 84]`.
     pub fn forward(&self, p: &NamedParams, obs: &[u8], batch: usize) -> Result<Vec<f32>, String> {
-        Ok(self.forward_acts(p, obs, batch)?.q)
+        let acts = self.forward_acts(p, obs, batch)?;
+        let q = acts.q.clone();
+        self.give_back(batch, acts);
+        Ok(q)
     }
 
     /// Forward and backward as [`crate::model::host::Net::forward_backward`] does: the same
@@ -692,7 +754,7 @@ impl Net {
         frozen: Frozen,
         loss_grad: impl Fn(usize, &[f32], &mut [f32]),
     ) -> Result<(Vec<f32>, NamedParams), String> {
-        let acts = self.forward_acts(p, obs, n)?;
+        let mut acts = self.forward_acts(p, obs, n)?;
         let layers = self.layers(n)?;
         let (h, a, f) = (self.hidden, self.actions, self.features());
         let mut da = vec![0.0f32; n * a];
@@ -723,8 +785,8 @@ impl Net {
         relu_mask(&mut dh4, &acts.h4);
         let dh4_in = input(&dh4, self.precision);
         if !frozen.head {
-            let (fc_w, fc_b) =
-                layers.1.backward_weights(&input(&acts.x4, self.precision), &dh4_in)?;
+            let x4 = acts.input(3, self.precision, false);
+            let (fc_w, fc_b) = layers.1.backward_weights(&x4, &dh4_in)?;
             put("head.fc.weight", vec![f, h], fc_w);
             put("head.fc.bias", vec![h], fc_b);
             let mut out_w = vec![0.0f32; h * a];
@@ -741,7 +803,9 @@ impl Net {
             }
         }
         if frozen.conv_layers >= 3 {
-            return Ok((acts.q, grads));
+            let q = acts.q.clone();
+            self.give_back(n, acts);
+            return Ok((q, grads));
         }
         let mut dx4 = vec![0.0f32; n * f];
         layers.1.backward_data(&dh4_in, get(p, "head.fc.weight"), &mut dx4)?;
@@ -760,8 +824,7 @@ impl Net {
             relu_mask(&mut dy, &acts.h[l]);
             let conv = &layers.0[l];
             let dy_in = input(&dy, self.precision);
-            let src = if l == 0 { &acts.x0 } else { &acts.h[l - 1] };
-            let (w, b) = conv.backward_weights(&input(src, self.precision), &dy_in)?;
+            let (w, b) = conv.backward_weights(&acts.input(l, self.precision, false), &dy_in)?;
             let g = conv.g;
             put(&format!("encoder.conv{}.weight", l + 1), vec![g.cout, g.cin, g.k, g.k], w);
             put(&format!("encoder.conv{}.bias", l + 1), vec![g.cout], b);
@@ -772,7 +835,9 @@ impl Net {
                 dy = dx;
             }
         }
-        Ok((acts.q, grads))
+        let q = acts.q.clone();
+        self.give_back(n, acts);
+        Ok((q, grads))
     }
 }
 
