@@ -212,8 +212,14 @@ fn learner_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Resul
     let (mut torch_medians, mut act_ratios, mut torch_act): (Vec<Vec<f64>>, Vec<f64>, Vec<f64>) =
         (vec![Vec::new(); agents.len()], Vec::new(), Vec::new());
     for _ in 0..rounds {
-        let torch = if cfg.torch { Some(torch_update(cfg)?) } else { None };
-        for (k, (batch, _, agent)) in agents.iter_mut().enumerate() {
+        let torch = if cfg.torch { Some(torch_update(cfg, false)?) } else { None };
+        let bf16 = LearnerKind::Onednn(crate::agent::Precision::Bf16);
+        let torch_bf16 = if cfg.torch && learners.contains(&bf16) {
+            Some(torch_update(cfg, true)?)
+        } else {
+            None
+        };
+        for (k, (batch, learner, agent)) in agents.iter_mut().enumerate() {
             let mut times = Vec::new();
             for i in 0..cfg.iters + 2 {
                 let b = replay.sample(*batch, 0.4, &mut rng).expect("replay holds enough");
@@ -225,7 +231,13 @@ fn learner_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Resul
             }
             let (med, _) = median_min(times.clone());
             ours[k].extend(times);
-            if let Some(&(tm, _, _)) = torch.as_ref().and_then(|t| t.get(batch)) {
+            // Each learner against PyTorch in its own precision.
+            let reference = match learner {
+                LearnerKind::Autodiff => None,
+                l if *l == bf16 => torch_bf16.as_ref(),
+                _ => torch.as_ref(),
+            };
+            if let Some(&(tm, _, _)) = reference.and_then(|t| t.get(batch)) {
                 ratios[k].push(med / tm);
                 torch_medians[k].push(tm);
             }
@@ -263,7 +275,9 @@ fn learner_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Resul
             fields.push(("vs_host", format!("{:.2}", med / host)));
             fields.push(("isa", d.isa_name().into()));
         }
-        if *learner == LearnerKind::Host && !ratios[k].is_empty() {
+        if !ratios[k].is_empty() {
+            let bf16 = *learner == LearnerKind::Onednn(crate::agent::Precision::Bf16);
+            fields.push(("torch", if bf16 { "bf16_autocast" } else { "f32" }.into()));
             fields.push(("torch_median", format!("{:.1}", median_min(torch_medians[k].clone()).0)));
             fields.push(("ratio", format!("{:.2}", median_min(ratios[k].clone()).0)));
             fields.push(("rounds", rounds.to_string()));
@@ -655,8 +669,12 @@ fn field(line: &str, key: &str) -> Option<f64> {
     line.split_whitespace().find_map(|w| w.strip_prefix(key)?.strip_prefix('=')?.parse().ok())
 }
 
-/// PyTorch's update (median, min) and act16 median in ms, by batch size.
-fn torch_update(cfg: &BenchConfig) -> Result<std::collections::BTreeMap<usize, (f64, f64, f64)>> {
+/// PyTorch's update (median, min) and act16 median in ms, by batch size; `bf16`: its forward
+/// passes under bfloat16 autocast.
+fn torch_update(
+    cfg: &BenchConfig,
+    bf16: bool,
+) -> Result<std::collections::BTreeMap<usize, (f64, f64, f64)>> {
     let mut args = vec![
         "--threads".to_string(),
         cfg.threads.to_string(),
@@ -665,8 +683,11 @@ fn torch_update(cfg: &BenchConfig) -> Result<std::collections::BTreeMap<usize, (
         "--batch".into(),
     ];
     args.extend(cfg.batches.iter().map(|b| b.to_string()));
+    if bf16 {
+        args.push("--bf16".into());
+    }
     let out = run_torch("torch_dqn_update.py", &args)?;
-    let m = parse_torch_update(&out);
+    let m = parse_torch_update(&out, if bf16 { "torch_bf16 update_ms" } else { "torch update_ms" });
     if m.len() != cfg.batches.len() {
         return Err(crate::Error::Invalid(format!(
             "torch_dqn_update.py printed no figure for some batch sizes:\n{out}"
@@ -675,10 +696,14 @@ fn torch_update(cfg: &BenchConfig) -> Result<std::collections::BTreeMap<usize, (
     Ok(m)
 }
 
-/// `torch update_ms batch=32 median=40.6 min=39.8 | act16_ms median=4.6` lines, by batch.
-fn parse_torch_update(out: &str) -> std::collections::BTreeMap<usize, (f64, f64, f64)> {
+/// `torch update_ms batch=32 median=40.6 min=39.8 | act16_ms median=4.6` lines (`prefix`
+/// names the figure), by batch.
+fn parse_torch_update(
+    out: &str,
+    prefix: &str,
+) -> std::collections::BTreeMap<usize, (f64, f64, f64)> {
     let mut m = std::collections::BTreeMap::new();
-    for line in out.lines().filter(|l| l.starts_with("torch update_ms")) {
+    for line in out.lines().filter(|l| l.starts_with(prefix)) {
         let (upd, act) = line.split_once('|').unwrap_or((line, ""));
         if let (Some(b), Some(med), Some(min), Some(a)) =
             (field(upd, "batch"), field(upd, "median"), field(upd, "min"), field(act, "median"))
@@ -731,10 +756,13 @@ mod tests {
     #[test]
     fn the_pytorch_scripts_output_is_read_by_field() {
         let out = "warming up\ntorch update_ms batch=32 median=40.6 min=39.8 | act16_ms median=4.6\ntorch update_ms batch=128 median=90.1 min=85.0 | act16_ms median=4.9\n";
-        let m = parse_torch_update(out);
+        let m = parse_torch_update(out, "torch update_ms");
         assert_eq!(m.len(), 2);
         assert_eq!(m[&32], (40.6, 39.8, 4.6));
         assert_eq!(m[&128], (90.1, 85.0, 4.9));
+        let bf16 = "torch_bf16 update_ms batch=32 median=18.1 min=17.0 | act16_ms median=2.0\n";
+        assert_eq!(parse_torch_update(bf16, "torch_bf16 update_ms")[&32], (18.1, 17.0, 2.0));
+        assert!(parse_torch_update(bf16, "torch update_ms").is_empty());
         let train = "steps=4000 sps=80.0\ntorch_dqn_train game=space_invaders preset=paper envs=8 steps=4000 sps=88.6 updates=375";
         let last = train.lines().rev().find(|l| l.starts_with("torch_dqn_train")).unwrap();
         assert_eq!(field(last, "sps"), Some(88.6));
