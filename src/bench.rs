@@ -7,7 +7,7 @@ use std::time::Instant;
 use rand::{Rng, SeedableRng};
 
 use crate::Result;
-use crate::agent::{Agent, Batch, DqnConfig, GameHead, LearnerKind, Preset, Replay};
+use crate::agent::{Agent, Batch, DqnConfig, GameHead, LearnerKind, Precision, Preset, Replay};
 use crate::env::{self, EnvConfig, OBS_BYTES, toy::ToyGame};
 use crate::model::QNetworkConfig;
 
@@ -189,9 +189,9 @@ fn learner_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Resul
     // oneDNN beside the host learner in the same sitting, where it loads (first use installs it).
     let onednn = crate::model::onednn::Onednn::get().ok();
     if let Some(d) = onednn {
-        learners.push(LearnerKind::Onednn(crate::agent::Precision::F32));
+        learners.push(LearnerKind::Onednn(Precision::F32));
         if d.has_bf16() {
-            learners.push(LearnerKind::Onednn(crate::agent::Precision::Bf16));
+            learners.push(LearnerKind::Onednn(Precision::Bf16));
         }
     }
     let mut agents: Vec<(usize, LearnerKind, Agent)> = Vec::new();
@@ -213,7 +213,7 @@ fn learner_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Resul
         (vec![Vec::new(); agents.len()], Vec::new(), Vec::new());
     for _ in 0..rounds {
         let torch = if cfg.torch { Some(torch_update(cfg, false)?) } else { None };
-        let bf16 = LearnerKind::Onednn(crate::agent::Precision::Bf16);
+        let bf16 = LearnerKind::Onednn(Precision::Bf16);
         let torch_bf16 = if cfg.torch && learners.contains(&bf16) {
             Some(torch_update(cfg, true)?)
         } else {
@@ -276,7 +276,7 @@ fn learner_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Resul
             fields.push(("isa", d.isa_name().into()));
         }
         if !ratios[k].is_empty() {
-            let bf16 = *learner == LearnerKind::Onednn(crate::agent::Precision::Bf16);
+            let bf16 = *learner == LearnerKind::Onednn(Precision::Bf16);
             fields.push(("torch", if bf16 { "bf16_autocast" } else { "f32" }.into()));
             fields.push(("torch_median", format!("{:.1}", median_min(torch_medians[k].clone()).0)));
             fields.push(("ratio", format!("{:.2}", median_min(ratios[k].clone()).0)));
@@ -507,8 +507,14 @@ fn toy_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Result<()
 fn train_figure(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Result<()> {
     let spec = env::games::resolve(&cfg.game)?;
     let (mut ours, mut theirs, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+    // The oneDNN bfloat16 learner beside, where this CPU has bfloat16 instructions.
+    let bf16 = crate::model::onednn::Onednn::get().is_ok_and(|d| d.has_bf16());
+    let mut ours_bf16 = Vec::new();
     for _ in 0..if cfg.torch { 2 } else { 1 } {
-        ours.push(train_sps(&spec.name, cfg.train_steps)?);
+        ours.push(train_sps(&spec.name, cfg.train_steps, Precision::F32)?);
+        if bf16 {
+            ours_bf16.push(train_sps(&spec.name, cfg.train_steps, Precision::Bf16)?);
+        }
         if cfg.torch {
             theirs.push(torch_train_sps(&spec.id, cfg.train_steps, cfg.threads)?);
             ratios.push(ours[ours.len() - 1] / theirs[theirs.len() - 1]);
@@ -522,9 +528,17 @@ fn train_figure(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Result<(
         ("preset", "paper".into()),
         ("uga", format!("{ours:.1}")),
     ];
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    if bf16 {
+        fields.push(("uga_bf16", format!("{:.1}", mean(&ours_bf16))));
+    }
     if cfg.torch {
-        fields.push(("torch", format!("{:.1}", theirs.iter().sum::<f64>() / theirs.len() as f64)));
-        fields.push(("ratio", format!("{:.2}", ratios.iter().sum::<f64>() / ratios.len() as f64)));
+        fields.push(("torch", format!("{:.1}", mean(&theirs))));
+        fields.push(("ratio", format!("{:.2}", mean(&ratios))));
+        if bf16 {
+            let r: Vec<f64> = ours_bf16.iter().zip(&theirs).map(|(o, t)| o / t).collect();
+            fields.push(("ratio_bf16", format!("{:.2}", mean(&r))));
+        }
         fields.push(("rounds", ratios.len().to_string()));
     }
     report(&Figure::new("train_sps", &fields));
@@ -591,8 +605,8 @@ fn learner_name(l: LearnerKind) -> &'static str {
     match l {
         LearnerKind::Host => "host",
         LearnerKind::Autodiff => "autodiff",
-        LearnerKind::Onednn(crate::agent::Precision::F32) => "onednn_f32",
-        LearnerKind::Onednn(crate::agent::Precision::Bf16) => "onednn_bf16",
+        LearnerKind::Onednn(Precision::F32) => "onednn_f32",
+        LearnerKind::Onednn(Precision::Bf16) => "onednn_bf16",
     }
 }
 
@@ -601,10 +615,14 @@ fn learner_name(l: LearnerKind) -> &'static str {
 /// settings of bench/torch/torch_dqn_train.py. Timed as that script times itself: the loop,
 /// from the environments' reset to the last step (not building the agent or envs, nor writing
 /// the final checkpoint).
-pub fn train_sps(game: &str, steps: u64) -> Result<f64> {
+pub fn train_sps(game: &str, steps: u64, precision: Precision) -> Result<f64> {
     use crate::curriculum::{self, run};
+    let precision = match precision {
+        Precision::F32 => "f32",
+        Precision::Bf16 => "bf16",
+    };
     let toml = format!(
-        "name = \"bench_train\"\npreset = \"paper\"\n[agent]\nupdate_every = 8\nlearning_starts = 1000\nreplay_capacity = 50000\n\
+        "name = \"bench_train\"\npreset = \"paper\"\n[agent]\nupdate_every = 8\nlearning_starts = 1000\nreplay_capacity = 50000\nprecision = \"{precision}\"\n\
          [env]\nnum_envs = 8\nrepeat_action_probability = 0.0\n[[stage]]\nname = \"train\"\ngames = [\"{game}\"]\nbudget = {{ steps = {steps} }}\n"
     );
     let plan = curriculum::parse(&toml, std::path::Path::new("<bench>"), 1.0)?;
