@@ -6,7 +6,7 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 use common::uga;
 
@@ -250,14 +250,7 @@ fn grid_values_stay_inside_the_sweep_directory() {
 /// which the shell reads as a comment: a `$(...)` in it runs nothing, and the array runs.
 #[test]
 fn on_a_real_slurm_an_sbatch_option_with_command_text_runs_nothing() {
-    let has_slurm =
-        Command::new("sbatch").arg("--version").output().is_ok_and(|o| o.status.success());
-    if !has_slurm {
-        assert!(
-            std::env::var_os("UGA_REQUIRE_SLURM").is_none(),
-            "UGA_REQUIRE_SLURM is set but sbatch is missing: run scripts/slurm-single-node.sh start"
-        );
-        eprintln!("skipped: no sbatch here (scripts/slurm-single-node.sh start makes a cluster)");
+    if !common::slurm_here() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();

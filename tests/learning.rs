@@ -4,41 +4,20 @@
 //! it by at least 4 points over 16 episodes (measured on the 2-core dev machine: trained
 //! 7.12 +- 2.23 against random -5.88 +- 3.28, 35-75 s).
 
+mod common;
+
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
 use uga::curriculum::{self, run};
 use uga::evaluation::evaluate;
 
-const CATCH: &str = r#"
-name = "learn_catch"
-seed = 1
-preset = "nature"
-[agent]
-batch_size = 16
-learning_rate = 1e-3
-learning_starts = 500
-update_every = 8
-replay_capacity = 20000
-epsilon_start = 1.0
-epsilon_end = 0.05
-epsilon_decay_steps = 2000
-n_step = 3
-double_dqn = true
-target_update = { kind = "hard", every = 50 }
-[env]
-num_envs = 8
-repeat_action_probability = 0.0
-[[stage]]
-name = "catch"
-games = ["ToyCatch"]
-budget = { steps = 6400 }
-"#;
-
 #[test]
 fn dqn_learns_toy_catch_well_above_random() {
     let dir = tempfile::tempdir().unwrap();
-    let plan = curriculum::parse(CATCH, Path::new("learn_catch.toml"), 1.0).unwrap();
+    let plan =
+        curriculum::parse(&common::toy_catch_learning(""), Path::new("learn_catch.toml"), 1.0)
+            .unwrap();
     let rd = run::RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
     let summary = run::train(&plan, &rd, &mut run::Quiet, &AtomicBool::new(false)).unwrap();
     let ck = uga::checkpoint::Checkpoint::read(&summary.stage_checkpoints[0]).unwrap();

@@ -3,6 +3,8 @@
 //! way; a checkpoint moves between the two; a oneDNN that cannot load leaves the host
 //! learner with one notice. oneDNN is installed from PyPI on first use, as ale-py is.
 
+mod common;
+
 use std::collections::BTreeMap;
 
 use uga::agent::{Agent, Batch, DqnConfig, GameHead, LearnerKind, Precision, Preset, Replay};
@@ -139,33 +141,7 @@ fn a_checkpoint_trained_on_onednn_continues_on_the_host_learner() {
 /// The learning test's ToyCatch curriculum on the oneDNN learner (`agent.learner` and
 /// `agent.precision` as a user sets them).
 fn catch(precision: &str) -> String {
-    format!(
-        r#"name = "learn_catch"
-seed = 1
-preset = "nature"
-[agent]
-batch_size = 16
-learning_rate = 1e-3
-learning_starts = 500
-update_every = 8
-replay_capacity = 20000
-epsilon_start = 1.0
-epsilon_end = 0.05
-epsilon_decay_steps = 2000
-n_step = 3
-double_dqn = true
-target_update = {{ kind = "hard", every = 50 }}
-learner = "onednn"
-precision = "{precision}"
-[env]
-num_envs = 8
-repeat_action_probability = 0.0
-[[stage]]
-name = "catch"
-games = ["ToyCatch"]
-budget = {{ steps = 6400 }}
-"#
-    )
+    common::toy_catch_learning(&format!("learner = \"onednn\"\nprecision = \"{precision}\""))
 }
 
 /// bfloat16 learns as float32 does: tests/learning.rs's bar (4 points over random play on

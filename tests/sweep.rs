@@ -219,14 +219,7 @@ fn squeue_state(task: &str) -> String {
 
 #[test]
 fn a_slurm_array_survives_sigterm_and_requeue() {
-    let has_slurm =
-        Command::new("sbatch").arg("--version").output().is_ok_and(|o| o.status.success());
-    if !has_slurm {
-        assert!(
-            std::env::var_os("UGA_REQUIRE_SLURM").is_none(),
-            "UGA_REQUIRE_SLURM is set but sbatch is missing: run scripts/slurm-single-node.sh start"
-        );
-        eprintln!("skipped: no sbatch here (scripts/slurm-single-node.sh start makes a cluster)");
+    if !common::slurm_here() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();

@@ -28,6 +28,21 @@ fn states(data: &[u8], net: &crate::model::QNetworkConfig, device: &Device) -> I
     Input::from_u8(data, net.frame_difference, patches, device)
 }
 
+/// What a host-weights update measured: TD errors of the taken actions against `y`, the
+/// importance-weighted Huber loss, the mean Q-value (`grad_norm` is the optimizer's to fill).
+fn td_stats(q: &[f32], y: &[f32], batch: &Batch, a: usize, delta: f32) -> UpdateStats {
+    let b = y.len();
+    let td_errors: Vec<f32> = (0..b).map(|i| q[i * a + batch.actions[i] as usize] - y[i]).collect();
+    let loss = td_errors
+        .iter()
+        .zip(&batch.weights)
+        .map(|(&td, &w)| w * huber_value(td, delta))
+        .sum::<f32>()
+        / b as f32;
+    let mean_q = q.iter().sum::<f32>() / q.len() as f32;
+    UpdateStats { loss, td_errors, grad_norm: 0.0, mean_q }
+}
+
 /// Gradients on the host by parameter path.
 pub type Grads = BTreeMap<String, Vec<f32>>;
 
@@ -148,17 +163,8 @@ impl Agent {
             });
             (q, y, grads)
         };
-        let td_errors: Vec<f32> =
-            (0..b).map(|i| q[i * a + batch.actions[i] as usize] - y[i]).collect();
-        let loss = td_errors
-            .iter()
-            .zip(&batch.weights)
-            .map(|(&td, &w)| w * huber_value(td, delta))
-            .sum::<f32>()
-            / b as f32;
-        let mean_q = q.iter().sum::<f32>() / q.len() as f32;
         let grads: Grads = grads.into_iter().map(|(k, t)| (k, t.data)).collect();
-        (UpdateStats { loss, td_errors, grad_norm: 0.0, mean_q }, grads)
+        (td_stats(&q, &y, &batch, a, delta), grads)
     }
 
     /// The host-held weights' passes on oneDNN ([`crate::model::onednn::nature::Net`]): the
@@ -189,17 +195,8 @@ impl Agent {
                     batch.weights[i] * td.clamp(-delta, delta) / b as f32;
             })
             .unwrap_or_else(|e| fail(e));
-        let td_errors: Vec<f32> =
-            (0..b).map(|i| q[i * a + batch.actions[i] as usize] - y[i]).collect();
-        let loss = td_errors
-            .iter()
-            .zip(&batch.weights)
-            .map(|(&td, &w)| w * huber_value(td, delta))
-            .sum::<f32>()
-            / b as f32;
-        let mean_q = q.iter().sum::<f32>() / q.len() as f32;
         let grads: Grads = grads.into_iter().map(|(k, t)| (k, t.data)).collect();
-        (UpdateStats { loss, td_errors, grad_norm: 0.0, mean_q }, grads)
+        (td_stats(&q, &y, &batch, a, delta), grads)
     }
 
     /// Burn's autodiff on Burn modules (any backend).

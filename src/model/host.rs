@@ -136,9 +136,19 @@ fn gathered(
     }
 }
 
-/// `C[m, n] = A[m, k] B[k, n]`; `a_t`: A is stored as `[k, m]`; `b_t`: B is stored as `[n, k]`.
+/// `C[m, n] = A[m, k] B[k, n]` on this thread; `a_t`: A is stored as `[k, m]`; `b_t`: B is
+/// stored as `[n, k]`.
 #[allow(clippy::too_many_arguments)]
-fn gemm(m: usize, n: usize, k: usize, c: &mut [f32], a: &[f32], a_t: bool, b: &[f32], b_t: bool) {
+pub(crate) fn gemm(
+    m: usize,
+    n: usize,
+    k: usize,
+    c: &mut [f32],
+    a: &[f32],
+    a_t: bool,
+    b: &[f32],
+    b_t: bool,
+) {
     gemm_into(m, n, k, c, false, false, a, a_t, b, b_t)
 }
 

@@ -43,3 +43,50 @@ pub fn write_curriculum(dir: &Path, name: &str, text: &str) -> PathBuf {
     std::fs::write(&path, text).unwrap();
     path
 }
+
+/// The learning test's ToyCatch curriculum (tests/learning.rs): 6,400 agent steps on 8
+/// environments, batch 16, one update per 8 steps, 3-step double DQN; `agent_extra` adds
+/// `[agent]` lines (e.g. `precision = "bf16"`).
+pub fn toy_catch_learning(agent_extra: &str) -> String {
+    format!(
+        r#"name = "learn_catch"
+seed = 1
+preset = "nature"
+[agent]
+batch_size = 16
+learning_rate = 1e-3
+learning_starts = 500
+update_every = 8
+replay_capacity = 20000
+epsilon_start = 1.0
+epsilon_end = 0.05
+epsilon_decay_steps = 2000
+n_step = 3
+double_dqn = true
+target_update = {{ kind = "hard", every = 50 }}
+{agent_extra}
+[env]
+num_envs = 8
+repeat_action_probability = 0.0
+[[stage]]
+name = "catch"
+games = ["ToyCatch"]
+budget = {{ steps = 6400 }}
+"#
+    )
+}
+
+/// Whether a Slurm cluster answers here (`sbatch --version`); without one a Slurm test says it
+/// is skipped, unless `UGA_REQUIRE_SLURM` is set (CI starts one), where that is a failure.
+pub fn slurm_here() -> bool {
+    let has_slurm =
+        Command::new("sbatch").arg("--version").output().is_ok_and(|o| o.status.success());
+    if !has_slurm {
+        assert!(
+            std::env::var_os("UGA_REQUIRE_SLURM").is_none(),
+            "UGA_REQUIRE_SLURM is set but sbatch is missing: run scripts/slurm-single-node.sh start"
+        );
+        eprintln!("skipped: no sbatch here (scripts/slurm-single-node.sh start makes a cluster)");
+    }
+    has_slurm
+}

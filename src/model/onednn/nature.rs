@@ -15,7 +15,7 @@ use super::ffi::{self, Handle};
 use super::{Onednn, Precision, check};
 use crate::env::{FRAME_SIDE, STACK};
 use crate::model::QNetworkConfig;
-use crate::model::host::Frozen;
+use crate::model::host::{Frozen, gemm as mm};
 use crate::model::params::{HostTensor, NamedParams};
 
 /// One convolution's geometry.
@@ -215,45 +215,108 @@ fn input(x: &[f32], precision: Precision) -> Input<'_> {
     }
 }
 
-/// One convolution for one batch size: its three primitives, the weight layouts they chose,
-/// and the reorders into and out of the parameters' `oihw`.
-struct Conv {
-    g: Geometry,
+/// One layer's three primitives (forward, backward-data, backward-weights) for one batch size,
+/// the weight layouts they chose, and the reorders between those and the parameters' own
+/// layout: what a convolution and an inner product share.
+struct Layer {
     src: Md,
     dst: Md,
     diff_dst: Md,
+    diff_src: Md,
     bias: Md,
+    user_w: Md,
     fwd: Prim,
     fwd_w: Md,
     to_fwd_w: Prim,
     bwd_data: Prim,
     bwd_data_w: Md,
     to_bwd_data_w: Prim,
-    diff_src: Md,
     bwd_w: Prim,
     diff_w: Md,
     from_diff_w: Prim,
-    user_w: Md,
+    /// Floats in the weights and in the bias.
+    sizes: (usize, usize),
 }
 
-impl Conv {
-    fn new(g: Geometry, n: usize, precision: Precision) -> Result<Self, String> {
+/// The descriptors a layer is built from: its activations and gradients as oneDNN reads them,
+/// weights and weight gradients left to the primitives (`any`), and the parameters' layout.
+struct Descriptors {
+    src: Md,
+    dst: Md,
+    diff_dst: Md,
+    diff_src: Md,
+    any_w: Md,
+    any_dw: Md,
+    user_w: Md,
+    bias: Md,
+}
+
+impl Descriptors {
+    /// `src`/`dst` dims, the weights' dims, their tags, and the parameters' weight tag.
+    fn new(
+        src: &[usize],
+        dst: &[usize],
+        w: &[usize],
+        act_tag: i32,
+        user_tag: i32,
+        precision: Precision,
+    ) -> Result<Self, String> {
         let dt = match precision {
             Precision::F32 => ffi::F32,
             Precision::Bf16 => ffi::BF16,
         };
-        let e = dnnl().engine;
-        let src = md(&[n, g.cin, g.side_in, g.side_in], dt, ffi::TAG_ACDB)?;
-        let dst = md(&[n, g.cout, g.side_out, g.side_out], ffi::F32, ffi::TAG_ACDB)?;
-        let diff_dst = md(&[n, g.cout, g.side_out, g.side_out], dt, ffi::TAG_ACDB)?;
-        let diff_src = md(&[n, g.cin, g.side_in, g.side_in], ffi::F32, ffi::TAG_ACDB)?;
-        let any_w = md(&[g.cout, g.cin, g.k, g.k], dt, ffi::TAG_ANY)?;
-        let any_dw = md(&[g.cout, g.cin, g.k, g.k], ffi::F32, ffi::TAG_ANY)?;
-        let user_w = md(&[g.cout, g.cin, g.k, g.k], ffi::F32, ffi::TAG_ABCD)?;
-        let bias = md(&[g.cout], ffi::F32, ffi::TAG_A)?;
+        Ok(Descriptors {
+            src: md(src, dt, act_tag)?,
+            dst: md(dst, ffi::F32, act_tag)?,
+            diff_dst: md(dst, dt, act_tag)?,
+            diff_src: md(src, ffi::F32, act_tag)?,
+            any_w: md(w, dt, ffi::TAG_ANY)?,
+            any_dw: md(w, ffi::F32, ffi::TAG_ANY)?,
+            user_w: md(w, ffi::F32, user_tag)?,
+            bias: md(&[w[0]], ffi::F32, ffi::TAG_A)?,
+        })
+    }
+}
+
+impl Layer {
+    /// The layer of `d` from its three primitive descriptors.
+    fn from(d: Descriptors, f: Pd, bd: Pd, bw: Pd, sizes: (usize, usize)) -> Result<Self, String> {
+        let fwd_w = query(&f, ffi::QUERY_WEIGHTS_MD)?;
+        let bwd_data_w = query(&bd, ffi::QUERY_WEIGHTS_MD)?;
+        let diff_w = query(&bw, ffi::QUERY_DIFF_WEIGHTS_MD)?;
+        Ok(Layer {
+            to_fwd_w: reorder(&d.user_w, &fwd_w)?,
+            to_bwd_data_w: reorder(&d.user_w, &bwd_data_w)?,
+            from_diff_w: reorder(&diff_w, &d.user_w)?,
+            fwd: prim(&f)?,
+            bwd_data: prim(&bd)?,
+            bwd_w: prim(&bw)?,
+            src: d.src,
+            dst: d.dst,
+            diff_dst: d.diff_dst,
+            diff_src: d.diff_src,
+            bias: d.bias,
+            user_w: d.user_w,
+            fwd_w,
+            bwd_data_w,
+            diff_w,
+            sizes,
+        })
+    }
+
+    /// A convolution of geometry `g` on `n` samples, channels-last.
+    fn conv(g: Geometry, n: usize, precision: Precision) -> Result<Self, String> {
+        let d = Descriptors::new(
+            &[n, g.cin, g.side_in, g.side_in],
+            &[n, g.cout, g.side_out, g.side_out],
+            &[g.cout, g.cin, g.k, g.k],
+            ffi::TAG_ACDB,
+            ffi::TAG_ABCD,
+            precision,
+        )?;
+        let (e, null) = (dnnl().engine, std::ptr::null_mut());
         let s = [g.stride as i64, g.stride as i64];
         let zero = [0i64; 2];
-        let null = std::ptr::null_mut();
         let (mut f, mut bd, mut bw) = (null, null, null);
         // SAFETY: valid descriptors, engine, 2-d strides/dilations/paddings; no attributes.
         unsafe {
@@ -264,10 +327,10 @@ impl Conv {
                     e,
                     ffi::FORWARD_TRAINING,
                     ffi::CONVOLUTION_DIRECT,
-                    src.0,
-                    any_w.0,
-                    bias.0,
-                    dst.0,
+                    d.src.0,
+                    d.any_w.0,
+                    d.bias.0,
+                    d.dst.0,
                     s.as_ptr(),
                     zero.as_ptr(),
                     zero.as_ptr(),
@@ -282,9 +345,9 @@ impl Conv {
                     &mut bd,
                     e,
                     ffi::CONVOLUTION_DIRECT,
-                    diff_src.0,
-                    any_w.0,
-                    diff_dst.0,
+                    d.diff_src.0,
+                    d.any_w.0,
+                    d.diff_dst.0,
                     s.as_ptr(),
                     zero.as_ptr(),
                     zero.as_ptr(),
@@ -300,10 +363,10 @@ impl Conv {
                     &mut bw,
                     e,
                     ffi::CONVOLUTION_DIRECT,
-                    src.0,
-                    any_dw.0,
-                    bias.0,
-                    diff_dst.0,
+                    d.src.0,
+                    d.any_dw.0,
+                    d.bias.0,
+                    d.diff_dst.0,
                     s.as_ptr(),
                     zero.as_ptr(),
                     zero.as_ptr(),
@@ -313,129 +376,16 @@ impl Conv {
                 ),
                 "convolution_backward_weights_primitive_desc_create",
             )?;
-            let bw = Pd(bw);
-            let fwd_w = query(&f, ffi::QUERY_WEIGHTS_MD)?;
-            let bwd_data_w = query(&bd, ffi::QUERY_WEIGHTS_MD)?;
-            let diff_w = query(&bw, ffi::QUERY_DIFF_WEIGHTS_MD)?;
-            Ok(Conv {
-                g,
-                to_fwd_w: reorder(&user_w, &fwd_w)?,
-                to_bwd_data_w: reorder(&user_w, &bwd_data_w)?,
-                from_diff_w: reorder(&diff_w, &user_w)?,
-                fwd: prim(&f)?,
-                bwd_data: prim(&bd)?,
-                bwd_w: prim(&bw)?,
-                src,
-                dst,
-                diff_dst,
-                bias,
-                fwd_w,
-                bwd_data_w,
-                diff_src,
-                diff_w,
-                user_w,
-            })
+            let sizes = (g.cout * g.cin * g.k * g.k, g.cout);
+            Layer::from(d, f, bd, Pd(bw), sizes)
         }
     }
 
-    /// `w` (`oihw` float32) in the layout `to` reorders it into.
-    fn weights(&self, w: &[f32], to: &Prim, layout: &Md) -> Result<Buf, String> {
-        let mut out = Buf::new(size_of(layout));
-        let src = w.as_ptr() as *mut c_void;
-        exec(to, &[(ffi::ARG_SRC, &self.user_w, src), (ffi::ARG_DST, layout, out.ptr())])?;
-        Ok(out)
-    }
-
-    /// `y = conv(x) + b` (`x` as oneDNN reads it: float32 or bfloat16 `nhwc`).
-    fn forward(&self, x: &Input, w: &[f32], b: &[f32], y: &mut [f32]) -> Result<(), String> {
-        let mut wf = self.weights(w, &self.to_fwd_w, &self.fwd_w)?;
-        exec(
-            &self.fwd,
-            &[
-                (ffi::ARG_SRC, &self.src, x.ptr()),
-                (ffi::ARG_WEIGHTS, &self.fwd_w, wf.ptr()),
-                (ffi::ARG_BIAS, &self.bias, b.as_ptr() as *mut c_void),
-                (ffi::ARG_DST, &self.dst, y.as_mut_ptr().cast()),
-            ],
-        )
-    }
-
-    /// The input gradient `dx` (float32 `nhwc`) of output gradient `dy` (as oneDNN reads it).
-    fn backward_data(&self, dy: &Input, w: &[f32], dx: &mut [f32]) -> Result<(), String> {
-        let mut wb = self.weights(w, &self.to_bwd_data_w, &self.bwd_data_w)?;
-        exec(
-            &self.bwd_data,
-            &[
-                (ffi::ARG_DIFF_DST, &self.diff_dst, dy.ptr()),
-                (ffi::ARG_WEIGHTS, &self.bwd_data_w, wb.ptr()),
-                (ffi::ARG_DIFF_SRC, &self.diff_src, dx.as_mut_ptr().cast()),
-            ],
-        )
-    }
-
-    /// Weight (`oihw`) and bias gradients from input `x` and output gradient `dy`.
-    fn backward_weights(&self, x: &Input, dy: &Input) -> Result<(Vec<f32>, Vec<f32>), String> {
-        let g = self.g;
-        let mut dw = Buf::new(size_of(&self.diff_w));
-        let mut db = vec![0.0f32; g.cout];
-        exec(
-            &self.bwd_w,
-            &[
-                (ffi::ARG_SRC, &self.src, x.ptr()),
-                (ffi::ARG_DIFF_DST, &self.diff_dst, dy.ptr()),
-                (ffi::ARG_DIFF_WEIGHTS, &self.diff_w, dw.ptr()),
-                (ffi::ARG_DIFF_BIAS, &self.bias, db.as_mut_ptr().cast()),
-            ],
-        )?;
-        let mut w = vec![0.0f32; g.cout * g.cin * g.k * g.k];
-        exec(
-            &self.from_diff_w,
-            &[
-                (ffi::ARG_SRC, &self.diff_w, dw.ptr()),
-                (ffi::ARG_DST, &self.user_w, w.as_mut_ptr().cast()),
-            ],
-        )?;
-        Ok((w, db))
-    }
-}
-
-/// The head's hidden layer (`head.fc`, `[in, out]` as Burn stores it) for one batch size:
-/// an inner product forward, backward-data and backward-weights.
-struct Fc {
-    src: Md,
-    dst: Md,
-    diff_dst: Md,
-    diff_src: Md,
-    bias: Md,
-    user_w: Md,
-    fwd: Prim,
-    fwd_w: Md,
-    to_fwd_w: Prim,
-    bwd_data: Prim,
-    bwd_data_w: Md,
-    to_bwd_data_w: Prim,
-    bwd_w: Prim,
-    diff_w: Md,
-    from_diff_w: Prim,
-    size: (usize, usize),
-}
-
-impl Fc {
-    fn new(n: usize, ic: usize, oc: usize, precision: Precision) -> Result<Self, String> {
-        let dt = match precision {
-            Precision::F32 => ffi::F32,
-            Precision::Bf16 => ffi::BF16,
-        };
-        let e = dnnl().engine;
-        let src = md(&[n, ic], dt, ffi::TAG_AB)?;
-        let dst = md(&[n, oc], ffi::F32, ffi::TAG_AB)?;
-        let diff_dst = md(&[n, oc], dt, ffi::TAG_AB)?;
-        let diff_src = md(&[n, ic], ffi::F32, ffi::TAG_AB)?;
-        let any_w = md(&[oc, ic], dt, ffi::TAG_ANY)?;
-        let any_dw = md(&[oc, ic], ffi::F32, ffi::TAG_ANY)?;
-        let user_w = md(&[oc, ic], ffi::F32, ffi::TAG_BA)?;
-        let bias = md(&[oc], ffi::F32, ffi::TAG_A)?;
-        let null = std::ptr::null_mut();
+    /// The head's hidden layer (`[in, out]` as Burn stores it) on `n` samples.
+    fn inner_product(n: usize, ic: usize, oc: usize, precision: Precision) -> Result<Self, String> {
+        let d =
+            Descriptors::new(&[n, ic], &[n, oc], &[oc, ic], ffi::TAG_AB, ffi::TAG_BA, precision)?;
+        let (e, null) = (dnnl().engine, std::ptr::null_mut());
         let (mut f, mut bd, mut bw) = (null, null, null);
         // SAFETY: valid descriptors and engine; no attributes.
         unsafe {
@@ -445,10 +395,10 @@ impl Fc {
                     &mut f,
                     e,
                     ffi::FORWARD_TRAINING,
-                    src.0,
-                    any_w.0,
-                    bias.0,
-                    dst.0,
+                    d.src.0,
+                    d.any_w.0,
+                    d.bias.0,
+                    d.dst.0,
                     null,
                 ),
                 "inner_product_forward_primitive_desc_create",
@@ -456,42 +406,35 @@ impl Fc {
             let f = Pd(f);
             check(
                 (a.inner_product_backward_data_primitive_desc_create)(
-                    &mut bd, e, diff_src.0, any_w.0, diff_dst.0, f.0, null,
+                    &mut bd,
+                    e,
+                    d.diff_src.0,
+                    d.any_w.0,
+                    d.diff_dst.0,
+                    f.0,
+                    null,
                 ),
                 "inner_product_backward_data_primitive_desc_create",
             )?;
             let bd = Pd(bd);
             check(
                 (a.inner_product_backward_weights_primitive_desc_create)(
-                    &mut bw, e, src.0, any_dw.0, bias.0, diff_dst.0, f.0, null,
+                    &mut bw,
+                    e,
+                    d.src.0,
+                    d.any_dw.0,
+                    d.bias.0,
+                    d.diff_dst.0,
+                    f.0,
+                    null,
                 ),
                 "inner_product_backward_weights_primitive_desc_create",
             )?;
-            let bw = Pd(bw);
-            let fwd_w = query(&f, ffi::QUERY_WEIGHTS_MD)?;
-            let bwd_data_w = query(&bd, ffi::QUERY_WEIGHTS_MD)?;
-            let diff_w = query(&bw, ffi::QUERY_DIFF_WEIGHTS_MD)?;
-            Ok(Fc {
-                to_fwd_w: reorder(&user_w, &fwd_w)?,
-                to_bwd_data_w: reorder(&user_w, &bwd_data_w)?,
-                from_diff_w: reorder(&diff_w, &user_w)?,
-                fwd: prim(&f)?,
-                bwd_data: prim(&bd)?,
-                bwd_w: prim(&bw)?,
-                src,
-                dst,
-                diff_dst,
-                diff_src,
-                bias,
-                user_w,
-                fwd_w,
-                bwd_data_w,
-                diff_w,
-                size: (ic, oc),
-            })
+            Layer::from(d, f, bd, Pd(bw), (oc * ic, oc))
         }
     }
 
+    /// `w` (the parameters' layout) in the layout `to` reorders it into.
     fn weights(&self, w: &[f32], to: &Prim, layout: &Md) -> Result<Buf, String> {
         let mut out = Buf::new(size_of(layout));
         let src = w.as_ptr() as *mut c_void;
@@ -499,7 +442,7 @@ impl Fc {
         Ok(out)
     }
 
-    /// `y = x w + b`.
+    /// `y = layer(x) + b`.
     fn forward(&self, x: &Input, w: &[f32], b: &[f32], y: &mut [f32]) -> Result<(), String> {
         let mut wf = self.weights(w, &self.to_fwd_w, &self.fwd_w)?;
         exec(
@@ -513,7 +456,7 @@ impl Fc {
         )
     }
 
-    /// `dx = dy w^T`.
+    /// The input gradient `dx` (float32) of the output gradient `dy`.
     fn backward_data(&self, dy: &Input, w: &[f32], dx: &mut [f32]) -> Result<(), String> {
         let mut wb = self.weights(w, &self.to_bwd_data_w, &self.bwd_data_w)?;
         exec(
@@ -526,11 +469,12 @@ impl Fc {
         )
     }
 
-    /// Weight (`[in, out]`) and bias gradients.
+    /// Weight (the parameters' layout) and bias gradients from input `x` and output gradient
+    /// `dy`.
     fn backward_weights(&self, x: &Input, dy: &Input) -> Result<(Vec<f32>, Vec<f32>), String> {
-        let (ic, oc) = self.size;
+        let (weights, bias) = self.sizes;
         let mut dw = Buf::new(size_of(&self.diff_w));
-        let mut db = vec![0.0f32; oc];
+        let mut db = vec![0.0f32; bias];
         exec(
             &self.bwd_w,
             &[
@@ -540,20 +484,16 @@ impl Fc {
                 (ffi::ARG_DIFF_BIAS, &self.bias, db.as_mut_ptr().cast()),
             ],
         )?;
-        let mut w = vec![0.0f32; ic * oc];
-        exec(
-            &self.from_diff_w,
-            &[
-                (ffi::ARG_SRC, &self.diff_w, dw.ptr()),
-                (ffi::ARG_DST, &self.user_w, w.as_mut_ptr().cast()),
-            ],
-        )?;
+        let mut w = vec![0.0f32; weights];
+        let to = (ffi::ARG_DST, &self.user_w, w.as_mut_ptr().cast());
+        exec(&self.from_diff_w, &[(ffi::ARG_SRC, &self.diff_w, dw.ptr()), to])?;
         Ok((w, db))
     }
 }
 
-/// The three convolutions and the head's hidden layer for one batch size.
-struct Layers([Conv; 3], Fc);
+/// The three convolutions (with their geometry) and the head's hidden layer for one batch
+/// size.
+struct Layers([(Geometry, Layer); 3], Layer);
 
 // SAFETY: oneDNN primitives and descriptors are immutable once created and may be used from
 // any thread; every execution goes through the one stream under its mutex ([`exec`]).
@@ -661,13 +601,10 @@ impl Net {
             return Ok(l.clone());
         }
         let [g1, g2, g3] = geometries(self.c);
+        let conv = |g| Ok::<_, String>((g, Layer::conv(g, n, self.precision)?));
         let l = Arc::new(Layers(
-            [
-                Conv::new(g1, n, self.precision)?,
-                Conv::new(g2, n, self.precision)?,
-                Conv::new(g3, n, self.precision)?,
-            ],
-            Fc::new(n, self.features(), self.hidden, self.precision)?,
+            [conv(g1)?, conv(g2)?, conv(g3)?],
+            Layer::inner_product(n, self.features(), self.hidden, self.precision)?,
         ));
         cache.insert(n, l.clone());
         Ok(l)
@@ -701,7 +638,7 @@ impl Net {
                 }
             }
         }
-        for (l, conv) in layers.0.iter().enumerate() {
+        for (l, (_, conv)) in layers.0.iter().enumerate() {
             let w = get(p, &format!("encoder.conv{}.weight", l + 1));
             let bias = get(p, &format!("encoder.conv{}.bias", l + 1));
             let mut y = std::mem::take(&mut acts.h[l]);
@@ -822,10 +759,9 @@ impl Net {
         // gradient, then (unless the layer below is frozen) its input gradient.
         for l in (frozen.conv_layers..3).rev() {
             relu_mask(&mut dy, &acts.h[l]);
-            let conv = &layers.0[l];
+            let (g, conv) = &layers.0[l];
             let dy_in = input(&dy, self.precision);
             let (w, b) = conv.backward_weights(&acts.input(l, self.precision, false), &dy_in)?;
-            let g = conv.g;
             put(&format!("encoder.conv{}.weight", l + 1), vec![g.cout, g.cin, g.k, g.k], w);
             put(&format!("encoder.conv{}.bias", l + 1), vec![g.cout], b);
             if l > frozen.conv_layers {
@@ -838,45 +774,6 @@ impl Net {
         let q = acts.q.clone();
         self.give_back(n, acts);
         Ok((q, grads))
-    }
-}
-
-/// `C[m, n] = A[m, k] B[k, n]` on this thread (the output layer's products are small, and
-/// handing them to other threads costs more than they do); `a_t`: A stored `[k, m]`; `b_t`: B
-/// stored `[n, k]`.
-#[allow(clippy::too_many_arguments)]
-fn mm(m: usize, n: usize, k: usize, c: &mut [f32], a: &[f32], a_t: bool, b: &[f32], b_t: bool) {
-    assert!(c.len() >= m * n && a.len() >= m * k && b.len() >= k * n, "gemm operands too small");
-    if m == 0 || n == 0 || k == 0 {
-        c[..m * n].fill(0.0);
-        return;
-    }
-    let (a_rs, a_cs) = if a_t { (1, m as isize) } else { (k as isize, 1) };
-    let (b_rs, b_cs) = if b_t { (1, k as isize) } else { (n as isize, 1) };
-    let par = gemm::Parallelism::None;
-    // SAFETY: the strides address exactly the m*k, k*n and m*n elements checked above.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            c.as_mut_ptr(),
-            1,
-            n as isize,
-            false,
-            a.as_ptr(),
-            a_cs,
-            a_rs,
-            b.as_ptr(),
-            b_cs,
-            b_rs,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            par,
-        )
     }
 }
 
