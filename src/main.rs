@@ -517,15 +517,15 @@ fn train(
     if !ignore_memory {
         curriculum::resources::check_memory(&plan)?;
     }
+    // Measured before anything is written: an estimate that fails leaves no run behind.
+    let runs = seeds.as_ref().map_or(1, Vec::len);
+    let estimate = if no_estimate { None } else { Some(time_estimate(&plan, runs)?) };
     if let Some(seeds) = seeds {
         let path =
             out.unwrap_or_else(|| checkpoints_root().join(run::RunDir::dated_name(&plan.name)));
         let group = curriculum::group::Group::create(&path, &plan, &seeds)?;
         println!("seed group `{}` seeds {seeds:?} -> {}", plan.name, path.display());
-        print!("{}", plan.describe());
-        if !no_estimate {
-            print_time_estimate(&plan, seeds.len())?;
-        }
+        print!("{}{}", plan.describe(), estimate.unwrap_or_default());
         return train_group(&group, &plan);
     }
     let run_dir = match out {
@@ -533,18 +533,15 @@ fn train(
         None => run::RunDir::create(&checkpoints_root(), &plan)?,
     };
     println!("run `{}` seed {} -> {}", plan.name, plan.seed, run_dir.path.display());
-    print!("{}", plan.describe());
-    if !no_estimate {
-        print_time_estimate(&plan, 1)?;
-    }
+    print!("{}{}", plan.describe(), estimate.unwrap_or_default());
     install_signal_handlers();
     let result = run::train(&plan, &run_dir, &mut Terminal::new(), &STOP);
     finish_run(result, &run_dir.path)
 }
 
-/// Measures a few steps and updates of every stage and prints the whole curriculum's
-/// estimated wall-clock time on this machine (`runs` of it one after another).
-fn print_time_estimate(plan: &curriculum::Plan, runs: usize) -> anyhow::Result<()> {
+/// Measures a few steps and updates of every stage and says the whole curriculum's estimated
+/// wall-clock time on this machine (`runs` of it one after another), as lines to print.
+fn time_estimate(plan: &curriculum::Plan, runs: usize) -> anyhow::Result<String> {
     use curriculum::estimate::{estimate_time, human_duration};
     let e = estimate_time(plan)?;
     let stages: Vec<String> =
@@ -556,19 +553,19 @@ fn print_time_estimate(plan: &curriculum::Plan, runs: usize) -> anyhow::Result<(
     };
     let runs_note =
         if runs > 1 { format!(" a run, {runs} runs one after another") } else { String::new() };
-    println!(
-        "  time: {}{}{runs_note} on this machine ({}{zero_shot}; measured in {:.0} s)",
+    let mut text = format!(
+        "  time: {}{}{runs_note} on this machine ({}{zero_shot}; measured in {:.0} s)\n",
         if e.lower_bound() { "at least " } else { "about " },
         human_duration(e.total_s()),
         stages.join(", "),
         e.measured_in_s,
     );
     if e.random_lengths() {
-        println!(
-            "        (episodes counted at random play's length; trained agents often play longer)"
+        text.push_str(
+            "        (episodes counted at random play's length; trained agents often play longer)\n",
         );
     }
-    Ok(())
+    Ok(text)
 }
 
 fn train_group(
