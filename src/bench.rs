@@ -311,6 +311,30 @@ fn learner_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Resul
         fields.push(("ratio", format!("{:.2}", median_min(act_ratios).0)));
     }
     report(&Figure::new("act16_ms", &fields));
+    // Acting on oneDNN: the learner's own forward over the 16 observations.
+    for (_, learner, agent) in agents
+        .iter_mut()
+        .filter(|(b, l, _)| matches!(l, LearnerKind::Onednn(_)) && *b == cfg.batches[0])
+    {
+        let mut times = Vec::new();
+        for i in 0..cfg.iters + 2 {
+            let t = Instant::now();
+            agent.act(&obs, &head, 0.0);
+            if i >= 2 {
+                times.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        let (m, min) = median_min(times);
+        report(&Figure::new(
+            "act16_ms",
+            &[
+                ("learner", learner_name(*learner).into()),
+                ("median", format!("{m:.2}")),
+                ("min", format!("{min:.2}")),
+                ("vs_host", format!("{:.2}", m / med)),
+            ],
+        ));
+    }
     Ok(())
 }
 
