@@ -28,6 +28,33 @@ fn states(data: &[u8], net: &crate::model::QNetworkConfig, device: &Device) -> I
     Input::from_u8(data, net.frame_difference, patches, device)
 }
 
+/// The (Double) DQN target `r + gamma^m * Q_target(s', a*)`, `a*` the greedy legal action of
+/// the online network's `online_next` (Double DQN) or of the target's own `qt`.
+fn td_targets(
+    batch: &Batch,
+    qt: &[f32],
+    online_next: Option<&[f32]>,
+    masks: &[bool],
+    a: usize,
+) -> Vec<f32> {
+    let pick = greedy(online_next.unwrap_or(qt), masks, a);
+    (0..batch.len()).map(|i| batch.rewards[i] + batch.discounts[i] * qt[i * a + pick[i]]).collect()
+}
+
+/// The host learners' loss gradient: sample `i`'s importance-weighted Huber gradient on its
+/// taken action, the batch mean included.
+fn huber_grad<'a>(
+    batch: &'a Batch,
+    y: &'a [f32],
+    delta: f32,
+) -> impl Fn(usize, &[f32], &mut [f32]) + Sync + 'a {
+    let b = y.len() as f32;
+    move |i, q, dq| {
+        let act = batch.actions[i] as usize;
+        dq[act] = batch.weights[i] * (q[act] - y[i]).clamp(-delta, delta) / b;
+    }
+}
+
 /// What a host-weights update measured: TD errors of the taken actions against `y`, the
 /// importance-weighted Huber loss, the mean Q-value (`grad_norm` is the optimizer's to fill).
 fn td_stats(q: &[f32], y: &[f32], batch: &Batch, a: usize, delta: f32) -> UpdateStats {
@@ -148,19 +175,10 @@ impl Agent {
             let o = host::Net::with_conv(online, &self.net, &conv);
             // Target: r + gamma^m * Q_target(s', argmax over legal actions).
             let qt = host::Net::new(target, &self.net).forward(ws, &batch.next_states, b);
-            let pick = if self.dqn.double_dqn {
-                greedy(&o.forward(ws, &batch.next_states, b), masks, a)
-            } else {
-                greedy(&qt, masks, a)
-            };
-            let y: Vec<f32> = (0..b)
-                .map(|i| batch.rewards[i] + batch.discounts[i] * qt[i * a + pick[i]])
-                .collect();
-            let (q, grads) = o.forward_backward(ws, &batch.states, b, frozen, |i, q, dq| {
-                let td = q[batch.actions[i] as usize] - y[i];
-                dq[batch.actions[i] as usize] =
-                    batch.weights[i] * td.clamp(-delta, delta) / b as f32;
-            });
+            let online_next = self.dqn.double_dqn.then(|| o.forward(ws, &batch.next_states, b));
+            let y = td_targets(&batch, &qt, online_next.as_deref(), masks, a);
+            let grad = huber_grad(&batch, &y, delta);
+            let (q, grads) = o.forward_backward(ws, &batch.states, b, frozen, grad);
             (q, y, grads)
         };
         let grads: Grads = grads.into_iter().map(|(k, t)| (k, t.data)).collect();
@@ -176,24 +194,13 @@ impl Agent {
         let frozen = host::Frozen { conv_layers: self.frozen_conv_layers, head: self.frozen_head };
         let delta = self.dqn.huber_delta;
         let fail = |e: String| -> ! { panic!("oneDNN learner: {e}") };
-        let qt = net.forward(target, &batch.next_states, b).unwrap_or_else(|e| fail(e));
-        let pick = if self.dqn.double_dqn {
-            greedy(
-                &net.forward(online, &batch.next_states, b).unwrap_or_else(|e| fail(e)),
-                masks,
-                a,
-            )
-        } else {
-            greedy(&qt, masks, a)
-        };
-        let y: Vec<f32> =
-            (0..b).map(|i| batch.rewards[i] + batch.discounts[i] * qt[i * a + pick[i]]).collect();
+        let forward = |p| net.forward(p, &batch.next_states, b).unwrap_or_else(|e| fail(e));
+        let qt = forward(target);
+        let online_next = self.dqn.double_dqn.then(|| forward(online));
+        let y = td_targets(&batch, &qt, online_next.as_deref(), masks, a);
+        let grad = huber_grad(&batch, &y, delta);
         let (q, grads) = net
-            .forward_backward(online, &batch.states, b, frozen, |i, q, dq| {
-                let td = q[batch.actions[i] as usize] - y[i];
-                dq[batch.actions[i] as usize] =
-                    batch.weights[i] * td.clamp(-delta, delta) / b as f32;
-            })
+            .forward_backward(online, &batch.states, b, frozen, grad)
             .unwrap_or_else(|e| fail(e));
         let grads: Grads = grads.into_iter().map(|(k, t)| (k, t.data)).collect();
         (td_stats(&q, &y, &batch, a, delta), grads)

@@ -290,7 +290,29 @@ multiversion! {
         }
     }
 }
-fn add_bias(x: &mut [f32], bias: &[f32]) {
+/// The dueling head's `Q = V + A - mean(A)` on each row of `q` (holding `A`), with `V` from
+/// the hidden rows `h4` through the value stream `vw`, `vb`.
+pub(crate) fn dueling_combine(q: &mut [f32], h4: &[f32], vw: &[f32], vb: &[f32], a: usize) {
+    for (row, hrow) in q.chunks_exact_mut(a).zip(h4.chunks_exact(vw.len())) {
+        let v = vb[0] + hrow.iter().zip(vw).map(|(x, w)| x * w).sum::<f32>();
+        let mean = row.iter().sum::<f32>() / a as f32;
+        row.iter_mut().for_each(|x| *x += v - mean);
+    }
+}
+
+/// From `dQ` rows in `da` to the heads' gradients: `dV = sum(dQ)` into `dv`, and with a dueling
+/// head `dA = dQ - mean(dQ)` in place (Q = V + A - mean(A)).
+pub(crate) fn dueling_split(da: &mut [f32], dv: &mut [f32], a: usize, dueling: bool) {
+    for (row, v) in da.chunks_exact_mut(a).zip(dv.iter_mut()) {
+        let sum: f32 = row.iter().sum();
+        *v = sum;
+        if dueling {
+            row.iter_mut().for_each(|x| *x -= sum / a as f32);
+        }
+    }
+}
+
+pub(crate) fn add_bias(x: &mut [f32], bias: &[f32]) {
     for row in x.chunks_exact_mut(bias.len()) {
         for (v, &b) in row.iter_mut().zip(bias) {
             *v += b;
@@ -311,7 +333,7 @@ multiversion! {
         }
     }
 }
-fn col_sums(d: &[f32], db: &mut [f32]) {
+pub(crate) fn col_sums(d: &[f32], db: &mut [f32]) {
     let n = db.len();
     for row in d.chunks_exact(n) {
         for (g, &v) in db.iter_mut().zip(row) {
@@ -599,11 +621,7 @@ impl<'a> Net<'a> {
         gemm(n, a, h, s.q, s.h4, false, self.out_w, false);
         add_bias(s.q, self.out_b);
         if let Some((vw, vb)) = self.value {
-            for (row, hrow) in s.q.chunks_exact_mut(a).zip(s.h4.chunks_exact(h)) {
-                let v = vb[0] + hrow.iter().zip(vw).map(|(x, w)| x * w).sum::<f32>();
-                let mean = row.iter().sum::<f32>() / a as f32;
-                row.iter_mut().for_each(|x| *x += v - mean);
-            }
+            dueling_combine(s.q, s.h4, vw, vb, a);
         }
     }
 
@@ -685,14 +703,7 @@ impl<'a> Net<'a> {
                 for (j, (q, d)) in s.q.chunks_exact(a).zip(s.da.chunks_exact_mut(a)).enumerate() {
                     loss_grad(s.from + j, q, d);
                 }
-                // Dueling: Q = V + A - mean(A), so dA = dQ - mean(dQ) and dV = sum(dQ).
-                for (row, v) in s.da.chunks_exact_mut(a).zip(s.dv.iter_mut()) {
-                    let sum: f32 = row.iter().sum();
-                    *v = sum;
-                    if dueling {
-                        row.iter_mut().for_each(|x| *x -= sum / a as f32);
-                    }
-                }
+                dueling_split(s.da, s.dv, a, dueling);
                 self.backward_share(&obs, &mut s, frozen)
             })
             .collect();

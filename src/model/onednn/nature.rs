@@ -15,7 +15,7 @@ use super::ffi::{self, Handle};
 use super::{Onednn, Precision, check};
 use crate::env::{FRAME_SIDE, STACK};
 use crate::model::QNetworkConfig;
-use crate::model::host::{Frozen, gemm as mm};
+use crate::model::host::{self, Frozen, gemm as mm};
 use crate::model::params::{HostTensor, NamedParams};
 
 /// One convolution's geometry.
@@ -517,6 +517,13 @@ pub fn supports(config: &QNetworkConfig) -> bool {
     crate::model::host::supports(config) && !config.frame_difference
 }
 
+/// Each convolution's weight and bias paths.
+const CONV_PATHS: [(&str, &str); 3] = [
+    ("encoder.conv1.weight", "encoder.conv1.bias"),
+    ("encoder.conv2.weight", "encoder.conv2.bias"),
+    ("encoder.conv3.weight", "encoder.conv3.bias"),
+];
+
 fn get<'a>(p: &'a NamedParams, path: &str) -> &'a [f32] {
     &p.get(path).unwrap_or_else(|| panic!("parameter {path} missing")).data
 }
@@ -639,8 +646,7 @@ impl Net {
             }
         }
         for (l, (_, conv)) in layers.0.iter().enumerate() {
-            let w = get(p, &format!("encoder.conv{}.weight", l + 1));
-            let bias = get(p, &format!("encoder.conv{}.bias", l + 1));
+            let (w, bias) = (get(p, CONV_PATHS[l].0), get(p, CONV_PATHS[l].1));
             let mut y = std::mem::take(&mut acts.h[l]);
             conv.forward(&acts.input(l, self.precision, true), w, bias, &mut y)?;
             y.iter_mut().for_each(|v| *v = v.max(0.0));
@@ -661,14 +667,10 @@ impl Net {
         h4.iter_mut().for_each(|v| *v = v.max(0.0));
         acts.h4 = h4;
         mm(n, a, h, &mut acts.q, &acts.h4, false, get(p, "head.out.weight"), false);
-        bias_rows(&mut acts.q, get(p, "head.out.bias"));
+        host::add_bias(&mut acts.q, get(p, "head.out.bias"));
         if self.dueling {
             let (vw, vb) = (get(p, "head.value.weight"), get(p, "head.value.bias"));
-            for (row, hrow) in acts.q.chunks_exact_mut(a).zip(acts.h4.chunks_exact(h)) {
-                let v = vb[0] + hrow.iter().zip(vw).map(|(x, w)| x * w).sum::<f32>();
-                let mean = row.iter().sum::<f32>() / a as f32;
-                row.iter_mut().for_each(|x| *x += v - mean);
-            }
+            host::dueling_combine(&mut acts.q, &acts.h4, vw, vb, a);
         }
         Ok(acts)
     }
@@ -699,14 +701,7 @@ impl Net {
         for (j, (q, d)) in acts.q.chunks_exact(a).zip(da.chunks_exact_mut(a)).enumerate() {
             loss_grad(j, q, d);
         }
-        // Dueling: Q = V + A - mean(A), so dA = dQ - mean(dQ) and dV = sum(dQ).
-        for (row, v) in da.chunks_exact_mut(a).zip(dv.iter_mut()) {
-            let sum: f32 = row.iter().sum();
-            *v = sum;
-            if self.dueling {
-                row.iter_mut().for_each(|x| *x -= sum / a as f32);
-            }
-        }
+        host::dueling_split(&mut da, &mut dv, a, self.dueling);
         let mut grads = NamedParams::new();
         let mut put = |path: &str, shape: Vec<usize>, data: Vec<f32>| {
             grads.insert(path.to_string(), HostTensor { shape, data });
@@ -729,7 +724,9 @@ impl Net {
             let mut out_w = vec![0.0f32; h * a];
             mm(h, a, n, &mut out_w, &acts.h4, true, &da, false);
             put("head.out.weight", vec![h, a], out_w);
-            put("head.out.bias", vec![a], col_sums(&da, a));
+            let mut out_b = vec![0.0f32; a];
+            host::col_sums(&da, &mut out_b);
+            put("head.out.bias", vec![a], out_b);
             if self.dueling {
                 let mut vw = vec![0.0f32; h];
                 for (hrow, &v) in acts.h4.chunks_exact(h).zip(&dv) {
@@ -762,11 +759,11 @@ impl Net {
             let (g, conv) = &layers.0[l];
             let dy_in = input(&dy, self.precision);
             let (w, b) = conv.backward_weights(&acts.input(l, self.precision, false), &dy_in)?;
-            put(&format!("encoder.conv{}.weight", l + 1), vec![g.cout, g.cin, g.k, g.k], w);
-            put(&format!("encoder.conv{}.bias", l + 1), vec![g.cout], b);
+            put(CONV_PATHS[l].0, vec![g.cout, g.cin, g.k, g.k], w);
+            put(CONV_PATHS[l].1, vec![g.cout], b);
             if l > frozen.conv_layers {
                 let mut dx = vec![0.0f32; acts.h[l - 1].len()];
-                let weights = get(p, &format!("encoder.conv{}.weight", l + 1));
+                let weights = get(p, CONV_PATHS[l].0);
                 conv.backward_data(&dy_in, weights, &mut dx)?;
                 dy = dx;
             }
@@ -777,26 +774,12 @@ impl Net {
     }
 }
 
-fn bias_rows(x: &mut [f32], bias: &[f32]) {
-    for row in x.chunks_exact_mut(bias.len()) {
-        row.iter_mut().zip(bias).for_each(|(v, &b)| *v += b);
-    }
-}
-
 fn relu_mask(dh: &mut [f32], h: &[f32]) {
     dh.iter_mut().zip(h).for_each(|(d, &v)| {
         if v <= 0.0 {
             *d = 0.0
         }
     });
-}
-
-fn col_sums(d: &[f32], cols: usize) -> Vec<f32> {
-    let mut s = vec![0.0f32; cols];
-    for row in d.chunks_exact(cols) {
-        s.iter_mut().zip(row).for_each(|(g, &v)| *g += v);
-    }
-    s
 }
 
 #[cfg(test)]
