@@ -105,7 +105,7 @@ fn float32_q_values_and_gradients_equal_the_host_learners() {
 fn bfloat16_gradients_are_the_host_learners_within_bfloat16_rounding() {
     // bfloat16 keeps 8 bits of mantissa (relative rounding 2^-9 = 0.2% per operand); the
     // gradients of conv1 pass through three bfloat16 backward products (measured on AMX:
-    // 2-6% for the convolutions, 0.1-2% for the head), and stay within 8%
+    // 2-6% for the convolutions, 0.02-2% for the head), and stay within 8%
     // of float32's (L2 over each parameter).
     let dqn = DqnConfig { batch_size: 32, ..DqnConfig::preset(Preset::Nature) };
     check(QNetworkConfig::new(), dqn, Precision::Bf16, 0, 0.08);
