@@ -52,7 +52,7 @@ fn main() -> anyhow::Result<()> {
                 }
             })
             .collect();
-        let name = uga::env::games::display_name(game);
+        let name = uga::env::spec::display_name(game);
         let title = format!("MinAtar/{name}: uga against MinAtar's own DQN");
         let (svg, png) =
             xy_plot(&title, ("frames", "training return (mean, 95% CI)"), &series, &[]);

@@ -7,8 +7,12 @@
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
-use uga::curriculum::{self, run};
+use uga::curriculum;
+
+use uga::run_dir::RunDir;
+
 use uga::evaluation::evaluate;
+use uga::train;
 
 fn main() -> anyhow::Result<()> {
     // A curriculum is a file; `parse` validates text the same way `load` validates a file.
@@ -16,8 +20,8 @@ fn main() -> anyhow::Result<()> {
     print!("{}", plan.describe());
 
     let out = std::env::temp_dir().join(format!("uga-toy-transfer-{}", std::process::id()));
-    let run_dir = run::RunDir::create_at(&out, &plan)?;
-    let summary = run::train(&plan, &run_dir, &mut run::Quiet, &AtomicBool::new(false))?;
+    let run_dir = RunDir::create_at(&out, &plan)?;
+    let summary = train::train(&plan, &run_dir, &mut train::Quiet, &AtomicBool::new(false))?;
 
     // Load any stage's agent and play with it.
     let device = uga::agent::device("flex")?;

@@ -424,7 +424,7 @@ fn rehearsal_figures(
         let mut times = Vec::new();
         for _ in 0..cfg.iters.max(5) {
             let t = Instant::now();
-            let batch = crate::curriculum::run::sample_mixed(memories, sizes, 0.4, &mut rng);
+            let batch = crate::train::sample_mixed(memories, sizes, 0.4, &mut rng);
             std::hint::black_box(batch.expect("the memories hold enough"));
             times.push(t.elapsed().as_secs_f64() * 1e3);
         }
@@ -640,7 +640,9 @@ fn learner_name(l: LearnerKind) -> &'static str {
 /// from the environments' reset to the last step (not building the agent or envs, nor writing
 /// the final checkpoint).
 pub fn train_sps(game: &str, steps: u64, precision: Precision) -> Result<f64> {
-    use crate::curriculum::{self, run};
+    use crate::curriculum;
+    use crate::run_dir::RunDir;
+    use crate::train;
     let precision = match precision {
         Precision::F32 => "f32",
         Precision::Bf16 => "bf16",
@@ -652,16 +654,17 @@ pub fn train_sps(game: &str, steps: u64, precision: Precision) -> Result<f64> {
     let plan = curriculum::parse(&toml, std::path::Path::new("<bench>"), 1.0)?;
     let dir = std::env::temp_dir().join(format!("uga-bench-train-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let run_dir = run::RunDir::create_at(&dir, &plan)?;
+    let run_dir = RunDir::create_at(&dir, &plan)?;
     /// Keeps the loop's own steps/s, reported after every vector step.
     struct LoopRate(f64);
-    impl run::Observer for LoopRate {
-        fn progress(&mut self, p: &run::Progress) {
+    impl train::Observer for LoopRate {
+        fn progress(&mut self, p: &train::Progress) {
             self.0 = p.steps_per_s;
         }
     }
     let mut rate = LoopRate(0.0);
-    let result = run::train(&plan, &run_dir, &mut rate, &std::sync::atomic::AtomicBool::new(false));
+    let result =
+        train::train(&plan, &run_dir, &mut rate, &std::sync::atomic::AtomicBool::new(false));
     let _ = std::fs::remove_dir_all(&dir);
     result?;
     Ok(rate.0)

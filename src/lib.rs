@@ -9,12 +9,20 @@
 //! - [`model`]: the Q-network (`encoder`, `head`) and parameters by name.
 //! - [`agent`]: the DQN agent: config and presets, replay memory, learner, optimizer.
 //! - [`checkpoint`]: saving, resuming and partial loading (transfer), encoder export.
-//! - [`curriculum`]: the TOML format, its validation into a plan, and the training run.
-//! - [`evaluation`]: playing an agent for scores, human-normalized scores.
-//! - [`reporting`]: episode logs, tables and transfer metrics.
+//! - [`curriculum`]: the TOML format and its validation into a plan (text -> [`curriculum::Plan`]).
+//! - [`run_dir`]: run directories and their files (the episode log, seed groups), which the
+//!   layers above share.
+//! - [`evaluation`]: playing an agent for scores, human-normalized scores, the evaluation
+//!   matrix's metrics, statistics.
+//! - [`train`]: the trainer, stage after stage, in named phases.
+//! - [`reporting`]: tables, figures, transfer metrics and TensorBoard files from run directories.
 //! - [`names`]: names from files and flags checked, values quoted, before they reach a file
 //!   name or a script.
 //! - [`sweep`]: many runs (seeds x grid values) launched locally or as a Slurm job array.
+//! - [`bench`]: `uga bench`'s measurements.
+//!
+//! Each layer imports only the ones listed before it (`bench` aside, which measures them
+//! all); `src/cli/` is the binary's, one file per command.
 
 pub mod agent;
 pub mod bench;
@@ -28,8 +36,10 @@ pub mod model;
 pub mod names;
 pub(crate) mod problems;
 pub mod reporting;
+pub mod run_dir;
 mod simd;
 pub mod sweep;
+pub mod train;
 
 pub use error::{Error, Result};
 

@@ -79,7 +79,7 @@ fn train_then_zero_shot_then_resume() {
     ] {
         assert!(run.join(f).exists(), "{f} missing");
     }
-    let records = uga::reporting::read_log(&run.join("episodes.jsonl")).unwrap();
+    let records = uga::run_dir::read_log(&run.join("episodes.jsonl")).unwrap();
     assert!(
         records.iter().any(|r| r.game == "ToyCatch")
             && records.iter().any(|r| r.game == "ToyDodge")
@@ -131,7 +131,7 @@ fn train_then_zero_shot_then_resume() {
     // Resuming a finished run re-evaluates and keeps the log as it was.
     let out = uga().arg("resume").arg(&run).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    assert_eq!(uga::reporting::read_log(&run.join("episodes.jsonl")).unwrap(), records);
+    assert_eq!(uga::run_dir::read_log(&run.join("episodes.jsonl")).unwrap(), records);
 
     // A missing checkpoint is a clear error.
     let out = uga().args(["eval", "nope.safetensors", "ToyShoot"]).output().unwrap();

@@ -4,9 +4,13 @@
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
-use uga::curriculum::{self, run};
+use uga::curriculum;
+
+use uga::run_dir::RunDir;
+
 use uga::evaluation::continual::{Matrix, Metrics};
-use uga::reporting::EpisodeRecord;
+use uga::run_dir::EpisodeRecord;
+use uga::train;
 
 const THREE: &str = r#"
 name = "three"
@@ -130,8 +134,8 @@ fn metrics_on_a_hand_made_matrix() {
 fn sequential_toy_training_forgets_the_first_game() {
     let plan = curriculum::load(Path::new("curricula/toy_sequential.toml"), 0.75).unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let rd = run::RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
-    run::train(&plan, &rd, &mut run::Quiet, &AtomicBool::new(false)).unwrap();
+    let rd = RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
+    train::train(&plan, &rd, &mut train::Quiet, &AtomicBool::new(false)).unwrap();
     let csv = std::fs::read_to_string(rd.path.join("eval_matrix.csv")).unwrap();
     assert_eq!(csv.lines().count(), 1 + 3, "a header and one row per stage:\n{csv}");
     let header = csv.lines().next().unwrap();
@@ -165,7 +169,7 @@ struct StopAt<'a> {
     stop: &'a AtomicBool,
 }
 
-impl run::Observer for StopAt<'_> {
+impl train::Observer for StopAt<'_> {
     fn notice(&mut self, message: &str) {
         if message.starts_with(self.seed) {
             self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
@@ -175,7 +179,7 @@ impl run::Observer for StopAt<'_> {
 
 #[test]
 fn a_seed_group_resumes_after_an_interrupt_and_reports_across_seeds() {
-    use uga::curriculum::group::{Group, parse_seeds};
+    use uga::run_dir::{Group, parse_seeds};
     assert_eq!(parse_seeds("0-2,7").unwrap(), [0, 1, 2, 7]);
     assert!(
         parse_seeds("3-1").is_err() && parse_seeds("1,1").is_err() && parse_seeds("x").is_err()
@@ -190,18 +194,21 @@ fn a_seed_group_resumes_after_an_interrupt_and_reports_across_seeds() {
     let path = dir.path().join("group");
     let group = Group::create(&path, &plan, &[0, 1, 2]).unwrap();
     let stop = AtomicBool::new(false);
-    let err = group.train(&plan, &mut StopAt { seed: "seed 1", stop: &stop }, &stop).unwrap_err();
+    let err = train::train_group(&group, &plan, &mut StopAt { seed: "seed 1", stop: &stop }, &stop)
+        .unwrap_err();
     assert!(matches!(err, uga::Error::Interrupted), "{err}");
-    assert!(run::is_finished(&path.join("s0")) && !run::is_finished(&path.join("s1")));
+    assert!(
+        uga::run_dir::is_finished(&path.join("s0")) && !uga::run_dir::is_finished(&path.join("s1"))
+    );
     assert!(!path.join("s2").exists(), "the third seed had not started");
 
     let group = Group::open(&path).unwrap().expect("a group");
     let stop = AtomicBool::new(false);
-    group.train(&group.plan().unwrap(), &mut run::Quiet, &stop).unwrap();
+    train::train_group(&group, &group.plan().unwrap(), &mut train::Quiet, &stop).unwrap();
     let latest = std::fs::read_to_string(dir.path().join("LATEST")).unwrap();
     assert_eq!(latest, "group/s2", "zero-shot finds the group's newest run");
     for s in ["s0", "s1", "s2"] {
-        assert!(run::is_finished(&path.join(s)), "{s} finished");
+        assert!(uga::run_dir::is_finished(&path.join(s)), "{s} finished");
         let plan: uga::curriculum::Plan =
             serde_json::from_str(&std::fs::read_to_string(path.join(s).join("plan.json")).unwrap())
                 .unwrap();
@@ -228,10 +235,10 @@ fn a_seed_group_resumes_after_an_interrupt_and_reports_across_seeds() {
 }
 
 /// Records every progress report.
-struct Record(Vec<run::Progress>);
+struct Record(Vec<train::Progress>);
 
-impl run::Observer for Record {
-    fn progress(&mut self, p: &run::Progress) {
+impl train::Observer for Record {
+    fn progress(&mut self, p: &train::Progress) {
         self.0.push(p.clone());
     }
 }
@@ -245,9 +252,9 @@ fn progress_covers_the_whole_curriculum() {
         curriculum::parse(&format!("eval_games = \"stage\"\n{tiny}"), Path::new("p.toml"), 1.0)
             .unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let rd = run::RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
+    let rd = RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
     let mut seen = Record(Vec::new());
-    run::train(&plan, &rd, &mut seen, &AtomicBool::new(false)).unwrap();
+    train::train(&plan, &rd, &mut seen, &AtomicBool::new(false)).unwrap();
     let runs: Vec<f64> =
         seen.0.iter().map(|p| p.run_done.expect("step budgets are known")).collect();
     assert!(runs.windows(2).all(|w| w[0] <= w[1] + 1e-12), "never goes back: {runs:?}");

@@ -185,7 +185,7 @@ fn the_ewc_curriculum_runs_its_quick_look_and_a_too_small_budget_is_refused_up_f
     let all =
         format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success(), "{all}");
-    assert!(uga::curriculum::run::is_finished(&dir.path().join("run")), "{all}");
+    assert!(uga::run_dir::is_finished(&dir.path().join("run")), "{all}");
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_uga"))
         .args([
             "train",

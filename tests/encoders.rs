@@ -139,13 +139,15 @@ episodes = 2
 #[test]
 fn a_curriculum_trains_impala_and_transfers_it_with_frozen_stages() {
     use std::sync::atomic::AtomicBool;
-    use uga::curriculum::{self, run};
+    use uga::curriculum;
+    use uga::run_dir::RunDir;
+    use uga::train;
     let dir = tempfile::tempdir().unwrap();
     let plan = curriculum::parse(TRANSFER, std::path::Path::new("impala.toml"), 1.0).unwrap();
     assert_eq!(plan.network.encoder_kind(), EncoderKind::Impala);
     assert_eq!(plan.stages[1].freeze_layers, 2);
-    let rd = run::RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
-    let summary = run::train(&plan, &rd, &mut run::Quiet, &AtomicBool::new(false)).unwrap();
+    let rd = RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
+    let summary = train::train(&plan, &rd, &mut train::Quiet, &AtomicBool::new(false)).unwrap();
     let first = Checkpoint::read(&summary.stage_checkpoints[0]).unwrap().online();
     let second = Checkpoint::read(&summary.stage_checkpoints[1]).unwrap().online();
     // The weights stage one started from: the trainer seeds stage i's network with
@@ -163,7 +165,7 @@ fn a_curriculum_trains_impala_and_transfers_it_with_frozen_stages() {
         // Stage one trained every parameter away from its initialisation.
         assert_ne!(first[path].data, fresh[path].data, "{path} trained on ToyCatch");
     }
-    let records = uga::reporting::read_log(&rd.path.join("episodes.jsonl")).unwrap();
+    let records = uga::run_dir::read_log(&rd.path.join("episodes.jsonl")).unwrap();
     let losses: Vec<f32> = records.iter().filter_map(|r| r.mean_loss).collect();
     assert!(!losses.is_empty() && losses.iter().all(|l| l.is_finite()), "{losses:?}");
     assert_eq!(summary.zero_shot[0].episodes, 2);

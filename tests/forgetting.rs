@@ -11,7 +11,11 @@
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
-use uga::curriculum::{self, run};
+use uga::curriculum;
+
+use uga::run_dir::RunDir;
+
+use uga::train;
 
 const GAMES: &str = r#"stage.*.games=["ToyDodge","ToyShoot"]"#;
 const SCALE: f64 = 0.75;
@@ -23,8 +27,8 @@ fn forgetting(file: &str, seed: u64) -> f64 {
         curriculum::load_with(Path::new(file), SCALE, &[GAMES.to_string()]).expect("a curriculum");
     plan.seed = seed;
     let dir = tempfile::tempdir().unwrap();
-    let rd = run::RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
-    run::train(&plan, &rd, &mut run::Quiet, &AtomicBool::new(false)).unwrap();
+    let rd = RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
+    train::train(&plan, &rd, &mut train::Quiet, &AtomicBool::new(false)).unwrap();
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(rd.path.join("cl_metrics.json")).unwrap())
             .unwrap();
@@ -35,7 +39,7 @@ fn forgetting(file: &str, seed: u64) -> f64 {
     // With EWC, every training episode after the first stage logs the penalty it trains
     // under, and none before (nothing is anchored yet).
     let ewc = plan.stages[0].dqn.ewc.is_some();
-    let records = uga::reporting::read_log(&rd.path.join("episodes.jsonl")).unwrap();
+    let records = uga::run_dir::read_log(&rd.path.join("episodes.jsonl")).unwrap();
     let train: Vec<_> = records.iter().filter(|r| r.kind == "train").collect();
     for r in &train {
         let anchored = ewc && r.stage != plan.stages[0].name;
@@ -102,8 +106,8 @@ struct StopInSecondStage<'a> {
     notices: Vec<String>,
 }
 
-impl run::Observer for StopInSecondStage<'_> {
-    fn progress(&mut self, p: &run::Progress) {
+impl train::Observer for StopInSecondStage<'_> {
+    fn progress(&mut self, p: &train::Progress) {
         if p.stage == 1 && p.steps > 200 {
             self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
         }
@@ -119,10 +123,10 @@ fn an_interrupted_stage_resumes_with_its_kept_memories_and_anchors() {
     let rehearse = plan.stages[1].rehearse.as_ref().expect("the second stage rehearses");
     assert_eq!((rehearse.games[0].label.as_str(), rehearse.batch), ("ToyDodge", 4));
     let dir = tempfile::tempdir().unwrap();
-    let rd = run::RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
+    let rd = RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
     let stop = AtomicBool::new(false);
     let mut first = StopInSecondStage { stop: &stop, notices: Vec::new() };
-    let err = run::train(&plan, &rd, &mut first, &stop).unwrap_err();
+    let err = train::train(&plan, &rd, &mut first, &stop).unwrap_err();
     assert!(matches!(err, uga::Error::Interrupted), "{err}");
     let kept = rd.path.join("rehearsal/stage-1-ToyDodge.replay");
     assert!(kept.exists(), "the first stage kept ToyDodge's memory");
@@ -132,8 +136,8 @@ fn an_interrupted_stage_resumes_with_its_kept_memories_and_anchors() {
     assert!(paused.unwrap().ewc_anchors() == stage1.ewc_anchors(), "anchors kept mid-stage");
     let calm = AtomicBool::new(false);
     let mut second = StopInSecondStage { stop: &AtomicBool::new(false), notices: Vec::new() };
-    run::resume(&rd, &mut second, &calm).unwrap();
-    assert!(run::is_finished(&rd.path));
+    train::resume(&rd, &mut second, &calm).unwrap();
+    assert!(uga::run_dir::is_finished(&rd.path));
     for notices in [&first.notices, &second.notices] {
         assert!(notices.iter().any(|n| n.starts_with("rehearsing ToyDodge")), "{notices:?}");
     }

@@ -276,7 +276,7 @@ fn on_a_real_slurm_an_sbatch_option_with_command_text_runs_nothing() {
     let job = sweep.launches.last().and_then(|l| l.job_id.clone()).expect("a job id");
     let run = sweep.run_dir(0);
     let start = std::time::Instant::now();
-    while !uga::curriculum::run::is_finished(&run) {
+    while !uga::run_dir::is_finished(&run) {
         assert!(start.elapsed().as_secs() < 180, "job {job} did not finish its run");
         std::thread::sleep(std::time::Duration::from_millis(500));
     }

@@ -9,8 +9,12 @@ mod common;
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
-use uga::curriculum::{self, run};
+use uga::curriculum;
+
+use uga::run_dir::RunDir;
+
 use uga::evaluation::evaluate;
+use uga::train;
 
 #[test]
 fn dqn_learns_toy_catch_well_above_random() {
@@ -18,8 +22,8 @@ fn dqn_learns_toy_catch_well_above_random() {
     let plan =
         curriculum::parse(&common::toy_catch_learning(""), Path::new("learn_catch.toml"), 1.0)
             .unwrap();
-    let rd = run::RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
-    let summary = run::train(&plan, &rd, &mut run::Quiet, &AtomicBool::new(false)).unwrap();
+    let rd = RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
+    let summary = train::train(&plan, &rd, &mut train::Quiet, &AtomicBool::new(false)).unwrap();
     let ck = uga::checkpoint::Checkpoint::read(&summary.stage_checkpoints[0]).unwrap();
     let mut agent = ck.restore(&uga::agent::device("flex").unwrap()).unwrap();
     let spec = uga::env::toy::ToyGame::Catch.spec();

@@ -231,7 +231,9 @@ fn a_broken_minatar_install_says_so_and_exits_1() {
 #[test]
 fn dqn_learns_minatar_space_invaders_well_above_random() {
     use std::sync::atomic::AtomicBool;
-    use uga::curriculum::{self, run};
+    use uga::curriculum;
+    use uga::run_dir::RunDir;
+    use uga::train;
     let text = r#"name = "learn_minatar"
 seed = 1
 preset = "minatar"
@@ -251,8 +253,8 @@ budget = { steps = 15000 }
 "#;
     let dir = tempfile::tempdir().unwrap();
     let plan = curriculum::parse(text, std::path::Path::new("learn_minatar.toml"), 1.0).unwrap();
-    let rd = run::RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
-    let summary = run::train(&plan, &rd, &mut run::Quiet, &AtomicBool::new(false)).unwrap();
+    let rd = RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
+    let summary = train::train(&plan, &rd, &mut train::Quiet, &AtomicBool::new(false)).unwrap();
     let ck = uga::checkpoint::Checkpoint::read(&summary.stage_checkpoints[0]).unwrap();
     let mut agent = ck.restore(&uga::agent::device("flex").unwrap()).unwrap();
     let spec = games::resolve("MinAtar/SpaceInvaders").unwrap();

@@ -149,11 +149,13 @@ fn catch(precision: &str) -> String {
 #[test]
 fn the_onednn_learner_learns_toy_catch_in_bfloat16() {
     use std::sync::atomic::AtomicBool;
-    use uga::curriculum::{self, run};
+    use uga::curriculum;
+    use uga::run_dir::RunDir;
+    use uga::train;
     let dir = tempfile::tempdir().unwrap();
     let plan = curriculum::parse(&catch("bf16"), std::path::Path::new("catch.toml"), 1.0).unwrap();
-    let rd = run::RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
-    let summary = run::train(&plan, &rd, &mut run::Quiet, &AtomicBool::new(false)).unwrap();
+    let rd = RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
+    let summary = train::train(&plan, &rd, &mut train::Quiet, &AtomicBool::new(false)).unwrap();
     let ck = uga::checkpoint::Checkpoint::read(&summary.stage_checkpoints[0]).unwrap();
     let mut agent = ck.restore(&uga::agent::device("flex").unwrap()).unwrap();
     let spec = ToyGame::Catch.spec();
@@ -183,7 +185,7 @@ fn a_onednn_that_cannot_load_leaves_the_host_learner_with_one_notice() {
     assert!(out.status.success(), "{err}");
     let notices = err.matches("oneDNN learner unavailable").count();
     assert!(notices >= 1 && err.contains("missing/libdnnl.so.3"), "{err}");
-    assert!(uga::curriculum::run::is_finished(&dir.path().join("run")), "{err}");
+    assert!(uga::run_dir::is_finished(&dir.path().join("run")), "{err}");
 }
 
 /// bfloat16 is oneDNN's: `auto` takes it, `host` and `autodiff` refuse it before work starts.

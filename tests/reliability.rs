@@ -7,8 +7,12 @@ use std::time::{Duration, Instant};
 mod common;
 use common::uga;
 
-use uga::curriculum::{self, run};
-use uga::reporting::read_log;
+use uga::curriculum;
+
+use uga::run_dir::RunDir;
+
+use uga::run_dir::read_log;
+use uga::train;
 
 /// A ToyDodge run of 2,400 agent steps that checkpoints every 200.
 fn write_curriculum(dir: &Path) -> std::path::PathBuf {
@@ -99,12 +103,12 @@ fn the_same_seed_gives_the_same_returns_and_losses() {
     let plan = curriculum::load(&file, 0.5).unwrap();
     let mut runs = Vec::new();
     for k in 0..2 {
-        let rd = run::RunDir::create_at(&dir.path().join(format!("r{k}")), &plan).unwrap();
-        run::train(&plan, &rd, &mut run::Quiet, &std::sync::atomic::AtomicBool::new(false))
+        let rd = RunDir::create_at(&dir.path().join(format!("r{k}")), &plan).unwrap();
+        train::train(&plan, &rd, &mut train::Quiet, &std::sync::atomic::AtomicBool::new(false))
             .unwrap();
         runs.push(read_log(&rd.episodes_log()).unwrap());
     }
-    let key = |r: &uga::reporting::EpisodeRecord| {
+    let key = |r: &uga::run_dir::EpisodeRecord| {
         (r.raw_return, r.length_steps, r.mean_loss, r.agent_steps)
     };
     assert!(runs[0].len() >= 4);
@@ -181,12 +185,12 @@ budget = { steps = 480 }
     let plan = curriculum::parse(text, Path::new("si_det.toml"), 1.0).unwrap();
     let mut logs = Vec::new();
     for k in 0..2 {
-        let rd = run::RunDir::create_at(&dir.path().join(format!("r{k}")), &plan).unwrap();
-        run::train(&plan, &rd, &mut run::Quiet, &std::sync::atomic::AtomicBool::new(false))
+        let rd = RunDir::create_at(&dir.path().join(format!("r{k}")), &plan).unwrap();
+        train::train(&plan, &rd, &mut train::Quiet, &std::sync::atomic::AtomicBool::new(false))
             .unwrap();
         logs.push(read_log(&rd.episodes_log()).unwrap());
     }
-    let key = |r: &uga::reporting::EpisodeRecord| {
+    let key = |r: &uga::run_dir::EpisodeRecord| {
         (r.raw_return, r.length_frames, r.mean_loss, r.agent_steps)
     };
     assert!(logs[0].len() >= 4, "episodes were truncated at 400 frames");
@@ -230,8 +234,8 @@ struct StopAtFirstStageEnd<'a> {
     budget: u64,
 }
 
-impl run::Observer for StopAtFirstStageEnd<'_> {
-    fn progress(&mut self, p: &run::Progress) {
+impl train::Observer for StopAtFirstStageEnd<'_> {
+    fn progress(&mut self, p: &train::Progress) {
         if p.stage == 0 && p.steps >= self.budget {
             self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
         }
@@ -248,22 +252,22 @@ fn an_interrupt_in_a_stage_end_evaluation_keeps_the_stage_and_the_resume_evaluat
     );
     let plan = curriculum::parse(&text, Path::new("evalstop.toml"), 1.0).unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let rd = run::RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
+    let rd = RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
     let stop = std::sync::atomic::AtomicBool::new(false);
     let mut observer = StopAtFirstStageEnd { stop: &stop, budget: 400 };
-    let err = run::train(&plan, &rd, &mut observer, &stop).unwrap_err();
+    let err = train::train(&plan, &rd, &mut observer, &stop).unwrap_err();
     assert!(matches!(err, uga::Error::Interrupted), "{err}");
 
     // The trained stage is on disk, its evaluation marked as still to do, none of it logged.
     let ck = uga::checkpoint::Checkpoint::read(&rd.stage_checkpoint(0)).unwrap();
-    let state: run::TrainerState = serde_json::from_value(ck.meta.trainer.clone()).unwrap();
+    let state: train::TrainerState = serde_json::from_value(ck.meta.trainer.clone()).unwrap();
     assert!(state.stage_finished && state.evaluation_pending, "{state:?}");
     let before = read_log(&rd.path.join("episodes.jsonl")).unwrap();
     assert!(before.iter().all(|r| r.kind == "train"), "no evaluation row yet");
 
-    run::resume(&rd, &mut run::Quiet, &std::sync::atomic::AtomicBool::new(false)).unwrap();
+    train::resume(&rd, &mut train::Quiet, &std::sync::atomic::AtomicBool::new(false)).unwrap();
     let after = read_log(&rd.path.join("episodes.jsonl")).unwrap();
-    let train = |stage: &str, log: &[uga::reporting::EpisodeRecord]| {
+    let train = |stage: &str, log: &[uga::run_dir::EpisodeRecord]| {
         log.iter().filter(|r| r.kind == "train" && r.stage == stage).count()
     };
     assert_eq!(train("dodge", &after), train("dodge", &before), "the stage was not trained again");
@@ -276,5 +280,5 @@ fn an_interrupt_in_a_stage_end_evaluation_keeps_the_stage_and_the_resume_evaluat
             assert_eq!(rows, 2, "{game} after {stage}: one evaluation of 2 episodes");
         }
     }
-    assert!(run::is_finished(&rd.path));
+    assert!(uga::run_dir::is_finished(&rd.path));
 }

@@ -25,7 +25,7 @@ fn shooters_smoke_run_then_zero_shot_demon_attack() {
     assert!(stdout.contains("human-normalized"), "{stdout}");
     let latest = std::fs::read_to_string(dir.path().join("checkpoints/LATEST")).unwrap();
     let run = dir.path().join("checkpoints").join(latest.trim());
-    let records = uga::reporting::read_log(&run.join("episodes.jsonl")).unwrap();
+    let records = uga::run_dir::read_log(&run.join("episodes.jsonl")).unwrap();
     let games: Vec<&str> = records.iter().map(|r| r.game.as_str()).collect();
     assert!(
         games.contains(&"SpaceInvaders")

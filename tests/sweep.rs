@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 mod common;
 use common::uga;
 
-use uga::reporting::read_log;
+use uga::run_dir::read_log;
 use uga::sweep::slurm::array_spec;
 use uga::sweep::{GridAxis, Sweep, SweepSpec, expand};
 
@@ -133,7 +133,7 @@ fn local_runs_go_n_at_a_time_and_a_failed_run_does_not_stop_the_others() {
     assert_eq!(most_at_once(&String::from_utf8_lossy(&out.stderr)), 2, "{all}");
     let sweep = Sweep::open(&sweep_dir).unwrap().unwrap();
     for i in [0, 1] {
-        assert!(uga::curriculum::run::is_finished(&sweep.run_dir(i)), "{all}");
+        assert!(uga::run_dir::is_finished(&sweep.run_dir(i)), "{all}");
         assert_log_is_whole(&sweep.run_dir(i));
     }
     let log = std::fs::read_to_string(sweep.log_path(0)).unwrap();
@@ -197,7 +197,7 @@ fn ctrl_c_checkpoints_every_run_and_the_same_command_continues_the_sweep() {
     assert!(out.status.success(), "{}", text(&out));
     let sweep = Sweep::open(&sweep_dir).unwrap().unwrap();
     for i in 0..3 {
-        assert!(uga::curriculum::run::is_finished(&sweep.run_dir(i)));
+        assert!(uga::run_dir::is_finished(&sweep.run_dir(i)));
         assert_log_is_whole(&sweep.run_dir(i));
     }
     let log = std::fs::read_to_string(sweep.log_path(0)).unwrap();
@@ -259,7 +259,7 @@ fn a_slurm_array_survives_sigterm_and_requeue() {
         .args(["update", &format!("JobId={task}"), "StartTime=now"])
         .status();
     wait_until("every run finishes", Duration::from_secs(420), || {
-        (0..3).all(|i| uga::curriculum::run::is_finished(&sweep.run_dir(i)))
+        (0..3).all(|i| uga::run_dir::is_finished(&sweep.run_dir(i)))
     });
     for i in 0..3 {
         assert_log_is_whole(&sweep.run_dir(i));

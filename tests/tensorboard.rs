@@ -6,7 +6,7 @@ use std::process::Command;
 
 mod common;
 
-use uga::reporting::read_log;
+use uga::run_dir::read_log;
 
 /// Prints every scalar tag's `[step, value]` pairs as JSON, through TensorBoard's
 /// `EventAccumulator` keeping all of them.

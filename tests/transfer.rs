@@ -9,8 +9,12 @@
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
-use uga::curriculum::{self, run};
+use uga::curriculum;
+
+use uga::run_dir::RunDir;
+
 use uga::evaluation::evaluate;
+use uga::train;
 
 #[test]
 fn a_transferred_encoder_beats_scratch_at_equal_budget() {
@@ -19,8 +23,8 @@ fn a_transferred_encoder_beats_scratch_at_equal_budget() {
     assert_eq!(names, ["source", "catch_scratch", "catch_encoder", "catch_encoder_head"]);
     assert_eq!(plan.stages[1].budget, plan.stages[2].budget, "equal budgets");
     let dir = tempfile::tempdir().unwrap();
-    let rd = run::RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
-    let summary = run::train(&plan, &rd, &mut run::Quiet, &AtomicBool::new(false)).unwrap();
+    let rd = RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
+    let summary = train::train(&plan, &rd, &mut train::Quiet, &AtomicBool::new(false)).unwrap();
     let device = uga::agent::device("flex").unwrap();
     let catch = uga::env::toy::ToyGame::Catch.spec();
     let score = |stage: usize| {

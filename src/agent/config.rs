@@ -71,17 +71,7 @@ pub enum LearnerChoice {
     Autodiff,
 }
 
-/// Numeric precision of the learner's products (oneDNN only; the others compute in float32).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
-#[serde(rename_all = "lowercase")]
-pub enum Precision {
-    #[default]
-    F32,
-    /// bfloat16 inputs and weights into float32 accumulation: master weights, Adam's state,
-    /// the loss and every gradient stay float32, as mixed-precision training does. On a CPU
-    /// without bfloat16 instructions, float32 with a notice.
-    Bf16,
-}
+pub use crate::model::Precision;
 
 /// The DQN learner's hyperparameters. Steps are agent steps: one action of one environment.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

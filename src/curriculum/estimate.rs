@@ -87,6 +87,35 @@ impl TimeEstimate {
     pub fn lower_bound(&self) -> bool {
         self.zero_shot_lower_bound || self.stages.iter().any(|s| s.lower_bound)
     }
+
+    /// The estimate as `uga train` shows it, for `runs` runs one after another (a seed group).
+    pub fn summary(&self, runs: usize) -> String {
+        let stages: Vec<String> = self
+            .stages
+            .iter()
+            .map(|s| format!("{} {}", s.name, human_duration(s.seconds)))
+            .collect();
+        let zero_shot = if self.zero_shot_s > 0.0 {
+            format!(", zero-shot {}", human_duration(self.zero_shot_s))
+        } else {
+            String::new()
+        };
+        let runs_note =
+            if runs > 1 { format!(" a run, {runs} runs one after another") } else { String::new() };
+        let mut text = format!(
+            "  time: {}{}{runs_note} on this machine ({}{zero_shot}; measured in {:.0} s)\n",
+            if self.lower_bound() { "at least " } else { "about " },
+            human_duration(self.total_s()),
+            stages.join(", "),
+            self.measured_in_s,
+        );
+        if self.random_lengths() {
+            text.push_str(
+                "        (episodes counted at random play's length; trained agents often play longer)\n",
+            );
+        }
+        text
+    }
 }
 
 /// `45 s`, `12 min`, `3.4 h`.

@@ -1,5 +1,5 @@
 //! Curricula: one TOML format for multi-game training and every transfer mode, validated into a
-//! [`Plan`] before any work starts. [`run`] trains a plan.
+//! [`Plan`] before any work starts; `uga::train` trains a plan.
 //!
 //! A curriculum is a list of stages. A stage trains on one game, or on several stepped
 //! together (`schedule = "interleaved"`, each batch mixing them by `weights`); with
@@ -16,13 +16,10 @@
 
 pub mod estimate;
 pub mod file;
-pub mod group;
 pub mod overrides;
 mod plan;
 mod resolve;
 pub mod resources;
-pub mod run;
-mod run_dir;
 mod sources;
 
 use std::path::Path;

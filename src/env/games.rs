@@ -1,81 +1,10 @@
 //! Game names as users type them, resolved to a [`GameSpec`]: toy and MinAtar games by table,
 //! Atari games by asking ale-py which ROMs it ships.
 
-use serde::{Deserialize, Serialize};
-
-use super::ObsShape;
-use super::actions::ActionSet;
 use super::minatar;
+use super::spec::{GameSpec, display_name};
 use super::toy::ToyGame;
 use crate::{Error, Result};
-
-/// Where a game runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub enum GameKind {
-    /// ale-py's emulator.
-    Atari,
-    /// A pure-Rust toy game.
-    Toy(ToyGame),
-    /// One of MinAtar's games (the `minatar` package, through Python).
-    MinAtar,
-}
-
-/// Everything uga knows about a game before it starts one.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct GameSpec {
-    /// Canonical snake_case id: `space_invaders`, `toy_catch`.
-    pub id: String,
-    /// CamelCase display name: `SpaceInvaders`, `ToyCatch`.
-    pub name: String,
-    pub kind: GameKind,
-    /// Minimal action set, mapped into ALE's 18 canonical actions.
-    pub actions: ActionSet,
-    pub modes: Vec<u32>,
-    pub difficulties: Vec<u32>,
-}
-
-impl GameSpec {
-    /// Refuses a mode or difficulty the game lacks, listing what it has.
-    pub fn check_flavour(&self, mode: Option<u32>, difficulty: Option<u32>) -> Result<()> {
-        if let Some(m) = mode
-            && !self.modes.contains(&m)
-        {
-            return Err(Error::UnknownMode {
-                game: self.name.clone(),
-                mode: m,
-                available: self.modes.clone(),
-            });
-        }
-        if let Some(d) = difficulty
-            && !self.difficulties.contains(&d)
-        {
-            return Err(Error::UnknownDifficulty {
-                game: self.name.clone(),
-                difficulty: d,
-                available: self.difficulties.clone(),
-            });
-        }
-        Ok(())
-    }
-    /// Whether a mode and difficulty are the game's defaults (ALE's first of each), which
-    /// ale-py's vector env runs.
-    pub fn is_default_flavour(&self, mode: Option<u32>, difficulty: Option<u32>) -> bool {
-        mode.is_none_or(|m| Some(&m) == self.modes.first())
-            && difficulty.is_none_or(|d| Some(&d) == self.difficulties.first())
-    }
-
-    pub fn is_toy(&self) -> bool {
-        matches!(self.kind, GameKind::Toy(_))
-    }
-
-    /// What its observations are: 4 stacked 84x84 frames, or MinAtar's 10x10 planes.
-    pub fn obs_shape(&self) -> ObsShape {
-        match self.kind {
-            GameKind::MinAtar => ObsShape::MINATAR,
-            GameKind::Atari | GameKind::Toy(_) => ObsShape::ATARI,
-        }
-    }
-}
 
 /// `ALE/SpaceInvaders-v5`, `SpaceInvadersNoFrameskip-v4`, `space_invaders`, `spaceinvaders`
 /// all become `spaceinvaders`: the key names are compared by. MinAtar's keep their family:
@@ -102,19 +31,6 @@ pub fn name_key(name: &str) -> String {
     key
 }
 
-/// `space_invaders` -> `SpaceInvaders`.
-pub fn display_name(id: &str) -> String {
-    id.split('_')
-        .map(|w| {
-            let mut c = w.chars();
-            match c.next() {
-                Some(f) => f.to_ascii_uppercase().to_string() + c.as_str(),
-                None => String::new(),
-            }
-        })
-        .collect()
-}
-
 /// Resolves what a user typed to a game, toy, MinAtar or Atari. Atari names need ale-py
 /// (installed on first use); a MinAtar name that is not one of its games never asks ale-py.
 pub fn resolve(name: &str) -> Result<GameSpec> {
@@ -137,6 +53,22 @@ pub fn resolve(name: &str) -> Result<GameSpec> {
             candidates.extend(ToyGame::ALL.iter().map(|g| g.id().to_string()));
             Err(unknown_game(name, &candidates))
         }
+    }
+}
+
+/// Every game uga can play: the toy games, MinAtar's, then the ROMs ale-py ships.
+pub fn all() -> Result<Vec<GameSpec>> {
+    let mut games: Vec<GameSpec> = ToyGame::ALL.iter().map(|g| g.spec()).collect();
+    games.extend(minatar::GAMES.iter().map(|g| g.spec()));
+    games.extend(super::python::catalog()?);
+    Ok(games)
+}
+
+/// A game's observation as `uga games` lists it: `84x84, 4 frames`, `10x10, 4 planes`.
+pub fn observation(spec: &GameSpec) -> String {
+    match minatar::MinAtarGame::of_id(&spec.id) {
+        Some(m) => format!("{}x{}, {} planes", minatar::SIDE, minatar::SIDE, m.planes),
+        None => format!("{}x{}, {} frames", super::FRAME_SIDE, super::FRAME_SIDE, super::STACK),
     }
 }
 
@@ -179,6 +111,7 @@ fn edit_distance(a: &str, b: &str) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::env::GameKind;
 
     #[test]
     fn names_users_type_share_one_key() {

@@ -4,7 +4,7 @@
 //! against the installed package. [`crate::env::python::minatar`] plays them.
 
 use super::actions::ActionSet;
-use super::games::{GameKind, GameSpec};
+use super::spec::{GameKind, GameSpec};
 
 /// The MinAtar release uga is built and tested against (the lock's `minatar` group).
 pub const MINATAR_VERSION: &str = "1.0.15";
@@ -45,7 +45,7 @@ impl MinAtarGame {
 
     /// What users see: `MinAtar/Breakout`, as gymnasium names it.
     pub fn display_name(self) -> String {
-        format!("MinAtar/{}", super::games::display_name(self.module))
+        format!("MinAtar/{}", super::spec::display_name(self.module))
     }
 
     pub fn spec(self) -> GameSpec {

@@ -14,12 +14,13 @@ pub mod games;
 pub mod minatar;
 pub mod python;
 pub mod resize;
+pub mod spec;
 pub mod toy;
 
 use serde::{Deserialize, Serialize};
 
 pub use actions::{ActionSet, NUM_CANONICAL};
-pub use games::{GameKind, GameSpec};
+pub use spec::{GameKind, GameSpec, ToyGame};
 
 /// Side of a preprocessed frame.
 pub const FRAME_SIDE: usize = 84;

@@ -6,22 +6,11 @@
 
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg32;
-use serde::{Deserialize, Serialize};
 
 use super::actions::{ActionSet, SHOOTER_LAYOUT};
-use super::games::{GameKind, GameSpec};
+pub use super::spec::ToyGame;
+use super::spec::{GameKind, GameSpec};
 use super::{EnvConfig, FRAME_PIXELS, FRAME_SIDE, OBS_BYTES, STACK, StepBuffers, StepView, VecEnv};
-
-/// The toy games.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-pub enum ToyGame {
-    /// Catch the falling object with the paddle: +1 a catch, -1 a miss, 10 objects.
-    Catch,
-    /// Dodge the falling rocks: +1 a rock dodged, -1 and a life lost a rock hit; 20 rocks, 3 lives.
-    Dodge,
-    /// Shoot the target moving across the top: +1 a hit; 15 shots.
-    Shoot,
-}
 
 const SIDE: i32 = FRAME_SIDE as i32;
 const PADDLE_W: i32 = 14;
@@ -55,7 +44,7 @@ impl ToyGame {
     pub fn spec(self) -> GameSpec {
         GameSpec {
             id: self.id().to_string(),
-            name: super::games::display_name(self.id()),
+            name: super::spec::display_name(self.id()),
             kind: GameKind::Toy(self),
             actions: ActionSet::new(SHOOTER_LAYOUT.to_vec()),
             modes: vec![0],

@@ -6,7 +6,7 @@
 use serde::Serialize;
 
 use crate::curriculum::{EvalTarget, Plan};
-use crate::reporting::EpisodeRecord;
+use crate::run_dir::EpisodeRecord;
 
 /// One game's evaluation at one point.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -311,7 +311,7 @@ pub fn forward_transfer(run: &[f64], baseline: &[f64]) -> Option<f64> {
     let window = 100.min(n / 4).max(1);
     let auc = |c: &[f64]| {
         let normalized: Vec<f64> = c.iter().map(|x| (x - lo) / (hi - lo)).collect();
-        let ma = crate::reporting::moving_average(&normalized, window);
+        let ma = super::stats::moving_average(&normalized, window);
         ma.iter().sum::<f64>() / ma.len() as f64
     };
     let (a, b) = (auc(run), auc(baseline));

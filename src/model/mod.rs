@@ -14,10 +14,23 @@ pub mod params;
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::relu;
+use serde::{Deserialize, Serialize};
 
 pub use encoder::{Encoder, EncoderKind};
 
 use crate::env::{FRAME_PIXELS, ObsShape, STACK};
+
+/// Numeric precision of the learner's products (oneDNN only; the others compute in float32).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    #[default]
+    F32,
+    /// bfloat16 inputs and weights into float32 accumulation: master weights, Adam's state,
+    /// the loss and every gradient stay float32, as mixed-precision training does. On a CPU
+    /// without bfloat16 instructions, float32 with a notice.
+    Bf16,
+}
 
 /// Shape of the Q-network. The defaults are the paper's (and Nature DQN's) network.
 #[derive(Config, Debug, PartialEq)]

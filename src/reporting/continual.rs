@@ -4,15 +4,14 @@
 use std::path::Path;
 
 use super::plot::Heatmap;
-use super::read_log;
 use crate::Result;
-use crate::curriculum::run::RunDir;
 use crate::evaluation::continual::{self, Matrix, Metrics};
+use crate::run_dir::{RunDir, read_log};
 
 /// A run's plan, episode log and evaluation matrix.
 fn load(
     run_dir: &Path,
-) -> Result<(crate::curriculum::Plan, Vec<crate::reporting::EpisodeRecord>, Matrix)> {
+) -> Result<(crate::curriculum::Plan, Vec<crate::run_dir::EpisodeRecord>, Matrix)> {
     let (run, plan) = RunDir::open(run_dir)?;
     let log = run.episodes_log();
     let records = if log.exists() { read_log(&log)? } else { Vec::new() };

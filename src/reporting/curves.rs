@@ -5,8 +5,9 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::read_log;
 use crate::Result;
+use crate::evaluation::stats::moving_average;
+use crate::run_dir::read_log;
 
 /// One learning curve: a stage's training episodes on one game.
 #[derive(Debug, Clone)]
@@ -57,47 +58,6 @@ pub fn curves(run_dir: &Path) -> Result<Vec<Curve>> {
         c.losses.push(r.mean_loss.map_or(f64::NAN, |l| l as f64));
     }
     Ok(out)
-}
-
-/// Trailing moving average over `window` values (shorter windows at the start).
-pub fn moving_average(x: &[f64], window: usize) -> Vec<f64> {
-    let mut out = Vec::with_capacity(x.len());
-    let mut sum = 0.0;
-    for i in 0..x.len() {
-        sum += x[i];
-        if i >= window {
-            sum -= x[i - window];
-        }
-        out.push(sum / (i + 1).min(window) as f64);
-    }
-    out
-}
-
-/// The 95% normal interval of the mean of each trailing window of [`moving_average`]:
-/// mean +- 1.96 s / sqrt(n), s the window's sample standard deviation (a one-value window:
-/// the value itself). What the band around a single run's moving average shows.
-pub fn moving_band(x: &[f64], window: usize) -> Vec<(f64, f64)> {
-    let window = window.max(1);
-    let (mut sum, mut sq) = (0.0, 0.0);
-    let mut out = Vec::with_capacity(x.len());
-    for i in 0..x.len() {
-        sum += x[i];
-        sq += x[i] * x[i];
-        if i >= window {
-            sum -= x[i - window];
-            sq -= x[i - window] * x[i - window];
-        }
-        let n = (i + 1).min(window) as f64;
-        let mean = sum / n;
-        let half = if n > 1.0 {
-            let var = ((sq - n * mean * mean) / (n - 1.0)).max(0.0);
-            1.96 * (var / n).sqrt()
-        } else {
-            0.0
-        };
-        out.push((mean - half, mean + half));
-    }
-    out
 }
 
 /// Several seeds' curves of one stage and game as one: at every episode (up to the shortest
@@ -164,33 +124,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn moving_average_matches_a_direct_computation() {
-        let x: Vec<f64> = (0..250).map(|i| ((i * 37) % 11) as f64).collect();
-        let ma = moving_average(&x, 100);
-        for i in [0usize, 5, 99, 100, 180, 249] {
-            let lo = i.saturating_sub(99);
-            let direct = x[lo..=i].iter().sum::<f64>() / (i - lo + 1) as f64;
-            assert!((ma[i] - direct).abs() < 1e-9, "at {i}");
-        }
-    }
-
-    #[test]
-    fn bands_hold_the_window_mean_and_widen_with_spread() {
-        let flat = vec![3.0; 50];
-        assert!(
-            moving_band(&flat, 10)
-                .iter()
-                .all(|&(l, h)| (l - 3.0).abs() < 1e-9 && (h - 3.0).abs() < 1e-9)
-        );
-        let noisy: Vec<f64> = (0..200).map(|i| if i % 2 == 0 { 0.0 } else { 10.0 }).collect();
-        let band = moving_band(&noisy, 100);
-        let ma = moving_average(&noisy, 100);
-        // Window of 100 alternating 0/10: mean 5, s = sqrt(2500/99) ~ 5.03, half 1.96 s / 10.
-        let (l, h) = band[199];
-        assert!((ma[199] - 5.0).abs() < 1e-9 && l < 5.0 && 5.0 < h);
-        assert!(((h - l) / 2.0 - 1.96 * (2500.0f64 / 99.0).sqrt() / 10.0).abs() < 1e-9);
-        assert_eq!(band[0], (0.0, 0.0), "one value: no spread");
-
+    fn seeds_mean_up_to_the_shortest_with_a_bootstrap_band() {
         let a = [1.0; 20];
         let b = [3.0; 20];
         let (mean, band) = across_seeds(&[&a, &b[..15]], 5, 500);

@@ -3,7 +3,8 @@
 
 use std::path::{Path, PathBuf};
 
-use super::{Curve, across_seeds, curves, moving_average, moving_band, plot, transfer_metrics};
+use super::{Curve, across_seeds, curves, plot, transfer_metrics};
+use crate::evaluation::stats::{moving_average, moving_band};
 use crate::{Error, Result};
 
 fn slug(s: &str) -> String {

@@ -11,8 +11,8 @@
 
 use std::path::{Path, PathBuf};
 
-use super::{EpisodeRecord, read_log};
 use crate::Result;
+use crate::run_dir::{EpisodeRecord, read_log};
 
 /// Where a run's event file goes.
 pub fn event_file(run_dir: &Path) -> PathBuf {

@@ -12,6 +12,7 @@
 //! - `sweep.sbatch`: the array job of the latest Slurm submission.
 
 pub mod local;
+pub mod report;
 pub mod slurm;
 pub mod status;
 
@@ -20,8 +21,9 @@ use std::sync::atomic::AtomicBool;
 
 use serde::{Deserialize, Serialize};
 
-use crate::curriculum::run::{self, Observer, RunDir};
 use crate::curriculum::{self, Plan, resources};
+use crate::run_dir::{self, RunDir};
+use crate::train::{self, Observer};
 use crate::{Error, Result};
 
 /// One key of the grid and the values it takes: `--grid agent.learning_rate=1e-3,3e-4`.
@@ -207,6 +209,27 @@ pub fn check_memory(plans: &[&Plan], parallel: usize) -> Result<u64> {
     Ok(needed)
 }
 
+/// Where a sweep's runs go: child processes on this machine, or one Slurm array job.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Launcher {
+    /// At most `jobs` at once (default: one per core).
+    Local {
+        jobs: Option<usize>,
+    },
+    Slurm,
+}
+
+impl Launcher {
+    /// How many of `runs` runs share this machine's memory at once: the local launcher's
+    /// jobs; one for Slurm, whose tasks each get their own memory (`--mem`).
+    pub fn runs_at_once(self, runs: usize) -> usize {
+        match self {
+            Self::Local { jobs } => local::LocalOptions::for_machine(jobs, runs).jobs,
+            Self::Slurm => 1,
+        }
+    }
+}
+
 /// What [`Sweep::create_or_continue`] found.
 pub enum Opened {
     Created(Sweep),
@@ -300,7 +323,7 @@ impl Sweep {
 
     /// The runs that have not finished, in order.
     pub fn unfinished(&self) -> Vec<usize> {
-        (0..self.runs.len()).filter(|&i| !run::is_finished(&self.run_dir(i))).collect()
+        (0..self.runs.len()).filter(|&i| !run_dir::is_finished(&self.run_dir(i))).collect()
     }
 
     /// Records a submission in `sweep.json`.
@@ -360,7 +383,7 @@ pub fn run_one(
         let _ = rayon::ThreadPoolBuilder::new().num_threads(t).build_global();
     }
     let run_path = sweep.run_dir(index);
-    if run::is_finished(&run_path) {
+    if run_dir::is_finished(&run_path) {
         return Ok(RunOutcome::AlreadyDone);
     }
     if let Some(pid) = status::running_here(&run_path) {
@@ -384,7 +407,7 @@ pub fn run_one(
         sweep.name, entry.seed
     ));
     let mut recorder = status::Recorder::start(&run_path, &plan, observer)?;
-    let result = run::resume_plan(&run_dir, &plan, &mut recorder, stop);
+    let result = train::resume_plan(&run_dir, &plan, &mut recorder, stop);
     recorder.finish(&result)?;
     result.map(|_| RunOutcome::Trained)
 }

@@ -10,10 +10,10 @@ use std::time::Duration;
 use serde::{Deserialize, Serialize};
 
 use super::Sweep;
-use crate::curriculum::run::{self, Observer, Progress};
 use crate::curriculum::{Plan, StagePlan};
 use crate::evaluation::EvalResult;
-use crate::reporting::EpisodeRecord;
+use crate::run_dir::{self, EpisodeRecord};
+use crate::train::{Observer, Progress};
 use crate::{Error, Result};
 
 /// A run's state.
@@ -118,7 +118,7 @@ pub fn of_run(sweep: &Sweep, index: usize) -> RunStatus {
     let dir = sweep.run_dir(index);
     let file = read_file(&dir);
     let mut state = match &file {
-        _ if run::is_finished(&dir) => State::Done,
+        _ if run_dir::is_finished(&dir) => State::Done,
         None => State::Pending,
         Some(f) => f.state,
     };
@@ -279,7 +279,7 @@ mod tests {
         let text = "name = \"hb\"\n[[stage]]\nname = \"a\"\ngames = [\"ToyDodge\"]\nbudget = { steps = 10 }\n";
         let plan = crate::curriculum::parse(text, Path::new("hb.toml"), 1.0).unwrap();
         let dir = tempfile::tempdir().unwrap();
-        let mut quiet = run::Quiet;
+        let mut quiet = crate::train::Quiet;
         let mut recorder = Recorder::start(dir.path(), &plan, &mut quiet).unwrap();
         let first = read_file(dir.path()).unwrap().updated;
         std::thread::sleep(EVERY * 2 + Duration::from_millis(200));

@@ -15,7 +15,7 @@ use pyo3::types::PyModule;
 use super::ale::copy_into;
 use super::install::install_once;
 use super::{PYTHON, ensure_ready, py_err, python_dir};
-use crate::env::games::GameSpec;
+use crate::env::GameSpec;
 use crate::env::minatar::{self, MINATAR_VERSION, MinAtarGame, PLANES};
 use crate::env::{EnvConfig, ObsShape, StepBuffers, StepView, VecEnv};
 use crate::{Error, Result};

@@ -6,7 +6,7 @@
 //! and pip as ale-py) and loaded with
 //! libloading through [`ffi`]: `cargo build` stays pure Rust. `UGA_ONEDNN_LIB` names another
 //! `libdnnl.so.3` to load instead. [`Onednn::get`] loads it once per process and says what
-//! failed if it cannot; the learner then keeps the host learner ([`crate::agent::Learner`]).
+//! failed if it cannot; the learner then keeps the host learner (the agent's `Learner`).
 //!
 //! [`nature::Net`] runs the Nature CNN's convolutions (forward, backward data, backward
 //! weights) on it in float32 or bfloat16 with float32 accumulation, activations channels-last.
@@ -37,7 +37,7 @@ fn library_path() -> PathBuf {
     }
 }
 
-pub use crate::agent::Precision;
+pub use super::Precision;
 
 /// A loaded oneDNN with one CPU engine and stream.
 pub struct Onednn {

@@ -7,7 +7,7 @@ use pyo3::prelude::*;
 
 use super::{ALE_PY_VERSION, ensure_ready, py_err};
 use crate::env::actions::{ActionSet, canonical_id};
-use crate::env::games::{GameKind, GameSpec, display_name};
+use crate::env::spec::{GameKind, GameSpec, display_name};
 use crate::{Error, Result};
 
 static SPECS: OnceLock<Mutex<HashMap<String, GameSpec>>> = OnceLock::new();

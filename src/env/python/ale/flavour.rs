@@ -6,8 +6,8 @@ use pyo3::prelude::*;
 use super::copy_into;
 use super::{ensure_ready, py_err};
 use crate::Result;
+use crate::env::GameSpec;
 use crate::env::actions::ActionSet;
-use crate::env::games::GameSpec;
 use crate::env::{EnvConfig, OBS_BYTES, StepBuffers, StepView, VecEnv};
 
 /// A game in a mode or difficulty other than its default: ale-py's vector interface takes

@@ -6,8 +6,8 @@ use pyo3::types::PyDict;
 
 use super::{ensure_ready, py_err};
 use crate::Result;
+use crate::env::GameSpec;
 use crate::env::actions::ActionSet;
-use crate::env::games::GameSpec;
 use crate::env::{EnvConfig, StepBuffers, StepView, VecEnv};
 
 /// `n` Atari games of one ROM stepped by ale-py's C++ vector interface.

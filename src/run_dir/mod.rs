@@ -1,12 +1,29 @@
-//! A run's directory: `plan.json` (the resolved curriculum), `curriculum.toml` (the file as
-//! written), `episodes.jsonl`, a checkpoint per stage (`stage-N.safetensors`),
-//! `in-progress.safetensors`, `latest` (the newest checkpoint's file name), and after training
-//! `zero_shot.json` and `report.md`. `checkpoints/LATEST` names the newest run.
+//! Run directories and the files in them, the layer that training, evaluation, reporting and
+//! sweeps all build on. A run's directory holds `plan.json` (the resolved curriculum),
+//! `curriculum.toml` (the file as written), `episodes.jsonl` ([`episodes`]), a checkpoint per
+//! stage (`stage-N.safetensors`), `in-progress.safetensors`, `latest` (the newest checkpoint's
+//! file name), `rehearsal/` (memories kept for later stages), and after training
+//! `zero_shot.json`, `report.md` and `finished.json`. `checkpoints/LATEST` names the newest run.
+//! A seed group's directory ([`group`]) holds one run directory per seed.
+
+pub mod episodes;
+pub mod group;
 
 use std::path::{Path, PathBuf};
 
-use super::Plan;
+use crate::curriculum::Plan;
 use crate::{Error, Result};
+
+pub use episodes::{EpisodeLog, EpisodeRecord, read_log};
+pub use group::{Group, parse_seeds};
+
+/// Written into a run directory when its run has finished: the trainer's summary.
+const FINISHED: &str = "finished.json";
+
+/// Whether the run in `dir` trained every stage and evaluated as its plan says.
+pub fn is_finished(dir: &Path) -> bool {
+    dir.join(FINISHED).exists()
+}
 
 /// A run's directory.
 #[derive(Debug, Clone)]
@@ -93,8 +110,19 @@ impl RunDir {
     pub fn stage_checkpoint(&self, stage: usize) -> PathBuf {
         self.path.join(format!("stage-{}.safetensors", stage + 1))
     }
-    pub(super) fn progress_checkpoint(&self) -> PathBuf {
+    pub(crate) fn progress_checkpoint(&self) -> PathBuf {
         self.path.join("in-progress.safetensors")
+    }
+    pub(crate) fn finished_file(&self) -> PathBuf {
+        self.path.join(FINISHED)
+    }
+    pub fn zero_shot_file(&self) -> PathBuf {
+        self.path.join("zero_shot.json")
+    }
+    /// Where the memory of game `label` kept when stage `from_stage` ended lives.
+    pub(crate) fn kept_memory(&self, from_stage: usize, label: &str) -> PathBuf {
+        let safe = crate::fsutil::file_name_safe(label);
+        self.path.join("rehearsal").join(format!("stage-{}-{safe}.replay", from_stage + 1))
     }
     pub fn episodes_log(&self) -> PathBuf {
         self.path.join("episodes.jsonl")
@@ -105,7 +133,7 @@ impl RunDir {
         let p = self.path.join(name.trim());
         p.exists().then_some(p)
     }
-    pub(super) fn set_latest(&self, checkpoint: &Path) -> Result<()> {
+    pub(crate) fn set_latest(&self, checkpoint: &Path) -> Result<()> {
         let name =
             checkpoint.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         crate::fsutil::write_atomic(&self.path.join("latest"), name.as_bytes())?;
@@ -123,4 +151,18 @@ pub fn latest_run(root: &Path) -> Option<PathBuf> {
     let name = std::fs::read_to_string(root.join("LATEST")).ok()?;
     let p = root.join(name.trim());
     p.is_dir().then_some(p)
+}
+
+/// The newest checkpoint of the newest run under `root`: the trained agent that commands
+/// without `--checkpoint` play.
+pub fn latest_checkpoint(root: &Path) -> Result<PathBuf> {
+    let run = latest_run(root).ok_or_else(|| {
+        Error::Usage(format!(
+            "no trained agent under {}/; train one first: uga train curricula/shooters.toml",
+            root.display()
+        ))
+    })?;
+    RunDir { path: run.clone() }.latest().ok_or_else(|| {
+        Error::Usage(format!("{} has no checkpoint yet; train or resume it first", run.display()))
+    })
 }

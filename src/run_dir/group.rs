@@ -1,14 +1,12 @@
-//! A seed group: one run per seed of the same plan, one after another, in one directory
-//! (`GROUP/s0`, `GROUP/s1`, ...) with `group.json` naming them. A resume continues the group
-//! where it stopped: finished runs are kept, an interrupted one resumes, the rest start.
+//! A seed group's directory: one run directory per seed of the same plan (`GROUP/s0`,
+//! `GROUP/s1`, ...), `group.json` naming them and `group_plan.json` the plan they share.
+//! `train::train_group` trains them.
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::AtomicBool;
 
 use serde::{Deserialize, Serialize};
 
-use super::Plan;
-use super::run::{self, Observer, RunDir};
+use crate::curriculum::Plan;
 use crate::{Error, Result};
 
 /// `group.json`.
@@ -98,7 +96,7 @@ impl Group {
 
     /// `ROOT/LATEST` (beside the group) names the newest run of the group, so that
     /// `uga zero-shot` finds it; the group directory's own `LATEST` names the run too.
-    fn point_latest_at(&self, seed: u64) -> Result<()> {
+    pub(crate) fn point_latest_at(&self, seed: u64) -> Result<()> {
         let (Some(root), Some(name)) = (self.path.parent(), self.path.file_name()) else {
             return Ok(());
         };
@@ -113,35 +111,5 @@ impl Group {
             .map(|&s| self.run_dir(s))
             .filter(|p| p.join("plan.json").exists())
             .collect()
-    }
-
-    /// Trains every seed's run that is not finished: resumes one that started, starts the
-    /// rest with `plan` under their seed. `observer.notice` says which run is next.
-    pub fn train(
-        &self,
-        plan: &Plan,
-        observer: &mut dyn Observer,
-        stop: &AtomicBool,
-    ) -> Result<Vec<PathBuf>> {
-        let mut done = Vec::new();
-        for &seed in &self.seeds {
-            let dir = self.run_dir(seed);
-            if run::is_finished(&dir) {
-                done.push(dir);
-                continue;
-            }
-            if dir.join("plan.json").exists() {
-                observer.notice(&format!("seed {seed}: resuming {}", dir.display()));
-                run::resume(&RunDir { path: dir.clone() }, observer, stop)?;
-            } else {
-                observer.notice(&format!("seed {seed}: training into {}", dir.display()));
-                let plan = Plan { seed, ..plan.clone() };
-                let rd = RunDir::create_at(&dir, &plan)?;
-                run::train(&plan, &rd, observer, stop)?;
-            }
-            self.point_latest_at(seed)?;
-            done.push(dir);
-        }
-        Ok(done)
     }
 }

@@ -3,10 +3,10 @@
 
 use std::path::{Path, PathBuf};
 
-use super::read_log;
+use super::{Sweep, status};
 use crate::Result;
 use crate::evaluation::stats::{Aggregate, interval};
-use crate::sweep::{Sweep, status};
+use crate::run_dir::read_log;
 
 /// Training episodes per game whose mean is a run's final training return.
 const LAST: usize = 100;
@@ -139,7 +139,7 @@ pub fn write(sweep: &Sweep, out: &Path) -> Result<String> {
         } else {
             crate::fsutil::file_name_safe(&label)
         });
-        let section = super::continual::write_seeds(&sub, &sub, &dirs)?;
+        let section = crate::reporting::continual::write_seeds(&sub, &sub, &dirs)?;
         md.push_str(&format!("\n# Setting {label}\n\n{section}"));
     }
     let json = serde_json::json!({

@@ -1,0 +1,96 @@
+//! The binary's commands, one file each (as cargo keeps one module per command): each holds
+//! its clap arguments, their conversion into the library's types, and what it reports.
+//! [`end`] holds the exit-code contract shared by work that can be interrupted, [`observe`]
+//! what the terminal and a log file show while training.
+
+mod bench;
+mod check;
+mod end;
+mod eval;
+mod export_encoder;
+mod games;
+mod observe;
+mod record;
+mod report;
+mod resume;
+mod sweep;
+mod train;
+mod zero_shot;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "uga", version, about = "Universal game agent: DQN transfer across Atari games")]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Train one agent across a curriculum of games.
+    Train(train::TrainArgs),
+    /// Evaluate the latest trained agent (or --checkpoint) on a game it never saw.
+    ZeroShot(zero_shot::ZeroShotArgs),
+    /// Evaluate a checkpoint on a game.
+    Eval(eval::EvalArgs),
+    /// Continue a run from its newest checkpoint.
+    Resume(resume::ResumeArgs),
+    /// List every game: toy games, MinAtar's and the ROMs ale-py ships.
+    Games,
+    /// Validate a curriculum and print the resolved plan.
+    Check(check::CheckArgs),
+    /// Plots, tables and transfer metrics of one or more runs, from their episode logs
+    /// (several runs on one game are laid side by side; the first scratch curve is the baseline).
+    Report(report::ReportArgs),
+    /// Measure update, acting, replay and environment speed (ratios against ale-py in the same run).
+    Bench(bench::BenchArgs),
+    /// Record a GIF of an agent playing one episode, with the score.
+    Record(record::RecordArgs),
+    /// Write a checkpoint's encoder as safetensors with PyTorch names.
+    ExportEncoder(export_encoder::ExportEncoderArgs),
+    /// Many runs of one curriculum (seeds x grid values), on this machine or as a Slurm job
+    /// array: `uga sweep FILE --seeds 0-4 --grid agent.learning_rate=1e-3,3e-4`.
+    Sweep(Box<sweep::SweepArgs>),
+}
+
+/// Runs the command; errors go back to `main`, which picks the exit code.
+pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    match cli.command {
+        Command::Train(args) => train::run(args),
+        Command::ZeroShot(args) => zero_shot::run(args),
+        Command::Eval(args) => eval::run(args),
+        Command::Resume(args) => resume::run(args),
+        Command::Games => games::run(),
+        Command::Check(args) => check::run(args),
+        Command::Report(args) => report::run(args),
+        Command::Bench(args) => bench::run(args),
+        Command::Record(args) => record::run(args),
+        Command::ExportEncoder(args) => export_encoder::run(args),
+        Command::Sweep(args) => sweep::run(*args),
+    }
+}
+
+/// Where runs go unless `--out` says otherwise.
+fn checkpoints_root() -> PathBuf {
+    PathBuf::from("checkpoints")
+}
+
+fn at_least_one(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(0) => Err("must be at least 1".into()),
+        Ok(n) => Ok(n),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+fn probability(s: &str) -> Result<f32, String> {
+    match s.parse::<f32>() {
+        Ok(p) if (0.0..=1.0).contains(&p) => Ok(p),
+        Ok(p) => Err(format!("must be in [0, 1], not {p}")),
+        Err(e) => Err(e.to_string()),
+    }
+}

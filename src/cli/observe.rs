@@ -1,0 +1,135 @@
+//! What training shows as it goes: progress bars and lines on a terminal ([`Terminal`]),
+//! plain lines for a log file ([`LogLines`]), and an evaluation's result.
+
+use std::path::Path;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use uga::curriculum::StagePlan;
+use uga::evaluation::EvalResult;
+use uga::train::{Observer, Progress};
+
+/// Progress bars and episode lines on the terminal.
+pub struct Terminal {
+    bar: Option<ProgressBar>,
+    /// When this session's first progress came, and the run's fraction done then.
+    run_start: Option<(std::time::Instant, f64)>,
+}
+
+impl Terminal {
+    pub fn new() -> Self {
+        Self { bar: None, run_start: None }
+    }
+
+    /// `run 34% eta 1h05m`: the whole curriculum's progress and the time left at this
+    /// session's pace.
+    fn run_eta(&mut self, done: Option<f64>) -> String {
+        let Some(done) = done else { return String::new() };
+        let (t0, f0) = *self.run_start.get_or_insert((std::time::Instant::now(), done));
+        let elapsed = t0.elapsed().as_secs_f64();
+        let rate = (done - f0) / elapsed.max(1e-9);
+        if rate <= 0.0 || elapsed < 5.0 {
+            return format!(" run {:.0}%", done * 100.0);
+        }
+        let left = ((1.0 - done) / rate) as u64;
+        format!(" run {:.0}% eta {}h{:02}m", done * 100.0, left / 3600, left / 60 % 60)
+    }
+}
+
+impl Observer for Terminal {
+    fn stage_started(&mut self, index: usize, stage: &StagePlan) {
+        let bar = ProgressBar::new(1000);
+        bar.set_style(
+            ProgressStyle::with_template("{prefix} [{bar:30}] {percent:>3}% stage eta {eta} {msg}")
+                .unwrap()
+                .progress_chars("=> "),
+        );
+        let games: Vec<&str> = stage.games.iter().map(|g| g.name.as_str()).collect();
+        bar.set_prefix(format!("stage {} {} ({})", index + 1, stage.name, games.join("+")));
+        self.bar = Some(bar);
+    }
+    fn progress(&mut self, p: &Progress) {
+        let run = self.run_eta(p.run_done);
+        if let Some(bar) = &self.bar {
+            bar.set_position((p.done * 1000.0) as u64);
+            let ret = p.mean_return.map(|r| format!("{r:.1}")).unwrap_or("-".into());
+            let loss = p.loss.map(|l| format!("{l:.4}")).unwrap_or("-".into());
+            bar.set_message(format!(
+                "frames {} ep {} {:.0} steps/s return(100) {ret} eps {:.3} loss {loss}{run}",
+                p.frames, p.episodes, p.steps_per_s, p.epsilon
+            ));
+        }
+    }
+    fn stage_finished(&mut self, index: usize, checkpoint: &Path) {
+        if let Some(bar) = self.bar.take() {
+            bar.finish();
+        }
+        eprintln!("stage {} done: {}", index + 1, checkpoint.display());
+    }
+    fn evaluated(&mut self, r: &EvalResult) {
+        print_eval(r);
+    }
+    fn notice(&mut self, message: &str) {
+        eprintln!("{message}");
+    }
+}
+
+pub fn print_eval(r: &EvalResult) {
+    let hns = match r.human_normalized {
+        Some(h) => format!("human-normalized {h:.3}"),
+        None => "no random/human reference for this game".into(),
+    };
+    let cut = r.truncated.iter().filter(|&&t| t).count();
+    let cut = if cut > 0 {
+        format!("; {cut} cut at the frame cap (their scores are lower bounds)")
+    } else {
+        String::new()
+    };
+    println!(
+        "{}: mean raw score {:.1} ± {:.1} over {} episodes (epsilon {}), {hns}{cut}",
+        r.game, r.mean, r.std, r.episodes, r.epsilon
+    );
+}
+
+/// Lines for a log file, where a progress bar would be noise: each stage, each evaluation and
+/// the progress every 30 seconds.
+pub struct LogLines {
+    last: std::time::Instant,
+}
+
+impl LogLines {
+    pub fn new() -> Self {
+        Self { last: std::time::Instant::now() }
+    }
+}
+
+impl Observer for LogLines {
+    fn stage_started(&mut self, index: usize, stage: &StagePlan) {
+        let games: Vec<&str> = stage.games.iter().map(|g| g.name.as_str()).collect();
+        eprintln!("stage {} {} ({})", index + 1, stage.name, games.join("+"));
+    }
+    fn progress(&mut self, p: &Progress) {
+        if self.last.elapsed().as_secs() < 30 {
+            return;
+        }
+        self.last = std::time::Instant::now();
+        let ret = p.mean_return.map(|r| format!("{r:.1}")).unwrap_or("-".into());
+        let run = p.run_done.map(|d| format!(" run {:.0}%", d * 100.0)).unwrap_or_default();
+        eprintln!(
+            "stage {} {:.0}% frames {} ep {} {:.0} steps/s return(100) {ret}{run}",
+            p.stage + 1,
+            p.done * 100.0,
+            p.frames,
+            p.episodes,
+            p.steps_per_s
+        );
+    }
+    fn stage_finished(&mut self, index: usize, checkpoint: &Path) {
+        eprintln!("stage {} done: {}", index + 1, checkpoint.display());
+    }
+    fn evaluated(&mut self, r: &EvalResult) {
+        print_eval(r);
+    }
+    fn notice(&mut self, message: &str) {
+        eprintln!("{message}");
+    }
+}
