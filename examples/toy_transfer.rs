@@ -8,10 +8,8 @@ use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
 use uga::curriculum;
-
-use uga::run_dir::RunDir;
-
 use uga::evaluation::evaluate;
+use uga::run_dir::RunDir;
 use uga::train;
 
 fn main() -> anyhow::Result<()> {

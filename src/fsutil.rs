@@ -22,6 +22,15 @@ pub fn file_name_safe(text: &str) -> String {
         .collect()
 }
 
+/// `text` as a lower-case figure or table name: [`file_name_safe`] with every character but
+/// letters and digits `_` (`SpaceInvaders m1` -> `spaceinvaders_m1`).
+pub fn slug(text: &str) -> String {
+    file_name_safe(text)
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() { c.to_ascii_lowercase() } else { '_' })
+        .collect()
+}
+
 /// Seconds since the Unix epoch (0 if the clock is before it).
 pub fn unix_now() -> u64 {
     std::time::SystemTime::now()

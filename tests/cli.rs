@@ -1,52 +1,34 @@
 //! The binary end to end on a toy curriculum: train writes its run directory, zero-shot reads
 //! the checkpoint, resume continues.
 
-use std::process::Command;
+mod common;
 
-fn uga() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_uga"))
+use common::{Toy, uga};
+
+/// Interleaved ToyCatch + ToyDodge, then ToyShoot from its frozen encoder and from scratch,
+/// then ToyShoot zero-shot.
+fn curriculum() -> String {
+    Toy::new("tiny")
+        .top("seed", "2")
+        .top("schedule", "\"interleaved\"")
+        .top("eval_every", "800")
+        .top("eval_episodes", "2")
+        .agent("learning_starts", "100")
+        .agent("update_every", "16")
+        .env("max_episode_frames", "4000")
+        .stage("source", &["ToyCatch", "ToyDodge"], "steps = 1600")
+        .stage("shoot", &["ToyShoot"], "episodes = 2")
+        .tables("init = { from = \"previous\", encoder = \"load+freeze\", head = \"fresh\" }\n")
+        .stage("shoot_scratch", &["ToyShoot"], "episodes = 2")
+        .tables("[evaluate]\ngames = [\"ToyShoot\"]\nepisodes = 4\n")
+        .toml()
 }
-
-const CURRICULUM: &str = r#"
-name = "tiny"
-seed = 2
-schedule = "interleaved"
-preset = "nature"
-eval_every = 800
-eval_episodes = 2
-[agent]
-batch_size = 16
-learning_starts = 100
-update_every = 16
-replay_capacity = 4000
-epsilon_decay_steps = 500
-target_update = { kind = "hard", every = 10 }
-[env]
-num_envs = 4
-max_episode_frames = 4000
-[[stage]]
-name = "source"
-games = ["ToyCatch", "ToyDodge"]
-budget = { steps = 1600 }
-[[stage]]
-name = "shoot"
-games = ["ToyShoot"]
-budget = { episodes = 2 }
-init = { from = "previous", encoder = "load+freeze", head = "fresh" }
-[[stage]]
-name = "shoot_scratch"
-games = ["ToyShoot"]
-budget = { episodes = 2 }
-[evaluate]
-games = ["ToyShoot"]
-episodes = 4
-"#;
 
 #[test]
 fn train_then_zero_shot_then_resume() {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("tiny.toml");
-    std::fs::write(&file, CURRICULUM).unwrap();
+    std::fs::write(&file, curriculum()).unwrap();
     let run = dir.path().join("run");
     let out = uga().arg("train").arg(&file).arg("--out").arg(&run).output().unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);

@@ -5,11 +5,8 @@ use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
 use uga::curriculum;
-
-use uga::run_dir::RunDir;
-
 use uga::evaluation::continual::{Matrix, Metrics};
-use uga::run_dir::EpisodeRecord;
+use uga::run_dir::{EpisodeRecord, RunDir};
 use uga::train;
 
 const THREE: &str = r#"

@@ -2,10 +2,14 @@
 //! trains on Burn's autodiff learner on the CPU, freezes by layer, round-trips through
 //! checkpoints and exports; a toy curriculum trains it and transfers it.
 
+mod common;
+
 use uga::agent::{Agent, DqnConfig, GameHead, LearnerKind, Preset, Replay};
 use uga::checkpoint::{self, Checkpoint};
 use uga::env::{self, EnvConfig, OBS_BYTES, toy::ToyGame};
 use uga::model::{EncoderKind, QNetworkConfig, params};
+
+use common::Toy;
 
 fn impala() -> QNetworkConfig {
     QNetworkConfig::new()
@@ -106,35 +110,19 @@ fn impala_trains_on_autodiff_freezes_by_stage_and_round_trips() {
 /// two stages frozen and a fresh head. Small channels keep it to seconds here: on Burn's
 /// autodiff learner the full-size encoder's update is about 40x the host Nature update
 /// (docs/performance.md).
-const TRANSFER: &str = r#"
-name = "impala_transfer"
-seed = 4
-preset = "nature"
-[network]
-encoder = "impala"
-channels = [4, 8, 8]
-[agent]
-batch_size = 8
-learning_starts = 200
-update_every = 8
-replay_capacity = 4000
-epsilon_decay_steps = 500
-target_update = { kind = "hard", every = 20 }
-[env]
-num_envs = 4
-[[stage]]
-name = "catch"
-games = ["ToyCatch"]
-budget = { steps = 800 }
-[[stage]]
-name = "dodge"
-games = ["ToyDodge"]
-budget = { steps = 400 }
-init = { from = "previous", encoder = "load+freeze", freeze_layers = 2, head = "fresh" }
-[evaluate]
-games = ["ToyShoot"]
-episodes = 2
-"#;
+fn transfer() -> String {
+    Toy::new("impala_transfer")
+        .top("seed", "4")
+        .agent("batch_size", "8")
+        .agent("learning_starts", "200")
+        .agent("target_update", "{ kind = \"hard\", every = 20 }")
+        .tables("[network]\nencoder = \"impala\"\nchannels = [4, 8, 8]\n")
+        .stage("catch", &["ToyCatch"], "steps = 800")
+        .stage("dodge", &["ToyDodge"], "steps = 400")
+        .tables("init = { from = \"previous\", encoder = \"load+freeze\", freeze_layers = 2, head = \"fresh\" }\n")
+        .tables("[evaluate]\ngames = [\"ToyShoot\"]\nepisodes = 2\n")
+        .toml()
+}
 
 #[test]
 fn a_curriculum_trains_impala_and_transfers_it_with_frozen_stages() {
@@ -143,7 +131,7 @@ fn a_curriculum_trains_impala_and_transfers_it_with_frozen_stages() {
     use uga::run_dir::RunDir;
     use uga::train;
     let dir = tempfile::tempdir().unwrap();
-    let plan = curriculum::parse(TRANSFER, std::path::Path::new("impala.toml"), 1.0).unwrap();
+    let plan = curriculum::parse(&transfer(), std::path::Path::new("impala.toml"), 1.0).unwrap();
     assert_eq!(plan.network.encoder_kind(), EncoderKind::Impala);
     assert_eq!(plan.stages[1].freeze_layers, 2);
     let rd = RunDir::create_at(&dir.path().join("run"), &plan).unwrap();

@@ -8,14 +8,16 @@
 //! the same, so one network cannot both catch and dodge them; no remedy undoes that conflict
 //! (docs/curricula.md has the numbers).
 
+mod common;
+
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
 use uga::curriculum;
-
 use uga::run_dir::RunDir;
-
 use uga::train;
+
+use common::Toy;
 
 const GAMES: &str = r#"stage.*.games=["ToyDodge","ToyShoot"]"#;
 const SCALE: f64 = 0.75;
@@ -74,31 +76,17 @@ fn rehearsal_and_ewc_each_forget_less_than_plain_sequential_training() {
     assert!(ewc < plain - 2.0, "EWC forgets less: {ewc} vs {plain}");
 }
 
-const BOTH: &str = r#"
-name = "both"
-seed = 3
-preset = "nature"
-[agent]
-batch_size = 16
-learning_starts = 64
-update_every = 8
-replay_capacity = 4000
-epsilon_decay_steps = 300
-target_update = { kind = "hard", every = 10 }
-ewc = { lambda = 1e6, fisher_batches = 4 }
-[env]
-num_envs = 4
-[[stage]]
-name = "dodge"
-games = ["ToyDodge"]
-budget = { steps = 400 }
-[[stage]]
-name = "shoot"
-games = ["ToyShoot"]
-budget = { steps = 800 }
-init = { from = "previous", encoder = "load", head = "load" }
-rehearse = { share = 0.25, capacity = 200 }
-"#;
+/// ToyDodge, then ToyShoot from it with EWC and rehearsal both on.
+fn both() -> String {
+    Toy::new("both")
+        .top("seed", "3")
+        .agent("epsilon_decay_steps", "300")
+        .agent("ewc", "{ lambda = 1e6, fisher_batches = 4 }")
+        .stage("dodge", &["ToyDodge"], "steps = 400")
+        .stage("shoot", &["ToyShoot"], "steps = 800")
+        .tables("init = { from = \"previous\", encoder = \"load\", head = \"load\" }\nrehearse = { share = 0.25, capacity = 200 }\n")
+        .toml()
+}
 
 /// Stops the run a little way into its second stage and keeps the notices.
 struct StopInSecondStage<'a> {
@@ -119,7 +107,7 @@ impl train::Observer for StopInSecondStage<'_> {
 
 #[test]
 fn an_interrupted_stage_resumes_with_its_kept_memories_and_anchors() {
-    let plan = curriculum::parse(BOTH, Path::new("both.toml"), 1.0).unwrap();
+    let plan = curriculum::parse(&both(), Path::new("both.toml"), 1.0).unwrap();
     let rehearse = plan.stages[1].rehearse.as_ref().expect("the second stage rehearses");
     assert_eq!((rehearse.games[0].label.as_str(), rehearse.batch), ("ToyDodge", 4));
     let dir = tempfile::tempdir().unwrap();

@@ -10,10 +10,8 @@ use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
 use uga::curriculum;
-
-use uga::run_dir::RunDir;
-
 use uga::evaluation::evaluate;
+use uga::run_dir::RunDir;
 use uga::train;
 
 #[test]

@@ -8,10 +8,7 @@ mod common;
 use common::uga;
 
 use uga::curriculum;
-
-use uga::run_dir::RunDir;
-
-use uga::run_dir::read_log;
+use uga::run_dir::{RunDir, read_log};
 use uga::train;
 
 /// A ToyDodge run of 2,400 agent steps that checkpoints every 200.

@@ -281,81 +281,7 @@ impl Plan {
             if self.network.dueling { ", dueling" } else { "" }
         );
         for (i, st) in self.stages.iter().enumerate() {
-            let games: Vec<String> = st
-                .games
-                .iter()
-                .zip(&st.weights)
-                .map(|(g, w)| {
-                    if st.games.len() > 1 {
-                        format!("{} ({:.0}%)", g.name, w * 100.0)
-                    } else {
-                        g.name.clone()
-                    }
-                })
-                .collect();
-            let budget = match (st.budget.frames, st.budget.steps, st.budget.episodes) {
-                (Some(f), _, _) => format!("{f} frames"),
-                (_, Some(n), _) => format!("{n} steps"),
-                (_, _, Some(e)) => format!("{e} episodes"),
-                _ => "?".into(),
-            };
-            let from = match &st.source {
-                Source::Fresh => match &st.import_encoder {
-                    Some(p) => format!("PyTorch encoder {}", p.display()),
-                    None => "scratch".into(),
-                },
-                Source::Stage(j) => format!("stage `{}`", self.stages[*j].name),
-                Source::Checkpoint(p) => p.display().to_string(),
-            };
-            let part = |p: PartInit| match p {
-                PartInit::Fresh => "fresh",
-                PartInit::Load => "load",
-                PartInit::LoadFreeze => "load+freeze",
-            };
-            let freeze = if st.freeze_layers > 0 && st.freeze_layers < 3 {
-                format!(" (first {} conv frozen)", st.freeze_layers)
-            } else {
-                String::new()
-            };
-            let flavour: String = st.env.flavour().iter().map(|f| format!("  {f}")).collect();
-            let _ = writeln!(
-                s,
-                "  {}. {:<28} {:<40} {:>16}  from {}: encoder {}{}, head {}  envs {} sticky {}{}",
-                i + 1,
-                st.name,
-                games.join(" + "),
-                budget,
-                from,
-                part(st.encoder),
-                freeze,
-                part(st.head),
-                st.env.num_envs,
-                st.env.repeat_action_probability,
-                flavour
-            );
-            if let Some(e) = &st.dqn.ewc {
-                let online = if e.online {
-                    format!(", online with decay {}", e.decay)
-                } else {
-                    String::new()
-                };
-                let _ = writeln!(
-                    s,
-                    "     elastic weight consolidation: lambda {}, Fisher from {} batches at the stage's end{online}",
-                    e.lambda, e.fisher_batches
-                );
-            }
-            if let Some(r) = &st.rehearse {
-                let games: Vec<&str> = r.games.iter().map(|g| g.label.as_str()).collect();
-                let _ = writeln!(
-                    s,
-                    "     rehearses {}: {} of every {} transitions a batch (newest {} kept of each)",
-                    games.join(", "),
-                    r.batch,
-                    st.dqn.batch_size,
-                    r.capacity
-                );
-            }
+            s.push_str(&self.describe_stage(i, st));
         }
         if let Some(e) = &self.evaluate {
             let games: Vec<&str> = e.games.iter().map(|g| g.name.as_str()).collect();
@@ -365,6 +291,86 @@ impl Plan {
                 games.join(", "),
                 e.episodes,
                 e.epsilon
+            );
+        }
+        s
+    }
+
+    /// One stage's lines of [`Plan::describe`]: games, budget, where it starts from, what it
+    /// loads and freezes, its envs; EWC and rehearsal when it has them.
+    fn describe_stage(&self, i: usize, st: &StagePlan) -> String {
+        use std::fmt::Write;
+        let mut s = String::new();
+        let games: Vec<String> = st
+            .games
+            .iter()
+            .zip(&st.weights)
+            .map(|(g, w)| {
+                if st.games.len() > 1 {
+                    format!("{} ({:.0}%)", g.name, w * 100.0)
+                } else {
+                    g.name.clone()
+                }
+            })
+            .collect();
+        let budget = match (st.budget.frames, st.budget.steps, st.budget.episodes) {
+            (Some(f), _, _) => format!("{f} frames"),
+            (_, Some(n), _) => format!("{n} steps"),
+            (_, _, Some(e)) => format!("{e} episodes"),
+            _ => "?".into(),
+        };
+        let from = match &st.source {
+            Source::Fresh => match &st.import_encoder {
+                Some(p) => format!("PyTorch encoder {}", p.display()),
+                None => "scratch".into(),
+            },
+            Source::Stage(j) => format!("stage `{}`", self.stages[*j].name),
+            Source::Checkpoint(p) => p.display().to_string(),
+        };
+        let part = |p: PartInit| match p {
+            PartInit::Fresh => "fresh",
+            PartInit::Load => "load",
+            PartInit::LoadFreeze => "load+freeze",
+        };
+        let freeze = if st.freeze_layers > 0 && st.freeze_layers < 3 {
+            format!(" (first {} conv frozen)", st.freeze_layers)
+        } else {
+            String::new()
+        };
+        let flavour: String = st.env.flavour().iter().map(|f| format!("  {f}")).collect();
+        let _ = writeln!(
+            s,
+            "  {}. {:<28} {:<40} {:>16}  from {}: encoder {}{}, head {}  envs {} sticky {}{}",
+            i + 1,
+            st.name,
+            games.join(" + "),
+            budget,
+            from,
+            part(st.encoder),
+            freeze,
+            part(st.head),
+            st.env.num_envs,
+            st.env.repeat_action_probability,
+            flavour
+        );
+        if let Some(e) = &st.dqn.ewc {
+            let online =
+                if e.online { format!(", online with decay {}", e.decay) } else { String::new() };
+            let _ = writeln!(
+                s,
+                "     elastic weight consolidation: lambda {}, Fisher from {} batches at the stage's end{online}",
+                e.lambda, e.fisher_batches
+            );
+        }
+        if let Some(r) = &st.rehearse {
+            let games: Vec<&str> = r.games.iter().map(|g| g.label.as_str()).collect();
+            let _ = writeln!(
+                s,
+                "     rehearses {}: {} of every {} transitions a batch (newest {} kept of each)",
+                games.join(", "),
+                r.batch,
+                st.dqn.batch_size,
+                r.capacity
             );
         }
         s

@@ -2,9 +2,9 @@
 //! against its range, games looked up, sequential stages expanded, sources named. Pure: the
 //! files a plan names are checked by [`super::sources`].
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-use super::file::{CurriculumFile, EvalGames, HeadKind, StageFile, overlay};
+use super::file::{CurriculumFile, EvalGames, HeadKind, InitFile, StageFile, overlay};
 use super::{
     Budget, Ctx, EvalTarget, EvaluatePlan, OnHeadMismatch, PartInit, Plan, Schedule, Source,
     StagePlan,
@@ -12,7 +12,7 @@ use super::{
 use crate::Result;
 use crate::agent::DqnConfig;
 use crate::env::{EnvConfig, GameSpec, games};
-use crate::model::QNetworkConfig;
+use crate::model::{EncoderKind, QNetworkConfig};
 use crate::problems::Problems;
 
 /// Everything of the file that every stage starts from.
@@ -22,7 +22,7 @@ struct Defaults {
     env: EnvConfig,
     /// The file's `[env]` as written, laid over MinAtar's defaults for MinAtar stages.
     env_table: Option<toml::Table>,
-    encoder: crate::model::EncoderKind,
+    encoder: EncoderKind,
 }
 
 impl Defaults {
@@ -208,75 +208,11 @@ fn resolve_stage(
         s.check_flavour(env.mode, env.difficulty).map_err(|e| here(e.to_string()))?;
     }
     let budget = resolve_budget(&st.budget, scale).map_err(here)?;
-    let weights = match &st.weights {
-        None => vec![1.0 / specs.len() as f32; specs.len()],
-        Some(w) if w.len() != specs.len() || w.iter().any(|&x| !x.is_finite() || x <= 0.0) => {
-            return Err(here(format!(
-                "`weights` needs one positive number per game ({} games)",
-                specs.len()
-            )));
-        }
-        Some(w) => {
-            let s: f32 = w.iter().sum();
-            w.iter().map(|x| x / s).collect()
-        }
-    };
-    let init = &st.init;
+    let weights = resolve_weights(st.weights.as_deref(), specs.len()).map_err(here)?;
     let dir = ctx.path.parent().unwrap_or(Path::new("."));
-    let source = match init.from.as_deref() {
-        None => Source::Fresh,
-        Some("previous") if si == 0 => {
-            return Err(here(
-                "`init.from = \"previous\"` in the first stage: there is no previous stage".into(),
-            ));
-        }
-        Some("previous") => Source::Stage(earlier.len() - 1),
-        Some(s) if s.starts_with("stage:") => {
-            let want = &s["stage:".len()..];
-            match earlier.iter().position(|p| p.name == want) {
-                Some(i) => Source::Stage(i),
-                None => {
-                    return Err(here(format!(
-                        "`init.from = \"{s}\"`: no earlier stage is named `{want}`"
-                    )));
-                }
-            }
-        }
-        Some(p) => Source::Checkpoint(dir.join(p)),
-    };
-    let import_encoder = init.import_encoder.as_ref().map(|p| dir.join(p));
-    let has_source = source != Source::Fresh || import_encoder.is_some();
-    if !has_source && (init.encoder != PartInit::Fresh || init.head != PartInit::Fresh) {
-        return Err(here(
-            "`init.encoder` or `init.head` loads, but `init.from` names nothing to load from"
-                .into(),
-        ));
-    }
-    if has_source && init.encoder == PartInit::Fresh && init.head == PartInit::Fresh {
-        return Err(here("`init.from` is set but both encoder and head are fresh; set `encoder = \"load\"` or `\"load+freeze\"`".into()));
-    }
-    if import_encoder.is_some() && init.head != PartInit::Fresh && source == Source::Fresh {
-        return Err(here("an imported PyTorch encoder has no head; use `head = \"fresh\"`".into()));
-    }
-    // The encoder's layers in input order (Nature: its convolutions; IMPALA: its stages).
-    let layers = defaults.encoder.layers().len();
-    let freeze_layers = match (init.encoder, init.freeze_layers) {
-        (PartInit::LoadFreeze, None) => layers,
-        (PartInit::LoadFreeze, Some(k)) if (1..=layers).contains(&k) => k,
-        (PartInit::LoadFreeze, Some(k)) => {
-            return Err(here(format!(
-                "`init.freeze_layers` must be 1 to {layers} (the {} encoder's layers), not {k}",
-                defaults.encoder.name()
-            )));
-        }
-        (_, Some(_)) => {
-            return Err(here(
-                "`init.freeze_layers` freezes a loaded encoder: set `encoder = \"load+freeze\"`"
-                    .into(),
-            ));
-        }
-        (_, None) => 0,
-    };
+    let init = &st.init;
+    let (source, import_encoder) = resolve_source(si, init, earlier, dir).map_err(here)?;
+    let freeze_layers = resolve_freeze(init, defaults.encoder).map_err(here)?;
     Ok(StagePlan {
         name: label,
         games: specs,
@@ -292,6 +228,86 @@ fn resolve_stage(
         on_head_mismatch: init.on_head_mismatch,
         rehearse: None,
     })
+}
+
+/// A stage's batch shares, one positive weight per game, normalized (none: equal shares).
+fn resolve_weights(weights: Option<&[f32]>, games: usize) -> std::result::Result<Vec<f32>, String> {
+    match weights {
+        None => Ok(vec![1.0 / games as f32; games]),
+        Some(w) if w.len() != games || w.iter().any(|&x| !x.is_finite() || x <= 0.0) => {
+            Err(format!("`weights` needs one positive number per game ({games} games)"))
+        }
+        Some(w) => {
+            let s: f32 = w.iter().sum();
+            Ok(w.iter().map(|x| x / s).collect())
+        }
+    }
+}
+
+/// Where stage `si` loads from (`init.from`, relative paths from the curriculum's folder
+/// `dir`) and the PyTorch encoder it imports; refuses loads with nothing to load from, a
+/// source nothing is loaded from, and a head from an imported encoder.
+fn resolve_source(
+    si: usize,
+    init: &InitFile,
+    earlier: &[StagePlan],
+    dir: &Path,
+) -> std::result::Result<(Source, Option<PathBuf>), String> {
+    let source = match init.from.as_deref() {
+        None => Source::Fresh,
+        Some("previous") if si == 0 => {
+            return Err(
+                "`init.from = \"previous\"` in the first stage: there is no previous stage".into(),
+            );
+        }
+        Some("previous") => Source::Stage(earlier.len() - 1),
+        Some(s) if s.starts_with("stage:") => {
+            let want = &s["stage:".len()..];
+            match earlier.iter().position(|p| p.name == want) {
+                Some(i) => Source::Stage(i),
+                None => {
+                    return Err(format!(
+                        "`init.from = \"{s}\"`: no earlier stage is named `{want}`"
+                    ));
+                }
+            }
+        }
+        Some(p) => Source::Checkpoint(dir.join(p)),
+    };
+    let import_encoder = init.import_encoder.as_ref().map(|p| dir.join(p));
+    let has_source = source != Source::Fresh || import_encoder.is_some();
+    if !has_source && (init.encoder != PartInit::Fresh || init.head != PartInit::Fresh) {
+        return Err(
+            "`init.encoder` or `init.head` loads, but `init.from` names nothing to load from"
+                .into(),
+        );
+    }
+    if has_source && init.encoder == PartInit::Fresh && init.head == PartInit::Fresh {
+        return Err("`init.from` is set but both encoder and head are fresh; set `encoder = \"load\"` or `\"load+freeze\"`".into());
+    }
+    if import_encoder.is_some() && init.head != PartInit::Fresh && source == Source::Fresh {
+        return Err("an imported PyTorch encoder has no head; use `head = \"fresh\"`".into());
+    }
+    Ok((source, import_encoder))
+}
+
+/// How many of the encoder's layers (in input order: Nature's convolutions, IMPALA's stages) a
+/// `load+freeze` stage freezes: all by default, `init.freeze_layers` if given.
+fn resolve_freeze(init: &InitFile, encoder: EncoderKind) -> std::result::Result<usize, String> {
+    let layers = encoder.layers().len();
+    match (init.encoder, init.freeze_layers) {
+        (PartInit::LoadFreeze, None) => Ok(layers),
+        (PartInit::LoadFreeze, Some(k)) if (1..=layers).contains(&k) => Ok(k),
+        (PartInit::LoadFreeze, Some(k)) => Err(format!(
+            "`init.freeze_layers` must be 1 to {layers} (the {} encoder's layers), not {k}",
+            encoder.name()
+        )),
+        (_, Some(_)) => {
+            Err("`init.freeze_layers` freezes a loaded encoder: set `encoder = \"load+freeze\"`"
+                .into())
+        }
+        (_, None) => Ok(0),
+    }
 }
 
 /// What `stage` rehearses of the games the `earlier` stages trained (`None`: nothing yet, as

@@ -5,7 +5,8 @@ use std::path::Path;
 
 use super::plot::Heatmap;
 use crate::Result;
-use crate::evaluation::continual::{self, Matrix, Metrics};
+use crate::evaluation::continual::{self, GameMetrics, Matrix, Metrics};
+use crate::evaluation::stats::{Aggregate, Interval, interval};
 use crate::run_dir::{RunDir, read_log};
 
 /// A run's plan, episode log and evaluation matrix.
@@ -106,7 +107,6 @@ fn heatmap(name: &str, matrix: &Matrix) -> Heatmap {
 /// markdown. `runs` are the seeds of one curriculum: a group's runs, or run directories named
 /// together.
 pub fn write_seeds(out: &Path, figures: &Path, runs: &[std::path::PathBuf]) -> Result<String> {
-    use crate::evaluation::stats::{Aggregate, Interval, interval};
     const REPS: usize = 10_000;
     let mut per_run: Vec<Metrics> = Vec::new();
     let mut matrices: Vec<Matrix> = Vec::new();
@@ -133,70 +133,10 @@ pub fn write_seeds(out: &Path, figures: &Path, runs: &[std::path::PathBuf]) -> R
         md.push_str("A single seed: the intervals below are that seed's value, not a confidence interval.\n\n");
     }
     md.push_str(&format!("{} seeds; 95% intervals from {REPS} stratified bootstrap resamples of the seeds.\n\n| game | final: mean [95% CI] | final: IQM [95% CI] | after own training: mean [95% CI] | forgetting: mean [95% CI] |\n|---|---|---|---|---|\n", per_run.len()));
-    let show = |i: Option<Interval>| match i {
-        Some(i) => format!("{:.2} [{:.2}, {:.2}]", i.point, i.low, i.high),
-        None => "-".into(),
-    };
-    let games: Vec<String> = per_run[0].games.iter().map(|g| g.game.clone()).collect();
-    let column = |pick: &dyn Fn(&crate::evaluation::continual::GameMetrics) -> Option<f64>,
-                  game: &str| {
-        let values: Option<Vec<Vec<f64>>> = per_run
-            .iter()
-            .map(|m| m.games.iter().find(|g| g.game == game).and_then(pick).map(|v| vec![v]))
-            .collect();
-        values
-    };
-    let mut json_games = Vec::new();
-    for game in &games {
-        let at = |pick: &dyn Fn(&crate::evaluation::continual::GameMetrics) -> Option<f64>,
-                  a: Aggregate| {
-            column(pick, game).map(|table| interval(&table, a, REPS, 0.95, 0))
-        };
-        let final_mean = at(&|g| g.final_score, Aggregate::Mean);
-        let final_iqm = at(&|g| g.final_score, Aggregate::Iqm);
-        let own = at(&|g| g.after_own_training, Aggregate::Mean);
-        let forgetting = at(&|g| g.forgetting, Aggregate::Mean);
-        md.push_str(&format!(
-            "| {game} | {} | {} | {} | {} |\n",
-            show(final_mean),
-            show(final_iqm),
-            show(own),
-            show(forgetting)
-        ));
-        json_games.push(serde_json::json!({
-            "game": game, "final_mean": final_mean, "final_iqm": final_iqm,
-            "after_own_training_mean": own, "forgetting_mean": forgetting,
-        }));
-    }
-    // Every game's final score on one scale: human-normalized where a reference exists,
-    // otherwise over the largest absolute final score any seed reached on it.
-    let normalized: Vec<Vec<f64>> = per_run
-        .iter()
-        .map(|m| {
-            m.games
-                .iter()
-                .map(|g| {
-                    let scale = per_run
-                        .iter()
-                        .filter_map(|r| {
-                            r.games.iter().find(|x| x.game == g.game).and_then(|x| x.final_score)
-                        })
-                        .fold(0.0f64, |a, v| a.max(v.abs()));
-                    g.final_human_normalized
-                        .or(g.final_score.map(|f| if scale > 0.0 { f / scale } else { 0.0 }))
-                        .unwrap_or(0.0)
-                })
-                .collect()
-        })
-        .collect();
-    md.push_str("\nAll games' normalized final scores (human-normalized where a reference exists, else over the largest absolute final score of any seed):\n\n| aggregate | value [95% CI] |\n|---|---|\n");
-    let mut json_aggregates = serde_json::Map::new();
-    for a in Aggregate::ALL {
-        let i = interval(&normalized, a, REPS, 0.95, 0);
-        md.push_str(&format!("| {} | {} |\n", a.name(), show(Some(i))));
-        json_aggregates
-            .insert(a.name().to_string(), serde_json::to_value(i).expect("an interval serializes"));
-    }
+    let (games_md, json_games) = per_game_across_seeds(&per_run, REPS);
+    md.push_str(&games_md);
+    let (aggregates_md, json_aggregates) = aggregates_across_seeds(&per_run, REPS);
+    md.push_str(&aggregates_md);
     let (cells_md, cells) = matrix_across_seeds(&matrices, REPS);
     let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     write_figure(figures, "eval_over_run", over_run_figure(&name, &matrices))?;
@@ -210,11 +150,90 @@ pub fn write_seeds(out: &Path, figures: &Path, runs: &[std::path::PathBuf]) -> R
     Ok(md)
 }
 
+/// `point [low, high]`, or `-` where there is no interval.
+fn show(i: Option<Interval>) -> String {
+    match i {
+        Some(i) => format!("{:.2} [{:.2}, {:.2}]", i.point, i.low, i.high),
+        None => "-".into(),
+    }
+}
+
+/// Per game of the first run, over the seeds: the final score (mean and IQM), the score after
+/// its own training and the forgetting, as table rows and as JSON.
+fn per_game_across_seeds(per_run: &[Metrics], reps: usize) -> (String, Vec<serde_json::Value>) {
+    let mut md = String::new();
+    let mut json = Vec::new();
+    for game in per_run[0].games.iter().map(|g| g.game.as_str()) {
+        // One value per seed, or none where some seed lacks it.
+        let at = |pick: &dyn Fn(&GameMetrics) -> Option<f64>, a: Aggregate| {
+            let table: Option<Vec<Vec<f64>>> = per_run
+                .iter()
+                .map(|m| m.games.iter().find(|g| g.game == game).and_then(pick).map(|v| vec![v]))
+                .collect();
+            table.map(|t| interval(&t, a, reps, 0.95, 0))
+        };
+        let final_mean = at(&|g| g.final_score, Aggregate::Mean);
+        let final_iqm = at(&|g| g.final_score, Aggregate::Iqm);
+        let own = at(&|g| g.after_own_training, Aggregate::Mean);
+        let forgetting = at(&|g| g.forgetting, Aggregate::Mean);
+        md.push_str(&format!(
+            "| {game} | {} | {} | {} | {} |\n",
+            show(final_mean),
+            show(final_iqm),
+            show(own),
+            show(forgetting)
+        ));
+        json.push(serde_json::json!({
+            "game": game, "final_mean": final_mean, "final_iqm": final_iqm,
+            "after_own_training_mean": own, "forgetting_mean": forgetting,
+        }));
+    }
+    (md, json)
+}
+
+/// Every game's final score on one scale (human-normalized where a reference exists,
+/// otherwise over the largest absolute final score any seed reached on it), aggregated over
+/// games and seeds by each of rliable's aggregates.
+fn aggregates_across_seeds(
+    per_run: &[Metrics],
+    reps: usize,
+) -> (String, serde_json::Map<String, serde_json::Value>) {
+    let scale = |game: &str| {
+        per_run
+            .iter()
+            .filter_map(|r| r.games.iter().find(|x| x.game == game).and_then(|x| x.final_score))
+            .fold(0.0f64, |a, v| a.max(v.abs()))
+    };
+    let normalized: Vec<Vec<f64>> = per_run
+        .iter()
+        .map(|m| {
+            m.games
+                .iter()
+                .map(|g| {
+                    let s = scale(&g.game);
+                    g.final_human_normalized
+                        .or(g.final_score.map(|f| if s > 0.0 { f / s } else { 0.0 }))
+                        .unwrap_or(0.0)
+                })
+                .collect()
+        })
+        .collect();
+    let mut md = String::from(
+        "\nAll games' normalized final scores (human-normalized where a reference exists, else over the largest absolute final score of any seed):\n\n| aggregate | value [95% CI] |\n|---|---|\n",
+    );
+    let mut json = serde_json::Map::new();
+    for a in Aggregate::ALL {
+        let i = interval(&normalized, a, reps, 0.95, 0);
+        md.push_str(&format!("| {} | {} |\n", a.name(), show(Some(i))));
+        json.insert(a.name().to_string(), serde_json::to_value(i).expect("an interval serializes"));
+    }
+    (md, json)
+}
+
 /// The stage-end rows of the matrix across seeds: per cell the mean score over the seeds with
 /// its 95% stratified-bootstrap interval. Rows are matched by position (one plan, one row per
 /// stage); a cell some seed lacks is left out.
 fn matrix_across_seeds(matrices: &[Matrix], reps: usize) -> (String, serde_json::Value) {
-    use crate::evaluation::stats::{Aggregate, interval};
     let Some(first) = matrices.first() else { return (String::new(), serde_json::Value::Null) };
     let ends: Vec<Vec<&crate::evaluation::continual::Row>> =
         matrices.iter().map(|m| m.stage_ends().collect()).collect();
@@ -283,7 +302,6 @@ pub fn forward_transfer_section(
 /// With several seeds (matrices), each point is the mean over the seeds (rows matched by
 /// position, agent steps averaged) with its 95% stratified-bootstrap band.
 pub fn over_run_figure(name: &str, matrices: &[Matrix]) -> Option<(String, Vec<u8>)> {
-    use crate::evaluation::stats::{Aggregate, interval};
     let first = matrices.first()?;
     let rows = matrices.iter().map(|m| m.rows.len()).min().unwrap_or(0);
     if rows == 0 {

@@ -5,13 +5,8 @@ use std::path::{Path, PathBuf};
 
 use super::{Curve, across_seeds, curves, plot, transfer_metrics};
 use crate::evaluation::stats::{moving_average, moving_band};
+use crate::fsutil::slug;
 use crate::{Error, Result};
-
-fn slug(s: &str) -> String {
-    s.chars()
-        .map(|c| if c.is_ascii_alphanumeric() { c.to_ascii_lowercase() } else { '_' })
-        .collect()
-}
 
 /// Writes the plots, tables and transfer metrics of `run_dirs` into `out` and returns the
 /// markdown summary. Paper-style figures per stage and game (reward, duration, loss with the
@@ -24,6 +19,18 @@ pub fn write_report(run_dirs: &[PathBuf], out: &Path) -> Result<String> {
     for d in run_dirs {
         all.extend(curves(d)?);
     }
+    let mut md = returns_at_episodes(&all, out)?;
+    for c in &all {
+        write_curve_figures(c, out)?;
+    }
+    md.push_str(&transfer_against_scratch(&all, out)?);
+    crate::fsutil::write_atomic(&out.join("report.md"), md.as_bytes())?;
+    Ok(md)
+}
+
+/// The moving-average return of every curve at episodes 100..500 and at its end, as markdown
+/// (returned) and as `rewards.csv`.
+fn returns_at_episodes(all: &[Curve], out: &Path) -> Result<String> {
     let at = [100usize, 200, 300, 400, 500];
     let mut md =
         String::from("## Moving-average (100) raw return at episode\n\n| run | stage | game |");
@@ -36,7 +43,7 @@ pub fn write_report(run_dirs: &[PathBuf], out: &Path) -> Result<String> {
     md.push_str(&"---|".repeat(at.len() + 1));
     md.push('\n');
     csv.push_str(",last\n");
-    for c in &all {
+    for c in all {
         let ma = moving_average(&c.returns, 100);
         md.push_str(&format!("| {} | {} | {} |", c.run, c.stage, c.game));
         csv.push_str(&format!("{},{},{}", c.run, c.stage, c.game));
@@ -46,40 +53,52 @@ pub fn write_report(run_dirs: &[PathBuf], out: &Path) -> Result<String> {
         }
         md.push('\n');
         csv.push('\n');
-        let base = format!("{}_{}", slug(&c.stage), slug(&c.game));
-        for (what, values, label) in [
-            ("reward", &c.returns, "raw return"),
-            ("duration", &c.lengths, "agent steps"),
-            ("loss", &c.losses, "mean loss"),
-        ] {
-            let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
-            let series = [
-                plot::Series {
-                    label: what.into(),
-                    values: finite.clone(),
-                    colour: plot::PALETTE[0].into(),
-                    faint: true,
-                    band: None,
-                },
-                plot::Series {
-                    label: "moving average (100), 95% CI".into(),
-                    values: moving_average(&finite, 100),
-                    colour: plot::PALETTE[1].into(),
-                    faint: false,
-                    band: Some(moving_band(&finite, 100)),
-                },
-            ];
-            let title = format!("{}: {} ({})", c.game, what, c.stage);
-            write_line_figure(out, &format!("{base}_{what}"), &title, label, &series)?;
-        }
     }
     crate::fsutil::write_atomic(&out.join("rewards.csv"), csv.as_bytes())?;
+    Ok(md)
+}
 
+/// A curve's paper-style figures: reward, duration and loss by episode, each with its
+/// 100-episode moving average and 95% band.
+fn write_curve_figures(c: &Curve, out: &Path) -> Result<()> {
+    let base = format!("{}_{}", slug(&c.stage), slug(&c.game));
+    for (what, values, label) in [
+        ("reward", &c.returns, "raw return"),
+        ("duration", &c.lengths, "agent steps"),
+        ("loss", &c.losses, "mean loss"),
+    ] {
+        let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
+        let series = [
+            plot::Series {
+                label: what.into(),
+                values: finite.clone(),
+                colour: plot::PALETTE[0].into(),
+                faint: true,
+                band: None,
+            },
+            plot::Series {
+                label: "moving average (100), 95% CI".into(),
+                values: moving_average(&finite, 100),
+                colour: plot::PALETTE[1].into(),
+                faint: false,
+                band: Some(moving_band(&finite, 100)),
+            },
+        ];
+        let title = format!("{}: {} ({})", c.game, what, c.stage);
+        write_line_figure(out, &format!("{base}_{what}"), &title, label, &series)?;
+    }
+    Ok(())
+}
+
+/// Per game: its curves side by side (`compare_GAME`), and the transfer metrics of every
+/// curve against the first scratch curve of the game.
+fn transfer_against_scratch(all: &[Curve], out: &Path) -> Result<String> {
     let mut games: Vec<&str> = all.iter().map(|c| c.game.as_str()).collect();
-    games.dedup();
     games.sort();
     games.dedup();
-    md.push_str("\n## Transfer against scratch (Taylor and Stone 2009)\n\n| game | curve | baseline | jumpstart | asymptotic gain | total-reward ratio | time-to-threshold speed-up |\n|---|---|---|---|---|---|---|\n");
+    let mut md = String::from(
+        "\n## Transfer against scratch (Taylor and Stone 2009)\n\n| game | curve | baseline | jumpstart | asymptotic gain | total-reward ratio | time-to-threshold speed-up |\n|---|---|---|---|---|---|---|\n",
+    );
     for game in games {
         let same: Vec<&Curve> = all.iter().filter(|c| c.game == game).collect();
         if same.len() > 1 {
@@ -95,13 +114,8 @@ pub fn write_report(run_dirs: &[PathBuf], out: &Path) -> Result<String> {
                 })
                 .collect();
             let title = format!("{game}: moving-average (100) return, 95% CI");
-            write_line_figure(
-                out,
-                &format!("compare_{}", slug(game)),
-                &title,
-                "raw return",
-                &series,
-            )?;
+            let stem = format!("compare_{}", slug(game));
+            write_line_figure(out, &stem, &title, "raw return", &series)?;
         }
         let Some(scratch) = same.iter().find(|c| c.scratch) else { continue };
         for c in same.iter().filter(|c| !std::ptr::eq(**c, *scratch)) {
@@ -116,7 +130,6 @@ pub fn write_report(run_dirs: &[PathBuf], out: &Path) -> Result<String> {
             ));
         }
     }
-    crate::fsutil::write_atomic(&out.join("report.md"), md.as_bytes())?;
     Ok(md)
 }
 

@@ -1,6 +1,8 @@
-//! The episode log as TensorBoard scalars: `RUN/tb/events.out.tfevents.uga`, rewritten whole
-//! from `episodes.jsonl` at every checkpoint and by `uga report`, so it always matches the log
-//! (a resume that cuts the log back cuts the scalars back too). `tensorboard --logdir RUN/tb`
+//! The episode log as TensorBoard scalars: `RUN/tb/events.out.tfevents.uga`. The trainer
+//! rewrites it whole from `episodes.jsonl` when a session starts (a resume that cuts the log
+//! back cuts the scalars back too) and then appends each checkpoint's new records
+//! ([`EventWriter`]), so a checkpoint costs what is new; `uga report` rewrites it whole. Either
+//! way it matches the log. `tensorboard --logdir RUN/tb`
 //! (or a sweep's directory) shows them.
 //!
 //! Written by hand: the file is TFRecord framing (length, masked CRC-32C of the length, data,
@@ -9,6 +11,7 @@
 //! time (`tboard`, which needs `protoc` installed) or are unmaintained (`tensorboard-rs`,
 //! protobuf 2); tests/tensorboard.rs reads the file back with TensorBoard's own reader.
 
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use crate::Result;
@@ -37,6 +40,33 @@ pub fn write(run_dir: &Path) -> Result<PathBuf> {
     Ok(path)
 }
 
+/// A run's event file kept up to date as its log grows.
+pub struct EventWriter {
+    path: PathBuf,
+}
+
+impl EventWriter {
+    /// Rewrites the event file from the run's log as it stands, to append to from then on.
+    pub fn open(run_dir: &Path) -> Result<Self> {
+        Ok(Self { path: write(run_dir)? })
+    }
+
+    /// Appends the scalars of `records`, the log's records since the last append (whole
+    /// evaluations: the trainer logs an evaluation's records together).
+    pub fn append(&mut self, records: &[EpisodeRecord]) -> Result<()> {
+        if records.is_empty() {
+            return Ok(());
+        }
+        let mut bytes = Vec::new();
+        for (time, step, tag, value) in scalars(records) {
+            frame(&mut bytes, &event(time, step, Body::Scalar(&tag, value)));
+        }
+        let io = |e| crate::Error::io(&self.path, e);
+        let mut f = std::fs::OpenOptions::new().append(true).open(&self.path).map_err(io)?;
+        f.write_all(&bytes).and_then(|_| f.sync_data()).map_err(io)
+    }
+}
+
 /// `(wall time, step, tag, value)` of every scalar, in log order.
 fn scalars(records: &[EpisodeRecord]) -> Vec<(f64, u64, String, f32)> {
     let mut out = Vec::new();
@@ -45,12 +75,14 @@ fn scalars(records: &[EpisodeRecord]) -> Vec<(f64, u64, String, f32)> {
         let r = &records[i];
         let (t, s) = (r.wall_s, r.agent_steps);
         if r.kind == "eval" {
-            // One evaluation: the records of one game at one step.
+            // One evaluation: the records of one game at one step (a stage-end evaluation
+            // apart from a periodic one at the same step).
             let mut j = i;
             while j < records.len()
                 && records[j].kind == "eval"
                 && records[j].game == r.game
                 && records[j].agent_steps == s
+                && records[j].stage_end == r.stage_end
             {
                 j += 1;
             }

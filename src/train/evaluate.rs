@@ -48,8 +48,7 @@ impl Trainer<'_> {
                     stage_end,
                     ..self.record("eval", stage, &target.label, k as u64 + 1, end, epsilon)
                 };
-                self.log.append(&record)?;
-                observer.episode(&record);
+                self.log_episode(record, observer)?;
             }
         }
         Ok(())

@@ -27,6 +27,7 @@ use crate::agent::Agent;
 use crate::checkpoint::Checkpoint;
 use crate::curriculum::{Plan, StagePlan};
 use crate::evaluation::EvalResult;
+use crate::reporting::tensorboard::EventWriter;
 use crate::run_dir::{EpisodeLog, EpisodeRecord, RunDir};
 use crate::{Error, Result};
 
@@ -84,7 +85,7 @@ pub fn train(
 ) -> Result<RunSummary> {
     plan.check_feasible()?;
     let log = EpisodeLog::open(&run.episodes_log(), Some(0))?;
-    Trainer::new(plan, run, log, TrainerState::default()).run(None, observer, stop)
+    Trainer::new(plan, run, log, TrainerState::default())?.run(None, observer, stop)
 }
 
 /// Continues a run from its newest checkpoint.
@@ -103,7 +104,7 @@ pub fn resume_plan(
 ) -> Result<RunSummary> {
     let Some(latest) = run.latest() else {
         let log = EpisodeLog::open(&run.episodes_log(), Some(0))?;
-        return Trainer::new(plan, run, log, TrainerState::default()).run(None, observer, stop);
+        return Trainer::new(plan, run, log, TrainerState::default())?.run(None, observer, stop);
     };
     let ck = Checkpoint::read(&latest)?;
     let state: TrainerState = serde_json::from_value(ck.meta.trainer.clone())
@@ -118,7 +119,7 @@ pub fn resume_plan(
     let done = state.stage_finished && !state.evaluation_pending;
     let agent = if done { None } else { Some(ck.restore(&crate::agent::device(&plan.device)?)?) };
     let start = if done { state.next_stage() } else { state.clone() };
-    let mut trainer = Trainer::new(plan, run, log, start);
+    let mut trainer = Trainer::new(plan, run, log, start)?;
     let replay = state::replay_path(&latest);
     if !state.stage_finished && replay.exists() {
         trainer.resume_replay = Some(replay);
@@ -130,6 +131,10 @@ struct Trainer<'a> {
     plan: &'a Plan,
     run: &'a RunDir,
     log: EpisodeLog,
+    /// TensorBoard's view of the log, and the records logged since it was last brought up to
+    /// date (at the next checkpoint).
+    events: EventWriter,
+    unsaved: Vec<EpisodeRecord>,
     state: TrainerState,
     started: Instant,
     /// Agent steps and count of this session's training episodes, for the run's progress.
@@ -139,16 +144,26 @@ struct Trainer<'a> {
 }
 
 impl<'a> Trainer<'a> {
-    fn new(plan: &'a Plan, run: &'a RunDir, log: EpisodeLog, state: TrainerState) -> Self {
-        Self {
+    fn new(plan: &'a Plan, run: &'a RunDir, log: EpisodeLog, state: TrainerState) -> Result<Self> {
+        Ok(Self {
             plan,
             run,
             log,
+            events: EventWriter::open(&run.path)?,
+            unsaved: Vec::new(),
             state,
             started: Instant::now(),
             episode_steps: (0, 0),
             resume_replay: None,
-        }
+        })
+    }
+
+    /// Appends a finished episode to the log and shows it to the observer.
+    fn log_episode(&mut self, record: EpisodeRecord, observer: &mut dyn Observer) -> Result<()> {
+        self.log.append(&record)?;
+        observer.episode(&record);
+        self.unsaved.push(record);
+        Ok(())
     }
 
     /// Every stage from the state's on: its agent, its training, its checkpoint and stage-end

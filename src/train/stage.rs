@@ -110,8 +110,7 @@ impl Trainer<'_> {
                         act.epsilon,
                     )
                 };
-                self.log.append(&record)?;
-                observer.episode(&record);
+                self.log_episode(record, observer)?;
                 any_finished = true;
             }
         }
@@ -263,4 +262,31 @@ impl StageMeter {
 /// Whether a count going from `before` to `after` passed a multiple of `every` (0: never).
 fn crossed(before: u64, after: u64, every: u64) -> bool {
     every > 0 && after / every > before / every
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_episodes_mean_loss_covers_every_update_since_the_last_episodes_ended() {
+        let mut meter = StageMeter::new(0);
+        assert_eq!(meter.mean_loss(), None, "no update yet");
+        // Two learning phases (vector steps) before an episode ends: both count.
+        meter.add_loss(1.0);
+        meter.add_loss(2.0);
+        meter.add_loss(6.0);
+        assert_eq!(meter.mean_loss(), Some(3.0));
+        assert_eq!(meter.last_loss, Some(6.0));
+        meter.reset_losses();
+        assert_eq!(meter.mean_loss(), None, "the next episode starts a new mean");
+        meter.add_loss(4.0);
+        assert_eq!(meter.mean_loss(), Some(4.0));
+    }
+
+    #[test]
+    fn counts_cross_a_period_once() {
+        assert!(crossed(99, 100, 100) && crossed(99, 250, 100));
+        assert!(!crossed(100, 199, 100) && !crossed(5, 500, 0));
+    }
 }

@@ -71,7 +71,7 @@ impl Trainer<'_> {
     pub(super) fn save(&mut self, agent: &Agent, path: &Path, replays: &[Replay]) -> Result<()> {
         self.log.flush()?;
         self.state.episodes_logged = self.log.count();
-        crate::reporting::tensorboard::write(&self.run.path)?;
+        self.events.append(&std::mem::take(&mut self.unsaved))?;
         if self.plan.save_replay && !replays.is_empty() {
             // Written first: a checkpoint never points at a memory from another moment.
             crate::fsutil::write_atomic_with(&replay_path(path), |w| {

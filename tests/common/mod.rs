@@ -1,5 +1,5 @@
-//! What several integration tests share: the binary under test, and a one-game toy curriculum
-//! that trains, checkpoints and finishes in seconds.
+//! What several integration tests share: the binary under test, the small toy curricula they
+//! train in seconds ([`Toy`]), a Slurm check and pinned-install helpers.
 // Each test crate compiles this module and uses its own part of it.
 #![allow(dead_code)]
 
@@ -11,30 +11,101 @@ pub fn uga() -> Command {
     Command::new(env!("CARGO_BIN_EXE_uga"))
 }
 
-/// A ToyDodge run of `steps` agent steps under `seed` on 4 environments with small, fast DQN
-/// settings; `extra` goes at the top level (e.g. `checkpoint_every = 200`), and `update_every`
-/// sets how often it learns.
+/// The small curricula the tests train, built from one set of fast DQN settings that each
+/// test changes only where it differs: `preset = "nature"`, batches of 16 from step 64 every 8
+/// steps, a 4,000-transition memory, epsilon over 500 steps, a hard target update every 10
+/// updates, 4 environments a game. Keys set again replace the default; `tables` (stages,
+/// `[evaluate]`, `[network]`) go after `[agent]` and `[env]` as written.
+pub struct Toy {
+    top: Vec<(String, String)>,
+    agent: Vec<(String, String)>,
+    env: Vec<(String, String)>,
+    tables: String,
+}
+
+/// `text` as a TOML string.
+fn quoted(text: &str) -> String {
+    toml::Value::String(text.to_string()).to_string()
+}
+
+fn set(keys: &mut Vec<(String, String)>, key: &str, value: &str) {
+    match keys.iter_mut().find(|(k, _)| k == key) {
+        Some(kv) => kv.1 = value.to_string(),
+        None => keys.push((key.to_string(), value.to_string())),
+    }
+}
+
+impl Toy {
+    pub fn new(name: &str) -> Self {
+        let kv = |k: &str, v: &str| (k.to_string(), v.to_string());
+        Self {
+            top: vec![kv("name", &quoted(name)), kv("preset", "\"nature\"")],
+            agent: vec![
+                kv("batch_size", "16"),
+                kv("learning_starts", "64"),
+                kv("update_every", "8"),
+                kv("replay_capacity", "4000"),
+                kv("epsilon_decay_steps", "500"),
+                kv("target_update", "{ kind = \"hard\", every = 10 }"),
+            ],
+            env: vec![kv("num_envs", "4")],
+            tables: String::new(),
+        }
+    }
+    /// A top-level key (`seed`, `schedule`, `eval_every`, ...), its value as TOML.
+    pub fn top(mut self, key: &str, value: &str) -> Self {
+        set(&mut self.top, key, value);
+        self
+    }
+    /// An `[agent]` key, its value as TOML.
+    pub fn agent(mut self, key: &str, value: &str) -> Self {
+        set(&mut self.agent, key, value);
+        self
+    }
+    /// An `[env]` key, its value as TOML.
+    pub fn env(mut self, key: &str, value: &str) -> Self {
+        set(&mut self.env, key, value);
+        self
+    }
+    /// Tables after `[agent]` and `[env]`, as TOML text.
+    pub fn tables(mut self, text: &str) -> Self {
+        self.tables.push_str(text.trim_start_matches('\n'));
+        self
+    }
+    /// One `[[stage]]` of `games` (TOML strings) for `budget` (`steps = 400`, `episodes = 2`).
+    pub fn stage(self, name: &str, games: &[&str], budget: &str) -> Self {
+        let games: Vec<String> = games.iter().map(|g| quoted(g)).collect();
+        let text = format!(
+            "[[stage]]\nname = {}\ngames = [{}]\nbudget = {{ {budget} }}\n",
+            quoted(name),
+            games.join(", ")
+        );
+        self.tables(&text)
+    }
+    pub fn toml(&self) -> String {
+        let lines = |keys: &[(String, String)]| -> String {
+            keys.iter().map(|(k, v)| format!("{k} = {v}\n")).collect()
+        };
+        format!(
+            "{}[agent]\n{}[env]\n{}{}",
+            lines(&self.top),
+            lines(&self.agent),
+            lines(&self.env),
+            self.tables
+        )
+    }
+}
+
+/// A ToyDodge run of `steps` agent steps under `seed` with the small settings; `extra` goes
+/// at the top level (e.g. `checkpoint_every = 200`), and `update_every` sets how often it
+/// learns.
 pub fn toy_dodge(name: &str, seed: u64, steps: u64, update_every: u64, extra: &str) -> String {
-    format!(
-        r#"name = "{name}"
-seed = {seed}
-preset = "nature"
-{extra}
-[agent]
-batch_size = 16
-learning_starts = 64
-update_every = {update_every}
-replay_capacity = 4000
-epsilon_decay_steps = 500
-target_update = {{ kind = "hard", every = 10 }}
-[env]
-num_envs = 4
-[[stage]]
-name = "dodge"
-games = ["ToyDodge"]
-budget = {{ steps = {steps} }}
-"#
-    )
+    let toy = Toy::new(name)
+        .top("seed", &seed.to_string())
+        .agent("update_every", &update_every.to_string())
+        .stage("dodge", &["ToyDodge"], &format!("steps = {steps}"))
+        .toml();
+    format!("{extra}\n{toy}")
 }
 
 /// Writes `text` as `dir/NAME.toml`, returning the path.
@@ -48,32 +119,24 @@ pub fn write_curriculum(dir: &Path, name: &str, text: &str) -> PathBuf {
 /// environments, batch 16, one update per 8 steps, 3-step double DQN; `agent_extra` adds
 /// `[agent]` lines (e.g. `precision = "bf16"`).
 pub fn toy_catch_learning(agent_extra: &str) -> String {
-    format!(
-        r#"name = "learn_catch"
-seed = 1
-preset = "nature"
-[agent]
-batch_size = 16
-learning_rate = 1e-3
-learning_starts = 500
-update_every = 8
-replay_capacity = 20000
-epsilon_start = 1.0
-epsilon_end = 0.05
-epsilon_decay_steps = 2000
-n_step = 3
-double_dqn = true
-target_update = {{ kind = "hard", every = 50 }}
-{agent_extra}
-[env]
-num_envs = 8
-repeat_action_probability = 0.0
-[[stage]]
-name = "catch"
-games = ["ToyCatch"]
-budget = {{ steps = 6400 }}
-"#
-    )
+    let mut toy = Toy::new("learn_catch")
+        .top("seed", "1")
+        .agent("learning_rate", "1e-3")
+        .agent("learning_starts", "500")
+        .agent("replay_capacity", "20000")
+        .agent("epsilon_start", "1.0")
+        .agent("epsilon_end", "0.05")
+        .agent("epsilon_decay_steps", "2000")
+        .agent("n_step", "3")
+        .agent("double_dqn", "true")
+        .agent("target_update", "{ kind = \"hard\", every = 50 }")
+        .env("num_envs", "8")
+        .env("repeat_action_probability", "0.0");
+    for line in agent_extra.lines().filter(|l| !l.trim().is_empty()) {
+        let (k, v) = line.split_once('=').expect("agent_extra holds `key = value` lines");
+        toy = toy.agent(k.trim(), v.trim());
+    }
+    toy.stage("catch", &["ToyCatch"], "steps = 6400").toml()
 }
 
 /// Whether a Slurm cluster answers here (`sbatch --version`); without one a Slurm test says it

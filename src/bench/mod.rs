@@ -1,0 +1,196 @@
+//! `uga bench`: the figures that speed and memory targets are checked with, each as a ratio
+//! measured in the same run where there is a reference. Medians over repeats; machines are
+//! shared and noisy, so nothing here is a pass/fail test.
+
+//!
+//! The parts, a file each: [`learner`] (updates and acting, with PyTorch's beside), [`costs`]
+//! (what rehearsal, EWC and the IMPALA encoder add to an update), [`throughput`] (toy and Atari
+//! environments, the whole training loop) and [`torch`] (the PyTorch reference scripts).
+
+mod costs;
+mod learner;
+mod throughput;
+mod torch;
+
+use std::time::Instant;
+
+use crate::Result;
+use crate::agent::{LearnerKind, Precision, Replay};
+
+pub use throughput::train_sps;
+
+/// One measured figure: a machine-readable line and its parts.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Figure {
+    pub name: String,
+    /// `key=value` pairs, in order.
+    pub fields: Vec<(String, String)>,
+}
+
+impl Figure {
+    pub(super) fn new(name: &str, fields: &[(&str, String)]) -> Self {
+        Self {
+            name: name.into(),
+            fields: fields.iter().map(|(k, v)| (k.to_string(), v.clone())).collect(),
+        }
+    }
+    /// `bench NAME k=v k=v ...`
+    pub fn line(&self) -> String {
+        let mut s = format!("bench {}", self.name);
+        for (k, v) in &self.fields {
+            s.push_str(&format!(" {k}={v}"));
+        }
+        s
+    }
+}
+
+pub(super) fn median_min(mut v: Vec<f64>) -> (f64, f64) {
+    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    (v[v.len() / 2], v[0])
+}
+
+/// `f` timed `warmup + iters` times, the first `warmup` left out: milliseconds each.
+pub(super) fn time_ms(warmup: usize, iters: usize, mut f: impl FnMut()) -> Vec<f64> {
+    let mut times = Vec::with_capacity(iters);
+    for i in 0..warmup + iters {
+        let t = Instant::now();
+        f();
+        if i >= warmup {
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    times
+}
+
+/// What to measure.
+#[derive(Debug, Clone)]
+pub struct BenchConfig {
+    pub iters: usize,
+    pub batches: Vec<usize>,
+    pub game: String,
+    pub envs: usize,
+    pub threads: usize,
+    pub seconds: f64,
+    pub skip_atari: bool,
+    /// Agent steps of the whole-training comparison (`train_sps`); 0 skips it.
+    pub train_steps: u64,
+    /// Run the PyTorch reference scripts (bench/torch/) in the same sitting; torch is
+    /// installed into `.uga/torch` on first use (a few GB).
+    pub torch: bool,
+    /// Also time Burn's autodiff learner (the GPU path) on this CPU.
+    pub autodiff: bool,
+    /// Only these parts; empty runs all.
+    pub only: Vec<Part>,
+}
+
+impl Default for BenchConfig {
+    fn default() -> Self {
+        Self {
+            iters: 10,
+            batches: vec![32, 128],
+            game: "SpaceInvaders".into(),
+            envs: 32,
+            threads: 2,
+            seconds: 5.0,
+            skip_atari: false,
+            train_steps: 4000,
+            torch: false,
+            autodiff: false,
+            only: Vec::new(),
+        }
+    }
+}
+
+/// Groups of figures that `uga bench --only` picks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Part {
+    /// `update_ms`, `act16_ms`, `replay_sample_ms` (with PyTorch's, given `torch`).
+    Learner,
+    /// `replay_bytes`.
+    Memory,
+    /// `toy_fps`.
+    Toy,
+    /// `train_sps` (against torch_dqn_train.py, given `torch`).
+    Train,
+    /// `env_fps` against ale-py's `AtariVectorEnv`.
+    Env,
+}
+
+impl std::str::FromStr for Part {
+    type Err = crate::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        Ok(match s {
+            "learner" => Part::Learner,
+            "memory" => Part::Memory,
+            "toy" => Part::Toy,
+            "train" => Part::Train,
+            "env" => Part::Env,
+            other => {
+                return Err(crate::Error::Usage(format!(
+                    "no benchmark part `{other}`: use learner, memory, toy, train or env"
+                )));
+            }
+        })
+    }
+}
+
+/// Runs the benchmarks `cfg` asks for, calling `report` with each figure as it is measured.
+pub fn run(cfg: &BenchConfig, mut report: impl FnMut(&Figure)) -> Result<()> {
+    let wants = |p: Part| cfg.only.is_empty() || cfg.only.contains(&p);
+    if wants(Part::Learner) {
+        learner::figures(cfg, &mut report)?;
+    }
+    if wants(Part::Memory) {
+        let r = Replay::new(crate::env::ObsShape::ATARI, 1_000_000, &[0; 8], false, 0.6, 0.99, 1);
+        report(&Figure::new(
+            "replay_bytes",
+            &[
+                ("transitions", "1000000".into()),
+                ("bytes", r.bytes().to_string()),
+                ("gb", format!("{:.2}", r.bytes() as f64 / 1e9)),
+            ],
+        ));
+        drop(r);
+    }
+    if wants(Part::Toy) {
+        throughput::toy_figures(cfg, &mut report)?;
+    }
+    if wants(Part::Train) && !cfg.skip_atari && cfg.train_steps > 0 {
+        throughput::train_figure(cfg, &mut report)?;
+    }
+    if wants(Part::Env) && !cfg.skip_atari {
+        throughput::env_figure(cfg, &mut report)?;
+    }
+    Ok(())
+}
+
+pub(super) fn learner_name(l: LearnerKind) -> &'static str {
+    match l {
+        LearnerKind::Host => "host",
+        LearnerKind::Autodiff => "autodiff",
+        LearnerKind::Onednn(Precision::F32) => "onednn_f32",
+        LearnerKind::Onednn(Precision::Bf16) => "onednn_bf16",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parts_are_named_on_the_command_line_and_unknown_ones_list_the_choices() {
+        assert_eq!("env".parse::<Part>().unwrap(), Part::Env);
+        assert_eq!("learner".parse::<Part>().unwrap(), Part::Learner);
+        let err = "gpu".parse::<Part>().unwrap_err().to_string();
+        assert!(
+            err.contains("`gpu`") && err.contains("learner, memory, toy, train or env"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn figures_print_as_one_machine_readable_line() {
+        let f = Figure::new("update_ms", &[("batch", "32".into()), ("median", "27.4".into())]);
+        assert_eq!(f.line(), "bench update_ms batch=32 median=27.4");
+    }
+}
