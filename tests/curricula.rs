@@ -203,3 +203,32 @@ fn the_ewc_curriculum_runs_its_quick_look_and_a_too_small_budget_is_refused_up_f
     assert!(err.contains("Fisher estimate") && err.contains("at least"), "{err}");
     assert!(!dir.path().join("small").exists(), "refused before the run directory");
 }
+
+#[test]
+fn evaluations_end_at_their_frame_cap_and_the_cap_is_the_users() {
+    let text = |extra: &str, games: &str| {
+        format!(
+            "name = \"cap\"\n{extra}\n[[stage]]\nname = \"a\"\ngames = [\"ToyCatch\"]\nbudget = {{ steps = 100 }}\n[[stage]]\nname = \"b\"\ngames = [\"ToyDodge\"]\nbudget = {{ steps = 100 }}\n[evaluate]\ngames = [{games}]\n"
+        )
+    };
+    let parse = |t: &str| curriculum::parse(t, Path::new("cap.toml"), 1.0).unwrap();
+    // Default: five minutes of play, for the matrix and the zero-shot games alike; training
+    // keeps the 30-minute cap.
+    let plan = parse(&text("", "\"ToyShoot\""));
+    assert_eq!(plan.eval_max_frames, curriculum::EVAL_MAX_FRAMES);
+    assert_eq!(curriculum::EVAL_MAX_FRAMES, 18_000);
+    assert!(plan.eval_targets.iter().all(|t| t.env.max_episode_frames == 18_000));
+    assert_eq!(plan.evaluate.as_ref().unwrap().env.max_episode_frames, 18_000);
+    assert_eq!(plan.stages[0].env.max_episode_frames, 108_000);
+    // Set by the user; a stage's own evaluations (no matrix) are capped too.
+    let plan = parse(&text("eval_max_frames = 4000\neval_games = \"stage\"", "\"ToyShoot\""));
+    assert!(plan.eval_targets.is_empty());
+    assert_eq!(plan.evaluation_targets(1)[0].env.max_episode_frames, 4000);
+    assert_eq!(plan.evaluate.as_ref().unwrap().env.max_episode_frames, 4000);
+    // A lower training cap stays the lower.
+    let plan =
+        parse(&text("eval_max_frames = 50000\n[env]\nmax_episode_frames = 2000", "\"ToyShoot\""));
+    assert!(plan.eval_targets.iter().all(|t| t.env.max_episode_frames == 2000));
+    let err = bad(&text("eval_max_frames = 0", "\"ToyShoot\"")).to_string();
+    assert!(err.contains("eval_max_frames") && err.contains("bad.toml"), "{err}");
+}

@@ -62,6 +62,9 @@ pub struct StageTime {
     pub random_lengths: bool,
     /// Whether a random episode did not end within the probe: then at least this long.
     pub lower_bound: bool,
+    /// Seconds more if every evaluation episode lasted to its frame cap (an agent that idles
+    /// without losing does).
+    pub evaluations_to_cap_s: f64,
 }
 
 /// The plan's estimated wall-clock time, by stage.
@@ -71,6 +74,8 @@ pub struct TimeEstimate {
     /// The zero-shot evaluation after training (at the random policy's episode lengths).
     pub zero_shot_s: f64,
     pub zero_shot_lower_bound: bool,
+    /// Seconds more if every zero-shot episode lasted to its frame cap.
+    pub zero_shot_to_cap_s: f64,
     /// What measuring took.
     pub measured_in_s: f64,
 }
@@ -82,6 +87,13 @@ impl TimeEstimate {
     /// Whether some part was counted at the random policy's episode length.
     pub fn random_lengths(&self) -> bool {
         self.zero_shot_s > 0.0 || self.stages.iter().any(|s| s.random_lengths)
+    }
+    /// The total if every evaluation episode lasted to its frame cap: what an agent that
+    /// neither scores nor loses (a greedy agent that never fires) costs.
+    pub fn to_cap_s(&self) -> f64 {
+        self.total_s()
+            + self.zero_shot_to_cap_s
+            + self.stages.iter().map(|s| s.evaluations_to_cap_s).sum::<f64>()
     }
     /// Whether the total is a lower bound (a random episode outlasted its probe).
     pub fn lower_bound(&self) -> bool {
@@ -113,6 +125,12 @@ impl TimeEstimate {
             text.push_str(
                 "        (episodes counted at random play's length; trained agents often play longer)\n",
             );
+        }
+        if self.to_cap_s() > 1.5 * self.total_s() {
+            text.push_str(&format!(
+                "        (up to {} if every evaluation episode plays to its frame cap, as an agent that idles does)\n",
+                human_duration(self.to_cap_s())
+            ));
         }
         text
     }
@@ -173,23 +191,29 @@ pub fn estimate_time(plan: &Plan) -> Result<TimeEstimate> {
         let evals =
             if plan.eval_every > 0 { (steps / plan.eval_every as f64).floor() } else { 0.0 }
                 + f64::from(u8::from(plan.eval_after_stages));
+        let mut evaluations_to_cap_s = 0.0;
         if evals > 0.0 {
             for t in targets.iter() {
                 let env = evaluation_env(&t.env, plan.eval_episodes);
                 let p = probe(&t.game, &env)?;
                 lower_bound |= p.episode_steps.is_none();
-                seconds += evals * evaluation_s(&p, &env, plan.eval_episodes, act_s);
+                let (s, to_cap) = evaluation_s(&p, &env, plan.eval_episodes, act_s);
+                seconds += evals * s;
+                evaluations_to_cap_s += evals * to_cap;
             }
             random_lengths = true;
         }
-        stages.push(StageTime { name: stage.name.clone(), seconds, random_lengths, lower_bound });
+        let name = stage.name.clone();
+        stages.push(StageTime { name, seconds, random_lengths, lower_bound, evaluations_to_cap_s });
     }
-    let (mut zero_shot_s, mut zero_shot_lower_bound) = (0.0, false);
+    let (mut zero_shot_s, mut zero_shot_lower_bound, mut zero_shot_to_cap_s) = (0.0, false, 0.0);
     if let Some(e) = &plan.evaluate {
         for game in &e.games {
             let env = evaluation_env(&e.env, e.episodes);
             let p = probe(game, &env)?;
-            zero_shot_s += evaluation_s(&p, &env, e.episodes, last_act_s);
+            let (s, to_cap) = evaluation_s(&p, &env, e.episodes, last_act_s);
+            zero_shot_s += s;
+            zero_shot_to_cap_s += to_cap;
             zero_shot_lower_bound |= p.episode_steps.is_none();
         }
     }
@@ -197,6 +221,7 @@ pub fn estimate_time(plan: &Plan) -> Result<TimeEstimate> {
         stages,
         zero_shot_s,
         zero_shot_lower_bound,
+        zero_shot_to_cap_s,
         measured_in_s: started.elapsed().as_secs_f64(),
     })
 }
@@ -258,17 +283,16 @@ fn evaluation_env(env: &EnvConfig, episodes: usize) -> EnvConfig {
     EnvConfig { num_envs: env.num_envs.clamp(1, episodes.max(1)), ..env.clone() }
 }
 
-/// An evaluation of `episodes` episodes on `env` (see [`evaluation_env`]): each of its envs
-/// plays its share in turn.
-fn evaluation_s(p: &Probe, env: &EnvConfig, episodes: usize, act_s: f64) -> f64 {
+/// An evaluation of `episodes` episodes on `env` (see [`evaluation_env`]), each of its envs
+/// playing its share in turn: its seconds at random play's episode length, and how many more
+/// if every episode lasted to the frame cap.
+fn evaluation_s(p: &Probe, env: &EnvConfig, episodes: usize, act_s: f64) -> (f64, f64) {
     let n = env.num_envs;
     let cap = env.max_episode_frames as f64 / env.frame_skip.max(1) as f64;
-    let mut length = length_or_probe(p);
-    if env.max_episode_frames > 0 {
-        length = length.min(cap);
-    }
+    let length = length_or_probe(p).min(cap);
     let rounds = episodes.div_ceil(n) as f64;
-    p.make_s + rounds * length * (p.step_s(n) + act_s)
+    let per_step = rounds * (p.step_s(n) + act_s);
+    (p.make_s + length * per_step, (cap - length).max(0.0) * per_step)
 }
 
 /// One greedy action for a stage's environments and one update at its batch size, on a fresh
@@ -384,10 +408,47 @@ mod tests {
         assert_eq!(env.num_envs, 3, "no more envs than episodes");
         // A vector step of 3 envs from a probe of 6: half of 0.02 s. One round of 500 steps
         // (the 2,000-frame cap beats the random length of 900), acting 0.001 s a step.
-        let s = evaluation_s(&probe(0.02, 6, Some(900.0)), &env, 3, 0.001);
+        let (s, to_cap) = evaluation_s(&probe(0.02, 6, Some(900.0)), &env, 3, 0.001);
         assert!((s - (0.5 + 500.0 * (0.01 + 0.001))).abs() < 1e-9, "{s}");
+        assert_eq!(to_cap, 0.0, "at the cap already");
+        // A random episode of 100 steps: 400 steps more to the cap, at the same cost a step.
+        let (s, to_cap) = evaluation_s(&probe(0.02, 6, Some(100.0)), &env, 3, 0.001);
+        assert!((s - (0.5 + 100.0 * 0.011)).abs() < 1e-9, "{s}");
+        assert!((to_cap - 400.0 * 0.011).abs() < 1e-9, "{to_cap}");
         assert_eq!(human_duration(45.0), "45 s");
         assert_eq!(human_duration(600.0), "10 min");
         assert_eq!(human_duration(3.0 * 3600.0), "3.0 h");
+    }
+
+    #[test]
+    fn the_summary_says_what_evaluations_to_their_cap_would_cost() {
+        let stage = |evaluations_to_cap_s| StageTime {
+            name: "shooters".into(),
+            seconds: 100.0,
+            random_lengths: true,
+            lower_bound: false,
+            evaluations_to_cap_s,
+        };
+        let mut e = TimeEstimate {
+            stages: vec![stage(500.0)],
+            zero_shot_s: 20.0,
+            zero_shot_lower_bound: false,
+            zero_shot_to_cap_s: 100.0,
+            measured_in_s: 7.0,
+        };
+        assert_eq!(e.to_cap_s(), 720.0);
+        let text = e.summary(1);
+        assert!(
+            text.contains("time: about 2 min on this machine (shooters 2 min, zero-shot 20 s"),
+            "{text}"
+        );
+        assert!(
+            text.contains("up to 12 min if every evaluation episode plays to its frame cap"),
+            "{text}"
+        );
+        // Close to the estimate: no second figure.
+        e.stages = vec![stage(10.0)];
+        e.zero_shot_to_cap_s = 0.0;
+        assert!(!e.summary(1).contains("up to"), "{}", e.summary(1));
     }
 }

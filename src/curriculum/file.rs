@@ -216,6 +216,11 @@ pub struct CurriculumFile {
     /// Epsilon of evaluations during training.
     #[serde(default = "default_eval_epsilon")]
     pub eval_epsilon: f32,
+    /// Every evaluation's episodes (during training, the matrix, zero-shot) end after this
+    /// many emulator frames: 18,000 (five minutes of play, Nature DQN's evaluation) unless
+    /// set. An agent that neither scores nor loses would otherwise play to the training cap.
+    #[serde(default = "default_eval_max_frames")]
+    pub eval_max_frames: u32,
     /// Which games evaluations play: `all` (every game of the curriculum and the held-out
     /// ones, after every stage too: the evaluation matrix) or `stage` (the stage's own games,
     /// only every `eval_every`). Default: `all` for curricula of more than one stage.
@@ -234,6 +239,10 @@ fn default_eval_episodes() -> usize {
 }
 fn default_eval_epsilon() -> f32 {
     0.05
+}
+
+fn default_eval_max_frames() -> u32 {
+    crate::curriculum::EVAL_MAX_FRAMES
 }
 
 /// Parses curriculum text into the file's schema; errors name `path`, the line and the text

@@ -29,7 +29,8 @@ pub use file::{
     OnHeadMismatch, PartInit, RehearseFile, RehearseGames, Schedule, StageFile,
 };
 pub use plan::{
-    EvalTarget, EvaluatePlan, Plan, Rehearsal, RehearsedGame, Source, StagePlan, quick,
+    EVAL_MAX_FRAMES, EvalTarget, EvaluatePlan, Plan, Rehearsal, RehearsedGame, Source, StagePlan,
+    quick,
 };
 
 use crate::{Error, Result};

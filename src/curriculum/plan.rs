@@ -141,6 +141,10 @@ pub struct Plan {
     pub eval_every: u64,
     pub eval_episodes: usize,
     pub eval_epsilon: f32,
+    /// Evaluation episodes end after this many frames (plans from before the key: the
+    /// training cap, 108,000).
+    #[serde(default = "uncapped_evaluations")]
+    pub eval_max_frames: u32,
     /// What every evaluation plays when the plan evaluates all games (the evaluation matrix's
     /// columns, in curriculum order, then the held-out games); empty: each stage's own games.
     #[serde(default)]
@@ -152,6 +156,14 @@ pub struct Plan {
     pub evaluate: Option<EvaluatePlan>,
     /// The file it came from.
     pub source_file: Option<PathBuf>,
+}
+
+/// Evaluation episodes' frame cap unless a curriculum sets `eval_max_frames`: five minutes of
+/// play (18,000 frames), as Nature DQN evaluated.
+pub const EVAL_MAX_FRAMES: u32 = 18_000;
+
+fn uncapped_evaluations() -> u32 {
+    108_000
 }
 
 /// What [`Plan::quick_look`] sets: a look at the whole pipeline in minutes on a 2-core CPU.
@@ -168,10 +180,10 @@ pub mod quick {
     /// Episodes per game of every evaluation during training, and of the zero-shot one.
     pub const EVAL_EPISODES: usize = 1;
     pub const ZERO_SHOT_EPISODES: usize = 2;
-    /// Evaluation episodes end after this many emulator frames (5 minutes of play): a barely
-    /// trained agent can survive DemonAttack for the full 30 minutes (108,000 frames, 90 s of
-    /// emulation on 2 cores) without scoring.
-    pub const EVAL_MAX_FRAMES: u32 = 18_000;
+    /// Evaluation episodes end after this many emulator frames at most (5 minutes of play,
+    /// whatever `eval_max_frames` says): a barely trained agent can survive DemonAttack for the
+    /// full 30 minutes (108,000 frames, 90 s of emulation on 2 cores) without scoring.
+    pub const EVAL_MAX_FRAMES: u32 = super::EVAL_MAX_FRAMES;
 }
 
 impl Plan {
@@ -215,6 +227,7 @@ impl Plan {
             t.env.max_episode_frames = t.env.max_episode_frames.min(quick::EVAL_MAX_FRAMES);
         }
         self.eval_episodes = quick::EVAL_EPISODES;
+        self.eval_max_frames = self.eval_max_frames.min(quick::EVAL_MAX_FRAMES);
         if let Some(e) = &mut self.evaluate {
             e.episodes = e.episodes.min(quick::ZERO_SHOT_EPISODES);
             e.env.max_episode_frames = e.env.max_episode_frames.min(quick::EVAL_MAX_FRAMES);
@@ -262,7 +275,14 @@ impl Plan {
             return std::borrow::Cow::Borrowed(&self.eval_targets);
         }
         let stage = &self.stages[index];
-        stage.games.iter().map(|g| EvalTarget::new(g, &stage.env, true)).collect()
+        let env = self.capped(&stage.env);
+        stage.games.iter().map(|g| EvalTarget::new(g, &env, true)).collect()
+    }
+
+    /// `env` as evaluations play it: episodes end at `eval_max_frames`.
+    pub fn capped(&self, env: &EnvConfig) -> EnvConfig {
+        let max_episode_frames = env.max_episode_frames.min(self.eval_max_frames);
+        EnvConfig { max_episode_frames, ..env.clone() }
     }
 
     /// A human summary: stages, games, budgets, what is loaded and frozen.

@@ -44,6 +44,7 @@ pub(super) fn resolve(file: &CurriculumFile, ctx: &Ctx, scale: f64) -> Result<Pl
     let mut p = Problems::default();
     p.unit("eval_epsilon", file.eval_epsilon);
     p.at_least_one("eval_episodes", file.eval_episodes as u64);
+    p.at_least_one("eval_max_frames", file.eval_max_frames.into());
     if let Some(m) = p.0.first() {
         return Err(ctx.err(&["eval_"], m.clone()));
     }
@@ -89,7 +90,7 @@ pub(super) fn resolve(file: &CurriculumFile, ctx: &Ctx, scale: f64) -> Result<Pl
         ));
     }
     let network = resolve_network(file, &stages, ctx)?;
-    let evaluate = match &file.evaluate {
+    let mut evaluate = match &file.evaluate {
         None => None,
         Some(e) => Some(resolve_evaluate(e, &defaults, ctx)?),
     };
@@ -97,10 +98,15 @@ pub(super) fn resolve(file: &CurriculumFile, ctx: &Ctx, scale: f64) -> Result<Pl
     check_observations(file, stages.iter().flat_map(|s| &s.games).chain(evaluated), ctx)?;
     let all =
         file.eval_games.unwrap_or(if stages.len() > 1 { EvalGames::All } else { EvalGames::Stage });
-    let eval_targets = match all {
+    let mut eval_targets = match all {
         EvalGames::Stage => Vec::new(),
         EvalGames::All => eval_targets(&stages, evaluate.as_ref()),
     };
+    let cap = |env: &mut EnvConfig| {
+        env.max_episode_frames = env.max_episode_frames.min(file.eval_max_frames);
+    };
+    eval_targets.iter_mut().for_each(|t| cap(&mut t.env));
+    evaluate.iter_mut().for_each(|e| cap(&mut e.env));
     Ok(Plan {
         name,
         seed: file.seed,
@@ -111,6 +117,7 @@ pub(super) fn resolve(file: &CurriculumFile, ctx: &Ctx, scale: f64) -> Result<Pl
         eval_every: file.eval_every,
         eval_episodes: file.eval_episodes,
         eval_epsilon: file.eval_epsilon,
+        eval_max_frames: file.eval_max_frames,
         eval_after_stages: !eval_targets.is_empty(),
         eval_targets,
         stages,
