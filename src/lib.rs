@@ -4,25 +4,26 @@
 //! built on Burn, made for reusing what an agent learned: train a shared pixel encoder across
 //! a curriculum of games, play an unseen game zero-shot, or transfer within and across games.
 //!
-//! Where things live:
-//! - [`env`]: environments (ALE vector env, toy games), game names, action sets.
-//! - [`model`]: the Q-network (`encoder`, `head`) and parameters by name.
+//! Where things live, in layers: each imports only the layers listed before it (tests/layers.rs
+//! checks it), so no two import each other.
+//! - The leaves: [`error`], `problems` (range checks naming the key), [`names`] (names from
+//!   files and flags checked, values quoted, before they reach a file name or a script),
+//!   `fsutil` (atomic writes, file-name-safe text), `simd`.
+//! - [`env`]: environments (ALE vector env, MinAtar, toy games), game names, action sets.
+//! - [`model`]: the Q-network (`encoder`, `head`) and parameters by name; the host and oneDNN
+//!   learners' network code.
 //! - [`agent`]: the DQN agent: config and presets, replay memory, learner, optimizer.
 //! - [`checkpoint`]: saving, resuming and partial loading (transfer), encoder export.
 //! - [`curriculum`]: the TOML format and its validation into a plan (text -> [`curriculum::Plan`]).
-//! - [`run_dir`]: run directories and their files (the episode log, seed groups), which the
-//!   layers above share.
+//! - [`run_dir`]: run directories and their files (the episode log, seed groups).
 //! - [`evaluation`]: playing an agent for scores, human-normalized scores, the evaluation
 //!   matrix's metrics, statistics.
-//! - [`train`]: the trainer, stage after stage, in named phases.
 //! - [`reporting`]: tables, figures, transfer metrics and TensorBoard files from run directories.
-//! - [`names`]: names from files and flags checked, values quoted, before they reach a file
-//!   name or a script.
+//! - [`train`]: the trainer, stage after stage, in named phases.
 //! - [`sweep`]: many runs (seeds x grid values) launched locally or as a Slurm job array.
 //! - [`bench`]: `uga bench`'s measurements.
 //!
-//! Each layer imports only the ones listed before it (`bench` aside, which measures them
-//! all); `src/cli/` is the binary's, one file per command.
+//! `src/cli/` is the binary's: one file per command.
 
 pub mod agent;
 pub mod bench;

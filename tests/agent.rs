@@ -1,10 +1,12 @@
 //! The learner: checkpoints round-trip exactly, frozen parts stay put, encoders transfer by name,
 //! and the CPU host learner computes what Burn's autodiff computes.
 
+mod common;
+
 use rand::{Rng, SeedableRng};
 use uga::agent::{Agent, DqnConfig, GameHead, LearnerKind, Preset, Replay, TargetUpdate};
 use uga::checkpoint::{self, Checkpoint};
-use uga::env::{self, EnvConfig, OBS_BYTES, toy::ToyGame};
+use uga::env::{EnvConfig, OBS_BYTES, toy::ToyGame};
 use uga::model::{QNetworkConfig, params};
 
 fn small_dqn() -> DqnConfig {
@@ -13,33 +15,7 @@ fn small_dqn() -> DqnConfig {
 
 /// A replay with a few hundred real toy transitions.
 fn filled_replay(game: ToyGame) -> (Replay, Vec<u8>) {
-    let spec = game.spec();
-    let mut e = env::make(&spec, &EnvConfig { num_envs: 4, ..Default::default() }).unwrap();
-    let obs = e.reset(0).unwrap().to_vec();
-    let mut r = Replay::new(uga::env::ObsShape::ATARI, 2000, &[0; 4], true, 0.6, 0.99, 1);
-    for i in 0..4 {
-        r.push_start(i, &obs[i * OBS_BYTES..(i + 1) * OBS_BYTES]);
-    }
-    let mut last = obs.clone();
-    for t in 0..60u32 {
-        let a: Vec<u32> = (0..4).map(|i| (t + i) % 6).collect();
-        let s = e.step(&a).unwrap();
-        for (i, o) in s.obs.chunks_exact(OBS_BYTES).enumerate() {
-            if s.reset[i] {
-                r.push_start(i, o)
-            } else {
-                r.push_step(
-                    i,
-                    o,
-                    spec.actions.canonical(a[i] as usize),
-                    s.rewards[i],
-                    s.terminated[i],
-                )
-            }
-        }
-        last.copy_from_slice(s.obs);
-    }
-    (r, last)
+    common::toy_replay(game, 2000, true, 60)
 }
 
 fn train_a_little(agent: &mut Agent, replay: &Replay, heads: &[GameHead], updates: usize) {

@@ -6,7 +6,7 @@ mod common;
 
 use uga::agent::{Agent, DqnConfig, GameHead, LearnerKind, Preset, Replay};
 use uga::checkpoint::{self, Checkpoint};
-use uga::env::{self, EnvConfig, OBS_BYTES, toy::ToyGame};
+use uga::env::{OBS_BYTES, toy::ToyGame};
 use uga::model::{EncoderKind, QNetworkConfig, params};
 
 use common::Toy;
@@ -18,26 +18,7 @@ fn impala() -> QNetworkConfig {
 }
 
 fn replay_of(game: ToyGame) -> Replay {
-    let spec = game.spec();
-    let mut e = env::make(&spec, &EnvConfig { num_envs: 4, ..Default::default() }).unwrap();
-    let obs = e.reset(0).unwrap().to_vec();
-    let mut r = Replay::new(uga::env::ObsShape::ATARI, 1000, &[0; 4], false, 0.6, 0.99, 1);
-    for (i, o) in obs.chunks_exact(OBS_BYTES).enumerate() {
-        r.push_start(i, o);
-    }
-    for t in 0..40u32 {
-        let a: Vec<u32> = (0..4).map(|i| (t + i) % 6).collect();
-        let s = e.step(&a).unwrap();
-        for (i, o) in s.obs.chunks_exact(OBS_BYTES).enumerate() {
-            let action = spec.actions.canonical(a[i] as usize);
-            if s.reset[i] {
-                r.push_start(i, o)
-            } else {
-                r.push_step(i, o, action, s.rewards[i], s.terminated[i])
-            }
-        }
-    }
-    r
+    common::toy_replay(game, 1000, false, 40).0
 }
 
 #[test]

@@ -2,7 +2,8 @@
 //! on the CPU, `scripts/lavapipe.sh`). Burn's autodiff learner on the wgpu device computes what
 //! the host learner computes on the CPU, a toy curriculum trains there end to end, and its
 //! checkpoint plays the same on both devices. Built only with `--features wgpu`:
-//! `cargo test --features wgpu --test wgpu`.
+//! `cargo test --profile gpu-test --features wgpu --test wgpu` (with `VK_ICD_FILENAMES` naming
+//! lavapipe's ICD where the machine lists other drivers, as .ci/run does).
 #![cfg(feature = "wgpu")]
 
 mod common;
@@ -13,7 +14,7 @@ use std::sync::atomic::AtomicBool;
 use common::Toy;
 use uga::agent::{Agent, DqnConfig, GameHead, LearnerKind, Preset, Replay};
 use uga::checkpoint::Checkpoint;
-use uga::env::{self, EnvConfig, OBS_BYTES, toy::ToyGame};
+use uga::env::{EnvConfig, toy::ToyGame};
 use uga::model::{QNetworkConfig, params};
 use uga::run_dir::RunDir;
 use uga::train;
@@ -24,27 +25,7 @@ fn wgpu() -> burn::prelude::Device {
 
 /// A few hundred real ToyCatch transitions, and the last observations of its 4 envs.
 fn filled_replay() -> (Replay, Vec<u8>) {
-    let spec = ToyGame::Catch.spec();
-    let mut e = env::make(&spec, &EnvConfig { num_envs: 4, ..Default::default() }).unwrap();
-    let mut obs = e.reset(0).unwrap().to_vec();
-    let mut r = Replay::new(env::ObsShape::ATARI, 2000, &[0; 4], true, 0.6, 0.99, 1);
-    for (i, o) in obs.chunks_exact(OBS_BYTES).enumerate() {
-        r.push_start(i, o);
-    }
-    for t in 0..60u32 {
-        let a: Vec<u32> = (0..4).map(|i| (t + i) % 6).collect();
-        let s = e.step(&a).unwrap();
-        for (i, o) in s.obs.chunks_exact(OBS_BYTES).enumerate() {
-            if s.reset[i] {
-                r.push_start(i, o)
-            } else {
-                let action = spec.actions.canonical(a[i] as usize);
-                r.push_step(i, o, action, s.rewards[i], s.terminated[i])
-            }
-        }
-        obs.copy_from_slice(s.obs);
-    }
-    (r, obs)
+    common::toy_replay(ToyGame::Catch, 2000, true, 60)
 }
 
 fn max_abs_diff(a: &params::NamedParams, b: &params::NamedParams) -> (String, f32) {

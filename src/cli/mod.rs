@@ -74,6 +74,32 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     }
 }
 
+/// How `train` and `sweep` make a plan of the curriculum file.
+#[derive(clap::Args)]
+struct PlanArgs {
+    /// Multiply every stage budget (episodes, steps or frames) by F; nothing else changes:
+    /// updates per step and evaluations stay as the file says, so a small F still trains
+    /// at full cost per step (see --quick).
+    #[arg(long, value_name = "F")]
+    scale: Option<f64>,
+    /// A quick look at the whole pipeline (a few minutes on 2 cores for shooters.toml):
+    /// budgets x0.001 unless --scale is given, 2 envs a game, batches of at most 32 every
+    /// 32 agent steps, one evaluation episode per game of at most 18,000 frames (two for
+    /// the zero-shot games). Learning is not meant to show.
+    #[arg(long)]
+    quick: bool,
+    /// Override a key of the file: `--set agent.batch_size=32 --set stage.*.env.num_envs=2`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    overrides: Vec<String>,
+}
+
+impl PlanArgs {
+    /// `--scale`, or the quick look's when only `--quick` is given.
+    fn scale(&self) -> f64 {
+        self.scale.unwrap_or(if self.quick { uga::curriculum::quick::SCALE } else { 1.0 })
+    }
+}
+
 /// Where runs go unless `--out` says otherwise.
 fn checkpoints_root() -> PathBuf {
     PathBuf::from("checkpoints")

@@ -54,15 +54,9 @@ struct NewSweep {
     /// A key of the file and the values it takes; several --grid make their cartesian product.
     #[arg(long = "grid", value_name = "KEY=V1,V2")]
     grid: Vec<String>,
-    /// Override a key of the file for every run, as `uga train --set`.
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    overrides: Vec<String>,
-    /// Multiply every stage budget by F, as `uga train --scale`.
-    #[arg(long, value_name = "F")]
-    scale: Option<f64>,
-    /// Every run a quick look, as `uga train --quick`.
-    #[arg(long)]
-    quick: bool,
+    /// Every run's plan, as `uga train` makes it.
+    #[command(flatten)]
+    plan: super::PlanArgs,
     /// The sweep's directory (default: checkpoints/<name>-sweep). Running the same command
     /// again continues the sweep in it.
     #[arg(long)]
@@ -146,14 +140,14 @@ pub fn run(command: SweepArgs) -> anyhow::Result<ExitCode> {
 fn new_sweep(args: NewSweep) -> anyhow::Result<ExitCode> {
     let curriculum = args.curriculum.expect("clap requires the curriculum");
     let absolute = std::path::absolute(&curriculum).unwrap_or(curriculum);
-    let scale = args.scale.unwrap_or(if args.quick { uga::curriculum::quick::SCALE } else { 1.0 });
+    let scale = args.plan.scale();
     let spec = SweepSpec {
         curriculum: absolute,
         seeds: args.seeds.map(|s| uga::run_dir::parse_seeds(&s)).transpose()?,
         grid: args.grid.iter().map(|g| GridAxis::parse(g)).collect::<Result<_, _>>()?,
-        overrides: args.overrides,
+        overrides: args.plan.overrides,
         scale,
-        quick: args.quick,
+        quick: args.plan.quick,
     };
     // Every run's plan is checked before anything is written.
     let (name, runs) = sweeps::expand(&spec)?;

@@ -11,18 +11,10 @@ use super::observe::Terminal;
 
 #[derive(clap::Args)]
 pub struct TrainArgs {
+    /// The curriculum file (TOML; docs/curricula.md).
     curriculum: PathBuf,
-    /// Multiply every stage budget (episodes, steps or frames) by F; nothing else changes:
-    /// updates per step and evaluations stay as the file says, so a small F still trains
-    /// at full cost per step (see --quick).
-    #[arg(long, value_name = "F")]
-    scale: Option<f64>,
-    /// A quick look at the whole pipeline (a few minutes on 2 cores for shooters.toml):
-    /// budgets x0.001 unless --scale is given, 2 envs a game, batches of at most 32 every
-    /// 32 agent steps, one evaluation episode per game of at most 18,000 frames (two for
-    /// the zero-shot games). Learning is not meant to show.
-    #[arg(long)]
-    quick: bool,
+    #[command(flatten)]
+    plan: super::PlanArgs,
     /// Run directory (default: checkpoints/<name>-<date>-s<seed>).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -33,9 +25,6 @@ pub struct TrainArgs {
     /// (checkpoints/<name>-<date>/s0, s1, ...): `0-4`, `0,3,7`.
     #[arg(long, value_name = "SEEDS")]
     seeds: Option<String>,
-    /// Override a key of the file: `--set agent.batch_size=32 --set stage.*.env.num_envs=2`.
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    overrides: Vec<String>,
     /// Train even if the plan's memory estimate exceeds the memory available.
     #[arg(long)]
     ignore_memory: bool,
@@ -47,12 +36,12 @@ pub struct TrainArgs {
 
 /// The file, its overrides and the flags that change the plan, resolved and checked.
 fn plan(args: &TrainArgs) -> anyhow::Result<Plan> {
-    let scale = args.scale.unwrap_or(if args.quick { curriculum::quick::SCALE } else { 1.0 });
-    let mut plan = curriculum::load_with(&args.curriculum, scale, &args.overrides)?;
+    let scale = args.plan.scale();
+    let mut plan = curriculum::load_with(&args.curriculum, scale, &args.plan.overrides)?;
     if let Some(s) = args.seed {
         plan.seed = s;
     }
-    if args.quick {
+    if args.plan.quick {
         plan.quick_look();
         println!(
             "quick look: budgets x{scale}, fewer envs, smaller and rarer updates, one evaluation episode a game of at most {} frames",

@@ -108,6 +108,40 @@ pub fn toy_dodge(name: &str, seed: u64, steps: u64, update_every: u64, extra: &s
     format!("{extra}\n{toy}")
 }
 
+/// A replay memory of real toy transitions: `steps` vector steps of 4 environments of `game`
+/// under a fixed action pattern, into a memory of `capacity` (`prioritized` or not); and the
+/// environments' last observations.
+pub fn toy_replay(
+    game: uga::env::toy::ToyGame,
+    capacity: usize,
+    prioritized: bool,
+    steps: u32,
+) -> (uga::agent::Replay, Vec<u8>) {
+    use uga::env::{self, EnvConfig, OBS_BYTES};
+    let spec = game.spec();
+    let mut e = env::make(&spec, &EnvConfig { num_envs: 4, ..Default::default() }).unwrap();
+    let mut obs = e.reset(0).unwrap().to_vec();
+    let mut r =
+        uga::agent::Replay::new(env::ObsShape::ATARI, capacity, &[0; 4], prioritized, 0.6, 0.99, 1);
+    for (i, o) in obs.chunks_exact(OBS_BYTES).enumerate() {
+        r.push_start(i, o);
+    }
+    for t in 0..steps {
+        let a: Vec<u32> = (0..4).map(|i| (t + i) % 6).collect();
+        let s = e.step(&a).unwrap();
+        for (i, o) in s.obs.chunks_exact(OBS_BYTES).enumerate() {
+            if s.reset[i] {
+                r.push_start(i, o)
+            } else {
+                let action = spec.actions.canonical(a[i] as usize);
+                r.push_step(i, o, action, s.rewards[i], s.terminated[i])
+            }
+        }
+        obs.copy_from_slice(s.obs);
+    }
+    (r, obs)
+}
+
 /// Writes `text` as `dir/NAME.toml`, returning the path.
 pub fn write_curriculum(dir: &Path, name: &str, text: &str) -> PathBuf {
     let path = dir.join(format!("{name}.toml"));
