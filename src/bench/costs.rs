@@ -3,8 +3,7 @@
 
 use rand::SeedableRng;
 
-use super::learner::time_updates;
-use super::{BenchConfig, Figure, learner_name, median_min, time_ms};
+use super::{BenchConfig, Figure, learner_name, median_min, time_ms, time_updates};
 use crate::agent::{Agent, Batch, DqnConfig, GameHead, LearnerKind, Preset, Replay};
 use crate::model::QNetworkConfig;
 

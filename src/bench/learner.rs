@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 
-use super::{BenchConfig, Figure, costs, learner_name, median_min, time_ms, torch};
+use super::{BenchConfig, Figure, costs, learner_name, median_min, time_ms, time_updates, torch};
 use crate::Result;
 use crate::agent::{Agent, DqnConfig, GameHead, LearnerKind, Precision, Preset, Replay};
 use crate::env::{self, EnvConfig, OBS_BYTES, toy::ToyGame};
@@ -164,29 +164,6 @@ fn time_rounds(
         }
     }
     Ok(t)
-}
-
-/// `iters` updates on batches from `replay`, after `warmup` left out: ms each (sampling not
-/// counted).
-pub(super) fn time_updates(
-    agent: &mut Agent,
-    replay: &Replay,
-    head: &GameHead,
-    batch: usize,
-    warmup: usize,
-    iters: usize,
-    rng: &mut Pcg64,
-) -> Vec<f64> {
-    let mut times = Vec::with_capacity(iters);
-    for i in 0..warmup + iters {
-        let b = replay.sample(batch, 0.4, rng).expect("replay holds enough");
-        let t = std::time::Instant::now();
-        agent.update(b, std::slice::from_ref(head));
-        if i >= warmup {
-            times.push(t.elapsed().as_secs_f64() * 1e3);
-        }
-    }
-    times
 }
 
 /// One `update_ms` figure per agent: median and min, oneDNN's against the host learner's, and

@@ -15,7 +15,7 @@ mod torch;
 use std::time::Instant;
 
 use crate::Result;
-use crate::agent::{LearnerKind, Precision, Replay};
+use crate::agent::{Agent, GameHead, LearnerKind, Precision, Replay};
 
 pub use throughput::train_sps;
 
@@ -55,6 +55,29 @@ pub(super) fn time_ms(warmup: usize, iters: usize, mut f: impl FnMut()) -> Vec<f
     for i in 0..warmup + iters {
         let t = Instant::now();
         f();
+        if i >= warmup {
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    times
+}
+
+/// `iters` updates on batches from `replay`, after `warmup` left out: ms each (sampling not
+/// counted).
+pub(super) fn time_updates(
+    agent: &mut Agent,
+    replay: &Replay,
+    head: &GameHead,
+    batch: usize,
+    warmup: usize,
+    iters: usize,
+    rng: &mut rand_pcg::Pcg64,
+) -> Vec<f64> {
+    let mut times = Vec::with_capacity(iters);
+    for i in 0..warmup + iters {
+        let b = replay.sample(batch, 0.4, rng).expect("replay holds enough");
+        let t = Instant::now();
+        agent.update(b, std::slice::from_ref(head));
         if i >= warmup {
             times.push(t.elapsed().as_secs_f64() * 1e3);
         }
