@@ -391,6 +391,12 @@ mod tests {
             stage_steps(stage, &[probe(0.01, 4, Some(100.0)), probe(0.01, 4, Some(200.0))]);
         assert!(random);
         assert!((steps - 4000.0).abs() < 1e-6, "{steps}");
+        // Fewer episodes than environments: each of the 8 plays about one episode first.
+        let mut one = stage.clone();
+        one.budget.episodes = Some(1);
+        let (steps, _) =
+            stage_steps(&one, &[probe(0.01, 4, Some(100.0)), probe(0.01, 4, Some(200.0))]);
+        assert!((steps - 8.0 * 400.0 / 3.0).abs() < 1e-6, "{steps}");
         // None ended within the probe: counted at the steps played, a lower bound.
         let (short, _) = stage_steps(stage, &[probe(0.01, 4, None), probe(0.01, 4, None)]);
         assert!((short - 30.0 / (8.0 / 300.0) * 8.0).abs() < 1e-6, "{short}");

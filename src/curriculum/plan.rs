@@ -91,13 +91,16 @@ pub struct StagePlan {
 
 impl StagePlan {
     /// The agent steps its budget means: frames over the frame skip, steps as they are,
-    /// episodes at `episode_steps` agent steps each (None when that is not known yet).
+    /// episodes at `episode_steps` agent steps each (None when that is not known yet). Every
+    /// environment starts an episode at once, so a budget of fewer episodes than environments
+    /// still plays about one episode's length on each of them: `max(episodes, envs)` lengths.
     pub fn agent_steps(&self, episode_steps: Option<f64>) -> Option<f64> {
         let b = &self.budget;
+        let envs = (self.env.num_envs * self.games.len()) as f64;
         match (b.frames, b.steps, b.episodes) {
             (Some(f), _, _) => Some(f as f64 / self.env.frame_skip.max(1) as f64),
             (_, Some(steps), _) => Some(steps as f64),
-            (_, _, Some(e)) => episode_steps.map(|l| e as f64 * l),
+            (_, _, Some(e)) => episode_steps.map(|l| (e as f64).max(envs) * l),
             _ => None,
         }
     }
