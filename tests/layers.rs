@@ -39,50 +39,33 @@ fn sources(path: &Path, out: &mut Vec<(String, String)>) {
 }
 
 /// The top-level modules `code` names through `crate::` (`crate::env::GameSpec`,
-/// `crate::{agent, env}`, `crate::{Error, evaluation::stats}`).
+/// `crate::{agent, env}`, `crate::{Error, evaluation::stats::{a, b}}`): a path's first segment,
+/// or in a group the first segment of each item at its top level.
 fn imports(code: &str) -> BTreeSet<String> {
+    let head = |s: &str| -> String {
+        s.trim_start().chars().take_while(|c| c.is_alphanumeric() || *c == '_').collect()
+    };
     let mut found = BTreeSet::new();
     for (i, _) in code.match_indices("crate::") {
         let rest = &code[i + "crate::".len()..];
-        let names: Vec<&str> = if let Some(group) = rest.strip_prefix('{') {
-            let mut depth = 0;
-            let end = group
-                .char_indices()
-                .find(|&(_, c)| {
-                    match c {
-                        '{' => depth += 1,
-                        '}' if depth == 0 => return true,
-                        '}' => depth -= 1,
-                        _ => {}
-                    }
-                    false
-                })
-                .map_or(group.len(), |(k, _)| k);
-            // Only the first path segment of each item at the group's top level.
-            let mut items = Vec::new();
-            let (mut depth, mut start) = (0, 0);
-            for (k, c) in group[..end].char_indices() {
-                match c {
-                    '{' => depth += 1,
-                    '}' => depth -= 1,
-                    ',' if depth == 0 => {
-                        items.push(&group[start..k]);
-                        start = k + 1;
-                    }
-                    _ => {}
-                }
+        if !rest.starts_with('{') {
+            found.insert(head(rest));
+            continue;
+        }
+        let mut depth = 0;
+        for (k, c) in rest.char_indices() {
+            match c {
+                '{' => depth += 1,
+                '}' if depth == 1 => break,
+                '}' => depth -= 1,
+                _ => {}
             }
-            items.push(&group[start..end]);
-            items
-        } else {
-            vec![rest]
-        };
-        for item in names {
-            let head: String =
-                item.trim().chars().take_while(|c| c.is_alphanumeric() || *c == '_').collect();
-            found.insert(head);
+            if depth == 1 && (c == '{' || c == ',') {
+                found.insert(head(&rest[k + 1..]));
+            }
         }
     }
+    found.remove("");
     found
 }
 

@@ -206,6 +206,19 @@ impl Plan {
         }
     }
 
+    /// Ends every evaluation's episodes at `max_frames` at most: the evaluation matrix's
+    /// targets, `[evaluate]`'s environments and `eval_max_frames` (a stage's own games).
+    pub fn cap_evaluations(&mut self, max_frames: u32) {
+        let cap = |env: &mut EnvConfig| {
+            env.max_episode_frames = env.max_episode_frames.min(max_frames);
+        };
+        self.eval_max_frames = self.eval_max_frames.min(max_frames);
+        self.eval_targets.iter_mut().for_each(|t| cap(&mut t.env));
+        if let Some(e) = &mut self.evaluate {
+            cap(&mut e.env);
+        }
+    }
+
     /// Shrinks the plan's per-step work for a quick look at the whole pipeline (budgets are
     /// scaled separately): fewer environments, smaller and rarer updates, one evaluation
     /// episode per game. Learning is not meant to show.
@@ -227,14 +240,12 @@ impl Plan {
         }
         for t in &mut self.eval_targets {
             t.env.num_envs = t.env.num_envs.min(quick::NUM_ENVS);
-            t.env.max_episode_frames = t.env.max_episode_frames.min(quick::EVAL_MAX_FRAMES);
         }
         self.eval_episodes = quick::EVAL_EPISODES;
-        self.eval_max_frames = self.eval_max_frames.min(quick::EVAL_MAX_FRAMES);
         if let Some(e) = &mut self.evaluate {
             e.episodes = e.episodes.min(quick::ZERO_SHOT_EPISODES);
-            e.env.max_episode_frames = e.env.max_episode_frames.min(quick::EVAL_MAX_FRAMES);
         }
+        self.cap_evaluations(quick::EVAL_MAX_FRAMES);
     }
 
     /// Refuses (exit 2) what the plan can know will fail after work starts: a stage with
@@ -283,7 +294,7 @@ impl Plan {
     }
 
     /// `env` as evaluations play it: episodes end at `eval_max_frames`.
-    pub fn capped(&self, env: &EnvConfig) -> EnvConfig {
+    fn capped(&self, env: &EnvConfig) -> EnvConfig {
         let max_episode_frames = env.max_episode_frames.min(self.eval_max_frames);
         EnvConfig { max_episode_frames, ..env.clone() }
     }

@@ -90,7 +90,7 @@ pub(super) fn resolve(file: &CurriculumFile, ctx: &Ctx, scale: f64) -> Result<Pl
         ));
     }
     let network = resolve_network(file, &stages, ctx)?;
-    let mut evaluate = match &file.evaluate {
+    let evaluate = match &file.evaluate {
         None => None,
         Some(e) => Some(resolve_evaluate(e, &defaults, ctx)?),
     };
@@ -98,16 +98,11 @@ pub(super) fn resolve(file: &CurriculumFile, ctx: &Ctx, scale: f64) -> Result<Pl
     check_observations(file, stages.iter().flat_map(|s| &s.games).chain(evaluated), ctx)?;
     let all =
         file.eval_games.unwrap_or(if stages.len() > 1 { EvalGames::All } else { EvalGames::Stage });
-    let mut eval_targets = match all {
+    let eval_targets = match all {
         EvalGames::Stage => Vec::new(),
         EvalGames::All => eval_targets(&stages, evaluate.as_ref()),
     };
-    let cap = |env: &mut EnvConfig| {
-        env.max_episode_frames = env.max_episode_frames.min(file.eval_max_frames);
-    };
-    eval_targets.iter_mut().for_each(|t| cap(&mut t.env));
-    evaluate.iter_mut().for_each(|e| cap(&mut e.env));
-    Ok(Plan {
+    let mut plan = Plan {
         name,
         seed: file.seed,
         device,
@@ -123,7 +118,9 @@ pub(super) fn resolve(file: &CurriculumFile, ctx: &Ctx, scale: f64) -> Result<Pl
         stages,
         evaluate,
         source_file: Some(ctx.path.to_path_buf()),
-    })
+    };
+    plan.cap_evaluations(file.eval_max_frames);
+    Ok(plan)
 }
 
 /// What a name may hold, for messages.

@@ -67,9 +67,10 @@ pub fn report_runs(
             None => run_dirs.push(d.clone()),
         }
     }
-    let mut text = if let ([run], true) = (&run_dirs[..], groups.is_empty() && out == default_out) {
-        let (dir, plan) = RunDir::open(run)?;
-        super::tensorboard::write(run)?;
+    let one_run = groups.is_empty() && run_dirs.len() == 1 && out == default_out;
+    let mut text = if one_run {
+        let (dir, plan) = RunDir::open(&run_dirs[0])?;
+        super::tensorboard::write(&dir.path)?;
         write_run_report(&dir, &plan.name)?
     } else {
         side_by_side(&run_dirs, &out)?

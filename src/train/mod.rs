@@ -49,11 +49,10 @@ pub trait Observer {
 pub struct Quiet;
 impl Observer for Quiet {}
 
-/// Where a stage stands.
+/// Where a stage stands (its name is `plan.stages[stage].name`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Progress {
     pub stage: usize,
-    pub stage_name: String,
     pub steps: u64,
     pub frames: u64,
     pub episodes: u64,
@@ -69,6 +68,7 @@ pub struct Progress {
     pub run_done: Option<f64>,
 }
 
+/// The outcome of a run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunSummary {
     pub run_dir: PathBuf,

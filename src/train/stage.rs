@@ -8,7 +8,6 @@ use super::world::{Acted, World, sample_mixed};
 use super::{Observer, Progress, Trainer};
 use crate::agent::Agent;
 use crate::curriculum::StagePlan;
-use crate::env;
 use crate::run_dir::EpisodeRecord;
 use crate::{Error, Result};
 
@@ -88,8 +87,7 @@ impl Trainer<'_> {
             }
             world.obs[g].copy_from_slice(step.obs);
             self.state.advance(&mut agent.counters, act.picks.len() as u64, world.frame_skip);
-            let finished: Vec<env::EpisodeEnd> = step.finished.to_vec();
-            for end in finished {
+            for end in step.finished {
                 self.state.stage_episodes += 1;
                 agent.counters.episodes += 1;
                 meter.returns.push(end.raw_return);
@@ -106,7 +104,7 @@ impl Trainer<'_> {
                         stage,
                         &stage.games[g].name,
                         self.state.stage_episodes,
-                        &end,
+                        end,
                         act.epsilon,
                     )
                 };
@@ -173,7 +171,6 @@ impl Trainer<'_> {
         let stage = &self.plan.stages[index];
         Progress {
             stage: index,
-            stage_name: stage.name.clone(),
             steps: self.state.stage_steps,
             frames: self.state.stage_frames,
             episodes: self.state.stage_episodes,

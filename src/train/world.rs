@@ -19,6 +19,8 @@ pub(super) struct World {
     pub(super) update_every: u32,
     /// Updates earned and not yet done: one per `update_every` agent steps.
     pub(super) pending_updates: f64,
+    /// The environment actions of one game's picks, reused every step.
+    actions: Vec<u32>,
 }
 
 /// What the agent chose in one game's environments this step.
@@ -41,10 +43,10 @@ impl World {
         for g in 0..self.envs.len() {
             let epsilon = agent.epsilon();
             let picks = agent.act(&self.obs[g], &self.heads[g], epsilon);
-            let actions: Vec<u32> =
-                picks.iter().map(|&a| self.heads[g].to_env[a].unwrap_or(0)).collect();
-            self.envs[g].send(&actions)?;
-            self.pending_updates += actions.len() as f64 / self.update_every as f64;
+            self.actions.clear();
+            self.actions.extend(picks.iter().map(|&a| self.heads[g].to_env[a].unwrap_or(0)));
+            self.envs[g].send(&self.actions)?;
+            self.pending_updates += picks.len() as f64 / self.update_every as f64;
             acted.push(Acted { picks, epsilon });
         }
         Ok(acted)
@@ -76,6 +78,7 @@ impl Trainer<'_> {
             frame_skip: stage.env.frame_skip.max(1) as u64,
             update_every: dqn.update_every,
             pending_updates: 0.0,
+            actions: Vec::new(),
         };
         for (g, game) in stage.games.iter().enumerate() {
             let mut env = env::make(game, &stage.env)?;
