@@ -1,0 +1,68 @@
+#!/usr/bin/env bash
+# The paper's experiments rerun with seeds, one sweep each, then one report per sweep and the
+# results tables across them (docs/results.md says what each row means and how it was run):
+#   transfer_from_space_invaders  scratch SpaceInvaders and Assault; within-game (frozen encoder,
+#                                 another mode fine-tuned); cross-game (frozen encoder, last layer
+#                                 replaced, fine-tuned), all from one SpaceInvaders agent per seed
+#   shooters                      the universal agent, zero-shot DemonAttack
+#   scratch_demon_attack          DemonAttack from scratch, STEPS as every stage, the baseline of
+#                                 the universal agent's zero-shot score
+# Every stage trains STEPS agent steps, so transfer and scratch meet at equal steps on the
+# target game, at Nature DQN's update rate (a batch of 32 every 4 agent steps) on the paper's
+# other settings. Running the same command again continues where it stopped.
+#
+# Usage: bench/paper/run.sh OUT STEPS [--seeds 0-2] [--launcher slurm] [--uga BINARY] [--quick]
+#   --launcher slurm   every sweep as one array job (one core a task), submitted together
+#   --quick            the CLI's quick look (2 envs, small updates): the pipeline in minutes
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+usage="usage: bench/paper/run.sh OUT STEPS [--seeds 0-2] [--launcher slurm] [--uga BINARY] [--quick]"
+out=${1:?$usage}
+steps=${2:?$usage}
+shift 2
+seeds=0-2 launcher=local uga=target/release/uga quick=()
+while (($#)); do
+    case $1 in
+    --seeds) seeds=${2:?$usage}; shift 2 ;;
+    --launcher) launcher=${2:?$usage}; shift 2 ;;
+    --uga) uga=${2:?$usage}; shift 2 ;;
+    --quick) quick=(--quick); shift ;;
+    *) echo "$usage" >&2; exit 2 ;;
+    esac
+done
+[[ $steps =~ ^[1-9][0-9]*$ ]] || { echo "STEPS must be a positive whole number, not '$steps'" >&2; exit 2; }
+[[ $launcher == local || $launcher == slurm ]] || { echo "--launcher is local or slurm, not '$launcher'" >&2; exit 2; }
+mkdir -p "$out"
+common=(--seeds "$seeds" --set agent.batch_size=32 --set agent.update_every=4 "${quick[@]}")
+launch=(--launcher "$launcher")
+[[ $launcher == slurm ]] && launch+=(--cpus-per-task 1 --time 12:00:00)
+
+# One sweep: its name, its curriculum, then its own settings.
+jobs=()
+sweep() {
+    local name=$1 file=$2
+    shift 2
+    local printed
+    printed=$("$uga" sweep "curricula/$file.toml" "${common[@]}" "$@" "${launch[@]}" --out "$out/$name")
+    echo "$printed"
+    jobs+=("$(sed -n 's/^submitted job \([0-9]*\):.*/\1/p' <<<"$printed")")
+}
+sweep transfer_from_space_invaders transfer_from_space_invaders --set "stage.*.budget={steps=$steps}"
+sweep shooters shooters --set "stage.*.budget={steps=$steps}"
+sweep scratch_demon_attack scratch_demon_attack --set "stage.*.budget={steps=$steps}"
+
+# Slurm: wait for the arrays (one at a time: squeue fails for a job Slurm has forgotten).
+queued() {
+    for job in "${jobs[@]}"; do
+        [[ -n $job ]] && squeue -h -j "$job" -o %i 2>/dev/null | grep -q . && return 0
+    done
+    return 1
+}
+if [[ $launcher == slurm ]]; then
+    while queued; do sleep 30; done
+fi
+for name in transfer_from_space_invaders shooters scratch_demon_attack; do
+    "$uga" sweep status "$out/$name"
+    "$uga" report "$out/$name" >/dev/null
+done
+"$uga" results "$out"
