@@ -21,6 +21,7 @@
 //! - [`reporting`]: tables, figures, transfer metrics and TensorBoard files from run directories.
 //! - [`train`]: the trainer, stage after stage, in named phases.
 //! - [`sweep`]: many runs (seeds x grid values) launched locally or as a Slurm job array.
+//! - [`study`]: the sweeps of one investigation side by side: its results tables across seeds.
 //! - [`bench`]: `uga bench`'s measurements.
 //!
 //! `src/cli/` is the binary's: one file per command.
@@ -39,6 +40,7 @@ pub(crate) mod problems;
 pub mod reporting;
 pub mod run_dir;
 mod simd;
+pub mod study;
 pub mod sweep;
 pub mod train;
 

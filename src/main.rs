@@ -8,6 +8,7 @@ use std::process::ExitCode;
 use clap::Parser;
 
 fn main() -> ExitCode {
+    cli::end_quietly_on_closed_pipe();
     let args = cli::Cli::parse();
     uga::env::python::set_notice_handler(|m| eprintln!("uga: {m}"));
     match cli::run(args) {

@@ -22,6 +22,7 @@ const LAYERS: &[&str] = &[
     "reporting",
     "train",
     "sweep",
+    "study",
     "bench",
 ];
 

@@ -9,14 +9,16 @@
 #                                 the universal agent's zero-shot score
 # Every stage trains STEPS agent steps, so transfer and scratch meet at equal steps on the
 # target game, at Nature DQN's update rate (a batch of 32 every 4 agent steps) on the paper's
-# other settings. Running the same command again continues where it stopped.
+# other settings. STEPS = paper runs the files as they are instead: the paper's episode budgets
+# and update rate (a batch of 128 every agent step), cluster work. Running the same command
+# again continues where it stopped.
 #
-# Usage: bench/paper/run.sh OUT STEPS [--seeds 0-2] [--launcher slurm] [--uga BINARY] [--quick]
+# Usage: bench/paper/run.sh OUT STEPS|paper [--seeds 0-2] [--launcher slurm] [--uga BINARY] [--quick]
 #   --launcher slurm   every sweep as one array job (one core a task), submitted together
 #   --quick            the CLI's quick look (2 envs, small updates): the pipeline in minutes
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-usage="usage: bench/paper/run.sh OUT STEPS [--seeds 0-2] [--launcher slurm] [--uga BINARY] [--quick]"
+usage="usage: bench/paper/run.sh OUT STEPS|paper [--seeds 0-2] [--launcher slurm] [--uga BINARY] [--quick]"
 out=${1:?$usage}
 steps=${2:?$usage}
 shift 2
@@ -26,30 +28,32 @@ while (($#)); do
     --seeds) seeds=${2:?$usage}; shift 2 ;;
     --launcher) launcher=${2:?$usage}; shift 2 ;;
     --uga) uga=${2:?$usage}; shift 2 ;;
-    --quick) quick=(--quick); shift ;;
+    --quick) quick=(--quick --scale 1); shift ;;
     *) echo "$usage" >&2; exit 2 ;;
     esac
 done
-[[ $steps =~ ^[1-9][0-9]*$ ]] || { echo "STEPS must be a positive whole number, not '$steps'" >&2; exit 2; }
+[[ $steps =~ ^[1-9][0-9]*$ || $steps == paper ]] ||
+    { echo "STEPS is a positive whole number or 'paper', not '$steps'" >&2; exit 2; }
 [[ $launcher == local || $launcher == slurm ]] || { echo "--launcher is local or slurm, not '$launcher'" >&2; exit 2; }
 mkdir -p "$out"
-common=(--seeds "$seeds" --set agent.batch_size=32 --set agent.update_every=4 "${quick[@]}")
+common=(--seeds "$seeds" "${quick[@]}")
+budget=()
+if [[ $steps != paper ]]; then
+    common+=(--set agent.batch_size=32 --set agent.update_every=4)
+    budget=(--set "stage.*.budget={steps=$steps}")
+fi
 launch=(--launcher "$launcher")
 [[ $launcher == slurm ]] && launch+=(--cpus-per-task 1 --time 12:00:00)
 
-# One sweep: its name, its curriculum, then its own settings.
+# One sweep per curriculum, into OUT/<its name>; under Slurm, the array job's id is kept.
+experiments=(transfer_from_space_invaders shooters scratch_demon_attack)
 jobs=()
-sweep() {
-    local name=$1 file=$2
-    shift 2
-    local printed
-    printed=$("$uga" sweep "curricula/$file.toml" "${common[@]}" "$@" "${launch[@]}" --out "$out/$name")
+for name in "${experiments[@]}"; do
+    printed=$("$uga" sweep "curricula/$name.toml" "${common[@]}" "${budget[@]}" "${launch[@]}" \
+        --out "$out/$name")
     echo "$printed"
     jobs+=("$(sed -n 's/^submitted job \([0-9]*\):.*/\1/p' <<<"$printed")")
-}
-sweep transfer_from_space_invaders transfer_from_space_invaders --set "stage.*.budget={steps=$steps}"
-sweep shooters shooters --set "stage.*.budget={steps=$steps}"
-sweep scratch_demon_attack scratch_demon_attack --set "stage.*.budget={steps=$steps}"
+done
 
 # Slurm: wait for the arrays (one at a time: squeue fails for a job Slurm has forgotten).
 queued() {
@@ -61,7 +65,7 @@ queued() {
 if [[ $launcher == slurm ]]; then
     while queued; do sleep 30; done
 fi
-for name in transfer_from_space_invaders shooters scratch_demon_attack; do
+for name in "${experiments[@]}"; do
     "$uga" sweep status "$out/$name"
     "$uga" report "$out/$name" >/dev/null
 done

@@ -19,6 +19,15 @@ pub fn install_signal_handlers() {
     }
 }
 
+/// `uga ... | head` ends quietly, as other command-line tools do, when the reader closes the
+/// pipe: Rust ignores SIGPIPE, so every later print would panic on the broken pipe instead.
+pub fn end_quietly_on_closed_pipe() {
+    // SAFETY: restoring a signal's default disposition.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 pub fn stopped() -> bool {
     STOP.load(Ordering::Relaxed)
 }

@@ -12,6 +12,7 @@ mod games;
 mod observe;
 mod record;
 mod report;
+mod results;
 mod resume;
 mod sweep;
 mod train;
@@ -46,6 +47,9 @@ enum Command {
     /// Plots, tables and transfer metrics of one or more runs, from their episode logs
     /// (several runs on one game are laid side by side; the first scratch curve is the baseline).
     Report(report::ReportArgs),
+    /// The results tables of a study (a directory of sweeps, as bench/paper/run.sh makes):
+    /// scratch against random play, transfer against scratch, zero-shot, cost; across seeds.
+    Results(results::ResultsArgs),
     /// Measure update, acting, replay and environment speed (ratios against ale-py in the same run).
     Bench(bench::BenchArgs),
     /// Record a GIF of an agent playing one episode, with the score.
@@ -57,6 +61,8 @@ enum Command {
     Sweep(Box<sweep::SweepArgs>),
 }
 
+pub use end::end_quietly_on_closed_pipe;
+
 /// Runs the command; errors go back to `main`, which picks the exit code.
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
@@ -67,6 +73,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Games => games::run(),
         Command::Check(args) => check::run(args),
         Command::Report(args) => report::run(args),
+        Command::Results(args) => results::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Record(args) => record::run(args),
         Command::ExportEncoder(args) => export_encoder::run(args),

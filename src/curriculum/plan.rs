@@ -34,13 +34,7 @@ pub struct EvalTarget {
 
 impl EvalTarget {
     pub fn new(game: &GameSpec, env: &EnvConfig, trained: bool) -> Self {
-        let flavour = env.flavour();
-        let label = if flavour.is_empty() {
-            game.name.clone()
-        } else {
-            format!("{} ({})", game.name, flavour.join(", "))
-        };
-        Self { label, game: game.clone(), env: env.clone(), trained }
+        Self { label: env.label(&game.name), game: game.clone(), env: env.clone(), trained }
     }
 }
 
@@ -112,6 +106,31 @@ impl StagePlan {
         self.dqn.ewc.as_ref()?;
         let games = self.games.len() as u64;
         Some(games * (self.dqn.batch_size as u64 + self.env.num_envs as u64))
+    }
+
+    /// `30000 steps`, `500 episodes`, `1000000 frames`.
+    pub fn budget_text(&self) -> String {
+        match (self.budget.frames, self.budget.steps, self.budget.episodes) {
+            (Some(f), _, _) => format!("{f} frames"),
+            (_, Some(n), _) => format!("{n} steps"),
+            (_, _, Some(e)) => format!("{e} episodes"),
+            _ => "?".into(),
+        }
+    }
+
+    /// What it loads and freezes: `encoder load+freeze, head fresh`.
+    pub fn init_text(&self) -> String {
+        let part = |p: PartInit| match p {
+            PartInit::Fresh => "fresh",
+            PartInit::Load => "load",
+            PartInit::LoadFreeze => "load+freeze",
+        };
+        let freeze = if self.freeze_layers > 0 && self.freeze_layers < 3 {
+            format!(" (first {} conv frozen)", self.freeze_layers)
+        } else {
+            String::new()
+        };
+        format!("encoder {}{freeze}, head {}", part(self.encoder), part(self.head))
     }
 
     /// Whether its budget counts episodes (so its length in steps depends on the play).
@@ -330,6 +349,20 @@ impl Plan {
         s
     }
 
+    /// Where stage `i` starts from: `scratch`, `stage `NAME``, a checkpoint's path or an
+    /// imported PyTorch encoder.
+    pub fn source_text(&self, i: usize) -> String {
+        let st = &self.stages[i];
+        match &st.source {
+            Source::Fresh => match &st.import_encoder {
+                Some(p) => format!("PyTorch encoder {}", p.display()),
+                None => "scratch".into(),
+            },
+            Source::Stage(j) => format!("stage `{}`", self.stages[*j].name),
+            Source::Checkpoint(p) => p.display().to_string(),
+        }
+    }
+
     /// One stage's lines of [`Plan::describe`]: games, budget, where it starts from, what it
     /// loads and freezes, its envs; EWC and rehearsal when it has them.
     fn describe_stage(&self, i: usize, st: &StagePlan) -> String {
@@ -347,42 +380,17 @@ impl Plan {
                 }
             })
             .collect();
-        let budget = match (st.budget.frames, st.budget.steps, st.budget.episodes) {
-            (Some(f), _, _) => format!("{f} frames"),
-            (_, Some(n), _) => format!("{n} steps"),
-            (_, _, Some(e)) => format!("{e} episodes"),
-            _ => "?".into(),
-        };
-        let from = match &st.source {
-            Source::Fresh => match &st.import_encoder {
-                Some(p) => format!("PyTorch encoder {}", p.display()),
-                None => "scratch".into(),
-            },
-            Source::Stage(j) => format!("stage `{}`", self.stages[*j].name),
-            Source::Checkpoint(p) => p.display().to_string(),
-        };
-        let part = |p: PartInit| match p {
-            PartInit::Fresh => "fresh",
-            PartInit::Load => "load",
-            PartInit::LoadFreeze => "load+freeze",
-        };
-        let freeze = if st.freeze_layers > 0 && st.freeze_layers < 3 {
-            format!(" (first {} conv frozen)", st.freeze_layers)
-        } else {
-            String::new()
-        };
+        let (budget, from, init) = (st.budget_text(), self.source_text(i), st.init_text());
         let flavour: String = st.env.flavour().iter().map(|f| format!("  {f}")).collect();
         let _ = writeln!(
             s,
-            "  {}. {:<28} {:<40} {:>16}  from {}: encoder {}{}, head {}  envs {} sticky {}{}",
+            "  {}. {:<28} {:<40} {:>16}  from {}: {}  envs {} sticky {}{}",
             i + 1,
             st.name,
             games.join(" + "),
             budget,
             from,
-            part(st.encoder),
-            freeze,
-            part(st.head),
+            init,
             st.env.num_envs,
             st.env.repeat_action_probability,
             flavour

@@ -163,6 +163,17 @@ impl EnvConfig {
             .collect()
     }
 
+    /// A game played under these settings as evaluations and curves label it: the name, with
+    /// the mode and difficulty where they are set (`Breakout (mode 4)`).
+    pub fn label(&self, game: &str) -> String {
+        let flavour = self.flavour();
+        if flavour.is_empty() {
+            game.to_string()
+        } else {
+            format!("{game} ({})", flavour.join(", "))
+        }
+    }
+
     /// Problems with the values, each naming its key.
     pub fn problems(&self) -> Vec<String> {
         let mut p = crate::problems::Problems::default();

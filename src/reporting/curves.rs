@@ -14,6 +14,9 @@ use crate::run_dir::read_log;
 pub struct Curve {
     pub run: String,
     pub stage: String,
+    /// The game as evaluations label it: its name, with the stage's mode and difficulty where
+    /// they are not the default (`SpaceInvaders (mode 1)`), so that curves of different modes
+    /// are never compared as one game.
     pub game: String,
     /// The stage trained from scratch (nothing loaded): the baseline transfer is measured against.
     pub scratch: bool,
@@ -29,21 +32,22 @@ pub fn curves(run_dir: &Path) -> Result<Vec<Curve>> {
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok());
     let run = run_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let stage_of =
+        |name: &str| plan.as_ref().and_then(|p| p.stages.iter().find(|s| s.name == name));
     let mut out: Vec<Curve> = Vec::new();
     for r in records.iter().filter(|r| r.kind == "train") {
-        let i = match out.iter().position(|c| c.stage == r.stage && c.game == r.game) {
+        let stage = stage_of(&r.stage);
+        let game = stage.map_or_else(|| r.game.clone(), |s| s.env.label(&r.game));
+        let i = match out.iter().position(|c| c.stage == r.stage && c.game == game) {
             Some(i) => i,
             None => {
-                let scratch = plan
-                    .as_ref()
-                    .and_then(|p| p.stages.iter().find(|s| s.name == r.stage))
-                    .is_some_and(|s| {
-                        s.source == crate::curriculum::Source::Fresh && s.import_encoder.is_none()
-                    });
+                let scratch = stage.is_some_and(|s| {
+                    s.source == crate::curriculum::Source::Fresh && s.import_encoder.is_none()
+                });
                 out.push(Curve {
                     run: run.clone(),
                     stage: r.stage.clone(),
-                    game: r.game.clone(),
+                    game,
                     scratch,
                     returns: vec![],
                     lengths: vec![],
@@ -90,6 +94,15 @@ pub struct TransferMetrics {
     /// Episodes scratch needs to reach `threshold` (moving average) over those transfer
     /// needs; `None` if either never reaches it.
     pub time_to_threshold_speedup: Option<f64>,
+}
+
+/// [`TransferMetrics`] of `curve` against `scratch` as the reports compute them: both cut to
+/// their common number of episodes, first and last windows of a quarter of that (at most
+/// 100 episodes), the threshold scratch's final moving average.
+pub fn against_scratch(curve: &Curve, scratch: &Curve) -> TransferMetrics {
+    let window = 100.min(scratch.returns.len().min(curve.returns.len()) / 4).max(1);
+    let threshold = moving_average(&scratch.returns, window).last().copied().unwrap_or(0.0);
+    transfer_metrics(&curve.returns, &scratch.returns, window, threshold)
 }
 
 /// Computes [`TransferMetrics`] from two per-episode return curves.

@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use super::{Curve, across_seeds, curves, plot, transfer_metrics};
+use super::{Curve, across_seeds, against_scratch, curves, plot};
 use crate::evaluation::stats::{moving_average, moving_band};
 use crate::fsutil::slug;
 use crate::{Error, Result};
@@ -119,9 +119,7 @@ fn transfer_against_scratch(all: &[Curve], out: &Path) -> Result<String> {
         }
         let Some(scratch) = same.iter().find(|c| c.scratch) else { continue };
         for c in same.iter().filter(|c| !std::ptr::eq(**c, *scratch)) {
-            let window = 100.min(scratch.returns.len().min(c.returns.len()) / 4).max(1);
-            let threshold = moving_average(&scratch.returns, window).last().copied().unwrap_or(0.0);
-            let m = transfer_metrics(&c.returns, &scratch.returns, window, threshold);
+            let m = against_scratch(c, scratch);
             let speed =
                 m.time_to_threshold_speedup.map_or("never reached".into(), |s| format!("{s:.2}x"));
             md.push_str(&format!(

@@ -1,0 +1,430 @@
+//! The study's tables, computed from its runs: scratch baselines, transfers against scratch,
+//! zero-shot scores, costs.
+
+use std::fmt::Write;
+use std::path::Path;
+
+use serde::Serialize;
+
+use super::{Arm, Run};
+use crate::Result;
+use crate::curriculum::Source;
+use crate::evaluation::stats::{Aggregate, interval};
+use crate::reporting::{across_seeds, against_scratch, plot};
+
+/// Bootstrap resamples of every interval (as the seed groups' reports draw them).
+const REPS: usize = 10_000;
+
+/// A mean over seeds with its 95% stratified-bootstrap interval.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub(crate) struct Estimate {
+    pub mean: f64,
+    pub low: f64,
+    pub high: f64,
+    /// Seeds it is over.
+    pub n: usize,
+}
+
+impl Estimate {
+    /// None for no values; one value is its own "interval".
+    fn of(values: &[f64]) -> Option<Self> {
+        if values.is_empty() {
+            return None;
+        }
+        let table: Vec<Vec<f64>> = values.iter().map(|v| vec![*v]).collect();
+        let i = interval(&table, Aggregate::Mean, REPS, 0.95, 0);
+        Some(Self { mean: i.point, low: i.low, high: i.high, n: values.len() })
+    }
+
+    fn text(e: Option<Self>, digits: usize) -> String {
+        match e {
+            None => "-".into(),
+            Some(e) => format!("{:.digits$} [{:.digits$}, {:.digits$}]", e.mean, e.low, e.high),
+        }
+    }
+}
+
+#[derive(Debug, Serialize)]
+pub(crate) struct ScratchRow {
+    pub arm: String,
+    pub stage: String,
+    pub game: String,
+    pub budget: String,
+    /// Greedy (the run's eval epsilon) score when the stage ended.
+    pub final_score: Option<Estimate>,
+    pub random: Option<f64>,
+    pub human_normalized: Option<Estimate>,
+}
+
+#[derive(Debug, Serialize)]
+pub(crate) struct TransferRow {
+    pub arm: String,
+    pub stage: String,
+    pub game: String,
+    pub source: String,
+    pub init: String,
+    pub baseline: String,
+    pub jumpstart: Option<Estimate>,
+    pub area_ratio: Option<Estimate>,
+    /// Over the seeds where both curves reached scratch's final moving average.
+    pub speedup: Option<Estimate>,
+    pub final_transfer: Option<Estimate>,
+    pub final_scratch: Option<Estimate>,
+    /// Transfer minus scratch, seed by seed.
+    pub final_gain: Option<Estimate>,
+    /// What the source cost: its budget and mean wall-clock seconds (the stage's own).
+    pub pretraining: String,
+    pub pretraining_s: f64,
+    pub figure: String,
+}
+
+#[derive(Debug, Serialize)]
+pub(crate) struct ZeroShotRow {
+    pub arm: String,
+    pub game: String,
+    pub episodes: usize,
+    pub score: Option<Estimate>,
+    pub random: Option<f64>,
+    /// A scratch stage of the same game elsewhere in the study, and its final score.
+    pub scratch: Option<(String, Estimate)>,
+}
+
+#[derive(Debug, Serialize)]
+pub(crate) struct CostRow {
+    pub arm: String,
+    pub runs: usize,
+    pub missing: usize,
+    pub agent_steps: Option<Estimate>,
+    pub wall_s: Option<Estimate>,
+}
+
+#[derive(Debug, Serialize)]
+pub(crate) struct Results {
+    pub scratch: Vec<ScratchRow>,
+    pub transfer: Vec<TransferRow>,
+    pub zero_shot: Vec<ZeroShotRow>,
+    pub cost: Vec<CostRow>,
+}
+
+impl Results {
+    /// Every table; the transfer figures go to `out`.
+    pub fn compute(arms: &[Arm], out: &Path) -> Result<Self> {
+        let mut transfer = Vec::new();
+        for arm in arms {
+            transfer.extend(transfer_rows(arm, out)?);
+        }
+        Ok(Self {
+            scratch: arms.iter().flat_map(scratch_rows).collect(),
+            transfer,
+            zero_shot: arms.iter().flat_map(|a| zero_shot_rows(a, arms)).collect(),
+            cost: arms.iter().map(cost_row).collect(),
+        })
+    }
+
+    /// The tables as markdown, headed by what they are over.
+    pub fn markdown(&self, dir: &Path) -> String {
+        let mut md = format!(
+            "# Results of the study in {}\n\nEvery figure: the mean over seeds [95% stratified-bootstrap interval, 10,000 resamples] (n = seeds). Scores are greedy evaluations (the runs' `eval_epsilon`) when a stage ended, episodes cut at `eval_max_frames`.\n",
+            dir.display()
+        );
+        md.push_str("\n## Scratch baselines\n\n| sweep / stage | game | budget | final score | random play | human-normalized | n |\n|---|---|---|---|---|---|---|\n");
+        for r in &self.scratch {
+            let _ = writeln!(
+                md,
+                "| {} / {} | {} | {} | {} | {} | {} | {} |",
+                r.arm,
+                r.stage,
+                r.game,
+                r.budget,
+                Estimate::text(r.final_score, 1),
+                r.random.map_or("-".into(), |v| format!("{v:.1}")),
+                Estimate::text(r.human_normalized, 3),
+                r.final_score.map_or(0, |e| e.n)
+            );
+        }
+        md.push_str(TRANSFER_HEAD);
+        for r in &self.transfer {
+            let _ = writeln!(
+                md,
+                "| {} / {} | {} | {}: {} | {} | {} | {} | {} | {} | {} | {} | {} ({:.0} s) | {} |",
+                r.arm,
+                r.stage,
+                r.game,
+                r.source,
+                r.init,
+                r.baseline,
+                Estimate::text(r.jumpstart, 1),
+                Estimate::text(r.area_ratio, 2),
+                speedup_text(r),
+                Estimate::text(r.final_transfer, 1),
+                Estimate::text(r.final_scratch, 1),
+                Estimate::text(r.final_gain, 1),
+                r.pretraining,
+                r.pretraining_s,
+                r.final_gain.map_or(0, |e| e.n)
+            );
+        }
+        md.push_str("\n## Zero-shot\n\n| sweep | game | episodes a seed | zero-shot score | random play | scratch at the study's steps |\n|---|---|---|---|---|---|\n");
+        for r in &self.zero_shot {
+            let scratch = r.scratch.as_ref().map_or("-".into(), |(what, e)| {
+                format!("{} ({what})", Estimate::text(Some(*e), 1))
+            });
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} | {} | {} | {scratch} |",
+                r.arm,
+                r.game,
+                r.episodes,
+                Estimate::text(r.score, 1),
+                r.random.map_or("-".into(), |v| format!("{v:.1}"))
+            );
+        }
+        md.push_str("\n## Cost\n\n| sweep | runs | not read | agent steps a run | wall-clock a run, s |\n|---|---|---|---|---|\n");
+        for r in &self.cost {
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} | {} | {} |",
+                r.arm,
+                r.runs,
+                r.missing,
+                Estimate::text(r.agent_steps, 0),
+                Estimate::text(r.wall_s, 0)
+            );
+        }
+        md
+    }
+}
+
+const TRANSFER_HEAD: &str = "\n## Transfer against scratch at equal steps\n\nEach transfer stage against the scratch stage of its game in the same run (same seed, same budget), on their training curves as `uga report` computes them (Taylor and Stone 2009): both cut to their common number of episodes; jumpstart and the final gain over windows of a quarter of that (at most 100 episodes); total-reward ratio, transfer's area over scratch's; time-to-threshold speed-up, episodes scratch needs to reach its own final moving average over those transfer needs (over the seeds where both reach it). Final scores are greedy evaluations when each stage ended; the gain is transfer minus scratch, seed by seed. Pretraining: what the source stage cost (its budget and mean wall-clock), which a transfer costs on top of its own.\n\n| sweep / stage | game | from | baseline | jumpstart | total-reward ratio | time-to-threshold speed-up | final score | scratch's final score | final gain | pretraining | n |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+
+fn speedup_text(r: &TransferRow) -> String {
+    let n = r.final_gain.map_or(0, |e| e.n);
+    match r.speedup {
+        None => "never both reached".into(),
+        Some(e) => format!("{}x ({} of {n} seeds)", Estimate::text(Some(e), 2), e.n),
+    }
+}
+
+/// The score of `label` when stage `stage` ended (its stage-end evaluation row), if evaluated.
+fn stage_end_score(run: &Run, stage: usize, label: &str) -> Option<f64> {
+    let col = run.matrix.games.iter().position(|g| g == label)?;
+    let row = run.matrix.rows.iter().find(|r| r.stage_end && r.stage_index == stage)?;
+    row.cells[col].as_ref().map(|c| c.mean)
+}
+
+/// A stage's game labels (the name, with the stage's mode and difficulty).
+fn labels(run: &Run, stage: usize) -> Vec<(String, String)> {
+    let st = &run.plan.stages[stage];
+    st.games.iter().map(|g| (st.env.label(&g.name), g.id.clone())).collect()
+}
+
+fn is_scratch(run: &Run, stage: usize) -> bool {
+    let st = &run.plan.stages[stage];
+    st.source == Source::Fresh && st.import_encoder.is_none()
+}
+
+/// Seconds from the last record before the stage to its last record (training and
+/// evaluations; a resumed run's clock restarts, so this is a lower bound there).
+fn stage_seconds(run: &Run, stage: &str) -> f64 {
+    let Some(first) = run.records.iter().position(|r| r.stage == stage) else { return 0.0 };
+    let start = first.checked_sub(1).map_or(0.0, |i| run.records[i].wall_s);
+    let end = run.records.iter().filter(|r| r.stage == stage).map(|r| r.wall_s).fold(0.0, f64::max);
+    (end - start).max(0.0)
+}
+
+fn scratch_rows(arm: &Arm) -> Vec<ScratchRow> {
+    let Some(first) = arm.runs.first() else { return Vec::new() };
+    let mut rows = Vec::new();
+    for (i, st) in first.plan.stages.iter().enumerate() {
+        if !is_scratch(first, i) {
+            continue;
+        }
+        for (label, id) in labels(first, i) {
+            let finals: Vec<f64> =
+                arm.runs.iter().filter_map(|r| stage_end_score(r, i, &label)).collect();
+            let normalized: Vec<f64> = finals
+                .iter()
+                .filter_map(|s| crate::evaluation::human_normalized(&id, *s))
+                .collect();
+            rows.push(ScratchRow {
+                arm: arm.name.clone(),
+                stage: st.name.clone(),
+                game: label,
+                budget: st.budget_text(),
+                final_score: Estimate::of(&finals),
+                random: crate::evaluation::baseline(&id).map(|(r, _)| r),
+                human_normalized: Estimate::of(&normalized),
+            });
+        }
+    }
+    rows
+}
+
+fn transfer_rows(arm: &Arm, out: &Path) -> Result<Vec<TransferRow>> {
+    let Some(first) = arm.runs.first() else { return Ok(Vec::new()) };
+    let mut rows = Vec::new();
+    for (i, st) in first.plan.stages.iter().enumerate() {
+        if is_scratch(first, i) {
+            continue;
+        }
+        for (label, _) in labels(first, i) {
+            // The baseline: the first scratch stage of the same game in the run.
+            let Some(j) = (0..first.plan.stages.len()).find(|&j| {
+                is_scratch(first, j) && labels(first, j).iter().any(|(l, _)| *l == label)
+            }) else {
+                continue;
+            };
+            let scratch_stage = &first.plan.stages[j].name;
+            rows.push(transfer_row(arm, (i, &st.name), (j, scratch_stage), &label, out)?);
+        }
+    }
+    Ok(rows)
+}
+
+/// One transfer stage against its scratch stage, seed by seed, with its figure.
+fn transfer_row(
+    arm: &Arm,
+    (i, stage): (usize, &String),
+    (j, scratch): (usize, &String),
+    label: &str,
+    out: &Path,
+) -> Result<TransferRow> {
+    let (mut jump, mut area, mut speed, mut fin, mut fin_s, mut gain) =
+        (vec![], vec![], vec![], vec![], vec![], vec![]);
+    let mut pairs = Vec::new();
+    for run in &arm.runs {
+        let find = |s: &String| run.curves.iter().find(|c| c.stage == *s && c.game == label);
+        if let (Some(t), Some(s)) = (find(stage), find(scratch)) {
+            let m = against_scratch(t, s);
+            jump.push(m.jumpstart);
+            area.push(m.total_reward_ratio);
+            speed.extend(m.time_to_threshold_speedup);
+            pairs.push((t, s));
+        }
+        let (a, b) = (stage_end_score(run, i, label), stage_end_score(run, j, label));
+        fin.extend(a);
+        fin_s.extend(b);
+        if let (Some(a), Some(b)) = (a, b) {
+            gain.push(a - b);
+        }
+    }
+    let plan = &arm.runs[0].plan;
+    let source = match plan.stages[i].source {
+        Source::Stage(k) => Some(k),
+        _ => None,
+    };
+    let pretraining_s = source.map_or(0.0, |k| {
+        let secs: Vec<f64> =
+            arm.runs.iter().map(|r| stage_seconds(r, &plan.stages[k].name)).collect();
+        secs.iter().sum::<f64>() / secs.len().max(1) as f64
+    });
+    let figure = transfer_figure(arm, stage, scratch, label, &pairs, out)?;
+    Ok(TransferRow {
+        arm: arm.name.clone(),
+        stage: stage.clone(),
+        game: label.to_string(),
+        source: plan.source_text(i),
+        init: plan.stages[i].init_text(),
+        baseline: scratch.clone(),
+        jumpstart: Estimate::of(&jump),
+        area_ratio: Estimate::of(&area),
+        speedup: Estimate::of(&speed),
+        final_transfer: Estimate::of(&fin),
+        final_scratch: Estimate::of(&fin_s),
+        final_gain: Estimate::of(&gain),
+        pretraining: source.map_or("-".into(), |k| plan.stages[k].budget_text()),
+        pretraining_s,
+        figure,
+    })
+}
+
+/// `ARM_STAGE.svg|png`: the transfer stage's and its scratch stage's training curves,
+/// each the mean over seeds of their moving averages with a 95% bootstrap band.
+fn transfer_figure(
+    arm: &Arm,
+    stage: &str,
+    scratch: &str,
+    label: &str,
+    pairs: &[(&crate::reporting::Curve, &crate::reporting::Curve)],
+    out: &Path,
+) -> Result<String> {
+    let shortest = pairs.iter().map(|(t, s)| t.returns.len().min(s.returns.len())).min();
+    let window = (shortest.unwrap_or(0) / 4).clamp(1, 100);
+    let mut series = Vec::new();
+    for (k, (name, pick)) in [(scratch, 1usize), (stage, 0usize)].into_iter().enumerate() {
+        let returns: Vec<&[f64]> = pairs
+            .iter()
+            .map(|p| if pick == 0 { p.0.returns.as_slice() } else { p.1.returns.as_slice() })
+            .collect();
+        let (mean, band) = across_seeds(&returns, window, 2_000);
+        series.push(plot::Series {
+            label: format!("{name} (mean of {} seeds)", returns.len()),
+            values: mean,
+            colour: plot::PALETTE[k].into(),
+            faint: false,
+            band: Some(band),
+        });
+    }
+    let title = format!("{label}: {stage} against {scratch}, moving average ({window}), 95% band");
+    let stem = format!("{}_{}", crate::fsutil::slug(&arm.name), crate::fsutil::slug(stage));
+    let (svg, png) = plot::line_plot(&title, "episode", "raw return", &series);
+    crate::fsutil::write_atomic(&out.join(format!("{stem}.svg")), svg.as_bytes())?;
+    crate::fsutil::write_atomic(&out.join(format!("{stem}.png")), &png)?;
+    Ok(format!("{stem}.png"))
+}
+
+fn zero_shot_rows(arm: &Arm, arms: &[Arm]) -> Vec<ZeroShotRow> {
+    let Some(first) = arm.runs.first() else { return Vec::new() };
+    let Some(eval) = &first.plan.evaluate else { return Vec::new() };
+    let mut rows = Vec::new();
+    for game in &eval.games {
+        let label = eval.env.label(&game.name);
+        let per_seed: Vec<f64> = arm
+            .runs
+            .iter()
+            .filter_map(|r| r.zero_shot.iter().find(|z| z.game_id == game.id).map(|z| z.mean))
+            .collect();
+        rows.push(ZeroShotRow {
+            arm: arm.name.clone(),
+            game: label.clone(),
+            episodes: eval.episodes,
+            score: Estimate::of(&per_seed),
+            random: crate::evaluation::baseline(&game.id).map(|(r, _)| r),
+            scratch: scratch_elsewhere(arms, &label),
+        });
+    }
+    rows
+}
+
+/// The first scratch stage of `label` in the study and its final score over seeds.
+fn scratch_elsewhere(arms: &[Arm], label: &str) -> Option<(String, Estimate)> {
+    for arm in arms {
+        let Some(first) = arm.runs.first() else { continue };
+        for (i, st) in first.plan.stages.iter().enumerate() {
+            if is_scratch(first, i) && labels(first, i).iter().any(|(l, _)| l == label) {
+                let finals: Vec<f64> =
+                    arm.runs.iter().filter_map(|r| stage_end_score(r, i, label)).collect();
+                let what = format!("{} / {}, {}", arm.name, st.name, st.budget_text());
+                return Estimate::of(&finals).map(|e| (what, e));
+            }
+        }
+    }
+    None
+}
+
+fn cost_row(arm: &Arm) -> CostRow {
+    let steps: Vec<f64> = arm
+        .runs
+        .iter()
+        .filter_map(|r| r.records.iter().map(|x| x.agent_steps).max().map(|s| s as f64))
+        .collect();
+    let wall: Vec<f64> =
+        arm.runs.iter().map(|r| r.records.iter().map(|x| x.wall_s).fold(0.0, f64::max)).collect();
+    CostRow {
+        arm: arm.name.clone(),
+        runs: arm.runs.len(),
+        missing: arm.missing,
+        agent_steps: Estimate::of(&steps),
+        wall_s: Estimate::of(&wall),
+    }
+}
