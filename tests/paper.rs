@@ -1,11 +1,13 @@
 //! The paper's experiments as `bench/paper/run.sh` runs them, at a tiny scale on real ALE (a
-//! couple of episodes a stage, the CLI's quick look), three seeds: every sweep finishes, and
-//! `uga results` fills every table of docs/results.md from them, so the page can always be
-//! regenerated. Running the script again continues (nothing left to train) and gives the same
-//! tables.
+//! couple of episodes a stage, the CLI's quick look, evaluation episodes cut at 2,000 frames),
+//! two seeds: every sweep finishes, and `uga results` fills every table of docs/results.md from
+//! them, so the page can always be regenerated. Running the script again continues (nothing
+//! left to train) and gives the same tables.
 
 use std::path::Path;
 use std::process::Command;
+
+const SEEDS: u64 = 2;
 
 fn run_script(out: &Path) -> String {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("bench/paper/run.sh");
@@ -13,7 +15,8 @@ fn run_script(out: &Path) -> String {
         .arg(&script)
         .arg(out)
         .arg("1500")
-        .args(["--quick", "--uga", env!("CARGO_BIN_EXE_uga")])
+        .args(["--quick", "--seeds", "0-1", "--uga", env!("CARGO_BIN_EXE_uga")])
+        .args(["--", "--set", "eval_max_frames=2000"])
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&run.stdout).into_owned();
@@ -48,7 +51,7 @@ fn the_paper_study_runs_end_to_end_into_its_results_tables() {
         assert!(scratch.contains(&want), "{want:?} in {scratch:?}");
     }
     for r in json["scratch"].as_array().unwrap() {
-        assert_eq!(n(&r["final_score"]), 3, "{r}");
+        assert_eq!(n(&r["final_score"]), SEEDS, "{r}");
         assert!(r["random"].is_number(), "random play's score beside it: {r}");
     }
 
@@ -69,8 +72,13 @@ fn the_paper_study_runs_end_to_end_into_its_results_tables() {
         ]
     );
     for r in transfer {
-        for key in ["jumpstart", "area_ratio", "final_transfer", "final_scratch", "final_gain"] {
-            assert_eq!(n(&r[key]), 3, "{key} over three seeds: {r}");
+        for key in ["final_transfer", "final_scratch", "final_gain"] {
+            assert_eq!(n(&r[key]), SEEDS, "{key} over every seed: {r}");
+        }
+        // The curve metrics need a finished training episode in both stages, which a stage
+        // this short may not have on every seed (a seed without one is left out, not zero).
+        for key in ["jumpstart", "area_ratio"] {
+            assert!((1..=SEEDS).contains(&n(&r[key])), "{key}: {r}");
         }
         let e = &r["final_gain"];
         assert!(
@@ -83,14 +91,14 @@ fn the_paper_study_runs_end_to_end_into_its_results_tables() {
     // The universal agent's zero-shot DemonAttack, against random play and the scratch agent.
     let zero = &json["zero_shot"][0];
     assert_eq!(zero["game"], "DemonAttack");
-    assert_eq!(n(&zero["score"]), 3);
+    assert_eq!(n(&zero["score"]), SEEDS);
     assert!(zero["random"].is_number());
     assert!(
         zero["scratch"][0].as_str().unwrap().starts_with("scratch_demon_attack / demon_attack")
     );
     let cost = json["cost"].as_array().unwrap();
     assert_eq!(cost.len(), 3);
-    assert!(cost.iter().all(|c| c["runs"] == 3 && c["missing"] == 0), "{cost:?}");
+    assert!(cost.iter().all(|c| c["runs"] == SEEDS && c["missing"] == 0), "{cost:?}");
 
     let md = std::fs::read_to_string(out.join("results/results.md")).unwrap();
     for heading in

@@ -14,17 +14,20 @@
 # again continues where it stopped.
 #
 # Usage: bench/paper/run.sh OUT STEPS|paper [--seeds 0-2] [--launcher slurm] [--uga BINARY] [--quick]
+#                          [-- UGA_SWEEP_FLAGS...]
 #   --launcher slurm   every sweep as one array job (one core a task), submitted together
 #   --quick            the CLI's quick look (2 envs, small updates): the pipeline in minutes
+#   -- ...             flags for every `uga sweep`, e.g. -- --set eval_episodes=16
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-usage="usage: bench/paper/run.sh OUT STEPS|paper [--seeds 0-2] [--launcher slurm] [--uga BINARY] [--quick]"
+usage="usage: bench/paper/run.sh OUT STEPS|paper [--seeds 0-2] [--launcher slurm] [--uga BINARY] [--quick] [-- UGA_SWEEP_FLAGS...]"
 out=${1:?$usage}
 steps=${2:?$usage}
 shift 2
-seeds=0-2 launcher=local uga=target/release/uga quick=()
+seeds=0-2 launcher=local uga=target/release/uga quick=() extra=()
 while (($#)); do
     case $1 in
+    --) shift; extra=("$@"); break ;;
     --seeds) seeds=${2:?$usage}; shift 2 ;;
     --launcher) launcher=${2:?$usage}; shift 2 ;;
     --uga) uga=${2:?$usage}; shift 2 ;;
@@ -36,7 +39,7 @@ done
     { echo "STEPS is a positive whole number or 'paper', not '$steps'" >&2; exit 2; }
 [[ $launcher == local || $launcher == slurm ]] || { echo "--launcher is local or slurm, not '$launcher'" >&2; exit 2; }
 mkdir -p "$out"
-common=(--seeds "$seeds" "${quick[@]}")
+common=(--seeds "$seeds" "${quick[@]}" "${extra[@]}")
 budget=()
 if [[ $steps != paper ]]; then
     common+=(--set agent.batch_size=32 --set agent.update_every=4)
