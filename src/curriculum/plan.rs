@@ -108,6 +108,11 @@ impl StagePlan {
         Some(games * (self.dqn.batch_size as u64 + self.env.num_envs as u64))
     }
 
+    /// Whether it loads nothing (the baseline transfer is measured against).
+    pub fn is_scratch(&self) -> bool {
+        self.source == Source::Fresh && self.import_encoder.is_none()
+    }
+
     /// `30000 steps`, `500 episodes`, `1000000 frames`.
     pub fn budget_text(&self) -> String {
         match (self.budget.frames, self.budget.steps, self.budget.episodes) {

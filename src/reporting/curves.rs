@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::Result;
 use crate::evaluation::stats::moving_average;
-use crate::run_dir::read_log;
+use crate::run_dir::{EpisodeRecord, read_log};
 
 /// One learning curve: a stage's training episodes on one game.
 #[derive(Debug, Clone)]
@@ -18,6 +18,8 @@ pub struct Curve {
     /// they are not the default (`SpaceInvaders (mode 1)`), so that curves of different modes
     /// are never compared as one game.
     pub game: String,
+    /// The game's name as the log records it (no mode or difficulty).
+    pub name: String,
     /// The stage trained from scratch (nothing loaded): the baseline transfer is measured against.
     pub scratch: bool,
     pub returns: Vec<f64>,
@@ -32,23 +34,29 @@ pub fn curves(run_dir: &Path) -> Result<Vec<Curve>> {
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok());
     let run = run_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let stage_of =
-        |name: &str| plan.as_ref().and_then(|p| p.stages.iter().find(|s| s.name == name));
+    Ok(curves_from(&run, plan.as_ref(), &records))
+}
+
+/// [`curves`] of a run's log and plan already read (`run` names the curves).
+pub fn curves_from(
+    run: &str,
+    plan: Option<&crate::curriculum::Plan>,
+    records: &[EpisodeRecord],
+) -> Vec<Curve> {
+    let stage_of = |name: &str| plan.and_then(|p| p.stages.iter().find(|s| s.name == name));
     let mut out: Vec<Curve> = Vec::new();
     for r in records.iter().filter(|r| r.kind == "train") {
-        let stage = stage_of(&r.stage);
-        let game = stage.map_or_else(|| r.game.clone(), |s| s.env.label(&r.game));
-        let i = match out.iter().position(|c| c.stage == r.stage && c.game == game) {
+        // A stage trains every game under one env: the raw name finds its curve.
+        let i = match out.iter().position(|c| c.stage == r.stage && c.name == r.game) {
             Some(i) => i,
             None => {
-                let scratch = stage.is_some_and(|s| {
-                    s.source == crate::curriculum::Source::Fresh && s.import_encoder.is_none()
-                });
+                let stage = stage_of(&r.stage);
                 out.push(Curve {
-                    run: run.clone(),
+                    run: run.to_string(),
                     stage: r.stage.clone(),
-                    game,
-                    scratch,
+                    game: stage.map_or_else(|| r.game.clone(), |s| s.env.label(&r.game)),
+                    name: r.game.clone(),
+                    scratch: stage.is_some_and(|s| s.is_scratch()),
                     returns: vec![],
                     lengths: vec![],
                     losses: vec![],
@@ -61,7 +69,7 @@ pub fn curves(run_dir: &Path) -> Result<Vec<Curve>> {
         c.lengths.push(r.length_steps as f64);
         c.losses.push(r.mean_loss.map_or(f64::NAN, |l| l as f64));
     }
-    Ok(out)
+    out
 }
 
 /// Several seeds' curves of one stage and game as one: at every episode (up to the shortest

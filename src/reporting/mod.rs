@@ -12,5 +12,7 @@ mod report;
 pub mod tensorboard;
 
 pub use assemble::{report_runs, write_run_report};
-pub use curves::{Curve, TransferMetrics, across_seeds, against_scratch, curves, transfer_metrics};
+pub use curves::{
+    Curve, TransferMetrics, across_seeds, against_scratch, curves, curves_from, transfer_metrics,
+};
 pub use report::{write_report, write_seed_curves};

@@ -14,7 +14,7 @@ use crate::curriculum::Plan;
 use crate::evaluation::EvalResult;
 use crate::evaluation::continual::Matrix;
 use crate::reporting::Curve;
-use crate::run_dir::EpisodeRecord;
+use crate::run_dir::{EpisodeRecord, RunDir};
 use crate::sweep::Sweep;
 use crate::{Error, Result};
 
@@ -76,19 +76,19 @@ fn load(dir: &Path) -> Result<Vec<Arm>> {
     Ok(arms)
 }
 
-/// A run's plan, log, matrix, curves and zero-shot scores; None before it has a plan and a log.
+/// A run's plan, log, matrix, curves and zero-shot scores, each file read once; None before it
+/// has a plan and a log.
 fn read_run(dir: &Path) -> Result<Option<Run>> {
-    let (plan_file, log) = (dir.join("plan.json"), dir.join("episodes.jsonl"));
-    if !plan_file.exists() || !log.exists() {
+    let log = dir.join("episodes.jsonl");
+    if !dir.join("plan.json").exists() || !log.exists() {
         return Ok(None);
     }
-    let text = std::fs::read_to_string(&plan_file).map_err(|e| Error::unreadable(&plan_file, e))?;
-    let plan: Plan = serde_json::from_str(&text)
-        .map_err(|e| Error::input(&plan_file, format!("is not a plan uga can read ({e})")))?;
+    let (run_dir, plan) = RunDir::open(dir)?;
     let records = crate::run_dir::read_log(&log)?;
     let matrix = Matrix::from_log(&plan, &records);
-    let curves = crate::reporting::curves(dir)?;
-    let zero_file = dir.join("zero_shot.json");
+    let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let curves = crate::reporting::curves_from(&name, Some(&plan), &records);
+    let zero_file = run_dir.zero_shot_file();
     let zero_shot = match std::fs::read_to_string(&zero_file) {
         Ok(t) => serde_json::from_str(&t).map_err(|e| {
             Error::input(&zero_file, format!("is not a zero-shot result uga can read ({e})"))

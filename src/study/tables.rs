@@ -219,8 +219,7 @@ fn labels(run: &Run, stage: usize) -> Vec<(String, String)> {
 }
 
 fn is_scratch(run: &Run, stage: usize) -> bool {
-    let st = &run.plan.stages[stage];
-    st.source == Source::Fresh && st.import_encoder.is_none()
+    run.plan.stages[stage].is_scratch()
 }
 
 /// Seconds from the last record before the stage to its last record (training and
@@ -350,12 +349,12 @@ fn transfer_figure(
 ) -> Result<String> {
     let shortest = pairs.iter().map(|(t, s)| t.returns.len().min(s.returns.len())).min();
     let window = (shortest.unwrap_or(0) / 4).clamp(1, 100);
+    let scratch_returns: Vec<&[f64]> = pairs.iter().map(|(_, s)| s.returns.as_slice()).collect();
+    let stage_returns: Vec<&[f64]> = pairs.iter().map(|(t, _)| t.returns.as_slice()).collect();
     let mut series = Vec::new();
-    for (k, (name, pick)) in [(scratch, 1usize), (stage, 0usize)].into_iter().enumerate() {
-        let returns: Vec<&[f64]> = pairs
-            .iter()
-            .map(|p| if pick == 0 { p.0.returns.as_slice() } else { p.1.returns.as_slice() })
-            .collect();
+    for (k, (name, returns)) in
+        [(scratch, scratch_returns), (stage, stage_returns)].into_iter().enumerate()
+    {
         let (mean, band) = across_seeds(&returns, window, 2_000);
         series.push(plot::Series {
             label: format!("{name} (mean of {} seeds)", returns.len()),
