@@ -88,7 +88,7 @@ pub fn save(agent: &Agent, trainer: serde_json::Value, path: &Path) -> Result<()
                 .push((format!("adam.v_max.{path}"), HostTensor { shape, data: m.v_max.clone() }));
         }
     }
-    for (path, a) in &agent.ewc.by_path {
+    for (path, a) in &agent.anchors().by_path {
         let shape = vec![a.fisher.len()];
         tensors.push((
             format!("ewc.fisher.{path}"),
@@ -107,7 +107,12 @@ pub fn save(agent: &Agent, trainer: serde_json::Value, path: &Path) -> Result<()
         frozen_conv_layers: agent.frozen_conv_layers,
         frozen_head: agent.frozen_head,
         trainer,
-        ewc_constants: agent.ewc.by_path.iter().map(|(p, a)| (p.clone(), a.constant)).collect(),
+        ewc_constants: agent
+            .anchors()
+            .by_path
+            .iter()
+            .map(|(p, a)| (p.clone(), a.constant))
+            .collect(),
     };
     let json = serde_json::to_string(&meta).map_err(|e| Error::checkpoint(path, e.to_string()))?;
     let bytes = serialize(&tensors, Some(HashMap::from([("uga".to_string(), json)])))
@@ -203,7 +208,7 @@ impl Checkpoint {
                 .unwrap_or_default();
             agent.optim.moments.insert(path, optim::Moments { m: m.data, v, v_max });
         }
-        agent.ewc = self.ewc_anchors();
+        agent.set_anchors(self.ewc_anchors());
         Ok(agent)
     }
 

@@ -167,19 +167,6 @@ fn updates_move_q_values_towards_their_targets() {
     assert!(q[11].abs() < 0.15, "Q(s, RIGHTFIRE) = {}", q[11]);
 }
 
-fn max_abs_diff(a: &params::NamedParams, b: &params::NamedParams) -> (String, f32) {
-    let mut worst = (String::new(), 0.0f32);
-    for (k, x) in a {
-        let y = &b[k];
-        assert_eq!(x.shape, y.shape, "{k}");
-        let d = x.data.iter().zip(&y.data).fold(0.0f32, |m, (p, q)| m.max((p - q).abs()));
-        if d > worst.1 {
-            worst = (k.clone(), d);
-        }
-    }
-    worst
-}
-
 /// Trains the same agent with both learners on the same batches; online and target
 /// parameters, optimizer moments and losses must agree to float rounding.
 fn learners_agree(net: QNetworkConfig, dqn: DqnConfig, freeze: (usize, bool), game: ToyGame) {
@@ -217,9 +204,9 @@ fn learners_agree(net: QNetworkConfig, dqn: DqnConfig, freeze: (usize, bool), ga
     // Adam divides by the gradient's own scale, so a weight whose gradient is float noise on
     // both sides may step by up to the learning rate either way: compare against that.
     let tolerance = 0.02 * host.dqn.learning_rate;
-    let (k, d) = max_abs_diff(&host.online_params(), &auto.online_params());
+    let (k, d) = common::max_abs_diff(&host.online_params(), &auto.online_params());
     assert!(d < tolerance, "online `{k}` differs by {d}");
-    let (k, d) = max_abs_diff(&host.target_params(), &auto.target_params());
+    let (k, d) = common::max_abs_diff(&host.target_params(), &auto.target_params());
     assert!(d < tolerance, "target `{k}` differs by {d}");
     assert_eq!(
         host.optim.moments.keys().collect::<Vec<_>>(),
@@ -307,7 +294,7 @@ fn fused_adam_matches_burn(weight_decay: f32, amsgrad: bool) {
         let gp = GradientsParams::from_grads(gb, &b);
         b = burn_adam.step(dqn.learning_rate as f64, b, gp);
     }
-    let (k, d) = max_abs_diff(&params::collect(&a), &params::collect(&b));
+    let (k, d) = common::max_abs_diff(&params::collect(&a), &params::collect(&b));
     assert!(d < 0.02 * dqn.learning_rate, "`{k}` differs from burn's AdamW by {d}");
 }
 
@@ -317,56 +304,17 @@ fn the_fused_adam_matches_burns_adamw() {
     fused_adam_matches_burn(0.01, true);
 }
 
-/// Elastic weight consolidation on both learners: the same Fisher from the same batches, the
-/// same penalized updates (which differ from unpenalized ones), and anchors that survive a
-/// checkpoint.
+/// Elastic weight consolidation on both learners (common::ewc_learners_agree), and anchors
+/// that survive a checkpoint.
 #[test]
 fn both_learners_estimate_the_same_fisher_and_take_the_same_penalized_steps() {
-    use uga::agent::ewc::EwcConfig;
     let device = uga::agent::device("flex").unwrap();
-    let ewc = EwcConfig { lambda: 1e5, fisher_batches: 3, online: false, decay: 1.0 };
-    let dqn = DqnConfig { batch_size: 6, ewc: Some(ewc), ..DqnConfig::preset(Preset::Nature) };
-    let net = QNetworkConfig::new().with_hidden(64);
-    let mut host = Agent::with_learner(net.clone(), dqn.clone(), &device, 5, LearnerKind::Host);
-    let mut auto = Agent::with_learner(net.clone(), dqn.clone(), &device, 5, LearnerKind::Autodiff);
-    let mut free = Agent::with_learner(net, dqn, &device, 5, LearnerKind::Host);
-    host.set_networks(auto.online(), auto.target());
-    free.set_networks(auto.online(), auto.target());
-    let (replay, _) = filled_replay(ToyGame::Catch);
-    let heads = [GameHead::new(&ToyGame::Catch.spec(), host.num_actions()).unwrap()];
-    let mut rng = rand_pcg::Pcg64::new(7, 7);
-    let batches: Vec<_> = (0..3).map(|_| replay.sample(6, 1.0, &mut rng).unwrap()).collect();
-    let (fh, fa) = (host.fisher(batches.clone(), &heads), auto.fisher(batches, &heads));
-    assert_eq!(fh.keys().collect::<Vec<_>>(), fa.keys().collect::<Vec<_>>());
-    for (path, h) in &fh {
-        let scale = h.iter().fold(0.0f32, |m, x| m.max(x.abs())).max(1e-12);
-        let d = h.iter().zip(&fa[path]).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
-        assert!(d <= 1e-3 * scale, "Fisher of `{path}` differs by {d} (largest {scale})");
-        assert!(h.iter().all(|&x| x >= 0.0));
-    }
-    host.consolidate(fh);
-    auto.consolidate(fa);
-    for step in 0..6 {
-        let b = replay.sample(6, 0.4, &mut rng).unwrap();
-        let (sh, sa) = (host.update(b.clone(), &heads), auto.update(b.clone(), &heads));
-        free.update(b, &heads);
-        assert!(
-            (sh.grad_norm - sa.grad_norm).abs() <= 1e-3 * sa.grad_norm.max(1e-3),
-            "step {step}: grad norm {} vs {}",
-            sh.grad_norm,
-            sa.grad_norm
-        );
-    }
-    let tolerance = 0.02 * host.dqn.learning_rate;
-    let (k, d) = max_abs_diff(&host.online_params(), &auto.online_params());
-    assert!(d < tolerance, "online `{k}` differs by {d}");
-    let (_, moved) = max_abs_diff(&host.online_params(), &free.online_params());
-    assert!(moved > 10.0 * tolerance, "the penalty changes the steps ({moved})");
+    let host = common::ewc_learners_agree(&device);
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("ewc.safetensors");
     checkpoint::save(&host, serde_json::Value::Null, &path).unwrap();
     let back = Checkpoint::read(&path).unwrap().restore(&device).unwrap();
-    let (a, b) = (&host.ewc.by_path, &back.ewc.by_path);
+    let (a, b) = (&host.anchors().by_path, &back.anchors().by_path);
     assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>(), "anchored paths");
     for (path, x) in a {
         let y = &b[path];

@@ -15,7 +15,7 @@ use common::Toy;
 use uga::agent::{Agent, DqnConfig, GameHead, LearnerKind, Preset, Replay};
 use uga::checkpoint::Checkpoint;
 use uga::env::{EnvConfig, toy::ToyGame};
-use uga::model::{QNetworkConfig, params};
+use uga::model::QNetworkConfig;
 use uga::run_dir::RunDir;
 use uga::train;
 
@@ -26,17 +26,6 @@ fn wgpu() -> burn::prelude::Device {
 /// A few hundred real ToyCatch transitions, and the last observations of its 4 envs.
 fn filled_replay() -> (Replay, Vec<u8>) {
     common::toy_replay(ToyGame::Catch, 2000, true, 60)
-}
-
-fn max_abs_diff(a: &params::NamedParams, b: &params::NamedParams) -> (String, f32) {
-    let mut worst = (String::new(), 0.0f32);
-    for (k, x) in a {
-        let d = x.data.iter().zip(&b[k].data).fold(0.0f32, |m, (p, q)| m.max((p - q).abs()));
-        if d > worst.1 {
-            worst = (k.clone(), d);
-        }
-    }
-    worst
 }
 
 fn close(x: f32, y: f32, rel: f32, floor: f32) -> bool {
@@ -83,14 +72,44 @@ fn the_autodiff_learner_on_wgpu_matches_the_host_learner() {
     // Adam scales each step by the gradient's own size: a weight whose gradient is rounding
     // noise may step by up to the learning rate either way.
     let tolerance = 0.05 * host.dqn.learning_rate;
-    let (k, d) = max_abs_diff(&gpu.online_params(), &host.online_params());
+    let (k, d) = common::max_abs_diff(&gpu.online_params(), &host.online_params());
     assert!(d < tolerance, "online `{k}` differs by {d}");
-    let (k, d) = max_abs_diff(&gpu.target_params(), &host.target_params());
+    let (k, d) = common::max_abs_diff(&gpu.target_params(), &host.target_params());
     assert!(d < tolerance, "target `{k}` differs by {d}");
     let (qh, qg) = (host.q_values(&obs), gpu.q_values(&obs));
     for (x, y) in qh.iter().zip(&qg) {
         assert!(close(*y, *x, 1e-3, 1e-2), "Q after training: wgpu {y} vs host {x}");
     }
+}
+
+/// EWC's penalty computed on the wgpu device (no weights copied to the host per update).
+#[test]
+fn elastic_weight_consolidation_on_wgpu_matches_the_host_learner() {
+    common::ewc_learners_agree(&wgpu());
+}
+
+/// Without a graphics adapter (no Vulkan driver, no OpenGL), choosing the wgpu device is one line
+/// and exit 2 before any work, not a panic.
+#[test]
+fn no_graphics_adapter_is_one_line_and_exit_2() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = Toy::new("no_adapter")
+        .top("device", "\"wgpu\"")
+        .stage("catch", &["ToyCatch"], "steps = 100")
+        .toml();
+    let file = common::write_curriculum(dir.path(), "no_adapter", &text);
+    let out = common::uga()
+        .arg("check")
+        .arg(&file)
+        // No Vulkan driver, and no EGL vendor for the OpenGL fallback (Mesa's llvmpipe).
+        .env("VK_ICD_FILENAMES", dir.path().join("no-driver.json"))
+        .env("__EGL_VENDOR_LIBRARY_FILENAMES", dir.path().join("no-vendor.json"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("device `wgpu`") && stderr.contains("lavapipe"), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
 }
 
 #[test]

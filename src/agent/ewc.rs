@@ -9,10 +9,14 @@
 //! weight whatever the number of stages. Online EWC (Schwarz et al. 2018) keeps one running
 //! Fisher, `F = decay * F + F_new`, anchored at the newest weights. The penalty's gradient,
 //! `lambda (F theta - G)`, is added to the TD loss's gradient by parameter path before the
-//! optimizer step, the same for both learners.
+//! optimizer step on the host learners; Burn's autodiff learner adds the penalty itself to
+//! its loss on its device ([`DeviceAnchors`]), so that the gradient comes out of the same
+//! backward pass.
 
 use std::collections::BTreeMap;
 
+use burn::module::{ModuleVisitor, Param};
+use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// `agent.ewc = { lambda = 500.0, fisher_batches = 100 }` (and `online = true, decay = 0.99`).
@@ -130,6 +134,63 @@ impl Anchors {
                 *g += lambda * (f * t - w);
             }
         }
+    }
+}
+
+/// The anchors' `F` and `G` as constant tensors on the autodiff learner's device, made once
+/// whenever the anchors change. That learner adds [`DeviceAnchors::penalty`] to its TD loss
+/// there, so the penalty's gradient `lambda (F theta - G)` comes out of the loss's own
+/// backward pass: no copy of the weights to the host per update, as a GPU wants.
+pub struct DeviceAnchors {
+    by_path: BTreeMap<String, (Tensor<1>, Tensor<1>)>,
+}
+
+impl DeviceAnchors {
+    /// `anchors` on `device` (the learner's autodiff device).
+    pub fn new(anchors: &Anchors, device: &Device) -> Self {
+        let tensor =
+            |v: &[f32]| Tensor::<1>::from_data(TensorData::new(v.to_vec(), [v.len()]), device);
+        let by_path = anchors
+            .by_path
+            .iter()
+            .map(|(path, a)| (path.clone(), (tensor(&a.fisher), tensor(&a.weighted))))
+            .collect();
+        Self { by_path }
+    }
+
+    /// `lambda / 2 * sum (F theta^2 - 2 G theta)` over `module`'s anchored parameters, a
+    /// tensor of one element in the module's graph: the penalty of [`Anchors::penalty`] less
+    /// its constant `C`, which has no gradient (so not a value to report: near the anchor the
+    /// terms nearly cancel, which the host sums in f64). None where nothing is anchored.
+    pub fn penalty<M: Module>(&self, module: &M, lambda: f32) -> Option<Tensor<1>> {
+        struct Sum<'a> {
+            anchors: &'a DeviceAnchors,
+            stack: Vec<String>,
+            sum: Option<Tensor<1>>,
+        }
+        impl ModuleVisitor for Sum<'_> {
+            fn enter_module(&mut self, name: &str, container: &str) {
+                crate::model::params::enter(&mut self.stack, name, container);
+            }
+            fn exit_module(&mut self, _: &str, container: &str) {
+                crate::model::params::exit(&mut self.stack, container);
+            }
+            fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+                let Some((f, g)) = self.anchors.by_path.get(&self.stack.join(".")) else { return };
+                let theta = param.val();
+                let n = theta.shape().num_elements();
+                let theta: Tensor<1> = theta.reshape([n]);
+                let term =
+                    (f.clone() * theta.clone() * theta.clone() - g.clone() * theta * 2.0).sum();
+                self.sum = Some(match self.sum.take() {
+                    Some(s) => s + term,
+                    None => term,
+                });
+            }
+        }
+        let mut sum = Sum { anchors: self, stack: Vec::new(), sum: None };
+        module.visit(&mut sum);
+        sum.sum.map(|s| s * (0.5 * lambda))
     }
 }
 

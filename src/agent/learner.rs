@@ -78,24 +78,8 @@ impl Agent {
     /// from earlier stages (elastic weight consolidation) their penalty's gradient joins the
     /// TD loss's before the optimizer sees it.
     pub fn update(&mut self, batch: Batch, heads: &[GameHead]) -> UpdateStats {
-        let (mut stats, mut grads) = self.td_gradients(batch, heads);
-        if let Some(cfg) = &self.dqn.ewc
-            && !self.ewc.by_path.is_empty()
-        {
-            match &self.nets {
-                Networks::Host { online, .. } => {
-                    self.ewc.add_gradient(cfg.lambda, &mut grads, |p| {
-                        online.get(p).map(|t| t.data.as_slice())
-                    })
-                }
-                Networks::Modules { online, .. } => {
-                    let theta = params::collect(&online.valid());
-                    self.ewc.add_gradient(cfg.lambda, &mut grads, |p| {
-                        theta.get(p).map(|t| t.data.as_slice())
-                    })
-                }
-            }
-        }
+        let ewc = self.dqn.ewc.as_ref().map(|c| c.lambda).filter(|_| !self.ewc.by_path.is_empty());
+        let (mut stats, grads) = self.gradients(batch, heads, ewc);
         stats.grad_norm = match &mut self.nets {
             Networks::Host { online, .. } => self.optim.step_host_by_path(online, grads, &self.dqn),
             Networks::Modules { online, .. } => {
@@ -116,13 +100,29 @@ impl Agent {
     /// The TD loss's gradients on `batch` by parameter path, and what the loss measured
     /// (`grad_norm` is left for the optimizer step to fill in). Nothing changes.
     pub fn td_gradients(&mut self, batch: Batch, heads: &[GameHead]) -> (UpdateStats, Grads) {
+        self.gradients(batch, heads, None)
+    }
+
+    /// [`Self::td_gradients`], with elastic weight consolidation's penalty at `ewc` (its
+    /// lambda) when given: the autodiff learner adds it to its loss on its device, the host
+    /// learners add its gradient on the host. What the loss measured stays the TD loss's.
+    fn gradients(
+        &mut self,
+        batch: Batch,
+        heads: &[GameHead],
+        ewc: Option<f32>,
+    ) -> (UpdateStats, Grads) {
         let masks: Vec<bool> =
             batch.games.iter().flat_map(|&g| heads[g as usize].mask.iter().copied()).collect();
-        match self.nets {
-            Networks::Modules { .. } => self.gradients_modules(batch, &masks),
+        let (stats, mut grads) = match self.nets {
+            Networks::Modules { .. } => return self.gradients_modules(batch, &masks, ewc),
             Networks::Host { .. } if self.onednn.is_some() => self.gradients_onednn(batch, &masks),
             Networks::Host { .. } => self.gradients_host(batch, &masks),
+        };
+        if let (Some(lambda), Networks::Host { online, .. }) = (ewc, &self.nets) {
+            self.ewc.add_gradient(lambda, &mut grads, |p| online.get(p).map(|t| t.data.as_slice()));
         }
+        (stats, grads)
     }
 
     /// The diagonal Fisher information of the TD loss: the mean of the squared gradients of
@@ -150,6 +150,7 @@ impl Agent {
         let Some(cfg) = self.dqn.ewc.clone() else { return };
         let theta = self.online_params();
         self.ewc.consolidate(fisher, |p| theta.get(p).map(|t| t.data.clone()), &cfg);
+        self.anchors_changed();
     }
 
     /// The CPU learner: the network's own forward and backward on host memory.
@@ -206,8 +207,14 @@ impl Agent {
         (td_stats(&q, &y, &batch, a, delta), grads)
     }
 
-    /// Burn's autodiff on Burn modules (any backend).
-    fn gradients_modules(&mut self, batch: Batch, masks: &[bool]) -> (UpdateStats, Grads) {
+    /// Burn's autodiff on Burn modules (any backend); with `ewc` (its lambda) the loss that
+    /// goes backward carries the anchors' penalty, computed on the device.
+    fn gradients_modules(
+        &mut self,
+        batch: Batch,
+        masks: &[bool],
+        ewc: Option<f32>,
+    ) -> (UpdateStats, Grads) {
         let Networks::Modules { online, target } = &mut self.nets else {
             unreachable!("module networks")
         };
@@ -247,6 +254,11 @@ impl Agent {
         let mean_q: f32 =
             q.inner().mean().into_data().convert::<f32>().try_into_vec::<f32>().expect("f32")[0];
 
+        let penalty = ewc.and_then(|lambda| self.ewc_on_device.as_ref()?.penalty(online, lambda));
+        let loss = match penalty {
+            Some(p) => loss + p,
+            None => loss,
+        };
         let grads = super::optim::grads_by_path(online, &loss.backward());
         (UpdateStats { loss: loss_value, td_errors, grad_norm: 0.0, mean_q }, grads)
     }

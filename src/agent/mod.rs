@@ -85,7 +85,7 @@ pub fn device(name: &str) -> Result<Device> {
         #[cfg(feature = "cuda")]
         "cuda" => Ok(Device::cuda(0)),
         #[cfg(feature = "wgpu")]
-        "wgpu" => Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
+        "wgpu" => wgpu_device(),
         other => Err(Error::Invalid(format!(
             "device `{other}` is not available in this build; use `flex`{}",
             if cfg!(any(feature = "cuda", feature = "wgpu")) {
@@ -95,6 +95,23 @@ pub fn device(name: &str) -> Result<Device> {
             }
         ))),
     }
+}
+
+/// The wgpu device, its runtime started once a process. Started lazily, a machine without a
+/// graphics adapter (no Vulkan, Metal or DX12 driver) would panic at the first tensor; started
+/// here, it gets one line that says what to install.
+#[cfg(feature = "wgpu")]
+fn wgpu_device() -> Result<Device> {
+    static WGPU: std::sync::OnceLock<std::result::Result<Device, String>> =
+        std::sync::OnceLock::new();
+    let started = WGPU.get_or_init(|| Device::wgpu_options().init().map_err(|e| e.to_string()));
+    started.clone().map_err(|cause| {
+        Error::Invalid(format!(
+            "device `wgpu`: no graphics adapter could be started ({cause}); install the GPU's \
+             Vulkan driver (on a machine without a GPU, Mesa's lavapipe: scripts/lavapipe.sh) \
+             or use device = \"flex\""
+        ))
+    })
 }
 
 /// glibc returns the learner's large per-update buffers to the kernel and page-faults them in
@@ -234,7 +251,9 @@ pub struct Agent {
     pub frozen_conv_layers: usize,
     pub frozen_head: bool,
     /// What earlier stages anchored (elastic weight consolidation); empty: no penalty.
-    pub ewc: ewc::Anchors,
+    ewc: ewc::Anchors,
+    /// The anchors on the autodiff learner's device, while it trains and something is anchored.
+    ewc_on_device: Option<ewc::DeviceAnchors>,
     device: Device,
     recent_losses: Vec<f32>,
     /// The host learner's buffers, kept between updates and acting steps.
@@ -289,6 +308,7 @@ impl Agent {
             device: device.clone(),
             recent_losses: Vec::new(),
             ewc: ewc::Anchors::default(),
+            ewc_on_device: None,
             workspace: Default::default(),
             online_conv: Default::default(),
             onednn,
@@ -466,8 +486,29 @@ impl Agent {
         &self.recent_losses
     }
 
+    /// What earlier stages anchored (elastic weight consolidation); empty: no penalty.
+    pub fn anchors(&self) -> &ewc::Anchors {
+        &self.ewc
+    }
+
+    /// Replaces the anchors (a checkpoint's, when an agent is restored).
+    pub fn set_anchors(&mut self, anchors: ewc::Anchors) {
+        self.ewc = anchors;
+        self.anchors_changed();
+    }
+
+    /// Remakes the autodiff learner's copy of the anchors on its device.
+    fn anchors_changed(&mut self) {
+        let on_device =
+            matches!(self.nets, Networks::Modules { .. }) && !self.ewc.by_path.is_empty();
+        self.ewc_on_device =
+            on_device.then(|| ewc::DeviceAnchors::new(&self.ewc, &self.device.clone().autodiff()));
+    }
+
     /// The elastic-weight-consolidation penalty `lambda / 2 * sum F (theta - theta*)^2` at the
     /// online network's weights now; None without EWC or before a stage has anchored any.
+    /// Summed on the host in f64 (near the anchor its terms nearly cancel): the training loop
+    /// asks for it once per logged episode, not per update.
     pub fn ewc_penalty(&self) -> Option<f64> {
         let cfg = self.dqn.ewc.as_ref()?;
         if self.ewc.by_path.is_empty() {

@@ -39,7 +39,8 @@ use crate::{Error, Result};
 fn line_of(source: &str, needles: &[&str]) -> String {
     for needle in needles {
         if let Some(pos) = source.find(needle) {
-            return format!(":{}", source[..pos].lines().count().max(1));
+            // The line the needle starts on: one more than the line breaks before it.
+            return format!(":{}", source[..pos].matches('\n').count() + 1);
         }
     }
     String::new()
@@ -96,4 +97,17 @@ pub fn parse(source: &str, path: &Path, scale: f64) -> Result<Plan> {
     let plan = resolve::resolve(&file, &ctx, scale)?;
     sources::check(&plan, &ctx)?;
     Ok(plan)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn a_location_is_the_line_its_needle_starts_on() {
+        let source = "name = \"x\"\ndevice = \"wgpu\"\n[[stage]]\n  budget = 1\n";
+        assert_eq!(super::line_of(source, &["device"]), ":2", "a key at the start of a line");
+        assert_eq!(super::line_of(source, &["budget"]), ":4", "an indented key");
+        assert_eq!(super::line_of(source, &["name"]), ":1");
+        assert_eq!(super::line_of(source, &["absent", "stage"]), ":3", "the first needle found");
+        assert_eq!(super::line_of(source, &["absent"]), "");
+    }
 }

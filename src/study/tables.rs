@@ -222,6 +222,13 @@ fn is_scratch(run: &Run, stage: usize) -> bool {
     run.plan.stages[stage].is_scratch()
 }
 
+/// The first stage of `run` that trains `label` from scratch: the baseline a transfer or a
+/// zero-shot score is held against.
+fn first_scratch_of(run: &Run, label: &str) -> Option<usize> {
+    (0..run.plan.stages.len())
+        .find(|&j| is_scratch(run, j) && labels(run, j).iter().any(|(l, _)| l == label))
+}
+
 /// Seconds from the last record before the stage to its last record (training and
 /// evaluations; a resumed run's clock restarts, so this is a lower bound there).
 fn stage_seconds(run: &Run, stage: &str) -> f64 {
@@ -267,12 +274,7 @@ fn transfer_rows(arm: &Arm, out: &Path) -> Result<Vec<TransferRow>> {
             continue;
         }
         for (label, _) in labels(first, i) {
-            // The baseline: the first scratch stage of the same game in the run.
-            let Some(j) = (0..first.plan.stages.len()).find(|&j| {
-                is_scratch(first, j) && labels(first, j).iter().any(|(l, _)| *l == label)
-            }) else {
-                continue;
-            };
+            let Some(j) = first_scratch_of(first, &label) else { continue };
             let scratch_stage = &first.plan.stages[j].name;
             rows.push(transfer_row(arm, (i, &st.name), (j, scratch_stage), &label, out)?);
         }
@@ -399,14 +401,12 @@ fn zero_shot_rows(arm: &Arm, arms: &[Arm]) -> Vec<ZeroShotRow> {
 fn scratch_elsewhere(arms: &[Arm], label: &str) -> Option<(String, Estimate)> {
     for arm in arms {
         let Some(first) = arm.runs.first() else { continue };
-        for (i, st) in first.plan.stages.iter().enumerate() {
-            if is_scratch(first, i) && labels(first, i).iter().any(|(l, _)| l == label) {
-                let finals: Vec<f64> =
-                    arm.runs.iter().filter_map(|r| stage_end_score(r, i, label)).collect();
-                let what = format!("{} / {}, {}", arm.name, st.name, st.budget_text());
-                return Estimate::of(&finals).map(|e| (what, e));
-            }
-        }
+        let Some(i) = first_scratch_of(first, label) else { continue };
+        let st = &first.plan.stages[i];
+        let finals: Vec<f64> =
+            arm.runs.iter().filter_map(|r| stage_end_score(r, i, label)).collect();
+        let what = format!("{} / {}, {}", arm.name, st.name, st.budget_text());
+        return Estimate::of(&finals).map(|e| (what, e));
     }
     None
 }

@@ -28,7 +28,7 @@ impl Trainer<'_> {
                 let ck = Checkpoint::read(&p)?;
                 // What the stages before anchored goes on with the weights they trained.
                 if stage.dqn.ewc.is_some() {
-                    agent.ewc = ck.ewc_anchors();
+                    agent.set_anchors(ck.ewc_anchors());
                 }
                 Some((p, ck.online()))
             }

@@ -240,3 +240,73 @@ pub fn run_with_doctored_lock(dir: &Path, group: &str, cmd: &mut Command) -> std
         .output()
         .unwrap()
 }
+
+/// The largest elementwise difference between two sets of parameters, and where.
+pub fn max_abs_diff(
+    a: &uga::model::params::NamedParams,
+    b: &uga::model::params::NamedParams,
+) -> (String, f32) {
+    let mut worst = (String::new(), 0.0f32);
+    for (k, x) in a {
+        let y = &b[k];
+        assert_eq!(x.shape, y.shape, "{k}");
+        let d = x.data.iter().zip(&y.data).fold(0.0f32, |m, (p, q)| m.max((p - q).abs()));
+        if d > worst.1 {
+            worst = (k.clone(), d);
+        }
+    }
+    worst
+}
+
+/// Elastic weight consolidation on Burn's autodiff learner on `device` (its penalty computed
+/// there) against the host learner on the CPU: the same Fisher from the same batches, the same
+/// losses and penalized updates, which differ from unpenalized ones. Returns the host agent,
+/// anchored and trained.
+pub fn ewc_learners_agree(device: &burn::prelude::Device) -> uga::agent::Agent {
+    use uga::agent::ewc::EwcConfig;
+    use uga::agent::{Agent, DqnConfig, GameHead, LearnerKind, Preset};
+    use uga::env::toy::ToyGame;
+    let cpu = uga::agent::device("flex").unwrap();
+    let ewc = EwcConfig { lambda: 1e5, fisher_batches: 3, online: false, decay: 1.0 };
+    let dqn = DqnConfig { batch_size: 6, ewc: Some(ewc), ..DqnConfig::preset(Preset::Nature) };
+    let net = uga::model::QNetworkConfig::new().with_hidden(64);
+    let mut host = Agent::with_learner(net.clone(), dqn.clone(), &cpu, 5, LearnerKind::Host);
+    let mut auto = Agent::with_learner(net.clone(), dqn.clone(), device, 5, LearnerKind::Autodiff);
+    let mut free = Agent::with_learner(net, dqn, &cpu, 5, LearnerKind::Host);
+    assert_eq!(auto.learner(), LearnerKind::Autodiff);
+    host.set_networks(auto.online(), auto.target());
+    free.set_networks(auto.online(), auto.target());
+    let (replay, _) = toy_replay(ToyGame::Catch, 2000, true, 60);
+    let heads = [GameHead::new(&ToyGame::Catch.spec(), host.num_actions()).unwrap()];
+    let mut rng = rand_pcg::Pcg64::new(7, 7);
+    let batches: Vec<_> = (0..3).map(|_| replay.sample(6, 1.0, &mut rng).unwrap()).collect();
+    let (fh, fa) = (host.fisher(batches.clone(), &heads), auto.fisher(batches, &heads));
+    assert_eq!(fh.keys().collect::<Vec<_>>(), fa.keys().collect::<Vec<_>>());
+    for (path, h) in &fh {
+        let scale = h.iter().fold(0.0f32, |m, x| m.max(x.abs())).max(1e-12);
+        let d = h.iter().zip(&fa[path]).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+        assert!(d <= 1e-3 * scale, "Fisher of `{path}` differs by {d} (largest {scale})");
+        assert!(h.iter().all(|&x| x >= 0.0));
+    }
+    host.consolidate(fh);
+    auto.consolidate(fa);
+    for step in 0..6 {
+        let b = replay.sample(6, 0.4, &mut rng).unwrap();
+        let (sh, sa) = (host.update(b.clone(), &heads), auto.update(b.clone(), &heads));
+        free.update(b, &heads);
+        let near = |x: f32, y: f32| (x - y).abs() <= 1e-3 * y.abs().max(1e-3);
+        assert!(near(sh.loss, sa.loss), "step {step}: TD loss {} vs {}", sh.loss, sa.loss);
+        assert!(
+            near(sh.grad_norm, sa.grad_norm),
+            "step {step}: grad norm {} vs {}",
+            sh.grad_norm,
+            sa.grad_norm
+        );
+    }
+    let tolerance = 0.02 * host.dqn.learning_rate;
+    let (k, d) = max_abs_diff(&host.online_params(), &auto.online_params());
+    assert!(d < tolerance, "online `{k}` differs by {d}");
+    let (_, moved) = max_abs_diff(&host.online_params(), &free.online_params());
+    assert!(moved > 10.0 * tolerance, "the penalty changes the steps ({moved})");
+    host
+}
