@@ -120,6 +120,9 @@ fn a_curriculum_trains_on_wgpu_and_its_checkpoint_plays_the_same_on_the_cpu() {
         .agent("learning_starts", "100")
         .env("num_envs", "2")
         .stage("catch", &["ToyCatch"], "steps = 400")
+        // A narrow network: lavapipe runs the Nature CNN's full width at 3 agent steps/s on 2
+        // cores (400 steps, 2 minutes), this one at 20; the path through the device is the same.
+        .tables("[network]\nchannels = [8, 16, 16]\nhidden = 64\n")
         .toml();
     let plan = uga::curriculum::parse(&text, Path::new("wgpu.toml"), 1.0).unwrap();
     assert_eq!(plan.device, "wgpu");

@@ -104,7 +104,7 @@ impl Anchors {
     pub fn penalty<'a>(&self, lambda: f32, theta: impl Fn(&str) -> Option<&'a [f32]>) -> f64 {
         let mut sum = 0.0f64;
         for (path, a) in &self.by_path {
-            let Some(t) = theta(path) else { continue };
+            let Some(t) = theta(path).filter(|t| t.len() == a.fisher.len()) else { continue };
             let q: f64 = t
                 .iter()
                 .zip(&a.fisher)
@@ -130,6 +130,9 @@ impl Anchors {
     ) {
         for (path, g) in grads.iter_mut() {
             let (Some(a), Some(t)) = (self.by_path.get(path), theta(path)) else { continue };
+            if a.fisher.len() != t.len() {
+                continue; // anchored under another shape, as in `DeviceAnchors::penalty`
+            }
             for (((g, &t), &f), &w) in g.iter_mut().zip(t).zip(&a.fisher).zip(&a.weighted) {
                 *g += lambda * (f * t - w);
             }
@@ -179,6 +182,9 @@ impl DeviceAnchors {
                 let Some((f, g)) = self.anchors.by_path.get(&self.stack.join(".")) else { return };
                 let theta = param.val();
                 let n = theta.shape().num_elements();
+                if f.dims()[0] != n {
+                    return; // anchored under another shape: nothing to hold it to
+                }
                 let theta: Tensor<1> = theta.reshape([n]);
                 let term =
                     (f.clone() * theta.clone() * theta.clone() - g.clone() * theta * 2.0).sum();
