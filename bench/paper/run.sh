@@ -20,6 +20,7 @@
 #   -- ...             flags for every `uga sweep`, e.g. -- --set eval_episodes=16
 set -euo pipefail
 cd "$(dirname "$0")/../.."
+source bench/paper/common.sh
 usage="usage: bench/paper/run.sh OUT STEPS|paper [--seeds 0-2] [--launcher slurm] [--uga BINARY] [--quick] [-- UGA_SWEEP_FLAGS...]"
 out=${1:?$usage}
 steps=${2:?$usage}
@@ -55,18 +56,12 @@ for name in "${experiments[@]}"; do
     printed=$("$uga" sweep "curricula/$name.toml" "${common[@]}" "${budget[@]}" "${launch[@]}" \
         --out "$out/$name")
     echo "$printed"
-    jobs+=("$(sed -n 's/^submitted job \([0-9]*\):.*/\1/p' <<<"$printed")")
+    jobs+=("$(job_of "$printed")")
 done
 
-# Slurm: wait for the arrays (one at a time: squeue fails for a job Slurm has forgotten).
-queued() {
-    for job in "${jobs[@]}"; do
-        [[ -n $job ]] && squeue -h -j "$job" -o %i 2>/dev/null | grep -q . && return 0
-    done
-    return 1
-}
+# Slurm: wait for the arrays.
 if [[ $launcher == slurm ]]; then
-    while queued; do sleep 30; done
+    wait_for_jobs "${jobs[@]}"
 fi
 for name in "${experiments[@]}"; do
     "$uga" sweep status "$out/$name"

@@ -15,6 +15,7 @@
 #                      run gets a core of its own, as the speeds it was sized by were measured)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
+source bench/paper/common.sh
 usage="usage: bench/paper/update_rate.sh OUT STEPS_EVERY_4 STEPS_EVERY_1 [--seeds 0-2] [--launcher slurm] [--uga BINARY] [-- UGA_SWEEP_FLAGS...]"
 out=${1:?$usage}
 every4=${2:?$usage}
@@ -46,20 +47,14 @@ sweep() { # NAME UPDATE_EVERY STEPS
         --set agent.batch_size=32 --set "agent.update_every=$2" \
         --set "stage.*.budget={steps=$3}" "${launch[@]}" "${extra[@]}" --out "$out/$1")
     echo "$printed"
-    jobs+=("$(sed -n 's/^submitted job \([0-9]*\):.*/\1/p' <<<"$printed")")
+    jobs+=("$(job_of "$printed")")
 }
 sweep every_4 4 "$every4"
 sweep every_1 1 "$every1"
 
-# Slurm: wait for the arrays (one at a time: squeue fails for a job Slurm has forgotten).
-queued() {
-    for job in "${jobs[@]}"; do
-        [[ -n $job ]] && squeue -h -j "$job" -o %i 2>/dev/null | grep -q . && return 0
-    done
-    return 1
-}
+# Slurm: wait for the arrays.
 if [[ $launcher == slurm ]]; then
-    while queued; do sleep 30; done
+    wait_for_jobs "${jobs[@]}"
 fi
 for name in every_4 every_1; do
     "$uga" sweep status "$out/$name"
