@@ -62,6 +62,14 @@ pub struct Anchor {
     pub constant: f64,
 }
 
+impl Anchor {
+    /// Whether it anchors a parameter of `len` values: one anchored under another shape (a
+    /// checkpoint's, in a network of another size) holds nothing, on either learner.
+    pub fn fits(&self, len: usize) -> bool {
+        self.fisher.len() == len
+    }
+}
+
 /// The anchors of every parameter a finished stage trained.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Anchors {
@@ -104,7 +112,7 @@ impl Anchors {
     pub fn penalty<'a>(&self, lambda: f32, theta: impl Fn(&str) -> Option<&'a [f32]>) -> f64 {
         let mut sum = 0.0f64;
         for (path, a) in &self.by_path {
-            let Some(t) = theta(path).filter(|t| t.len() == a.fisher.len()) else { continue };
+            let Some(t) = theta(path).filter(|t| a.fits(t.len())) else { continue };
             let q: f64 = t
                 .iter()
                 .zip(&a.fisher)
@@ -129,10 +137,8 @@ impl Anchors {
         theta: impl Fn(&str) -> Option<&'a [f32]>,
     ) {
         for (path, g) in grads.iter_mut() {
-            let (Some(a), Some(t)) = (self.by_path.get(path), theta(path)) else { continue };
-            if a.fisher.len() != t.len() {
-                continue; // anchored under another shape, as in `DeviceAnchors::penalty`
-            }
+            let Some(a) = self.by_path.get(path) else { continue };
+            let Some(t) = theta(path).filter(|t| a.fits(t.len())) else { continue };
             for (((g, &t), &f), &w) in g.iter_mut().zip(t).zip(&a.fisher).zip(&a.weighted) {
                 *g += lambda * (f * t - w);
             }
@@ -183,7 +189,7 @@ impl DeviceAnchors {
                 let theta = param.val();
                 let n = theta.shape().num_elements();
                 if f.dims()[0] != n {
-                    return; // anchored under another shape: nothing to hold it to
+                    return; // anchored under another shape: [`Anchor::fits`] on the device
                 }
                 let theta: Tensor<1> = theta.reshape([n]);
                 let term =

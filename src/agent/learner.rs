@@ -114,10 +114,13 @@ impl Agent {
     ) -> (UpdateStats, Grads) {
         let masks: Vec<bool> =
             batch.games.iter().flat_map(|&g| heads[g as usize].mask.iter().copied()).collect();
-        let (stats, mut grads) = match self.nets {
-            Networks::Modules { .. } => return self.gradients_modules(batch, &masks, ewc),
-            Networks::Host { .. } if self.onednn.is_some() => self.gradients_onednn(batch, &masks),
-            Networks::Host { .. } => self.gradients_host(batch, &masks),
+        let Networks::Host { .. } = self.nets else {
+            return self.gradients_modules(batch, &masks, ewc);
+        };
+        let (stats, mut grads) = if self.onednn.is_some() {
+            self.gradients_onednn(batch, &masks)
+        } else {
+            self.gradients_host(batch, &masks)
         };
         if let (Some(lambda), Networks::Host { online, .. }) = (ewc, &self.nets) {
             self.ewc.add_gradient(lambda, &mut grads, |p| online.get(p).map(|t| t.data.as_slice()));
