@@ -1,6 +1,9 @@
 #!/usr/bin/env bash
 # A real one-node Slurm cluster on a Debian machine, from Debian's packages, for the sweep tests.
-#   scripts/slurm-single-node.sh start   install (if needed) and start munged, slurmctld, slurmd
+#   scripts/slurm-single-node.sh start   install (if needed) and start munged, slurmctld, slurmd,
+#                                        as an empty cluster: jobs saved by an earlier start
+#                                        are dropped (a machine restored from a snapshot would
+#                                        otherwise come up running them, its node allocated)
 #   scripts/slurm-single-node.sh stop    stop the daemons this script started
 # Needs root. On a real cluster none of this is needed: `uga sweep --launcher slurm` only calls
 # sbatch, and slurm.conf is the administrator's.
@@ -48,7 +51,7 @@ NodeName=$host CPUs=$cpus RealMemory=20000 State=UNKNOWN
 PartitionName=debug Nodes=$host Default=YES MaxTime=INFINITE State=UP
 CONF
     su -s /bin/sh munge -c /usr/sbin/munged
-    /usr/sbin/slurmctld
+    /usr/sbin/slurmctld -c
     /usr/sbin/slurmd
     for _ in $(seq 1 30); do
         if sinfo -h -o '%T' 2>/dev/null | grep -q idle; then
