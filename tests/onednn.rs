@@ -37,6 +37,8 @@ fn batch(n: usize) -> (Batch, Vec<u8>) {
     (r.sample(n, 1.0, &mut rng).unwrap(), last)
 }
 
+/// The reference learner (the host learner, or Burn's autodiff for a network it does not run)
+/// and the oneDNN learner, from the same weights.
 fn agents(net: QNetworkConfig, dqn: DqnConfig, precision: Precision) -> Option<(Agent, Agent)> {
     let device = uga::agent::device("flex").unwrap();
     let host = Agent::with_learner(net.clone(), dqn.clone(), &device, 3, LearnerKind::Host);
@@ -86,8 +88,12 @@ fn check(net: QNetworkConfig, dqn: DqnConfig, precision: Precision, freeze: usiz
     for (k, d) in compare(&gd, &gh) {
         assert!(d <= tol, "{precision:?}, {freeze} frozen: `{k}` differs by {d} of its scale");
     }
-    for l in 1..=freeze {
-        assert!(!gd.contains_key(&format!("encoder.conv{l}.weight")), "conv{l} is frozen");
+    let layers = host.net.encoder_kind().layers();
+    for prefix in &layers[..freeze] {
+        assert!(!gd.keys().any(|k| k.starts_with(prefix)), "{prefix} is frozen");
+    }
+    for prefix in &layers[freeze..] {
+        assert!(gd.keys().any(|k| k.starts_with(prefix)), "{prefix} has gradients");
     }
 }
 
@@ -99,6 +105,20 @@ fn float32_q_values_and_gradients_equal_the_host_learners() {
     let dqn = DqnConfig { double_dqn: true, ..dqn };
     check(QNetworkConfig::new().with_dueling(true), dqn.clone(), Precision::F32, 1, 2e-4);
     check(QNetworkConfig::new(), dqn, Precision::F32, 3, 2e-4);
+}
+
+/// IMPALA's residual encoder on oneDNN against Burn's autodiff (its only other CPU learner):
+/// poolings, residual sums and padded convolutions, a stage frozen or none.
+#[test]
+fn impala_q_values_and_gradients_equal_burns_autodiff() {
+    use uga::model::EncoderKind;
+    let net = QNetworkConfig::new()
+        .with_encoder(Some(EncoderKind::Impala))
+        .with_channels(EncoderKind::Impala.default_channels())
+        .with_hidden(64);
+    let dqn = DqnConfig { batch_size: 5, double_dqn: true, ..DqnConfig::preset(Preset::Nature) };
+    check(net.clone(), dqn.clone(), Precision::F32, 0, 2e-4);
+    check(net.with_dueling(true), dqn, Precision::F32, 1, 2e-4);
 }
 
 #[test]

@@ -189,7 +189,7 @@ impl Agent {
         (td_stats(&q, &y, &batch, a, delta), grads)
     }
 
-    /// The host-held weights' passes on oneDNN ([`crate::model::onednn::nature::Net`]): the
+    /// The host-held weights' passes on oneDNN ([`crate::model::onednn::Net`]): the
     /// same target, loss and gradients as [`Self::gradients_host`].
     fn gradients_onednn(&mut self, batch: Batch, masks: &[bool]) -> (UpdateStats, Grads) {
         let Networks::Host { online, target } = &self.nets else { unreachable!("host networks") };

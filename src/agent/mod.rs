@@ -136,7 +136,7 @@ pub enum LearnerKind {
     /// float32 path on CPU, the default on flex.
     Host,
     /// The convolutions on oneDNN's kernels ([`crate::model::onednn`]), weights on the host as
-    /// for [`LearnerKind::Host`].
+    /// for [`LearnerKind::Host`]: the Nature CNN and IMPALA's encoder.
     Onednn(Precision),
 }
 
@@ -147,17 +147,19 @@ impl LearnerKind {
         if is_cpu_flex(device) && host::supports(net) { Self::Host } else { Self::Autodiff }
     }
 
-    /// What `dqn.learner` and `dqn.precision` ask for on `device`. `auto` in float32 is
-    /// [`LearnerKind::for_network`] (oneDNN's float32 is slower than the host learner on every
-    /// CPU measured); `auto` in bfloat16 is oneDNN, the only bfloat16 learner, which is no
-    /// slower than the host learner's float32 (docs/performance.md).
+    /// What `dqn.learner` and `dqn.precision` ask for on `device`. `auto` for the Nature CNN
+    /// in float32 is [`LearnerKind::for_network`] (oneDNN's float32 is no faster than the host
+    /// learner on the CPUs measured); `auto` in bfloat16 is oneDNN, the only bfloat16 learner,
+    /// which is no slower than the host learner's float32; `auto` for IMPALA's encoder on the
+    /// CPU is oneDNN, several times Burn's autodiff there (docs/performance.md).
     pub fn from_config(net: &QNetworkConfig, dqn: &DqnConfig, device: &Device) -> Self {
-        let cpu = is_cpu_flex(device) && host::supports(net);
+        let cpu = is_cpu_flex(device) && onednn::supports(net);
+        let bf16 = dqn.precision == Precision::Bf16;
         match dqn.learner {
             LearnerChoice::Autodiff => Self::Autodiff,
             LearnerChoice::Onednn if cpu => Self::Onednn(dqn.precision),
-            LearnerChoice::Auto if cpu && dqn.precision == Precision::Bf16 => {
-                Self::Onednn(Precision::Bf16)
+            LearnerChoice::Auto if cpu && (bf16 || !host::supports(net)) => {
+                Self::Onednn(dqn.precision)
             }
             _ => Self::for_network(net, device),
         }
@@ -166,19 +168,21 @@ impl LearnerKind {
 
 /// oneDNN's network for `net` at `precision`, or what to use instead: float32 where this CPU
 /// has no bfloat16 instructions or oneDNN has no bfloat16 kernel for it, nothing (the host
-/// learner) where oneDNN cannot load; each with one notice.
-fn onednn_net(net: &QNetworkConfig, precision: Precision) -> Option<onednn::nature::Net> {
+/// learner, or Burn's autodiff for a network the host learner does not run) where oneDNN
+/// cannot load; each with one notice.
+fn onednn_net(net: &QNetworkConfig, precision: Precision) -> Option<onednn::Net> {
     use crate::env::python::notice;
-    if !onednn::nature::supports(net) {
-        notice(
-            "oneDNN learner: it computes the Nature encoder on raw frames only; the host learner trains this network",
-        );
+    let instead = if host::supports(net) { "the host learner" } else { "Burn's autodiff learner" };
+    if !onednn::supports(net) {
+        notice(&format!(
+            "oneDNN learner: it computes the Nature and IMPALA encoders on raw frames only; {instead} trains this network"
+        ));
         return None;
     }
     let dnnl = match onednn::Onednn::get() {
         Ok(d) => d,
         Err(e) => {
-            notice(&format!("oneDNN learner unavailable, the host learner trains instead: {e}"));
+            notice(&format!("oneDNN learner unavailable, {instead} trains instead: {e}"));
             return None;
         }
     };
@@ -189,7 +193,7 @@ fn onednn_net(net: &QNetworkConfig, precision: Precision) -> Option<onednn::natu
                 dnnl.isa_name()
             ));
         } else {
-            match onednn::nature::Net::new(net, Precision::Bf16) {
+            match onednn::Net::new(net, Precision::Bf16) {
                 Ok(n) => return Some(n),
                 Err(e) => {
                     notice(&format!("bf16: oneDNN has no kernel here ({e}); training in f32"))
@@ -197,12 +201,10 @@ fn onednn_net(net: &QNetworkConfig, precision: Precision) -> Option<onednn::natu
             }
         }
     }
-    match onednn::nature::Net::new(net, Precision::F32) {
+    match onednn::Net::new(net, Precision::F32) {
         Ok(n) => Some(n),
         Err(e) => {
-            notice(&format!(
-                "oneDNN learner failed to start, the host learner trains instead: {e}"
-            ));
+            notice(&format!("oneDNN learner failed to start, {instead} trains instead: {e}"));
             None
         }
     }
@@ -262,7 +264,7 @@ pub struct Agent {
     /// (acting between updates, evaluation); dropped whenever they change.
     online_conv: std::sync::Mutex<Option<host::ConvWeights>>,
     /// The oneDNN network when it computes the host-held weights' passes.
-    onednn: Option<std::sync::Arc<onednn::nature::Net>>,
+    onednn: Option<std::sync::Arc<onednn::Net>>,
 }
 
 impl Agent {
@@ -272,9 +274,9 @@ impl Agent {
         Self::with_learner(net, dqn, device, seed, learner)
     }
 
-    /// A fresh agent; both learners start from the same weights for the same seed. A network
-    /// the host learner does not support ([`host::supports`]) trains on autodiff whatever
-    /// `learner` asks.
+    /// A fresh agent; every learner starts from the same weights for the same seed. A network
+    /// the learner asked for does not run ([`host::supports`], [`onednn::supports`], or a
+    /// oneDNN that cannot load) trains on the host learner where it can, else on autodiff.
     pub fn with_learner(
         net: QNetworkConfig,
         dqn: DqnConfig,
@@ -284,10 +286,14 @@ impl Agent {
     ) -> Self {
         tune_allocator();
         let online = init_network(&net, device, Some(seed));
-        let learner = if host::supports(&net) { learner } else { LearnerKind::Autodiff };
         let onednn = match learner {
             LearnerKind::Onednn(precision) => onednn_net(&net, precision).map(std::sync::Arc::new),
             _ => None,
+        };
+        let learner = match learner {
+            LearnerKind::Onednn(_) if onednn.is_some() => learner,
+            LearnerKind::Host | LearnerKind::Onednn(_) if host::supports(&net) => LearnerKind::Host,
+            _ => LearnerKind::Autodiff,
         };
         let nets = match learner {
             LearnerKind::Autodiff => Networks::Modules { target: online.valid(), online },
@@ -323,7 +329,7 @@ impl Agent {
     pub fn learner(&self) -> LearnerKind {
         match (&self.nets, &self.onednn) {
             (Networks::Modules { .. }, _) => LearnerKind::Autodiff,
-            (Networks::Host { .. }, Some(n)) => LearnerKind::Onednn(n.precision),
+            (Networks::Host { .. }, Some(n)) => LearnerKind::Onednn(n.precision()),
             (Networks::Host { .. }, None) => LearnerKind::Host,
         }
     }

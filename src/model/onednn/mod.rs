@@ -8,16 +8,24 @@
 //! `libdnnl.so.3` to load instead. [`Onednn::get`] loads it once per process and says what
 //! failed if it cannot; the learner then keeps the host learner (the agent's `Learner`).
 //!
-//! [`nature::Net`] runs the Nature CNN's convolutions (forward, backward data, backward
-//! weights) on it in float32 or bfloat16 with float32 accumulation, activations channels-last.
+//! [`Net`] runs a Q-network's convolutions and the head's hidden layer (forward, backward
+//! data, backward weights) on it in float32 or bfloat16 with float32 accumulation,
+//! activations channels-last: the Nature CNN ([`nature`]) or IMPALA's residual encoder
+//! ([`impala`]), built from the objects of [`primitives`].
 
 pub mod ffi;
+mod head;
+pub mod impala;
 pub mod nature;
+mod primitives;
 
 use std::path::PathBuf;
 use std::sync::{Mutex, OnceLock};
 
 use ffi::{Api, Handle};
+
+use crate::model::host::Frozen;
+use crate::model::params::NamedParams;
 
 /// The oneDNN release uga loads and is tested against (PyPI's `onednn-cpu-gomp`, whose
 /// wheel of this version holds `libdnnl.so.3.2`).
@@ -124,6 +132,69 @@ impl Onednn {
 
     fn has(&self, bits: i32) -> bool {
         self.isa & bits == bits
+    }
+}
+
+/// A Q-network on oneDNN: the encoders it computes, each with the head of [`head`].
+pub enum Net {
+    Nature(nature::Net),
+    Impala(impala::Net),
+}
+
+/// Whether oneDNN computes `config`'s network (the Nature or IMPALA encoder on raw frames).
+pub fn supports(config: &crate::model::QNetworkConfig) -> bool {
+    nature::supports(config) || impala::supports(config)
+}
+
+impl Net {
+    /// Builds (and tries) the primitives for `config`'s encoder at `precision`.
+    pub fn new(
+        config: &crate::model::QNetworkConfig,
+        precision: Precision,
+    ) -> Result<Self, String> {
+        if impala::supports(config) {
+            return Ok(Net::Impala(impala::Net::new(config, precision)?));
+        }
+        if !nature::supports(config) {
+            return Err(format!(
+                "oneDNN computes the Nature and IMPALA encoders on raw frames, not the `{}` encoder{}",
+                config.encoder_kind().name(),
+                if config.frame_difference { " on frame differences" } else { "" }
+            ));
+        }
+        Ok(Net::Nature(nature::Net::new(config, precision)?))
+    }
+
+    pub fn precision(&self) -> Precision {
+        match self {
+            Net::Nature(n) => n.precision,
+            Net::Impala(n) => n.precision,
+        }
+    }
+
+    /// Q-values `[B, A]` of `batch` stacked u8 observations `[B, 4, 84, 84]`.
+    pub fn forward(&self, p: &NamedParams, obs: &[u8], batch: usize) -> Result<Vec<f32>, String> {
+        match self {
+            Net::Nature(n) => n.forward(p, obs, batch),
+            Net::Impala(n) => n.forward(p, obs, batch),
+        }
+    }
+
+    /// The Q-values of `obs` and the gradients of every parameter that is not frozen, by
+    /// path, from `loss_grad` (sample, its Q-values, their gradient out), as
+    /// [`crate::model::host::Net::forward_backward`] computes them.
+    pub fn forward_backward(
+        &self,
+        p: &NamedParams,
+        obs: &[u8],
+        n: usize,
+        frozen: Frozen,
+        loss_grad: impl Fn(usize, &[f32], &mut [f32]),
+    ) -> Result<(Vec<f32>, NamedParams), String> {
+        match self {
+            Net::Nature(net) => net.forward_backward(p, obs, n, frozen, loss_grad),
+            Net::Impala(net) => net.forward_backward(p, obs, n, frozen, loss_grad),
+        }
     }
 }
 

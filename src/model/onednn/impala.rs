@@ -1,0 +1,306 @@
+//! IMPALA's residual encoder on oneDNN (the network of [`crate::model::ImpalaEncoder`]): its
+//! fifteen 3x3 convolutions forward, backward-data and backward-weights as oneDNN primitives
+//! (float32, or bfloat16 inputs with float32 accumulation), activations channels-last in
+//! float32 between them; the max-poolings, ReLUs and residual sums on the host (elementwise,
+//! a few percent of the arithmetic); the head as the Nature network's ([`super::head`]).
+//! A stage's four residual convolutions share one set of primitives: they have one geometry,
+//! and the weights come in at each call. Burn's autodiff computes the same network, and
+//! tests/onednn.rs holds the two equal.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+use super::head::{Head, flatten};
+use super::primitives::{Geometry, Layer, frames_nhwc, get, input, relu_mask};
+use super::{Onednn, Precision};
+use crate::env::{FRAME_SIDE, STACK};
+use crate::model::host::Frozen;
+use crate::model::params::{HostTensor, NamedParams};
+use crate::model::{EncoderKind, QNetworkConfig};
+
+/// Whether [`Net`] computes `config`'s network: the IMPALA encoder on raw stacked frames.
+pub fn supports(config: &QNetworkConfig) -> bool {
+    config.encoder_kind() == EncoderKind::Impala && !config.frame_difference
+}
+
+/// A stage's two geometries: its first convolution at the stage's input size, and its residual
+/// blocks' at the pooled size (max-pool 3x3, stride 2, padding 1: 84 -> 42 -> 21 -> 11).
+fn geometries(c: [usize; 3]) -> [(Geometry, Geometry); 3] {
+    let mut side = FRAME_SIDE;
+    let mut cin = STACK;
+    c.map(|cout| {
+        let conv = Geometry::new(cin, cout, 3, 1, 1, side);
+        side = (side + 2 - 3) / 2 + 1;
+        cin = cout;
+        (conv, Geometry::new(cout, cout, 3, 1, 1, side))
+    })
+}
+
+/// A convolution's weight and bias paths: `encoder.stageS.conv` (`block` None) or
+/// `encoder.stageS.resB.convK`.
+fn paths(stage: usize, block: Option<(usize, usize)>) -> (String, String) {
+    let prefix = match block {
+        None => format!("encoder.stage{}.conv", stage + 1),
+        Some((b, k)) => format!("encoder.stage{}.res{}.conv{}", stage + 1, b + 1, k + 1),
+    };
+    (format!("{prefix}.weight"), format!("{prefix}.bias"))
+}
+
+/// Each stage's first convolution and its residual blocks' (one for the four), and the head's
+/// hidden layer, for one batch size.
+struct Layers([(Layer, Layer); 3], Layer);
+
+// SAFETY: as for the Nature network's: oneDNN primitives are immutable once created, every
+// execution goes through the one stream under its mutex.
+unsafe impl Send for Layers {}
+unsafe impl Sync for Layers {}
+
+/// One residual block's activations: `out = x + conv2(relu(conv1(relu(x))))`.
+struct Block {
+    /// `relu(x)`.
+    a: Vec<f32>,
+    /// `conv1(a)`.
+    h: Vec<f32>,
+    /// `relu(h)`.
+    r: Vec<f32>,
+    out: Vec<f32>,
+}
+
+/// One stage's activations.
+struct Stage {
+    conv: Vec<f32>,
+    /// Where in `conv` each pooled value came from.
+    arg: Vec<u32>,
+    blocks: [Block; 2],
+}
+
+/// The IMPALA Q-network on oneDNN for one network configuration and precision.
+pub struct Net {
+    c: [usize; 3],
+    head: Head,
+    pub precision: Precision,
+    layers: Mutex<HashMap<usize, Arc<Layers>>>,
+}
+
+impl Net {
+    /// Builds (and tries) the primitives for `config` at `precision`.
+    pub fn new(config: &QNetworkConfig, precision: Precision) -> Result<Self, String> {
+        Onednn::get()?;
+        let c = config.channels;
+        let [.., (_, g3)] = geometries(c);
+        let head = Head {
+            features: c[2] * g3.side_out * g3.side_out,
+            hidden: config.hidden,
+            actions: config.num_actions,
+            dueling: config.dueling,
+        };
+        let net = Net { c, head, precision, layers: Mutex::new(HashMap::new()) };
+        net.layers(1)?;
+        Ok(net)
+    }
+
+    fn layers(&self, n: usize) -> Result<Arc<Layers>, String> {
+        let mut cache = self.layers.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(l) = cache.get(&n) {
+            return Ok(l.clone());
+        }
+        let conv = |g| Layer::conv(g, n, self.precision);
+        let [s1, s2, s3] = geometries(self.c);
+        let stage = |(a, b)| Ok::<_, String>((conv(a)?, conv(b)?));
+        let fc = Layer::inner_product(n, self.head.features, self.head.hidden, self.precision)?;
+        let l = Arc::new(Layers([stage(s1)?, stage(s2)?, stage(s3)?], fc));
+        cache.insert(n, l.clone());
+        Ok(l)
+    }
+
+    /// The three stages' activations and the flattened features `relu(stage3)`.
+    fn encode(
+        &self,
+        layers: &Layers,
+        p: &NamedParams,
+        x0: &[f32],
+    ) -> Result<(Vec<Stage>, Vec<f32>), String> {
+        let geometry = geometries(self.c);
+        let mut stages: Vec<Stage> = Vec::with_capacity(3);
+        for (s, ((conv, block), (g, gb))) in layers.0.iter().zip(geometry).enumerate() {
+            let x = stages.last().map_or(x0, |st| st.blocks[1].out.as_slice());
+            let n = x.len() / (g.side_in * g.side_in * g.cin);
+            let (w, b) = paths(s, None);
+            let mut out = vec![0.0f32; n * g.side_in * g.side_in * g.cout];
+            conv.forward(&input(x, self.precision), get(p, &w), get(p, &b), &mut out)?;
+            let (pooled, arg) = max_pool(&out, g.side_in, gb.side_in, g.cout);
+            let mut blocks: Vec<Block> = Vec::with_capacity(2);
+            for k in 0..2 {
+                let x = blocks.last().map_or(pooled.as_slice(), |b| b.out.as_slice());
+                blocks.push(self.residual(block, p, x, s, k)?);
+            }
+            let blocks = [blocks.remove(0), blocks.remove(0)];
+            stages.push(Stage { conv: out, arg, blocks });
+        }
+        let z: Vec<f32> = stages[2].blocks[1].out.iter().map(|v| v.max(0.0)).collect();
+        let mut features = vec![0.0f32; z.len()];
+        flatten(&z, &mut features, self.head.features, self.c[2], false);
+        Ok((stages, features))
+    }
+
+    /// Residual block `k` of stage `s` on `x`.
+    fn residual(
+        &self,
+        conv: &Layer,
+        p: &NamedParams,
+        x: &[f32],
+        s: usize,
+        k: usize,
+    ) -> Result<Block, String> {
+        let relu = |v: &[f32]| v.iter().map(|v| v.max(0.0)).collect::<Vec<f32>>();
+        let a = relu(x);
+        let ((w1, b1), (w2, b2)) = (paths(s, Some((k, 0))), paths(s, Some((k, 1))));
+        let mut h = vec![0.0f32; x.len()];
+        conv.forward(&input(&a, self.precision), get(p, &w1), get(p, &b1), &mut h)?;
+        let r = relu(&h);
+        let mut out = vec![0.0f32; x.len()];
+        conv.forward(&input(&r, self.precision), get(p, &w2), get(p, &b2), &mut out)?;
+        out.iter_mut().zip(x).for_each(|(o, &x)| *o += x);
+        Ok(Block { a, h, r, out })
+    }
+
+    /// Q-values `[B, A]` of `batch` stacked u8 observations `[B, 4, 84, 84]`.
+    pub fn forward(&self, p: &NamedParams, obs: &[u8], batch: usize) -> Result<Vec<f32>, String> {
+        let layers = self.layers(batch)?;
+        let mut x0 = vec![0.0f32; batch * FRAME_SIDE * FRAME_SIDE * STACK];
+        frames_nhwc(obs, &mut x0);
+        let (_, features) = self.encode(&layers, p, &x0)?;
+        let (mut h, mut q) =
+            (vec![0.0; batch * self.head.hidden], vec![0.0; batch * self.head.actions]);
+        self.head.forward(&layers.1, p, &input(&features, self.precision), &mut h, &mut q)?;
+        Ok(q)
+    }
+
+    /// Forward and backward as the Nature network's: the same `loss_grad` contract, the
+    /// gradients of every parameter that is not frozen (`frozen.conv_layers` counts stages),
+    /// by path.
+    pub fn forward_backward(
+        &self,
+        p: &NamedParams,
+        obs: &[u8],
+        n: usize,
+        frozen: Frozen,
+        loss_grad: impl Fn(usize, &[f32], &mut [f32]),
+    ) -> Result<(Vec<f32>, NamedParams), String> {
+        let layers = self.layers(n)?;
+        let mut x0 = vec![0.0f32; n * FRAME_SIDE * FRAME_SIDE * STACK];
+        frames_nhwc(obs, &mut x0);
+        let (stages, features) = self.encode(&layers, p, &x0)?;
+        let (mut h, mut q) = (vec![0.0; n * self.head.hidden], vec![0.0; n * self.head.actions]);
+        let x = input(&features, self.precision);
+        self.head.forward(&layers.1, p, &x, &mut h, &mut q)?;
+        let mut grads = NamedParams::new();
+        let wanted = (frozen.head, frozen.conv_layers < 3);
+        let df = self.head.backward(
+            &layers.1,
+            p,
+            (&x, &h, &q),
+            loss_grad,
+            self.precision,
+            wanted,
+            &mut grads,
+        )?;
+        let Some(df) = df else { return Ok((q, grads)) };
+        let mut dy = vec![0.0f32; df.len()];
+        flatten(&df, &mut dy, self.head.features, self.c[2], true);
+        relu_mask(&mut dy, &stages[2].blocks[1].out);
+        let geometry = geometries(self.c);
+        for s in (frozen.conv_layers..3).rev() {
+            let ((conv, block), (g, _)) = (&layers.0[s], geometry[s]);
+            let st = &stages[s];
+            for k in (0..2).rev() {
+                dy = self.residual_backward(block, p, &st.blocks[k], dy, (s, k), &mut grads)?;
+            }
+            // The pooling's gradient goes to the position each maximum came from.
+            let mut dconv = vec![0.0f32; st.conv.len()];
+            for (&i, &d) in st.arg.iter().zip(&dy) {
+                dconv[i as usize] += d;
+            }
+            let x = if s == 0 { &x0 } else { &stages[s - 1].blocks[1].out };
+            let dconv_in = input(&dconv, self.precision);
+            let (dw, db) = conv.backward_weights(&input(x, self.precision), &dconv_in)?;
+            let (w, b) = paths(s, None);
+            grads.insert(w.clone(), HostTensor { shape: vec![g.cout, g.cin, 3, 3], data: dw });
+            grads.insert(b, HostTensor { shape: vec![g.cout], data: db });
+            if s > frozen.conv_layers {
+                let mut dx = vec![0.0f32; x.len()];
+                conv.backward_data(&dconv_in, get(p, &w), &mut dx)?;
+                dy = dx;
+            }
+        }
+        Ok((q, grads))
+    }
+
+    /// The backward of residual block `k` of stage `s` from its output's gradient `dout`: its
+    /// two convolutions' gradients into `grads`, and its input's gradient.
+    fn residual_backward(
+        &self,
+        conv: &Layer,
+        p: &NamedParams,
+        block: &Block,
+        dout: Vec<f32>,
+        (s, k): (usize, usize),
+        grads: &mut NamedParams,
+    ) -> Result<Vec<f32>, String> {
+        let c = self.c[s];
+        let mut put = |(w, b): (String, String), (dw, db): (Vec<f32>, Vec<f32>)| {
+            grads.insert(w, HostTensor { shape: vec![c, c, 3, 3], data: dw });
+            grads.insert(b, HostTensor { shape: vec![c], data: db });
+        };
+        let ((w1, b1), (w2, b2)) = (paths(s, Some((k, 0))), paths(s, Some((k, 1))));
+        let dout_in = input(&dout, self.precision);
+        put((w2.clone(), b2), conv.backward_weights(&input(&block.r, self.precision), &dout_in)?);
+        let mut dr = vec![0.0f32; dout.len()];
+        conv.backward_data(&dout_in, get(p, &w2), &mut dr)?;
+        relu_mask(&mut dr, &block.h);
+        let dr_in = input(&dr, self.precision);
+        put((w1.clone(), b1), conv.backward_weights(&input(&block.a, self.precision), &dr_in)?);
+        let mut da = vec![0.0f32; dout.len()];
+        conv.backward_data(&dr_in, get(p, &w1), &mut da)?;
+        // a = relu(x): x > 0 exactly where a > 0.
+        relu_mask(&mut da, &block.a);
+        let mut dx = dout;
+        dx.iter_mut().zip(&da).for_each(|(d, &e)| *d += e);
+        Ok(dx)
+    }
+}
+
+/// Max-pool 3x3, stride 2, padding 1 of channels-last `x` (`side` square, `c` channels) to
+/// `out_side`: the maxima and the index each came from. Among equal values the first in the
+/// window (row by row) wins, as in Burn's.
+fn max_pool(x: &[f32], side: usize, out_side: usize, c: usize) -> (Vec<f32>, Vec<u32>) {
+    let n = x.len() / (side * side * c);
+    let mut out = vec![f32::NEG_INFINITY; n * out_side * out_side * c];
+    let mut arg = vec![0u32; out.len()];
+    for b in 0..n {
+        for oy in 0..out_side {
+            for ox in 0..out_side {
+                let o = ((b * out_side + oy) * out_side + ox) * c;
+                let (best, from) = (&mut out[o..o + c], &mut arg[o..o + c]);
+                for ky in 0..3 {
+                    let Some(iy) = (oy * 2 + ky).checked_sub(1).filter(|&y| y < side) else {
+                        continue;
+                    };
+                    for kx in 0..3 {
+                        let Some(ix) = (ox * 2 + kx).checked_sub(1).filter(|&x| x < side) else {
+                            continue;
+                        };
+                        let i = ((b * side + iy) * side + ix) * c;
+                        for ch in 0..c {
+                            if x[i + ch] > best[ch] {
+                                best[ch] = x[i + ch];
+                                from[ch] = (i + ch) as u32;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    (out, arg)
+}

@@ -1,0 +1,545 @@
+//! The oneDNN objects both encoders are built from: owned descriptors and primitives, one
+//! execution on the process's stream, 64-byte aligned buffers, bfloat16 conversion, and
+//! [`Layer`], a convolution's or inner product's three primitives (forward, backward data,
+//! backward weights) for one batch size, weights passed in at each call in the parameters' own
+//! layout.
+
+use std::ffi::c_void;
+
+use super::ffi::{self, Handle};
+use super::{Onednn, Precision, check};
+use crate::env::{FRAME_SIDE, STACK};
+use crate::model::params::NamedParams;
+
+/// One convolution's geometry.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Geometry {
+    pub cin: usize,
+    pub cout: usize,
+    pub k: usize,
+    pub stride: usize,
+    /// Zeros added on every side (IMPALA's "same" 3x3 convolutions: 1).
+    pub pad: usize,
+    pub side_in: usize,
+    pub side_out: usize,
+}
+
+impl Geometry {
+    pub fn new(
+        cin: usize,
+        cout: usize,
+        k: usize,
+        stride: usize,
+        pad: usize,
+        side_in: usize,
+    ) -> Self {
+        let side_out = (side_in + 2 * pad - k) / stride + 1;
+        Geometry { cin, cout, k, stride, pad, side_in, side_out }
+    }
+}
+
+/// An owned memory descriptor.
+struct Md(Handle);
+/// An owned primitive descriptor.
+struct Pd(Handle);
+/// An owned primitive.
+struct Prim(Handle);
+
+impl Drop for Md {
+    fn drop(&mut self) {
+        // SAFETY: created or cloned by this module, destroyed once.
+        unsafe { (api().memory_desc_destroy)(self.0) };
+    }
+}
+impl Drop for Pd {
+    fn drop(&mut self) {
+        // SAFETY: as for Md.
+        unsafe { (api().primitive_desc_destroy)(self.0) };
+    }
+}
+impl Drop for Prim {
+    fn drop(&mut self) {
+        // SAFETY: as for Md.
+        unsafe { (api().primitive_destroy)(self.0) };
+    }
+}
+
+fn api() -> &'static ffi::Api {
+    &Onednn::get().expect("oneDNN is loaded before any of its objects exist").api
+}
+
+fn dnnl() -> &'static Onednn {
+    Onednn::get().expect("oneDNN is loaded")
+}
+
+fn md(dims: &[usize], dt: i32, tag: i32) -> Result<Md, String> {
+    let d: Vec<i64> = dims.iter().map(|&x| x as i64).collect();
+    let mut h: Handle = std::ptr::null_mut();
+    // SAFETY: `d` holds `dims.len()` dims.
+    check(
+        unsafe { (api().memory_desc_create_with_tag)(&mut h, d.len() as i32, d.as_ptr(), dt, tag) },
+        "memory_desc_create_with_tag",
+    )?;
+    Ok(Md(h))
+}
+
+/// An owned copy of the descriptor a primitive descriptor chose for `what`.
+fn query(pd: &Pd, what: i32) -> Result<Md, String> {
+    // SAFETY: the queried descriptor lives as long as `pd`; the clone is ours.
+    unsafe {
+        let q = (api().primitive_desc_query_md)(pd.0, what, 0);
+        if q.is_null() {
+            return Err(format!("oneDNN has no descriptor for query {what}"));
+        }
+        let mut h: Handle = std::ptr::null_mut();
+        check((api().memory_desc_clone)(&mut h, q), "memory_desc_clone")?;
+        Ok(Md(h))
+    }
+}
+
+fn prim(pd: &Pd) -> Result<Prim, String> {
+    let mut h: Handle = std::ptr::null_mut();
+    // SAFETY: a valid primitive descriptor.
+    check(unsafe { (api().primitive_create)(&mut h, pd.0) }, "primitive_create")?;
+    Ok(Prim(h))
+}
+
+fn reorder(from: &Md, to: &Md) -> Result<Prim, String> {
+    let e = dnnl().engine;
+    let mut pd: Handle = std::ptr::null_mut();
+    // SAFETY: valid descriptors and engine; no attributes.
+    check(
+        unsafe {
+            (api().reorder_primitive_desc_create)(&mut pd, from.0, e, to.0, e, std::ptr::null_mut())
+        },
+        "reorder_primitive_desc_create",
+    )?;
+    prim(&Pd(pd))
+}
+
+fn size_of(m: &Md) -> usize {
+    // SAFETY: a valid descriptor.
+    unsafe { (api().memory_desc_get_size)(m.0) }
+}
+
+/// Runs `p` on oneDNN's stream with `args` (argument, descriptor, data) and waits.
+fn exec(p: &Prim, args: &[(i32, &Md, *mut c_void)]) -> Result<(), String> {
+    let d = dnnl();
+    let stream = d.stream.lock().unwrap_or_else(|e| e.into_inner());
+    let mut mems = Vec::with_capacity(args.len());
+    let mut exec_args = Vec::with_capacity(args.len());
+    for &(arg, m, data) in args {
+        let mut mem: Handle = std::ptr::null_mut();
+        // SAFETY: `data` holds at least size_of(m) bytes for the duration of the call.
+        check(unsafe { (d.api.memory_create)(&mut mem, m.0, d.engine, data) }, "memory_create")?;
+        mems.push(mem);
+        exec_args.push(ffi::ExecArg { arg, memory: mem });
+    }
+    // SAFETY: every argument the primitive needs is given, each buffer large enough.
+    let status = unsafe {
+        let s = (d.api.primitive_execute)(p.0, *stream, exec_args.len() as i32, exec_args.as_ptr());
+        if s == ffi::SUCCESS { (d.api.stream_wait)(*stream) } else { s }
+    };
+    for m in mems {
+        // SAFETY: created above, destroyed once.
+        unsafe { (d.api.memory_destroy)(m) };
+    }
+    check(status, "primitive_execute")
+}
+
+/// Bytes aligned to 64 (oneDNN's blocked weight formats are read with aligned loads).
+#[repr(C, align(64))]
+#[derive(Clone, Copy)]
+struct Line([u8; 64]);
+
+struct Buf(Vec<Line>);
+impl Buf {
+    fn new(bytes: usize) -> Self {
+        Buf(vec![Line([0; 64]); bytes.div_ceil(64)])
+    }
+    fn ptr(&mut self) -> *mut c_void {
+        self.0.as_mut_ptr().cast()
+    }
+}
+
+/// bfloat16 of `x`, rounded to nearest even (branch-free so that it vectorizes; activations
+/// and gradients are finite, the learner stops on a non-finite loss).
+fn bf16(x: f32) -> u16 {
+    let b = x.to_bits();
+    (b.wrapping_add(0x7fff + ((b >> 16) & 1)) >> 16) as u16
+}
+
+/// [`bf16`] of every element, on every core.
+pub(super) fn to_bf16(x: &[f32]) -> Vec<u16> {
+    use rayon::prelude::*;
+    let mut out = vec![0u16; x.len()];
+    out.par_chunks_mut(1 << 14).zip(x.par_chunks(1 << 14)).for_each(|(o, i)| {
+        o.iter_mut().zip(i).for_each(|(o, &v)| *o = bf16(v));
+    });
+    out
+}
+
+/// A float32 buffer as oneDNN reads it for `precision`: borrowed as it is, or a bfloat16 copy.
+pub(super) enum Input<'a> {
+    F32(&'a [f32]),
+    Bf16(Vec<u16>),
+    Bf16Of(&'a [u16]),
+}
+
+impl Input<'_> {
+    /// For oneDNN's source arguments, which it only reads.
+    fn ptr(&self) -> *mut c_void {
+        match self {
+            Input::F32(x) => x.as_ptr() as *mut c_void,
+            Input::Bf16(x) => x.as_ptr() as *mut c_void,
+            Input::Bf16Of(x) => x.as_ptr() as *mut c_void,
+        }
+    }
+}
+
+/// [`bf16`] of `x` into `out` (of the same length).
+pub(super) fn bf16_into(x: &[f32], out: &mut [u16]) {
+    out.iter_mut().zip(x).for_each(|(o, &v)| *o = bf16(v));
+}
+
+pub(super) fn input(x: &[f32], precision: Precision) -> Input<'_> {
+    match precision {
+        Precision::F32 => Input::F32(x),
+        Precision::Bf16 => Input::Bf16(to_bf16(x)),
+    }
+}
+
+/// One layer's three primitives (forward, backward-data, backward-weights) for one batch size,
+/// the weight layouts they chose, and the reorders between those and the parameters' own
+/// layout: what a convolution and an inner product share.
+pub(super) struct Layer {
+    src: Md,
+    dst: Md,
+    diff_dst: Md,
+    diff_src: Md,
+    bias: Md,
+    user_w: Md,
+    fwd: Prim,
+    fwd_w: Md,
+    to_fwd_w: Prim,
+    bwd_data: Prim,
+    bwd_data_w: Md,
+    to_bwd_data_w: Prim,
+    bwd_w: Prim,
+    diff_w: Md,
+    from_diff_w: Prim,
+    /// Floats in the weights and in the bias.
+    sizes: (usize, usize),
+}
+
+/// The descriptors a layer is built from: its activations and gradients as oneDNN reads them,
+/// weights and weight gradients left to the primitives (`any`), and the parameters' layout.
+struct Descriptors {
+    src: Md,
+    dst: Md,
+    diff_dst: Md,
+    diff_src: Md,
+    any_w: Md,
+    any_dw: Md,
+    user_w: Md,
+    bias: Md,
+}
+
+impl Descriptors {
+    /// `src`/`dst` dims, the weights' dims, their tags, and the parameters' weight tag.
+    fn new(
+        src: &[usize],
+        dst: &[usize],
+        w: &[usize],
+        act_tag: i32,
+        user_tag: i32,
+        precision: Precision,
+    ) -> Result<Self, String> {
+        let dt = match precision {
+            Precision::F32 => ffi::F32,
+            Precision::Bf16 => ffi::BF16,
+        };
+        Ok(Descriptors {
+            src: md(src, dt, act_tag)?,
+            dst: md(dst, ffi::F32, act_tag)?,
+            diff_dst: md(dst, dt, act_tag)?,
+            diff_src: md(src, ffi::F32, act_tag)?,
+            any_w: md(w, dt, ffi::TAG_ANY)?,
+            any_dw: md(w, ffi::F32, ffi::TAG_ANY)?,
+            user_w: md(w, ffi::F32, user_tag)?,
+            bias: md(&[w[0]], ffi::F32, ffi::TAG_A)?,
+        })
+    }
+}
+
+impl Layer {
+    /// The layer of `d` from its three primitive descriptors.
+    fn from(d: Descriptors, f: Pd, bd: Pd, bw: Pd, sizes: (usize, usize)) -> Result<Self, String> {
+        let fwd_w = query(&f, ffi::QUERY_WEIGHTS_MD)?;
+        let bwd_data_w = query(&bd, ffi::QUERY_WEIGHTS_MD)?;
+        let diff_w = query(&bw, ffi::QUERY_DIFF_WEIGHTS_MD)?;
+        Ok(Layer {
+            to_fwd_w: reorder(&d.user_w, &fwd_w)?,
+            to_bwd_data_w: reorder(&d.user_w, &bwd_data_w)?,
+            from_diff_w: reorder(&diff_w, &d.user_w)?,
+            fwd: prim(&f)?,
+            bwd_data: prim(&bd)?,
+            bwd_w: prim(&bw)?,
+            src: d.src,
+            dst: d.dst,
+            diff_dst: d.diff_dst,
+            diff_src: d.diff_src,
+            bias: d.bias,
+            user_w: d.user_w,
+            fwd_w,
+            bwd_data_w,
+            diff_w,
+            sizes,
+        })
+    }
+
+    /// A convolution of geometry `g` on `n` samples, channels-last.
+    pub(super) fn conv(g: Geometry, n: usize, precision: Precision) -> Result<Self, String> {
+        let d = Descriptors::new(
+            &[n, g.cin, g.side_in, g.side_in],
+            &[n, g.cout, g.side_out, g.side_out],
+            &[g.cout, g.cin, g.k, g.k],
+            ffi::TAG_ACDB,
+            ffi::TAG_ABCD,
+            precision,
+        )?;
+        let (e, null) = (dnnl().engine, std::ptr::null_mut());
+        let s = [g.stride as i64, g.stride as i64];
+        let zero = [0i64; 2];
+        let pad = [g.pad as i64; 2];
+        let (mut f, mut bd, mut bw) = (null, null, null);
+        // SAFETY: valid descriptors, engine, 2-d strides, dilations and paddings; no attributes.
+        unsafe {
+            let a = api();
+            check(
+                (a.convolution_forward_primitive_desc_create)(
+                    &mut f,
+                    e,
+                    ffi::FORWARD_TRAINING,
+                    ffi::CONVOLUTION_DIRECT,
+                    d.src.0,
+                    d.any_w.0,
+                    d.bias.0,
+                    d.dst.0,
+                    s.as_ptr(),
+                    zero.as_ptr(),
+                    pad.as_ptr(),
+                    pad.as_ptr(),
+                    null,
+                ),
+                "convolution_forward_primitive_desc_create",
+            )?;
+            let f = Pd(f);
+            check(
+                (a.convolution_backward_data_primitive_desc_create)(
+                    &mut bd,
+                    e,
+                    ffi::CONVOLUTION_DIRECT,
+                    d.diff_src.0,
+                    d.any_w.0,
+                    d.diff_dst.0,
+                    s.as_ptr(),
+                    zero.as_ptr(),
+                    pad.as_ptr(),
+                    pad.as_ptr(),
+                    f.0,
+                    null,
+                ),
+                "convolution_backward_data_primitive_desc_create",
+            )?;
+            let bd = Pd(bd);
+            check(
+                (a.convolution_backward_weights_primitive_desc_create)(
+                    &mut bw,
+                    e,
+                    ffi::CONVOLUTION_DIRECT,
+                    d.src.0,
+                    d.any_dw.0,
+                    d.bias.0,
+                    d.diff_dst.0,
+                    s.as_ptr(),
+                    zero.as_ptr(),
+                    pad.as_ptr(),
+                    pad.as_ptr(),
+                    f.0,
+                    null,
+                ),
+                "convolution_backward_weights_primitive_desc_create",
+            )?;
+            let sizes = (g.cout * g.cin * g.k * g.k, g.cout);
+            Layer::from(d, f, bd, Pd(bw), sizes)
+        }
+    }
+
+    /// The head's hidden layer (`[in, out]` as Burn stores it) on `n` samples.
+    pub(super) fn inner_product(
+        n: usize,
+        ic: usize,
+        oc: usize,
+        precision: Precision,
+    ) -> Result<Self, String> {
+        let d =
+            Descriptors::new(&[n, ic], &[n, oc], &[oc, ic], ffi::TAG_AB, ffi::TAG_BA, precision)?;
+        let (e, null) = (dnnl().engine, std::ptr::null_mut());
+        let (mut f, mut bd, mut bw) = (null, null, null);
+        // SAFETY: valid descriptors and engine; no attributes.
+        unsafe {
+            let a = api();
+            check(
+                (a.inner_product_forward_primitive_desc_create)(
+                    &mut f,
+                    e,
+                    ffi::FORWARD_TRAINING,
+                    d.src.0,
+                    d.any_w.0,
+                    d.bias.0,
+                    d.dst.0,
+                    null,
+                ),
+                "inner_product_forward_primitive_desc_create",
+            )?;
+            let f = Pd(f);
+            check(
+                (a.inner_product_backward_data_primitive_desc_create)(
+                    &mut bd,
+                    e,
+                    d.diff_src.0,
+                    d.any_w.0,
+                    d.diff_dst.0,
+                    f.0,
+                    null,
+                ),
+                "inner_product_backward_data_primitive_desc_create",
+            )?;
+            let bd = Pd(bd);
+            check(
+                (a.inner_product_backward_weights_primitive_desc_create)(
+                    &mut bw,
+                    e,
+                    d.src.0,
+                    d.any_dw.0,
+                    d.bias.0,
+                    d.diff_dst.0,
+                    f.0,
+                    null,
+                ),
+                "inner_product_backward_weights_primitive_desc_create",
+            )?;
+            Layer::from(d, f, bd, Pd(bw), (oc * ic, oc))
+        }
+    }
+
+    /// `w` (the parameters' layout) in the layout `to` reorders it into.
+    fn weights(&self, w: &[f32], to: &Prim, layout: &Md) -> Result<Buf, String> {
+        let mut out = Buf::new(size_of(layout));
+        let src = w.as_ptr() as *mut c_void;
+        exec(to, &[(ffi::ARG_SRC, &self.user_w, src), (ffi::ARG_DST, layout, out.ptr())])?;
+        Ok(out)
+    }
+
+    /// `y = layer(x) + b`.
+    pub(super) fn forward(
+        &self,
+        x: &Input,
+        w: &[f32],
+        b: &[f32],
+        y: &mut [f32],
+    ) -> Result<(), String> {
+        let mut wf = self.weights(w, &self.to_fwd_w, &self.fwd_w)?;
+        exec(
+            &self.fwd,
+            &[
+                (ffi::ARG_SRC, &self.src, x.ptr()),
+                (ffi::ARG_WEIGHTS, &self.fwd_w, wf.ptr()),
+                (ffi::ARG_BIAS, &self.bias, b.as_ptr() as *mut c_void),
+                (ffi::ARG_DST, &self.dst, y.as_mut_ptr().cast()),
+            ],
+        )
+    }
+
+    /// The input gradient `dx` (float32) of the output gradient `dy`.
+    pub(super) fn backward_data(
+        &self,
+        dy: &Input,
+        w: &[f32],
+        dx: &mut [f32],
+    ) -> Result<(), String> {
+        let mut wb = self.weights(w, &self.to_bwd_data_w, &self.bwd_data_w)?;
+        exec(
+            &self.bwd_data,
+            &[
+                (ffi::ARG_DIFF_DST, &self.diff_dst, dy.ptr()),
+                (ffi::ARG_WEIGHTS, &self.bwd_data_w, wb.ptr()),
+                (ffi::ARG_DIFF_SRC, &self.diff_src, dx.as_mut_ptr().cast()),
+            ],
+        )
+    }
+
+    /// Weight (the parameters' layout) and bias gradients from input `x` and output gradient
+    /// `dy`.
+    pub(super) fn backward_weights(
+        &self,
+        x: &Input,
+        dy: &Input,
+    ) -> Result<(Vec<f32>, Vec<f32>), String> {
+        let (weights, bias) = self.sizes;
+        let mut dw = Buf::new(size_of(&self.diff_w));
+        let mut db = vec![0.0f32; bias];
+        exec(
+            &self.bwd_w,
+            &[
+                (ffi::ARG_SRC, &self.src, x.ptr()),
+                (ffi::ARG_DIFF_DST, &self.diff_dst, dy.ptr()),
+                (ffi::ARG_DIFF_WEIGHTS, &self.diff_w, dw.ptr()),
+                (ffi::ARG_DIFF_BIAS, &self.bias, db.as_mut_ptr().cast()),
+            ],
+        )?;
+        let mut w = vec![0.0f32; weights];
+        let to = (ffi::ARG_DST, &self.user_w, w.as_mut_ptr().cast());
+        exec(&self.from_diff_w, &[(ffi::ARG_SRC, &self.diff_w, dw.ptr()), to])?;
+        Ok((w, db))
+    }
+}
+
+/// Stacked u8 frames `[n, 4, 84, 84]` as float `[n, 84, 84, 4]` (channels-last) in [0, 1].
+pub(super) fn frames_nhwc(obs: &[u8], x: &mut [f32]) {
+    let px = FRAME_SIDE * FRAME_SIDE;
+    for (xs, o) in x.chunks_exact_mut(px * STACK).zip(obs.chunks_exact(px * STACK)) {
+        for (i, pixel) in xs.chunks_exact_mut(STACK).enumerate() {
+            for (c, v) in pixel.iter_mut().enumerate() {
+                *v = f32::from(o[c * px + i]) * (1.0 / 255.0);
+            }
+        }
+    }
+}
+
+pub(super) fn get<'a>(p: &'a NamedParams, path: &str) -> &'a [f32] {
+    &p.get(path).unwrap_or_else(|| panic!("parameter {path} missing")).data
+}
+
+pub(super) fn relu_mask(dh: &mut [f32], h: &[f32]) {
+    dh.iter_mut().zip(h).for_each(|(d, &v)| {
+        if v <= 0.0 {
+            *d = 0.0
+        }
+    });
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn bfloat16_rounds_to_nearest_even() {
+        use super::bf16;
+        assert_eq!(bf16(1.0), 0x3f80);
+        assert_eq!(bf16(-2.5), 0xc020);
+        // 1 + 2^-8 is halfway between 1 and 1 + 2^-7: even (1.0) wins; a hair above rounds up.
+        assert_eq!(bf16(1.0 + 1.0 / 256.0), 0x3f80);
+        assert_eq!(bf16(f32::from_bits(0x3f80_8001)), 0x3f81);
+        assert_eq!(super::to_bf16(&[0.0, -0.0, 1.0]), vec![0, 0x8000, 0x3f80]);
+    }
+}
