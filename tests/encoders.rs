@@ -1,6 +1,7 @@
 //! Encoders as a seam: IMPALA's residual encoder, the second one, names its parts by path,
-//! trains on Burn's autodiff learner on the CPU, freezes by layer, round-trips through
-//! checkpoints and exports; a toy curriculum trains it and transfers it.
+//! trains on Burn's autodiff learner or on oneDNN (the CPU's default for it), freezes by
+//! layer, round-trips through checkpoints and exports; a toy curriculum trains it and
+//! transfers it.
 
 mod common;
 
@@ -69,11 +70,21 @@ fn impala_trains_on_autodiff_freezes_by_stage_and_round_trips() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("impala.safetensors");
     checkpoint::save(&agent, serde_json::Value::Null, &path).unwrap();
+    // Restored, it continues on the CPU's default for IMPALA: oneDNN where it loads.
     let back = Checkpoint::read(&path).unwrap().restore(&device).unwrap();
+    assert!(
+        matches!(back.learner(), LearnerKind::Onednn(_) | LearnerKind::Autodiff),
+        "{:?}",
+        back.learner()
+    );
     assert_eq!(back.frozen_conv_layers, 1);
     assert_eq!(back.online_params(), after);
     let obs = vec![7u8; 2 * OBS_BYTES];
-    assert_eq!(back.q_values(&obs), agent.q_values(&obs));
+    let (qa, qb) = (agent.q_values(&obs), back.q_values(&obs));
+    let scale = qa.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    for (a, b) in qa.iter().zip(&qb) {
+        assert!((a - b).abs() <= 1e-4 * scale, "Q {b} restored against {a}");
+    }
 
     // Export writes the encoder under its own names; import reads them back for IMPALA.
     let out = dir.path().join("encoder.safetensors");

@@ -7,10 +7,10 @@ use super::{BenchConfig, Figure, learner_name, median_min, time_ms, time_updates
 use crate::agent::{Agent, Batch, DqnConfig, GameHead, LearnerKind, Preset, Replay};
 use crate::model::QNetworkConfig;
 
-/// IMPALA's residual encoder, which trains on Burn's autodiff learner (the host learner runs
-/// the Nature CNN only): its update beside the Nature CNN's on the host learner at each batch
-/// size, and its acting step on 16 observations. A GPU-first encoder: about 6x the Nature
-/// CNN's arithmetic per sample.
+/// IMPALA's residual encoder on the learner `auto` gives it (oneDNN where it loads, else
+/// Burn's autodiff: the host learner runs the Nature CNN only), and on autodiff too if asked:
+/// its update beside the Nature CNN's on the host learner at each batch size, and its acting
+/// step on 16 observations. About 6x the Nature CNN's arithmetic per sample.
 pub(super) fn encoder_figures(
     cfg: &BenchConfig,
     replay: &Replay,
@@ -25,34 +25,48 @@ pub(super) fn encoder_figures(
         .with_channels(crate::model::EncoderKind::Impala.default_channels());
     let mut rng = rand_pcg::Pcg64::seed_from_u64(5);
     let iters = cfg.iters.clamp(1, 5);
+    // The default learner (None: what `auto` gives it) and autodiff if asked.
+    let mut learners = vec![None];
+    if cfg.autodiff {
+        learners.push(Some(LearnerKind::Autodiff));
+    }
     for &batch in &cfg.batches {
-        let dqn = DqnConfig { batch_size: batch, ..DqnConfig::preset(Preset::Paper) };
-        let mut agent = Agent::new(net.clone(), dqn, &device, 0);
-        let times = time_updates(&mut agent, replay, head, batch, 1, iters, &mut rng);
-        let (med, min) = median_min(times);
-        let mut fields = vec![
-            ("batch", batch.to_string()),
-            ("learner", learner_name(agent.learner()).into()),
-            ("median", format!("{med:.1}")),
-            ("min", format!("{min:.1}")),
-        ];
-        let nature = agents.iter().position(|(b, l, _)| *b == batch && *l == LearnerKind::Host);
-        if let Some(k) = nature {
-            let (nature_med, _) = median_min(update_times[k].clone());
-            fields.push(("nature_host_median", format!("{nature_med:.1}")));
-            fields.push(("ratio", format!("{:.2}", med / nature_med)));
-        }
-        report(&Figure::new("impala_update_ms", &fields));
-        if batch == cfg.batches[0] {
-            let obs = replay.sample(16, 0.4, &mut rng).expect("replay holds enough").states;
-            let times = time_ms(1, iters, || {
-                agent.act(&obs, head, 0.0);
-            });
+        for learner in &learners {
+            let dqn = DqnConfig { batch_size: batch, ..DqnConfig::preset(Preset::Paper) };
+            let mut agent = match learner {
+                Some(l) => Agent::with_learner(net.clone(), dqn, &device, 0, *l),
+                None => Agent::new(net.clone(), dqn, &device, 0),
+            };
+            let times = time_updates(&mut agent, replay, head, batch, 1, iters, &mut rng);
             let (med, min) = median_min(times);
-            report(&Figure::new(
-                "impala_act16_ms",
-                &[("median", format!("{med:.2}")), ("min", format!("{min:.2}"))],
-            ));
+            let mut fields = vec![
+                ("batch", batch.to_string()),
+                ("learner", learner_name(agent.learner()).into()),
+                ("median", format!("{med:.1}")),
+                ("min", format!("{min:.1}")),
+            ];
+            let nature = agents.iter().position(|(b, l, _)| *b == batch && *l == LearnerKind::Host);
+            if let Some(k) = nature {
+                let (nature_med, _) = median_min(update_times[k].clone());
+                fields.push(("nature_host_median", format!("{nature_med:.1}")));
+                fields.push(("ratio", format!("{:.2}", med / nature_med)));
+            }
+            report(&Figure::new("impala_update_ms", &fields));
+            if batch == cfg.batches[0] {
+                let obs = replay.sample(16, 0.4, &mut rng).expect("replay holds enough").states;
+                let times = time_ms(1, iters, || {
+                    agent.act(&obs, head, 0.0);
+                });
+                let (med, min) = median_min(times);
+                report(&Figure::new(
+                    "impala_act16_ms",
+                    &[
+                        ("learner", learner_name(agent.learner()).into()),
+                        ("median", format!("{med:.2}")),
+                        ("min", format!("{min:.2}")),
+                    ],
+                ));
+            }
         }
     }
 }

@@ -160,6 +160,9 @@ pub struct Api {
     pub primitive_create: unsafe extern "C" fn(*mut Handle, Handle) -> Status,
     pub primitive_destroy: unsafe extern "C" fn(Handle) -> Status,
     pub primitive_execute: unsafe extern "C" fn(Handle, Handle, c_int, *const ExecArg) -> Status,
+    /// OpenMP's (the wheel's oneDNN runs on GNU OpenMP, loaded with it): the threads of the
+    /// calling thread's next parallel regions. None for a oneDNN on another threading runtime.
+    pub omp_set_num_threads: Option<unsafe extern "C" fn(c_int)>,
 }
 
 impl Api {
@@ -215,6 +218,8 @@ impl Api {
             primitive_create: sym!("primitive_create"),
             primitive_destroy: sym!("primitive_destroy"),
             primitive_execute: sym!("primitive_execute"),
+            // SAFETY: OpenMP declares `void omp_set_num_threads(int)`.
+            omp_set_num_threads: unsafe { lib.get(b"omp_set_num_threads\0") }.ok().map(|s| *s),
             _lib: lib,
         })
     }

@@ -272,15 +272,18 @@ impl Net {
 
 /// Max-pool 3x3, stride 2, padding 1 of channels-last `x` (`side` square, `c` channels) to
 /// `out_side`: the maxima and the index each came from. Among equal values the first in the
-/// window (row by row) wins, as in Burn's.
+/// window (row by row) wins, as in Burn's. Samples in parallel.
 fn max_pool(x: &[f32], side: usize, out_side: usize, c: usize) -> (Vec<f32>, Vec<u32>) {
+    use rayon::prelude::*;
     let n = x.len() / (side * side * c);
-    let mut out = vec![f32::NEG_INFINITY; n * out_side * out_side * c];
+    let per = out_side * out_side * c;
+    let mut out = vec![f32::NEG_INFINITY; n * per];
     let mut arg = vec![0u32; out.len()];
-    for b in 0..n {
+    let samples = out.par_chunks_mut(per).zip(arg.par_chunks_mut(per)).enumerate();
+    samples.for_each(|(b, (out, arg))| {
         for oy in 0..out_side {
             for ox in 0..out_side {
-                let o = ((b * out_side + oy) * out_side + ox) * c;
+                let o = (oy * out_side + ox) * c;
                 let (best, from) = (&mut out[o..o + c], &mut arg[o..o + c]);
                 for ky in 0..3 {
                     let Some(iy) = (oy * 2 + ky).checked_sub(1).filter(|&y| y < side) else {
@@ -301,6 +304,6 @@ fn max_pool(x: &[f32], side: usize, out_side: usize, c: usize) -> (Vec<f32>, Vec
                 }
             }
         }
-    }
+    });
     (out, arg)
 }

@@ -68,8 +68,17 @@ fn api() -> &'static ffi::Api {
     &Onednn::get().expect("oneDNN is loaded before any of its objects exist").api
 }
 
+/// The loaded oneDNN, its threads set to the learner's (`--threads`, RAYON_NUM_THREADS) for
+/// the calling thread: OpenMP would otherwise start one per core whatever a Slurm task was
+/// given. Every creation and execution comes through here, since OpenMP keeps the setting per
+/// calling thread and oneDNN fixes a primitive's threads when it creates it.
 fn dnnl() -> &'static Onednn {
-    Onednn::get().expect("oneDNN is loaded")
+    let d = Onednn::get().expect("oneDNN is loaded");
+    if let Some(set) = d.api.omp_set_num_threads {
+        // SAFETY: takes any positive count.
+        unsafe { set(rayon::current_num_threads() as i32) };
+    }
+    d
 }
 
 fn md(dims: &[usize], dt: i32, tag: i32) -> Result<Md, String> {
