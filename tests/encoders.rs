@@ -99,9 +99,9 @@ fn impala_trains_on_autodiff_freezes_by_stage_and_round_trips() {
 }
 
 /// IMPALA through a curriculum: trained on ToyCatch, then carried to ToyDodge with its first
-/// two stages frozen and a fresh head. Small channels keep it to seconds here: on Burn's
-/// autodiff learner the full-size encoder's update is about 40x the host Nature update
-/// (docs/performance.md).
+/// two stages frozen and a fresh head, on the CPU's default learner for it (oneDNN). Small
+/// channels keep it to seconds here: the full-size encoder's update is 8-12x the host Nature
+/// update (docs/performance.md).
 fn transfer() -> String {
     Toy::new("impala_transfer")
         .top("seed", "4")

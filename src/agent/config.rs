@@ -58,12 +58,14 @@ pub enum Optimizer {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum LearnerChoice {
-    /// In float32 the host learner on the CPU for the networks it supports (oneDNN's float32
-    /// is slower than it), Burn's autodiff for the others and on a GPU device; in bfloat16
-    /// oneDNN (docs/performance.md).
+    /// On the CPU: the host learner for the Nature CNN in float32 (oneDNN's float32 is no
+    /// faster there), oneDNN for IMPALA's encoder (several times Burn's autodiff) and in
+    /// bfloat16; Burn's autodiff for the other networks and on a GPU device
+    /// (docs/performance.md).
     #[default]
     Auto,
-    /// oneDNN's kernels (installed on first use); the host learner if it cannot load.
+    /// oneDNN's kernels (installed on first use) for the Nature and IMPALA encoders; the host
+    /// learner (IMPALA: Burn's autodiff) if it cannot load.
     Onednn,
     /// The network written out on host memory (`model::host`).
     Host,

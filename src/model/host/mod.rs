@@ -357,8 +357,8 @@ impl Obs<'_> {
     }
 }
 
-/// Whether the host learner runs `net`: the Nature encoder is the one written out here; every
-/// other network trains on Burn's autodiff learner, on the CPU too.
+/// Whether the host learner runs `net`: the Nature encoder is the one written out here; on the
+/// CPU IMPALA's trains on oneDNN, every other network on Burn's autodiff learner.
 pub fn supports(net: &QNetworkConfig) -> bool {
     net.encoder_kind() == super::EncoderKind::Nature
 }
