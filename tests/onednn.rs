@@ -220,4 +220,12 @@ fn bf16_picks_the_onednn_learner_and_the_others_refuse_it() {
     assert!(matches!(agent.learner(), LearnerKind::Onednn(_)), "{:?}", agent.learner());
     let f32 = Agent::new(QNetworkConfig::new(), DqnConfig::default(), &device, 1);
     assert_eq!(f32.learner(), LearnerKind::Host, "auto in f32 keeps the host learner");
+    // IMPALA's encoder: auto takes oneDNN on the CPU (several times autodiff there).
+    let impala = QNetworkConfig::new()
+        .with_encoder(Some(uga::model::EncoderKind::Impala))
+        .with_channels([4, 8, 8]);
+    let chosen = LearnerKind::from_config(&impala, &DqnConfig::default(), &device);
+    assert_eq!(chosen, LearnerKind::Onednn(Precision::F32));
+    let asked = DqnConfig { learner: uga::agent::LearnerChoice::Autodiff, ..DqnConfig::default() };
+    assert_eq!(LearnerKind::from_config(&impala, &asked, &device), LearnerKind::Autodiff);
 }
