@@ -128,7 +128,13 @@ fn bfloat16_gradients_are_the_host_learners_within_bfloat16_rounding() {
     // 2-6% for the convolutions, 0.02-2% for the head), and stay within 8%
     // of float32's (L2 over each parameter).
     let dqn = DqnConfig { batch_size: 32, ..DqnConfig::preset(Preset::Nature) };
-    check(QNetworkConfig::new(), dqn, Precision::Bf16, 0, 0.08);
+    check(QNetworkConfig::new(), dqn.clone(), Precision::Bf16, 0, 0.08);
+    // IMPALA's fifteen convolutions against autodiff's float32 (skipped without bfloat16).
+    let impala = QNetworkConfig::new()
+        .with_encoder(Some(uga::model::EncoderKind::Impala))
+        .with_channels(uga::model::EncoderKind::Impala.default_channels())
+        .with_hidden(64);
+    check(impala, dqn, Precision::Bf16, 0, 0.08);
 }
 
 /// Training on one learner and continuing on the other: a checkpoint holds weights by name,
@@ -192,20 +198,27 @@ fn the_onednn_learner_learns_toy_catch_in_bfloat16() {
 fn a_onednn_that_cannot_load_leaves_the_host_learner_with_one_notice() {
     let dir = tempfile::tempdir().unwrap();
     let text = catch("f32").replace("budget = { steps = 6400 }", "budget = { steps = 300 }");
-    let file = dir.path().join("catch.toml");
-    std::fs::write(&file, text).unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_uga"))
-        .args(["train", "--no-estimate", "--out"])
-        .arg(dir.path().join("run"))
-        .arg(&file)
-        .env("UGA_ONEDNN_LIB", dir.path().join("missing/libdnnl.so.3"))
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{err}");
-    let notices = err.matches("oneDNN learner unavailable").count();
-    assert!(notices >= 1 && err.contains("missing/libdnnl.so.3"), "{err}");
-    assert!(uga::run_dir::is_finished(&dir.path().join("run")), "{err}");
+    // IMPALA's encoder, which the host learner does not run, falls back to Burn's autodiff.
+    let impala = "[network]\nencoder = \"impala\"\nchannels = [4, 8, 8]\n";
+    let runs = [("catch", text.clone(), "the host learner"), ("impala", text + impala, "autodiff")];
+    for (name, text, instead) in runs {
+        let file = dir.path().join(format!("{name}.toml"));
+        std::fs::write(&file, text).unwrap();
+        let run = dir.path().join(name);
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_uga"))
+            .args(["train", "--no-estimate", "--out"])
+            .arg(&run)
+            .arg(&file)
+            .env("UGA_ONEDNN_LIB", dir.path().join("missing/libdnnl.so.3"))
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{err}");
+        let notices = err.matches("oneDNN learner unavailable").count();
+        assert!(notices >= 1 && err.contains("missing/libdnnl.so.3"), "{err}");
+        assert!(err.contains(instead), "{name}: {err}");
+        assert!(uga::run_dir::is_finished(&run), "{err}");
+    }
 }
 
 /// bfloat16 is oneDNN's: `auto` takes it, `host` and `autodiff` refuse it before work starts.
