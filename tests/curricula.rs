@@ -62,6 +62,17 @@ fn within_game_transfer_freezes_the_encoder() {
     assert!(plan.describe().contains("encoder load+freeze, head fresh"));
 }
 
+/// The plan's summary names the learner each file trains on here (no oneDNN loaded to say so).
+#[test]
+fn the_summary_names_the_learner() {
+    let learner = |file: &str| {
+        let plan = curriculum::load(Path::new(file), 1.0).unwrap();
+        plan.describe().lines().next().unwrap().to_string()
+    };
+    assert!(learner("curricula/shooters.toml").contains("  learner host  "));
+    assert!(learner("curricula/shooters_impala.toml").contains("  learner onednn_f32  "));
+}
+
 fn bad(text: &str) -> Error {
     curriculum::parse(text, Path::new("bad.toml"), 1.0).expect_err("should be refused")
 }

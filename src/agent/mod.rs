@@ -141,6 +141,16 @@ pub enum LearnerKind {
 }
 
 impl LearnerKind {
+    /// Its name in reports and benchmarks: `host`, `autodiff`, `onednn_f32`, `onednn_bf16`.
+    pub fn name(self) -> &'static str {
+        match self {
+            LearnerKind::Host => "host",
+            LearnerKind::Autodiff => "autodiff",
+            LearnerKind::Onednn(Precision::F32) => "onednn_f32",
+            LearnerKind::Onednn(Precision::Bf16) => "onednn_bf16",
+        }
+    }
+
     /// The default for a network on a device: [`LearnerKind::Host`] on flex for the networks
     /// it supports ([`host::supports`]), Burn's autodiff for everything else.
     pub fn for_network(net: &QNetworkConfig, device: &Device) -> Self {

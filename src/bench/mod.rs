@@ -15,7 +15,7 @@ mod torch;
 use std::time::Instant;
 
 use crate::Result;
-use crate::agent::{Agent, GameHead, LearnerKind, Precision, Replay};
+use crate::agent::{Agent, GameHead, LearnerKind, Replay};
 
 pub use throughput::train_sps;
 
@@ -188,12 +188,7 @@ pub fn run(cfg: &BenchConfig, mut report: impl FnMut(&Figure)) -> Result<()> {
 }
 
 pub(super) fn learner_name(l: LearnerKind) -> &'static str {
-    match l {
-        LearnerKind::Host => "host",
-        LearnerKind::Autodiff => "autodiff",
-        LearnerKind::Onednn(Precision::F32) => "onednn_f32",
-        LearnerKind::Onednn(Precision::Bf16) => "onednn_bf16",
-    }
+    l.name()
 }
 
 #[cfg(test)]

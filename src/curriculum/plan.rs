@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use serde::{Deserialize, Serialize};
 
 use super::{Budget, OnHeadMismatch, PartInit};
-use crate::agent::DqnConfig;
+use crate::agent::{DqnConfig, LearnerKind};
 use crate::env::{EnvConfig, GameSpec};
 use crate::model::QNetworkConfig;
 
@@ -327,9 +327,20 @@ impl Plan {
     pub fn describe(&self) -> String {
         use std::fmt::Write;
         let mut s = String::new();
+        // The learners the stages ask for (oneDNN falls back, with a notice, where it cannot
+        // load), one name where they agree.
+        let mut learners: Vec<&str> = match crate::agent::device(&self.device) {
+            Ok(d) => {
+                let kind = |st: &StagePlan| LearnerKind::from_config(&self.network, &st.dqn, &d);
+                self.stages.iter().map(|st| kind(st).name()).collect()
+            }
+            Err(_) => vec!["-"],
+        };
+        learners.dedup();
+        let learner = learners.join("/");
         let _ = writeln!(
             s,
-            "curriculum `{}`  seed {}  device {}  encoder {} {}  head {} actions{}",
+            "curriculum `{}`  seed {}  device {}  learner {learner}  encoder {} {}  head {} actions{}",
             self.name,
             self.seed,
             self.device,
