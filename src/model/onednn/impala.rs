@@ -74,6 +74,18 @@ struct Stage {
     blocks: [Block; 2],
 }
 
+/// A forward pass's activations, kept for the backward.
+struct Pass {
+    /// The frames, channels-last floats.
+    x0: Vec<f32>,
+    stages: Vec<Stage>,
+    /// `relu(stage3)` flattened, the head's input.
+    features: Vec<f32>,
+    /// The head's hidden layer after its ReLU.
+    h: Vec<f32>,
+    q: Vec<f32>,
+}
+
 /// The IMPALA Q-network on oneDNN for one network configuration and precision.
 pub struct Net {
     c: [usize; 3],
@@ -164,16 +176,19 @@ impl Net {
         Ok(Block { a, h, r, out })
     }
 
+    /// The whole forward pass of `n` observations.
+    fn pass(&self, layers: &Layers, p: &NamedParams, obs: &[u8], n: usize) -> Result<Pass, String> {
+        let mut x0 = vec![0.0f32; n * FRAME_SIDE * FRAME_SIDE * STACK];
+        frames_nhwc(obs, &mut x0);
+        let (stages, features) = self.encode(layers, p, &x0)?;
+        let (mut h, mut q) = (vec![0.0; n * self.head.hidden], vec![0.0; n * self.head.actions]);
+        self.head.forward(&layers.1, p, &input(&features, self.precision), &mut h, &mut q)?;
+        Ok(Pass { x0, stages, features, h, q })
+    }
+
     /// Q-values `[B, A]` of `batch` stacked u8 observations `[B, 4, 84, 84]`.
     pub fn forward(&self, p: &NamedParams, obs: &[u8], batch: usize) -> Result<Vec<f32>, String> {
-        let layers = self.layers(batch)?;
-        let mut x0 = vec![0.0f32; batch * FRAME_SIDE * FRAME_SIDE * STACK];
-        frames_nhwc(obs, &mut x0);
-        let (_, features) = self.encode(&layers, p, &x0)?;
-        let (mut h, mut q) =
-            (vec![0.0; batch * self.head.hidden], vec![0.0; batch * self.head.actions]);
-        self.head.forward(&layers.1, p, &input(&features, self.precision), &mut h, &mut q)?;
-        Ok(q)
+        Ok(self.pass(&*self.layers(batch)?, p, obs, batch)?.q)
     }
 
     /// Forward and backward as the Nature network's: the same `loss_grad` contract, the
@@ -188,12 +203,8 @@ impl Net {
         loss_grad: impl Fn(usize, &[f32], &mut [f32]),
     ) -> Result<(Vec<f32>, NamedParams), String> {
         let layers = self.layers(n)?;
-        let mut x0 = vec![0.0f32; n * FRAME_SIDE * FRAME_SIDE * STACK];
-        frames_nhwc(obs, &mut x0);
-        let (stages, features) = self.encode(&layers, p, &x0)?;
-        let (mut h, mut q) = (vec![0.0; n * self.head.hidden], vec![0.0; n * self.head.actions]);
+        let Pass { x0, stages, features, h, q } = self.pass(&layers, p, obs, n)?;
         let x = input(&features, self.precision);
-        self.head.forward(&layers.1, p, &x, &mut h, &mut q)?;
         let mut grads = NamedParams::new();
         let wanted = (frozen.head, frozen.conv_layers < 3);
         let df = self.head.backward(
