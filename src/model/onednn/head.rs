@@ -17,6 +17,12 @@ pub(super) struct Head {
 }
 
 impl Head {
+    /// `config`'s head on `features` encoder features.
+    pub fn new(config: &crate::model::QNetworkConfig, features: usize) -> Self {
+        let (hidden, actions, dueling) = (config.hidden, config.num_actions, config.dueling);
+        Head { features, hidden, actions, dueling }
+    }
+
     /// Q-values `q` (`[n, actions]`) and the hidden layer's output `h` (`[n, hidden]`, after
     /// its ReLU) of features `x`.
     pub fn forward(

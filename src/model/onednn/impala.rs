@@ -11,7 +11,7 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
 use super::head::{Head, flatten};
-use super::primitives::{Geometry, Layer, frames_nhwc, get, input, relu_mask};
+use super::primitives::{Geometry, Layer, frames_nhwc, get, input, per_batch, relu_mask};
 use super::{Onednn, Precision};
 use crate::env::{FRAME_SIDE, STACK};
 use crate::model::host::Frozen;
@@ -100,29 +100,20 @@ impl Net {
         Onednn::get()?;
         let c = config.channels;
         let [.., (_, g3)] = geometries(c);
-        let head = Head {
-            features: c[2] * g3.side_out * g3.side_out,
-            hidden: config.hidden,
-            actions: config.num_actions,
-            dueling: config.dueling,
-        };
+        let head = Head::new(config, c[2] * g3.side_out * g3.side_out);
         let net = Net { c, head, precision, layers: Mutex::new(HashMap::new()) };
         net.layers(1)?;
         Ok(net)
     }
 
     fn layers(&self, n: usize) -> Result<Arc<Layers>, String> {
-        let mut cache = self.layers.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some(l) = cache.get(&n) {
-            return Ok(l.clone());
-        }
-        let conv = |g| Layer::conv(g, n, self.precision);
-        let [s1, s2, s3] = geometries(self.c);
-        let stage = |(a, b)| Ok::<_, String>((conv(a)?, conv(b)?));
-        let fc = Layer::inner_product(n, self.head.features, self.head.hidden, self.precision)?;
-        let l = Arc::new(Layers([stage(s1)?, stage(s2)?, stage(s3)?], fc));
-        cache.insert(n, l.clone());
-        Ok(l)
+        per_batch(&self.layers, n, || {
+            let conv = |g| Layer::conv(g, n, self.precision);
+            let [s1, s2, s3] = geometries(self.c);
+            let stage = |(a, b)| Ok::<_, String>((conv(a)?, conv(b)?));
+            let fc = Layer::inner_product(n, self.head.features, self.head.hidden, self.precision)?;
+            Ok(Layers([stage(s1)?, stage(s2)?, stage(s3)?], fc))
+        })
     }
 
     /// The three stages' activations and the flattened features `relu(stage3)`.

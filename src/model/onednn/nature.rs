@@ -11,7 +11,9 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
 use super::head::{Head, flatten};
-use super::primitives::{Geometry, Input, Layer, bf16_into, frames_nhwc, get, input, relu_mask};
+use super::primitives::{
+    Geometry, Input, Layer, bf16_into, frames_nhwc, get, input, per_batch, relu_mask,
+};
 use super::{Onednn, Precision};
 use crate::env::{FRAME_SIDE, STACK};
 use crate::model::QNetworkConfig;
@@ -120,12 +122,7 @@ impl Net {
         Onednn::get()?;
         let c = config.channels;
         let [.., g3] = geometries(c);
-        let head = Head {
-            features: c[2] * g3.side_out * g3.side_out,
-            hidden: config.hidden,
-            actions: config.num_actions,
-            dueling: config.dueling,
-        };
+        let head = Head::new(config, c[2] * g3.side_out * g3.side_out);
         let net = Net {
             c,
             head,
@@ -138,18 +135,14 @@ impl Net {
     }
 
     fn layers(&self, n: usize) -> Result<Arc<Layers>, String> {
-        let mut cache = self.layers.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some(l) = cache.get(&n) {
-            return Ok(l.clone());
-        }
-        let [g1, g2, g3] = geometries(self.c);
-        let conv = |g| Ok::<_, String>((g, Layer::conv(g, n, self.precision)?));
-        let l = Arc::new(Layers(
-            [conv(g1)?, conv(g2)?, conv(g3)?],
-            Layer::inner_product(n, self.features(), self.head.hidden, self.precision)?,
-        ));
-        cache.insert(n, l.clone());
-        Ok(l)
+        per_batch(&self.layers, n, || {
+            let [g1, g2, g3] = geometries(self.c);
+            let conv = |g| Ok::<_, String>((g, Layer::conv(g, n, self.precision)?));
+            Ok(Layers(
+                [conv(g1)?, conv(g2)?, conv(g3)?],
+                Layer::inner_product(n, self.features(), self.head.hidden, self.precision)?,
+            ))
+        })
     }
 
     fn features(&self) -> usize {

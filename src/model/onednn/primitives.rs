@@ -4,7 +4,9 @@
 //! backward weights) for one batch size, weights passed in at each call in the parameters' own
 //! layout.
 
+use std::collections::HashMap;
 use std::ffi::c_void;
+use std::sync::{Arc, Mutex};
 
 use super::ffi::{self, Handle};
 use super::{Onednn, Precision, check};
@@ -513,6 +515,22 @@ impl Layer {
         exec(&self.from_diff_w, &[(ffi::ARG_SRC, &self.diff_w, dw.ptr()), to])?;
         Ok((w, db))
     }
+}
+
+/// The entry of `cache` for batch size `n`, built on first use: oneDNN compiles a kernel per
+/// batch size, so a network keeps one set of primitives for each.
+pub(super) fn per_batch<T>(
+    cache: &Mutex<HashMap<usize, Arc<T>>>,
+    n: usize,
+    build: impl FnOnce() -> Result<T, String>,
+) -> Result<Arc<T>, String> {
+    let mut cache = cache.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(l) = cache.get(&n) {
+        return Ok(l.clone());
+    }
+    let l = Arc::new(build()?);
+    cache.insert(n, l.clone());
+    Ok(l)
 }
 
 /// Stacked u8 frames `[n, 4, 84, 84]` as float `[n, 84, 84, 4]` (channels-last) in [0, 1].
