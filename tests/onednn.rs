@@ -137,6 +137,53 @@ fn bfloat16_gradients_are_the_host_learners_within_bfloat16_rounding() {
     check(impala, dqn, Precision::Bf16, 0, 0.08);
 }
 
+/// `q` equals `reference` within `tol` of the reference's largest magnitude.
+fn assert_close(q: &[f32], reference: &[f32], tol: f32, what: &str) {
+    let scale = reference.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    for (x, y) in q.iter().zip(reference) {
+        assert!((x - y).abs() <= tol * scale, "{what}: Q {x} vs {y}");
+    }
+}
+
+/// The oneDNN learner keeps its online weights reordered into oneDNN's layouts while they stay
+/// the same: after every update, and after weights are set from outside, its Q-values are
+/// those of its weights as they are now (the reference learner on a copy of them), on the
+/// Nature network and on IMPALA's, whose residual convolutions share one layer.
+#[test]
+fn kept_weight_layouts_follow_every_change_of_the_weights() {
+    use uga::model::EncoderKind;
+    let impala = QNetworkConfig::new()
+        .with_encoder(Some(EncoderKind::Impala))
+        .with_channels(EncoderKind::Impala.default_channels())
+        .with_hidden(64);
+    let dqn = DqnConfig { batch_size: 8, ..DqnConfig::preset(Preset::Paper) };
+    let device = uga::agent::device("flex").unwrap();
+    for net in [QNetworkConfig::new(), impala] {
+        let Some((mut reference, mut dnnl)) = agents(net.clone(), dqn.clone(), Precision::F32)
+        else {
+            return;
+        };
+        let heads = [GameHead::new(&ToyGame::Shoot.spec(), dnnl.num_actions()).unwrap()];
+        let (b, obs) = batch(8);
+        // Acting reorders the weights for this batch size and keeps them.
+        let mut before = dnnl.q_values(&obs);
+        for update in 1..=3 {
+            assert!(dnnl.update(b.clone(), &heads).loss.is_finite());
+            let q = dnnl.q_values(&obs);
+            reference.set_params(dnnl.online_params(), dnnl.target_params());
+            assert_close(&q, &reference.q_values(&obs), 1e-4, &format!("after update {update}"));
+            let moved = q.iter().zip(&before).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+            let scale = q.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            eprintln!("update {update} moved Q by {moved} of {scale}");
+            assert!(moved > 1e-2 * scale, "update {update} moved Q by only {moved} of {scale}");
+            before = q;
+        }
+        let other = Agent::with_learner(net, dqn.clone(), &device, 11, LearnerKind::Host);
+        dnnl.set_params(other.online_params(), other.target_params());
+        assert_close(&dnnl.q_values(&obs), &other.q_values(&obs), 1e-4, "after set_params");
+    }
+}
+
 /// Training on one learner and continuing on the other: a checkpoint holds weights by name,
 /// whoever computed them.
 #[test]

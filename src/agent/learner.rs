@@ -9,7 +9,7 @@ use burn::prelude::*;
 use super::config::TargetUpdate;
 use super::replay::Batch;
 use super::{Agent, GameHead, Networks};
-use crate::model::{Input, greedy, host, mask_bias, params};
+use crate::model::{Input, greedy, host, mask_bias, onednn, params};
 use crate::simd::multiversion;
 
 /// What one update measured.
@@ -88,6 +88,7 @@ impl Agent {
                 norm
             }
         };
+        self.online_changed();
         self.counters.updates += 1;
         self.follow_target();
         self.recent_losses.push(stats.loss);
@@ -199,7 +200,9 @@ impl Agent {
         let delta = self.dqn.huber_delta;
         let fail = |e: String| -> ! { panic!("oneDNN learner: {e}") };
         let forward = |p| net.forward(p, &batch.next_states, b).unwrap_or_else(|e| fail(e));
-        let qt = forward(target);
+        // The target changes every update (soft) and is read once: it keeps no version.
+        let qt = forward(onednn::Weights { params: target, version: None });
+        let online = onednn::Weights { params: online, version: Some(self.online_version) };
         let online_next = self.dqn.double_dqn.then(|| forward(online));
         let y = td_targets(&batch, &qt, online_next.as_deref(), masks, a);
         let grad = huber_grad(&batch, &y, delta);

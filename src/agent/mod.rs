@@ -273,6 +273,9 @@ pub struct Agent {
     /// The online network's convolutions in GEMM layout while its weights stay the same
     /// (acting between updates, evaluation); dropped whenever they change.
     online_conv: std::sync::Mutex<Option<host::ConvWeights>>,
+    /// The online weights' version for oneDNN, which keeps them reordered into its layouts
+    /// while it stays ([`onednn::Weights`]); a new one whenever they change.
+    online_version: u64,
     /// The oneDNN network when it computes the host-held weights' passes.
     onednn: Option<std::sync::Arc<onednn::Net>>,
 }
@@ -327,6 +330,7 @@ impl Agent {
             ewc_on_device: None,
             workspace: Default::default(),
             online_conv: Default::default(),
+            online_version: onednn::next_version(),
             onednn,
         }
     }
@@ -388,11 +392,18 @@ impl Agent {
         }
     }
 
+    /// Drops what was derived from the online weights (their GEMM arrangement, their oneDNN
+    /// version): call whenever they change.
+    fn online_changed(&mut self) {
+        *self.online_conv.get_mut().unwrap_or_else(|e| e.into_inner()) = None;
+        self.online_version = onednn::next_version();
+    }
+
     /// Replaces both networks' weights by path (the paths and shapes of this agent's own, as
     /// [`params::merge_matching`] makes them): kept as they are by the host learner, loaded
     /// into its modules by autodiff. Call [`Agent::freeze`] after.
     pub fn set_params(&mut self, online: NamedParams, target: NamedParams) {
-        *self.online_conv.get_mut().unwrap_or_else(|e| e.into_inner()) = None;
+        self.online_changed();
         self.nets = match self.nets {
             Networks::Host { .. } => Networks::Host { online, target },
             Networks::Modules { .. } => {
@@ -404,7 +415,7 @@ impl Agent {
 
     /// Replaces both networks (their shapes must be this agent's); call [`Agent::freeze`] after.
     pub fn set_networks(&mut self, online: QNetwork, target: QNetwork) {
-        *self.online_conv.get_mut().unwrap_or_else(|e| e.into_inner()) = None;
+        self.online_changed();
         self.nets = match self.nets {
             Networks::Modules { .. } => Networks::Modules { online, target: target.valid() },
             Networks::Host { .. } => Networks::Host {
@@ -463,7 +474,8 @@ impl Agent {
                 .expect("f32 Q-values"),
             Networks::Host { online, .. } if self.onednn.is_some() => {
                 let net = self.onednn.as_ref().expect("checked");
-                net.forward(online, obs, obs.len() / self.obs_bytes())
+                let w = onednn::Weights { params: online, version: Some(self.online_version) };
+                net.forward(w, obs, obs.len() / self.obs_bytes())
                     .unwrap_or_else(|e| panic!("oneDNN forward: {e}"))
             }
             Networks::Host { online, .. } => {

@@ -2,7 +2,7 @@
 //! inner product, its small output layer (and the dueling value stream) on the host.
 
 use super::Precision;
-use super::primitives::{Input, Layer, get, input, relu_mask};
+use super::primitives::{Input, Layer, Weights, input, relu_mask};
 use crate::model::host::{self, gemm as mm};
 use crate::model::params::{HostTensor, NamedParams};
 
@@ -28,18 +28,18 @@ impl Head {
     pub fn forward(
         &self,
         fc: &Layer,
-        p: &NamedParams,
+        p: Weights,
         x: &Input,
         h: &mut [f32],
         q: &mut [f32],
     ) -> Result<(), String> {
         let n = h.len() / self.hidden;
-        fc.forward(x, get(p, "head.fc.weight"), get(p, "head.fc.bias"), h)?;
+        fc.forward(x, p.weight("head.fc.weight"), p.get("head.fc.bias"), h)?;
         h.iter_mut().for_each(|v| *v = v.max(0.0));
-        mm(n, self.actions, self.hidden, q, h, false, get(p, "head.out.weight"), false);
-        host::add_bias(q, get(p, "head.out.bias"));
+        mm(n, self.actions, self.hidden, q, h, false, p.get("head.out.weight"), false);
+        host::add_bias(q, p.get("head.out.bias"));
         if self.dueling {
-            let (vw, vb) = (get(p, "head.value.weight"), get(p, "head.value.bias"));
+            let (vw, vb) = (p.get("head.value.weight"), p.get("head.value.bias"));
             host::dueling_combine(q, h, vw, vb, self.actions);
         }
         Ok(())
@@ -52,7 +52,7 @@ impl Head {
     pub fn backward(
         &self,
         fc: &Layer,
-        p: &NamedParams,
+        p: Weights,
         (x, h, q): (&Input, &[f32], &[f32]),
         loss_grad: impl Fn(usize, &[f32], &mut [f32]),
         precision: Precision,
@@ -71,9 +71,9 @@ impl Head {
             grads.insert(path.to_string(), HostTensor { shape, data });
         };
         let mut dh = vec![0.0f32; n * hd];
-        mm(n, hd, a, &mut dh, &da, false, get(p, "head.out.weight"), true);
+        mm(n, hd, a, &mut dh, &da, false, p.get("head.out.weight"), true);
         if self.dueling {
-            let vw = get(p, "head.value.weight");
+            let vw = p.get("head.value.weight");
             for (drow, &v) in dh.chunks_exact_mut(hd).zip(&dv) {
                 drow.iter_mut().zip(vw).for_each(|(d, &w)| *d += v * w);
             }
@@ -103,7 +103,7 @@ impl Head {
             return Ok(None);
         }
         let mut dx = vec![0.0f32; n * f];
-        fc.backward_data(&dh_in, get(p, "head.fc.weight"), &mut dx)?;
+        fc.backward_data(&dh_in, p.weight("head.fc.weight"), &mut dx)?;
         Ok(Some(dx))
     }
 }

@@ -11,7 +11,7 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
 use super::head::{Head, flatten};
-use super::primitives::{Geometry, Layer, frames_nhwc, get, input, per_batch, relu_mask};
+use super::primitives::{Geometry, Layer, Weights, frames_nhwc, input, per_batch, relu_mask};
 use super::{Onednn, Precision};
 use crate::env::{FRAME_SIDE, STACK};
 use crate::model::host::Frozen;
@@ -120,7 +120,7 @@ impl Net {
     fn encode(
         &self,
         layers: &Layers,
-        p: &NamedParams,
+        p: Weights,
         x0: &[f32],
     ) -> Result<(Vec<Stage>, Vec<f32>), String> {
         let geometry = geometries(self.c);
@@ -130,7 +130,7 @@ impl Net {
             let n = x.len() / (g.side_in * g.side_in * g.cin);
             let (w, b) = paths(s, None);
             let mut out = vec![0.0f32; n * g.side_in * g.side_in * g.cout];
-            conv.forward(&input(x, self.precision), get(p, &w), get(p, &b), &mut out)?;
+            conv.forward(&input(x, self.precision), p.weight(&w), p.get(&b), &mut out)?;
             let (pooled, arg) = max_pool(&out, g.side_in, gb.side_in, g.cout);
             let mut blocks: Vec<Block> = Vec::with_capacity(2);
             for k in 0..2 {
@@ -150,7 +150,7 @@ impl Net {
     fn residual(
         &self,
         conv: &Layer,
-        p: &NamedParams,
+        p: Weights,
         x: &[f32],
         s: usize,
         k: usize,
@@ -159,16 +159,16 @@ impl Net {
         let a = relu(x);
         let ((w1, b1), (w2, b2)) = (paths(s, Some((k, 0))), paths(s, Some((k, 1))));
         let mut h = vec![0.0f32; x.len()];
-        conv.forward(&input(&a, self.precision), get(p, &w1), get(p, &b1), &mut h)?;
+        conv.forward(&input(&a, self.precision), p.weight(&w1), p.get(&b1), &mut h)?;
         let r = relu(&h);
         let mut out = vec![0.0f32; x.len()];
-        conv.forward(&input(&r, self.precision), get(p, &w2), get(p, &b2), &mut out)?;
+        conv.forward(&input(&r, self.precision), p.weight(&w2), p.get(&b2), &mut out)?;
         out.iter_mut().zip(x).for_each(|(o, &x)| *o += x);
         Ok(Block { a, h, r, out })
     }
 
     /// The whole forward pass of `n` observations.
-    fn pass(&self, layers: &Layers, p: &NamedParams, obs: &[u8], n: usize) -> Result<Pass, String> {
+    fn pass(&self, layers: &Layers, p: Weights, obs: &[u8], n: usize) -> Result<Pass, String> {
         let mut x0 = vec![0.0f32; n * FRAME_SIDE * FRAME_SIDE * STACK];
         frames_nhwc(obs, &mut x0);
         let (stages, features) = self.encode(layers, p, &x0)?;
@@ -178,7 +178,7 @@ impl Net {
     }
 
     /// Q-values `[B, A]` of `batch` stacked u8 observations `[B, 4, 84, 84]`.
-    pub fn forward(&self, p: &NamedParams, obs: &[u8], batch: usize) -> Result<Vec<f32>, String> {
+    pub fn forward(&self, p: Weights, obs: &[u8], batch: usize) -> Result<Vec<f32>, String> {
         Ok(self.pass(&*self.layers(batch)?, p, obs, batch)?.q)
     }
 
@@ -187,7 +187,7 @@ impl Net {
     /// by path.
     pub fn forward_backward(
         &self,
-        p: &NamedParams,
+        p: Weights,
         obs: &[u8],
         n: usize,
         frozen: Frozen,
@@ -231,7 +231,7 @@ impl Net {
             grads.insert(b, HostTensor { shape: vec![g.cout], data: db });
             if s > frozen.conv_layers {
                 let mut dx = vec![0.0f32; x.len()];
-                conv.backward_data(&dconv_in, get(p, &w), &mut dx)?;
+                conv.backward_data(&dconv_in, p.weight(&w), &mut dx)?;
                 dy = dx;
             }
         }
@@ -243,7 +243,7 @@ impl Net {
     fn residual_backward(
         &self,
         conv: &Layer,
-        p: &NamedParams,
+        p: Weights,
         block: &Block,
         dout: Vec<f32>,
         (s, k): (usize, usize),
@@ -258,12 +258,12 @@ impl Net {
         let dout_in = input(&dout, self.precision);
         put((w2.clone(), b2), conv.backward_weights(&input(&block.r, self.precision), &dout_in)?);
         let mut dr = vec![0.0f32; dout.len()];
-        conv.backward_data(&dout_in, get(p, &w2), &mut dr)?;
+        conv.backward_data(&dout_in, p.weight(&w2), &mut dr)?;
         relu_mask(&mut dr, &block.h);
         let dr_in = input(&dr, self.precision);
         put((w1.clone(), b1), conv.backward_weights(&input(&block.a, self.precision), &dr_in)?);
         let mut da = vec![0.0f32; dout.len()];
-        conv.backward_data(&dr_in, get(p, &w1), &mut da)?;
+        conv.backward_data(&dr_in, p.weight(&w1), &mut da)?;
         // a = relu(x): x > 0 exactly where a > 0.
         relu_mask(&mut da, &block.a);
         let mut dx = dout;

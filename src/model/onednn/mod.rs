@@ -19,6 +19,8 @@ pub mod impala;
 pub mod nature;
 mod primitives;
 
+pub use primitives::{Weights, next_version};
+
 use std::path::PathBuf;
 use std::sync::{Mutex, OnceLock};
 
@@ -173,7 +175,7 @@ impl Net {
     }
 
     /// Q-values `[B, A]` of `batch` stacked u8 observations `[B, 4, 84, 84]`.
-    pub fn forward(&self, p: &NamedParams, obs: &[u8], batch: usize) -> Result<Vec<f32>, String> {
+    pub fn forward(&self, p: Weights, obs: &[u8], batch: usize) -> Result<Vec<f32>, String> {
         match self {
             Net::Nature(n) => n.forward(p, obs, batch),
             Net::Impala(n) => n.forward(p, obs, batch),
@@ -185,7 +187,7 @@ impl Net {
     /// [`crate::model::host::Net::forward_backward`] computes them.
     pub fn forward_backward(
         &self,
-        p: &NamedParams,
+        p: Weights,
         obs: &[u8],
         n: usize,
         frozen: Frozen,

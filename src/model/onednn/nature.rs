@@ -12,7 +12,7 @@ use std::sync::{Arc, Mutex};
 
 use super::head::{Head, flatten};
 use super::primitives::{
-    Geometry, Input, Layer, bf16_into, frames_nhwc, get, input, per_batch, relu_mask,
+    Geometry, Input, Layer, Weights, bf16_into, frames_nhwc, input, per_batch, relu_mask,
 };
 use super::{Onednn, Precision};
 use crate::env::{FRAME_SIDE, STACK};
@@ -159,12 +159,12 @@ impl Net {
         pool.entry(n).or_default().push(acts);
     }
 
-    fn forward_acts(&self, p: &NamedParams, obs: &[u8], n: usize) -> Result<Activations, String> {
+    fn forward_acts(&self, p: Weights, obs: &[u8], n: usize) -> Result<Activations, String> {
         let layers = self.layers(n)?;
         let mut acts = self.take(n);
         frames_nhwc(obs, &mut acts.x0);
         for (l, (_, conv)) in layers.0.iter().enumerate() {
-            let (w, bias) = (get(p, CONV_PATHS[l].0), get(p, CONV_PATHS[l].1));
+            let (w, bias) = (p.weight(CONV_PATHS[l].0), p.get(CONV_PATHS[l].1));
             let mut y = std::mem::take(&mut acts.h[l]);
             conv.forward(&acts.input(l, self.precision, true), w, bias, &mut y)?;
             y.iter_mut().for_each(|v| *v = v.max(0.0));
@@ -178,7 +178,7 @@ impl Net {
     }
 
     /// Q-values `[B, A]` of `batch` stacked u8 observations `[B, 4, 84, 84]`.
-    pub fn forward(&self, p: &NamedParams, obs: &[u8], batch: usize) -> Result<Vec<f32>, String> {
+    pub fn forward(&self, p: Weights, obs: &[u8], batch: usize) -> Result<Vec<f32>, String> {
         let acts = self.forward_acts(p, obs, batch)?;
         let q = acts.q.clone();
         self.give_back(batch, acts);
@@ -189,7 +189,7 @@ impl Net {
     /// `loss_grad` contract, the gradients of every parameter that is not frozen, by path.
     pub fn forward_backward(
         &self,
-        p: &NamedParams,
+        p: Weights,
         obs: &[u8],
         n: usize,
         frozen: Frozen,
@@ -227,7 +227,7 @@ impl Net {
                 put(CONV_PATHS[l].1, vec![g.cout], b);
                 if l > frozen.conv_layers {
                     let mut dx = vec![0.0f32; acts.h[l - 1].len()];
-                    conv.backward_data(&dy_in, get(p, CONV_PATHS[l].0), &mut dx)?;
+                    conv.backward_data(&dy_in, p.weight(CONV_PATHS[l].0), &mut dx)?;
                     dy = dx;
                 }
             }

@@ -2,10 +2,11 @@
 //! execution on the process's stream, 64-byte aligned buffers, bfloat16 conversion, and
 //! [`Layer`], a convolution's or inner product's three primitives (forward, backward data,
 //! backward weights) for one batch size, weights passed in at each call in the parameters' own
-//! layout.
+//! layout ([`Weights`]) and reordered into the primitives' once per version of them.
 
 use std::collections::HashMap;
 use std::ffi::c_void;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 use super::ffi::{self, Handle};
@@ -241,6 +242,56 @@ pub(super) struct Layer {
     from_diff_w: Prim,
     /// Floats in the weights and in the bias.
     sizes: (usize, usize),
+    /// The weights in `fwd_w`'s and `bwd_data_w`'s layouts by parameter path, with the
+    /// version they were reordered from ([`Weights::version`]).
+    reordered: [Mutex<HashMap<String, (u64, Buf)>>; 2],
+}
+
+/// A network's parameters by path as its layers read them, and the version that names these
+/// values while they stay the same ([`next_version`]): each layer reorders a weight into its
+/// primitives' layouts once per version and keeps it (acting between two updates, the
+/// update's passes), where `None` reorders at every call (weights that change each use).
+#[derive(Clone, Copy)]
+pub struct Weights<'a> {
+    pub params: &'a NamedParams,
+    pub version: Option<u64>,
+}
+
+/// A version no other parameters in this process had: take one whenever weights change.
+pub fn next_version() -> u64 {
+    static NEXT: AtomicU64 = AtomicU64::new(1);
+    NEXT.fetch_add(1, Ordering::Relaxed)
+}
+
+/// One weight of [`Weights`], with its path and version.
+#[derive(Clone, Copy)]
+pub(super) struct Weight<'a> {
+    path: &'a str,
+    data: &'a [f32],
+    version: Option<u64>,
+}
+
+impl<'a> Weights<'a> {
+    /// The values of `path`.
+    pub(super) fn get(&self, path: &str) -> &'a [f32] {
+        let t = self.params.get(path).unwrap_or_else(|| panic!("parameter {path} missing"));
+        &t.data
+    }
+
+    /// The weight at `path`, for a layer to reorder (or find reordered).
+    pub(super) fn weight<'b>(&self, path: &'b str) -> Weight<'b>
+    where
+        'a: 'b,
+    {
+        Weight { path, data: self.get(path), version: self.version }
+    }
+}
+
+/// Which of a layer's primitives reads the weights.
+#[derive(Clone, Copy)]
+enum Reader {
+    Forward,
+    BackwardData,
 }
 
 /// The descriptors a layer is built from: its activations and gradients as oneDNN reads them,
@@ -306,6 +357,7 @@ impl Layer {
             bwd_data_w,
             diff_w,
             sizes,
+            reordered: Default::default(),
         })
     }
 
@@ -445,50 +497,71 @@ impl Layer {
         }
     }
 
-    /// `w` (the parameters' layout) in the layout `to` reorders it into.
-    fn weights(&self, w: &[f32], to: &Prim, layout: &Md) -> Result<Buf, String> {
-        let mut out = Buf::new(size_of(layout));
-        let src = w.as_ptr() as *mut c_void;
-        exec(to, &[(ffi::ARG_SRC, &self.user_w, src), (ffi::ARG_DST, layout, out.ptr())])?;
-        Ok(out)
+    /// Runs `f` on `w` in the layout `reader` reads weights in: reordered from the parameters'
+    /// layout once per version of them and kept, or at this call for weights with no version.
+    fn with_weights<R>(
+        &self,
+        w: Weight,
+        reader: Reader,
+        f: impl FnOnce(*mut c_void) -> Result<R, String>,
+    ) -> Result<R, String> {
+        let (to, layout) = match reader {
+            Reader::Forward => (&self.to_fwd_w, &self.fwd_w),
+            Reader::BackwardData => (&self.to_bwd_data_w, &self.bwd_data_w),
+        };
+        let reorder = || {
+            let mut out = Buf::new(size_of(layout));
+            let src = w.data.as_ptr() as *mut c_void;
+            exec(to, &[(ffi::ARG_SRC, &self.user_w, src), (ffi::ARG_DST, layout, out.ptr())])?;
+            Ok::<_, String>(out)
+        };
+        let Some(version) = w.version else { return f(reorder()?.ptr()) };
+        let mut kept = self.reordered[reader as usize].lock().unwrap_or_else(|e| e.into_inner());
+        if kept.get(w.path).is_none_or(|(v, _)| *v != version) {
+            kept.insert(w.path.to_string(), (version, reorder()?));
+        }
+        let (_, buf) = kept.get_mut(w.path).expect("kept above");
+        f(buf.ptr())
     }
 
     /// `y = layer(x) + b`.
     pub(super) fn forward(
         &self,
         x: &Input,
-        w: &[f32],
+        w: Weight,
         b: &[f32],
         y: &mut [f32],
     ) -> Result<(), String> {
-        let mut wf = self.weights(w, &self.to_fwd_w, &self.fwd_w)?;
-        exec(
-            &self.fwd,
-            &[
-                (ffi::ARG_SRC, &self.src, x.ptr()),
-                (ffi::ARG_WEIGHTS, &self.fwd_w, wf.ptr()),
-                (ffi::ARG_BIAS, &self.bias, b.as_ptr() as *mut c_void),
-                (ffi::ARG_DST, &self.dst, y.as_mut_ptr().cast()),
-            ],
-        )
+        self.with_weights(w, Reader::Forward, |wf| {
+            exec(
+                &self.fwd,
+                &[
+                    (ffi::ARG_SRC, &self.src, x.ptr()),
+                    (ffi::ARG_WEIGHTS, &self.fwd_w, wf),
+                    (ffi::ARG_BIAS, &self.bias, b.as_ptr() as *mut c_void),
+                    (ffi::ARG_DST, &self.dst, y.as_mut_ptr().cast()),
+                ],
+            )
+        })
     }
 
     /// The input gradient `dx` (float32) of the output gradient `dy`.
     pub(super) fn backward_data(
         &self,
         dy: &Input,
-        w: &[f32],
+        w: Weight,
         dx: &mut [f32],
     ) -> Result<(), String> {
-        let mut wb = self.weights(w, &self.to_bwd_data_w, &self.bwd_data_w)?;
-        exec(
-            &self.bwd_data,
-            &[
-                (ffi::ARG_DIFF_DST, &self.diff_dst, dy.ptr()),
-                (ffi::ARG_WEIGHTS, &self.bwd_data_w, wb.ptr()),
-                (ffi::ARG_DIFF_SRC, &self.diff_src, dx.as_mut_ptr().cast()),
-            ],
-        )
+        self.with_weights(w, Reader::BackwardData, |wb| {
+            exec(
+                &self.bwd_data,
+                &[
+                    (ffi::ARG_DIFF_DST, &self.diff_dst, dy.ptr()),
+                    (ffi::ARG_WEIGHTS, &self.bwd_data_w, wb),
+                    (ffi::ARG_DIFF_SRC, &self.diff_src, dx.as_mut_ptr().cast()),
+                ],
+            )
+        })
     }
 
     /// Weight (the parameters' layout) and bias gradients from input `x` and output gradient
@@ -543,10 +616,6 @@ pub(super) fn frames_nhwc(obs: &[u8], x: &mut [f32]) {
             }
         }
     }
-}
-
-pub(super) fn get<'a>(p: &'a NamedParams, path: &str) -> &'a [f32] {
-    &p.get(path).unwrap_or_else(|| panic!("parameter {path} missing")).data
 }
 
 pub(super) fn relu_mask(dh: &mut [f32], h: &[f32]) {
