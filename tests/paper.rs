@@ -71,6 +71,11 @@ fn the_paper_study_runs_end_to_end_into_its_results_tables() {
             ("assault_finetune", "assault"),
         ]
     );
+    // The paper's measure beside ours: at this scale no stage reaches episode 100 on every
+    // seed, so the key may hold no estimate, but every row carries it.
+    for r in json["scratch"].as_array().unwrap().iter().chain(transfer) {
+        assert!(r.get("train_return_ep100").is_some(), "{r}");
+    }
     for r in transfer {
         for key in ["final_transfer", "final_scratch", "final_gain"] {
             assert_eq!(n(&r[key]), SEEDS, "{key} over every seed: {r}");

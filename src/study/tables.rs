@@ -9,7 +9,7 @@ use serde::Serialize;
 use super::{Arm, Run};
 use crate::Result;
 use crate::curriculum::Source;
-use crate::evaluation::stats::{Aggregate, interval};
+use crate::evaluation::stats::{Aggregate, interval, moving_average};
 use crate::reporting::{across_seeds, against_scratch, plot};
 
 /// Bootstrap resamples of every interval (as the seed groups' reports draw them).
@@ -54,6 +54,29 @@ pub(crate) struct ScratchRow {
     pub final_score: Option<Estimate>,
     pub random: Option<f64>,
     pub human_normalized: Option<Estimate>,
+    /// The training return's moving average at the stage's episode [`PAPER_EPISODE`].
+    pub train_return_ep100: Option<Estimate>,
+}
+
+/// The episode the paper's tables first report a training return at (the moving average of
+/// its last 100 episodes), and the one the study's tables report too, beside it.
+const PAPER_EPISODE: usize = 100;
+
+/// The moving average (100) of a stage's training returns at its episode `episode`; None if
+/// the stage ended before it.
+fn return_at_episode(c: &crate::reporting::Curve, episode: usize) -> Option<f64> {
+    moving_average(&c.returns, 100).get(episode.checked_sub(1)?).copied()
+}
+
+/// [`return_at_episode`] at [`PAPER_EPISODE`] of `stage`'s `label` curve in every run that has it.
+fn returns_at_paper_episode(arm: &Arm, stage: &str, label: &str) -> Option<Estimate> {
+    let values: Vec<f64> = arm
+        .runs
+        .iter()
+        .filter_map(|r| r.curves.iter().find(|c| c.stage == stage && c.game == label))
+        .filter_map(|c| return_at_episode(c, PAPER_EPISODE))
+        .collect();
+    Estimate::of(&values)
 }
 
 #[derive(Debug, Serialize)]
@@ -72,6 +95,8 @@ pub(crate) struct TransferRow {
     pub final_scratch: Option<Estimate>,
     /// Transfer minus scratch, seed by seed.
     pub final_gain: Option<Estimate>,
+    /// The transfer stage's training return's moving average at its episode [`PAPER_EPISODE`].
+    pub train_return_ep100: Option<Estimate>,
     /// What the source cost: its budget and mean wall-clock seconds (the stage's own).
     pub pretraining: String,
     pub pretraining_s: f64,
@@ -127,11 +152,11 @@ impl Results {
             "# Results of the study in {}\n\nEvery figure: the mean over seeds [95% stratified-bootstrap interval, 10,000 resamples] (n = seeds). Scores are greedy evaluations (the runs' `eval_epsilon`) when a stage ended, episodes cut at `eval_max_frames`.\n",
             dir.display()
         );
-        md.push_str("\n## Scratch baselines\n\n| sweep / stage | game | budget | final score | random play | human-normalized | n |\n|---|---|---|---|---|---|---|\n");
+        md.push_str(SCRATCH_HEAD);
         for r in &self.scratch {
             let _ = writeln!(
                 md,
-                "| {} / {} | {} | {} | {} | {} | {} | {} |",
+                "| {} / {} | {} | {} | {} | {} | {} | {} | {} |",
                 r.arm,
                 r.stage,
                 r.game,
@@ -139,6 +164,7 @@ impl Results {
                 Estimate::text(r.final_score, 1),
                 r.random.map_or("-".into(), |v| format!("{v:.1}")),
                 Estimate::text(r.human_normalized, 3),
+                Estimate::text(r.train_return_ep100, 1),
                 r.final_score.map_or(0, |e| e.n)
             );
         }
@@ -146,7 +172,7 @@ impl Results {
         for r in &self.transfer {
             let _ = writeln!(
                 md,
-                "| {} / {} | {} | {}: {} | {} | {} | {} | {} | {} | {} | {} | {} ({:.0} s) | {} |",
+                "| {} / {} | {} | {}: {} | {} | {} | {} | {} | {} | {} | {} | {} | {} ({:.0} s) | {} |",
                 r.arm,
                 r.stage,
                 r.game,
@@ -159,6 +185,7 @@ impl Results {
                 Estimate::text(r.final_transfer, 1),
                 Estimate::text(r.final_scratch, 1),
                 Estimate::text(r.final_gain, 1),
+                Estimate::text(r.train_return_ep100, 1),
                 r.pretraining,
                 r.pretraining_s,
                 r.final_gain.map_or(0, |e| e.n)
@@ -195,7 +222,9 @@ impl Results {
     }
 }
 
-const TRANSFER_HEAD: &str = "\n## Transfer against scratch at equal steps\n\nEach transfer stage against the scratch stage of its game in the same run (same seed, same budget), on their training curves as `uga report` computes them (Taylor and Stone 2009): both cut to their common number of episodes; jumpstart and the final gain over windows of a quarter of that (at most 100 episodes); total-reward ratio, transfer's area over scratch's; time-to-threshold speed-up, episodes scratch needs to reach its own final moving average over those transfer needs (over the seeds where both reach it). Final scores are greedy evaluations when each stage ended; the gain is transfer minus scratch, seed by seed. Pretraining: what the source stage cost (its budget and mean wall-clock), which a transfer costs on top of its own.\n\n| sweep / stage | game | from | baseline | jumpstart | total-reward ratio | time-to-threshold speed-up | final score | scratch's final score | final gain | pretraining | n |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+const SCRATCH_HEAD: &str = "\n## Scratch baselines\n\nTraining return at episode 100: the moving average of the stage's last 100 training episodes' raw returns at its 100th (epsilon-greedy as it trained), the measure of the paper's tables; - where a stage ended before it.\n\n| sweep / stage | game | budget | final score | random play | human-normalized | training return at episode 100 | n |\n|---|---|---|---|---|---|---|---|\n";
+
+const TRANSFER_HEAD: &str = "\n## Transfer against scratch at equal steps\n\nEach transfer stage against the scratch stage of its game in the same run (same seed, same budget), on their training curves as `uga report` computes them (Taylor and Stone 2009): both cut to their common number of episodes; jumpstart and the final gain over windows of a quarter of that (at most 100 episodes); total-reward ratio, transfer's area over scratch's; time-to-threshold speed-up, episodes scratch needs to reach its own final moving average over those transfer needs (over the seeds where both reach it). Final scores are greedy evaluations when each stage ended; the gain is transfer minus scratch, seed by seed. Training return at episode 100: the transfer stage's, as in the scratch table. Pretraining: what the source stage cost (its budget and mean wall-clock), which a transfer costs on top of its own.\n\n| sweep / stage | game | from | baseline | jumpstart | total-reward ratio | time-to-threshold speed-up | final score | scratch's final score | final gain | training return at episode 100 | pretraining | n |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
 
 fn speedup_text(r: &TransferRow) -> String {
     let n = r.final_gain.map_or(0, |e| e.n);
@@ -252,6 +281,7 @@ fn scratch_rows(arm: &Arm) -> Vec<ScratchRow> {
                 .iter()
                 .filter_map(|s| crate::evaluation::human_normalized(&id, *s))
                 .collect();
+            let train_return_ep100 = returns_at_paper_episode(arm, &st.name, &label);
             rows.push(ScratchRow {
                 arm: arm.name.clone(),
                 stage: st.name.clone(),
@@ -260,6 +290,7 @@ fn scratch_rows(arm: &Arm) -> Vec<ScratchRow> {
                 final_score: Estimate::of(&finals),
                 random: crate::evaluation::baseline(&id).map(|(r, _)| r),
                 human_normalized: Estimate::of(&normalized),
+                train_return_ep100,
             });
         }
     }
@@ -333,6 +364,7 @@ fn transfer_row(
         final_transfer: Estimate::of(&fin),
         final_scratch: Estimate::of(&fin_s),
         final_gain: Estimate::of(&gain),
+        train_return_ep100: returns_at_paper_episode(arm, stage, label),
         pretraining: source.map_or("-".into(), |k| plan.stages[k].budget_text()),
         pretraining_s,
         figure,
@@ -425,5 +457,35 @@ fn cost_row(arm: &Arm) -> CostRow {
         missing: arm.missing,
         agent_steps: Estimate::of(&steps),
         wall_s: Estimate::of(&wall),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::return_at_episode;
+    use crate::reporting::Curve;
+
+    fn curve(returns: Vec<f64>) -> Curve {
+        Curve {
+            run: "r".into(),
+            stage: "s".into(),
+            game: "g".into(),
+            name: "g".into(),
+            scratch: true,
+            lengths: vec![1.0; returns.len()],
+            losses: vec![0.0; returns.len()],
+            returns,
+        }
+    }
+
+    #[test]
+    fn the_return_at_an_episode_is_the_moving_average_of_the_100_before_it() {
+        // Episodes 1..=150 return 1, 2, ..., 150: at episode 100 the mean of 1..=100, at 150
+        // the mean of 51..=150.
+        let c = curve((1..=150).map(f64::from).collect());
+        assert_eq!(return_at_episode(&c, 100), Some(50.5));
+        assert_eq!(return_at_episode(&c, 150), Some(100.5));
+        assert_eq!(return_at_episode(&c, 151), None, "the stage ended before it");
+        assert_eq!(return_at_episode(&c, 0), None);
     }
 }
