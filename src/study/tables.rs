@@ -95,6 +95,9 @@ pub(crate) struct TransferRow {
     pub final_scratch: Option<Estimate>,
     /// Transfer minus scratch, seed by seed.
     pub final_gain: Option<Estimate>,
+    /// Seeds whose two stages both ended with a training curve: what the curve metrics are
+    /// over.
+    pub curve_seeds: usize,
     /// The transfer stage's training return's moving average at its episode [`PAPER_EPISODE`].
     pub train_return_ep100: Option<Estimate>,
     /// What the source cost: its budget and mean wall-clock seconds (the stage's own).
@@ -227,8 +230,9 @@ const SCRATCH_HEAD: &str = "\n## Scratch baselines\n\nTraining return at episode
 const TRANSFER_HEAD: &str = "\n## Transfer against scratch at equal steps\n\nEach transfer stage against the scratch stage of its game in the same run (same seed, same budget), on their training curves as `uga report` computes them (Taylor and Stone 2009): both cut to their common number of episodes; jumpstart and the final gain over windows of a quarter of that (at most 100 episodes); total-reward ratio, transfer's area over scratch's; time-to-threshold speed-up, episodes scratch needs to reach its own final moving average over those transfer needs (over the seeds where both reach it). Final scores are greedy evaluations when each stage ended; the gain is transfer minus scratch, seed by seed. Training return at episode 100: the transfer stage's, as in the scratch table. Pretraining: what the source stage cost (its budget and mean wall-clock), which a transfer costs on top of its own.\n\n| sweep / stage | game | from | baseline | jumpstart | total-reward ratio | time-to-threshold speed-up | final score | scratch's final score | final gain | training return at episode 100 | pretraining | n |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
 
 fn speedup_text(r: &TransferRow) -> String {
-    let n = r.final_gain.map_or(0, |e| e.n);
+    let n = r.curve_seeds;
     match r.speedup {
+        None if n == 0 => "-".into(),
         None => "never both reached".into(),
         Some(e) => format!("{}x ({} of {n} seeds)", Estimate::text(Some(e), 2), e.n),
     }
@@ -325,6 +329,12 @@ fn transfer_row(
         (vec![], vec![], vec![], vec![], vec![], vec![]);
     let mut pairs = Vec::new();
     for run in &arm.runs {
+        let (a, b) = (stage_end_score(run, i, label), stage_end_score(run, j, label));
+        fin.extend(a);
+        fin_s.extend(b);
+        let (Some(a), Some(b)) = (a, b) else { continue };
+        gain.push(a - b);
+        // Curves only of stages that ended: a stage still training is no curve yet.
         let find = |s: &String| run.curves.iter().find(|c| c.stage == *s && c.game == label);
         if let (Some(t), Some(s)) = (find(stage), find(scratch)) {
             let m = against_scratch(t, s);
@@ -332,12 +342,6 @@ fn transfer_row(
             area.push(m.total_reward_ratio);
             speed.extend(m.time_to_threshold_speedup);
             pairs.push((t, s));
-        }
-        let (a, b) = (stage_end_score(run, i, label), stage_end_score(run, j, label));
-        fin.extend(a);
-        fin_s.extend(b);
-        if let (Some(a), Some(b)) = (a, b) {
-            gain.push(a - b);
         }
     }
     let plan = &arm.runs[0].plan;
@@ -364,6 +368,7 @@ fn transfer_row(
         final_transfer: Estimate::of(&fin),
         final_scratch: Estimate::of(&fin_s),
         final_gain: Estimate::of(&gain),
+        curve_seeds: pairs.len(),
         train_return_ep100: returns_at_paper_episode(arm, stage, label),
         pretraining: source.map_or("-".into(), |k| plan.stages[k].budget_text()),
         pretraining_s,
