@@ -11,7 +11,8 @@
 # target game, at Nature DQN's update rate (a batch of 32 every 4 agent steps) on the paper's
 # other settings. STEPS = paper runs the files as they are instead: the paper's episode budgets
 # and update rate (a batch of 128 every agent step), cluster work. Running the same command
-# again continues where it stopped.
+# again continues where it stopped (a study begun without save_replay: `uga sweep resume` each
+# sweep, or this script of before 2026-12-17).
 #
 # Usage: bench/paper/run.sh OUT STEPS|paper [--seeds 0-2] [--launcher slurm] [--uga BINARY] [--quick]
 #                          [-- UGA_SWEEP_FLAGS...]
@@ -40,7 +41,9 @@ done
     { echo "STEPS is a positive whole number or 'paper', not '$steps'" >&2; exit 2; }
 [[ $launcher == local || $launcher == slurm ]] || { echo "--launcher is local or slurm, not '$launcher'" >&2; exit 2; }
 mkdir -p "$out"
-common=(--seeds "$seeds" "${quick[@]}" "${extra[@]}")
+# A stopped run (Slurm's time limit, preemption, Ctrl-C) resumes with its replay memory, not an
+# empty one: a resume then changes nothing the memory holds (about 70 MB a game per checkpoint).
+common=(--seeds "$seeds" --set save_replay=true "${quick[@]}" "${extra[@]}")
 budget=()
 if [[ $steps != paper ]]; then
     common+=(--set agent.batch_size=32 --set agent.update_every=4)
