@@ -66,6 +66,15 @@ fn compare(a: &BTreeMap<String, Vec<f32>>, b: &BTreeMap<String, Vec<f32>>) -> Ve
         .collect()
 }
 
+/// IMPALA's residual encoder at its default channels, with a small head.
+fn impala() -> QNetworkConfig {
+    use uga::model::EncoderKind;
+    QNetworkConfig::new()
+        .with_encoder(Some(EncoderKind::Impala))
+        .with_channels(EncoderKind::Impala.default_channels())
+        .with_hidden(64)
+}
+
 fn check(net: QNetworkConfig, dqn: DqnConfig, precision: Precision, freeze: usize, tol: f32) {
     let Some((mut host, mut dnnl)) = agents(net, dqn.clone(), precision) else { return };
     host.freeze(freeze, false);
@@ -111,11 +120,7 @@ fn float32_q_values_and_gradients_equal_the_host_learners() {
 /// poolings, residual sums and padded convolutions, a stage frozen or none.
 #[test]
 fn impala_q_values_and_gradients_equal_burns_autodiff() {
-    use uga::model::EncoderKind;
-    let net = QNetworkConfig::new()
-        .with_encoder(Some(EncoderKind::Impala))
-        .with_channels(EncoderKind::Impala.default_channels())
-        .with_hidden(64);
+    let net = impala();
     let dqn = DqnConfig { batch_size: 5, double_dqn: true, ..DqnConfig::preset(Preset::Nature) };
     check(net.clone(), dqn.clone(), Precision::F32, 0, 2e-4);
     check(net.with_dueling(true), dqn, Precision::F32, 1, 2e-4);
@@ -130,11 +135,7 @@ fn bfloat16_gradients_are_the_host_learners_within_bfloat16_rounding() {
     let dqn = DqnConfig { batch_size: 32, ..DqnConfig::preset(Preset::Nature) };
     check(QNetworkConfig::new(), dqn.clone(), Precision::Bf16, 0, 0.08);
     // IMPALA's fifteen convolutions against autodiff's float32 (skipped without bfloat16).
-    let impala = QNetworkConfig::new()
-        .with_encoder(Some(uga::model::EncoderKind::Impala))
-        .with_channels(uga::model::EncoderKind::Impala.default_channels())
-        .with_hidden(64);
-    check(impala, dqn, Precision::Bf16, 0, 0.08);
+    check(impala(), dqn, Precision::Bf16, 0, 0.08);
 }
 
 /// `q` equals `reference` within `tol` of the reference's largest magnitude.
@@ -151,14 +152,9 @@ fn assert_close(q: &[f32], reference: &[f32], tol: f32, what: &str) {
 /// Nature network and on IMPALA's, whose residual convolutions share one layer.
 #[test]
 fn kept_weight_layouts_follow_every_change_of_the_weights() {
-    use uga::model::EncoderKind;
-    let impala = QNetworkConfig::new()
-        .with_encoder(Some(EncoderKind::Impala))
-        .with_channels(EncoderKind::Impala.default_channels())
-        .with_hidden(64);
     let dqn = DqnConfig { batch_size: 8, ..DqnConfig::preset(Preset::Paper) };
     let device = uga::agent::device("flex").unwrap();
-    for net in [QNetworkConfig::new(), impala] {
+    for net in [QNetworkConfig::new(), impala()] {
         let Some((mut reference, mut dnnl)) = agents(net.clone(), dqn.clone(), Precision::F32)
         else {
             return;
