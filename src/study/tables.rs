@@ -73,10 +73,15 @@ fn returns_at_paper_episode(arm: &Arm, stage: &str, label: &str) -> Option<Estim
     let values: Vec<f64> = arm
         .runs
         .iter()
-        .filter_map(|r| r.curves.iter().find(|c| c.stage == stage && c.game == label))
+        .filter_map(|r| curve_of(r, stage, label))
         .filter_map(|c| return_at_episode(c, PAPER_EPISODE))
         .collect();
     Estimate::of(&values)
+}
+
+/// `run`'s training curve of `label` in `stage`.
+fn curve_of<'r>(run: &'r Run, stage: &str, label: &str) -> Option<&'r crate::reporting::Curve> {
+    run.curves.iter().find(|c| c.stage == stage && c.game == label)
 }
 
 #[derive(Debug, Serialize)]
@@ -335,8 +340,7 @@ fn transfer_row(
         let (Some(a), Some(b)) = (a, b) else { continue };
         gain.push(a - b);
         // Curves only of stages that ended: a stage still training is no curve yet.
-        let find = |s: &String| run.curves.iter().find(|c| c.stage == *s && c.game == label);
-        if let (Some(t), Some(s)) = (find(stage), find(scratch)) {
+        if let (Some(t), Some(s)) = (curve_of(run, stage, label), curve_of(run, scratch, label)) {
             let m = against_scratch(t, s);
             jump.push(m.jumpstart);
             area.push(m.total_reward_ratio);

@@ -243,9 +243,12 @@ pub(super) struct Layer {
     /// Floats in the weights and in the bias.
     sizes: (usize, usize),
     /// The weights in `fwd_w`'s and `bwd_data_w`'s layouts by parameter path, with the
-    /// version they were reordered from ([`Weights::version`]).
-    reordered: [Mutex<HashMap<String, (u64, Buf)>>; 2],
+    /// version they were reordered from ([`Weights::version`]; None while being rewritten).
+    reordered: [Mutex<Kept>; 2],
 }
+
+/// Weights kept in one primitive's layout: by path, the version each holds and its buffer.
+type Kept = HashMap<String, (Option<u64>, Buf)>;
 
 /// A network's parameters by path as its layers read them, and the version that names these
 /// values while they stay the same ([`next_version`]): each layer reorders a weight into its
@@ -509,18 +512,26 @@ impl Layer {
             Reader::Forward => (&self.to_fwd_w, &self.fwd_w),
             Reader::BackwardData => (&self.to_bwd_data_w, &self.bwd_data_w),
         };
-        let reorder = || {
-            let mut out = Buf::new(size_of(layout));
-            let src = w.data.as_ptr() as *mut c_void;
-            exec(to, &[(ffi::ARG_SRC, &self.user_w, src), (ffi::ARG_DST, layout, out.ptr())])?;
-            Ok::<_, String>(out)
+        let src = w.data.as_ptr() as *mut c_void;
+        let reorder = |out: &mut Buf| {
+            exec(to, &[(ffi::ARG_SRC, &self.user_w, src), (ffi::ARG_DST, layout, out.ptr())])
         };
-        let Some(version) = w.version else { return f(reorder()?.ptr()) };
+        let Some(version) = w.version else {
+            let mut out = Buf::new(size_of(layout));
+            reorder(&mut out)?;
+            return f(out.ptr());
+        };
         let mut kept = self.reordered[reader as usize].lock().unwrap_or_else(|e| e.into_inner());
-        if kept.get(w.path).is_none_or(|(v, _)| *v != version) {
-            kept.insert(w.path.to_string(), (version, reorder()?));
+        if !kept.contains_key(w.path) {
+            kept.insert(w.path.to_string(), (None, Buf::new(size_of(layout))));
         }
-        let (_, buf) = kept.get_mut(w.path).expect("kept above");
+        // A new version is reordered into the buffer the last one had: no allocation per update.
+        let (kept_version, buf) = kept.get_mut(w.path).expect("inserted above");
+        if *kept_version != Some(version) {
+            *kept_version = None;
+            reorder(buf)?;
+            *kept_version = Some(version);
+        }
         f(buf.ptr())
     }
 
