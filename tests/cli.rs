@@ -15,7 +15,9 @@ fn curriculum() -> String {
         .top("eval_episodes", "2")
         .agent("learning_starts", "100")
         .agent("update_every", "16")
-        .env("max_episode_frames", "4000")
+        // ToyCatch and ToyDodge end within 1,000 frames; ToyShoot only when its shots are
+        // fired, at the cap for an agent that rarely fires (most of this test's time at 4,000).
+        .env("max_episode_frames", "1200")
         .stage("source", &["ToyCatch", "ToyDodge"], "steps = 1600")
         .stage("shoot", &["ToyShoot"], "episodes = 2")
         .tables("init = { from = \"previous\", encoder = \"load+freeze\", head = \"fresh\" }\n")
