@@ -242,13 +242,19 @@ pub(super) struct Layer {
     from_diff_w: Prim,
     /// Floats in the weights and in the bias.
     sizes: (usize, usize),
-    /// The weights in `fwd_w`'s and `bwd_data_w`'s layouts by parameter path, with the
-    /// version they were reordered from ([`Weights::version`]; None while being rewritten).
-    reordered: [Mutex<Kept>; 2],
+    /// The weights in `fwd_w`'s and `bwd_data_w`'s layouts by parameter path ([`Kept`]).
+    reordered: [Mutex<HashMap<String, Kept>>; 2],
 }
 
-/// Weights kept in one primitive's layout: by path, the version each holds and its buffer.
-type Kept = HashMap<String, (Option<u64>, Buf)>;
+/// One weight's buffers in one primitive's layout: the one kept across calls with the version
+/// it holds (None while being rewritten), and the one that weights without a version (the
+/// target network's) are reordered into at every read. Allocated at first use, then reused.
+#[derive(Default)]
+struct Kept {
+    version: Option<u64>,
+    versioned: Option<Buf>,
+    unversioned: Option<Buf>,
+}
 
 /// A network's parameters by path as its layers read them, and the version that names these
 /// values while they stay the same ([`next_version`]): each layer reorders a weight into its
@@ -501,7 +507,8 @@ impl Layer {
     }
 
     /// Runs `f` on `w` in the layout `reader` reads weights in: reordered from the parameters'
-    /// layout once per version of them and kept, or at this call for weights with no version.
+    /// layout once per version of them and kept, or at this call for weights with no version
+    /// (into a buffer of their own, so the online network's kept weights stay).
     fn with_weights<R>(
         &self,
         w: Weight,
@@ -516,21 +523,23 @@ impl Layer {
         let reorder = |out: &mut Buf| {
             exec(to, &[(ffi::ARG_SRC, &self.user_w, src), (ffi::ARG_DST, layout, out.ptr())])
         };
-        let Some(version) = w.version else {
-            let mut out = Buf::new(size_of(layout));
-            reorder(&mut out)?;
-            return f(out.ptr());
-        };
         let mut kept = self.reordered[reader as usize].lock().unwrap_or_else(|e| e.into_inner());
         if !kept.contains_key(w.path) {
-            kept.insert(w.path.to_string(), (None, Buf::new(size_of(layout))));
+            kept.insert(w.path.to_string(), Kept::default());
         }
-        // A new version is reordered into the buffer the last one had: no allocation per update.
-        let (kept_version, buf) = kept.get_mut(w.path).expect("inserted above");
-        if *kept_version != Some(version) {
-            *kept_version = None;
+        let slot = kept.get_mut(w.path).expect("inserted above");
+        let new = || Buf::new(size_of(layout));
+        let Some(version) = w.version else {
+            let buf = slot.unversioned.get_or_insert_with(new);
             reorder(buf)?;
-            *kept_version = Some(version);
+            return f(buf.ptr());
+        };
+        // A new version is reordered into the buffer the last one had: no allocation per update.
+        let buf = slot.versioned.get_or_insert_with(new);
+        if slot.version != Some(version) {
+            slot.version = None;
+            reorder(buf)?;
+            slot.version = Some(version);
         }
         f(buf.ptr())
     }
