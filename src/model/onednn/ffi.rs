@@ -28,15 +28,18 @@ pub const TAG_ACDB: c_int = 22; // nhwc
 // dnnl_prop_kind_t, dnnl_alg_kind_t
 pub const FORWARD_TRAINING: c_int = 64;
 pub const CONVOLUTION_DIRECT: c_int = 1;
+pub const POOLING_MAX: c_int = 0x1ff;
 
 // dnnl_query_t
 pub const QUERY_IMPL_INFO_STR: c_int = 8;
 pub const QUERY_WEIGHTS_MD: c_int = 131;
 pub const QUERY_DIFF_WEIGHTS_MD: c_int = 132;
+pub const QUERY_WORKSPACE_MD: c_int = 135;
 
 // DNNL_ARG_*
 pub const ARG_SRC: c_int = 1;
 pub const ARG_DST: c_int = 17;
+pub const ARG_WORKSPACE: c_int = 64;
 pub const ARG_WEIGHTS: c_int = 33;
 pub const ARG_BIAS: c_int = 41;
 pub const ARG_DIFF_SRC: c_int = 129;
@@ -152,6 +155,36 @@ pub struct Api {
         Handle,
         Handle,
     ) -> Status,
+    #[allow(clippy::type_complexity)]
+    pub pooling_forward_primitive_desc_create: unsafe extern "C" fn(
+        *mut Handle,
+        Handle,
+        c_int,
+        c_int,
+        Handle,
+        Handle,
+        *const i64,
+        *const i64,
+        *const i64,
+        *const i64,
+        *const i64,
+        Handle,
+    ) -> Status,
+    #[allow(clippy::type_complexity)]
+    pub pooling_backward_primitive_desc_create: unsafe extern "C" fn(
+        *mut Handle,
+        Handle,
+        c_int,
+        Handle,
+        Handle,
+        *const i64,
+        *const i64,
+        *const i64,
+        *const i64,
+        *const i64,
+        Handle,
+        Handle,
+    ) -> Status,
     pub reorder_primitive_desc_create:
         unsafe extern "C" fn(*mut Handle, Handle, Handle, Handle, Handle, Handle) -> Status,
     pub primitive_desc_query_md: unsafe extern "C" fn(Handle, c_int, c_int) -> Handle,
@@ -211,6 +244,8 @@ impl Api {
             inner_product_backward_weights_primitive_desc_create: sym!(
                 "inner_product_backward_weights_primitive_desc_create"
             ),
+            pooling_forward_primitive_desc_create: sym!("pooling_forward_primitive_desc_create"),
+            pooling_backward_primitive_desc_create: sym!("pooling_backward_primitive_desc_create"),
             reorder_primitive_desc_create: sym!("reorder_primitive_desc_create"),
             primitive_desc_query_md: sym!("primitive_desc_query_md"),
             primitive_desc_query: sym!("primitive_desc_query"),

@@ -1,8 +1,9 @@
 //! IMPALA's residual encoder on oneDNN (the network of [`crate::model::ImpalaEncoder`]): its
 //! fifteen 3x3 convolutions forward, backward-data and backward-weights as oneDNN primitives
-//! (float32, or bfloat16 inputs with float32 accumulation), activations channels-last in
-//! float32 between them; the max-poolings, ReLUs and residual sums on the host (elementwise,
-//! a few percent of the arithmetic); the head as the Nature network's ([`super::head`]).
+//! (float32, or bfloat16 inputs with float32 accumulation) and its three max-poolings
+//! ([`super::pooling`]), activations channels-last in float32 between them; the ReLUs and
+//! residual sums on the host (elementwise); the head as the Nature network's
+//! ([`super::head`]).
 //! A stage's four residual convolutions share one set of primitives: they have one geometry,
 //! and the weights come in at each call. Burn's autodiff computes the same network, and
 //! tests/onednn.rs holds the two equal.
@@ -11,6 +12,7 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
 use super::head::{Head, flatten};
+use super::pooling::{MaxPool, Workspace};
 use super::primitives::{Geometry, Layer, Weights, frames_nhwc, input, per_batch, relu_mask};
 use super::{Onednn, Precision};
 use crate::env::{FRAME_SIDE, STACK};
@@ -24,17 +26,21 @@ pub fn supports(config: &QNetworkConfig) -> bool {
 }
 
 /// A stage's two geometries: its first convolution at the stage's input size, and its residual
-/// blocks' at the pooled size (max-pool 3x3, stride 2, padding 1: 84 -> 42 -> 21 -> 11).
+/// blocks' at the pooled size ([`POOL`]: 84 -> 42 -> 21 -> 11).
 fn geometries(c: [usize; 3]) -> [(Geometry, Geometry); 3] {
     let mut side = FRAME_SIDE;
     let mut cin = STACK;
     c.map(|cout| {
         let conv = Geometry::new(cin, cout, 3, 1, 1, side);
-        side = (side + 2 - 3) / 2 + 1;
+        let (k, stride, pad) = POOL;
+        side = (side + 2 * pad - k) / stride + 1;
         cin = cout;
         (conv, Geometry::new(cout, cout, 3, 1, 1, side))
     })
 }
+
+/// IMPALA's max-pooling after each stage's first convolution: 3x3, stride 2, padding 1.
+const POOL: (usize, usize, usize) = (3, 2, 1);
 
 /// A convolution's weight and bias paths: `encoder.stageS.conv` (`block` None) or
 /// `encoder.stageS.resB.convK`.
@@ -46,9 +52,9 @@ fn paths(stage: usize, block: Option<(usize, usize)>) -> (String, String) {
     (format!("{prefix}.weight"), format!("{prefix}.bias"))
 }
 
-/// Each stage's first convolution and its residual blocks' (one for the four), and the head's
-/// hidden layer, for one batch size.
-struct Layers([(Layer, Layer); 3], Layer);
+/// Each stage's first convolution and its residual blocks' (one for the four), its pooling,
+/// and the head's hidden layer, for one batch size.
+struct Layers([(Layer, Layer); 3], [MaxPool; 3], Layer);
 
 // SAFETY: as for the Nature network's: oneDNN primitives are immutable once created, every
 // execution goes through the one stream under its mutex.
@@ -68,9 +74,8 @@ struct Block {
 
 /// One stage's activations.
 struct Stage {
-    conv: Vec<f32>,
-    /// Where in `conv` each pooled value came from.
-    arg: Vec<u32>,
+    /// Where each pooled value came from in the convolution's output.
+    pooled_from: Workspace,
     blocks: [Block; 2],
 }
 
@@ -111,8 +116,12 @@ impl Net {
             let conv = |g| Layer::conv(g, n, self.precision);
             let [s1, s2, s3] = geometries(self.c);
             let stage = |(a, b)| Ok::<_, String>((conv(a)?, conv(b)?));
+            let pool = |(a, b): (Geometry, Geometry)| {
+                MaxPool::new(n, a.cout, (a.side_out, b.side_in), POOL)
+            };
             let fc = Layer::inner_product(n, self.head.features, self.head.hidden, self.precision)?;
-            Ok(Layers([stage(s1)?, stage(s2)?, stage(s3)?], fc))
+            let pools = [pool(s1)?, pool(s2)?, pool(s3)?];
+            Ok(Layers([stage(s1)?, stage(s2)?, stage(s3)?], pools, fc))
         })
     }
 
@@ -129,16 +138,18 @@ impl Net {
             let x = stages.last().map_or(x0, |st| st.blocks[1].out.as_slice());
             let n = x.len() / (g.side_in * g.side_in * g.cin);
             let (w, b) = paths(s, None);
-            let mut out = vec![0.0f32; n * g.side_in * g.side_in * g.cout];
+            let mut out = vec![0.0f32; n * g.side_out * g.side_out * g.cout];
             conv.forward(&input(x, self.precision), p.weight(&w), p.get(&b), &mut out)?;
-            let (pooled, arg) = max_pool(&out, g.side_in, gb.side_in, g.cout);
+            let mut pooled = vec![0.0f32; n * gb.side_in * gb.side_in * g.cout];
+            let mut pooled_from = layers.1[s].workspace();
+            layers.1[s].forward(&out, &mut pooled, &mut pooled_from)?;
             let mut blocks: Vec<Block> = Vec::with_capacity(2);
             for k in 0..2 {
                 let x = blocks.last().map_or(pooled.as_slice(), |b| b.out.as_slice());
                 blocks.push(self.residual(block, p, x, s, k)?);
             }
             let blocks = [blocks.remove(0), blocks.remove(0)];
-            stages.push(Stage { conv: out, arg, blocks });
+            stages.push(Stage { pooled_from, blocks });
         }
         let z: Vec<f32> = stages[2].blocks[1].out.iter().map(|v| v.max(0.0)).collect();
         let mut features = vec![0.0f32; z.len()];
@@ -173,7 +184,7 @@ impl Net {
         frames_nhwc(obs, &mut x0);
         let (stages, features) = self.encode(layers, p, &x0)?;
         let (mut h, mut q) = (vec![0.0; n * self.head.hidden], vec![0.0; n * self.head.actions]);
-        self.head.forward(&layers.1, p, &input(&features, self.precision), &mut h, &mut q)?;
+        self.head.forward(&layers.2, p, &input(&features, self.precision), &mut h, &mut q)?;
         Ok(Pass { x0, stages, features, h, q })
     }
 
@@ -194,12 +205,12 @@ impl Net {
         loss_grad: impl Fn(usize, &[f32], &mut [f32]),
     ) -> Result<(Vec<f32>, NamedParams), String> {
         let layers = self.layers(n)?;
-        let Pass { x0, stages, features, h, q } = self.pass(&layers, p, obs, n)?;
+        let Pass { x0, mut stages, features, h, q } = self.pass(&layers, p, obs, n)?;
         let x = input(&features, self.precision);
         let mut grads = NamedParams::new();
         let wanted = (frozen.head, frozen.conv_layers < 3);
         let df = self.head.backward(
-            &layers.1,
+            &layers.2,
             p,
             (&x, &h, &q),
             loss_grad,
@@ -214,15 +225,13 @@ impl Net {
         let geometry = geometries(self.c);
         for s in (frozen.conv_layers..3).rev() {
             let ((conv, block), (g, _)) = (&layers.0[s], geometry[s]);
-            let st = &stages[s];
+            let st = &mut stages[s];
             for k in (0..2).rev() {
                 dy = self.residual_backward(block, p, &st.blocks[k], dy, (s, k), &mut grads)?;
             }
-            // The pooling's gradient goes to the position each maximum came from.
-            let mut dconv = vec![0.0f32; st.conv.len()];
-            for (&i, &d) in st.arg.iter().zip(&dy) {
-                dconv[i as usize] += d;
-            }
+            let n = dy.len() / (g.cout * geometry[s].1.side_in * geometry[s].1.side_in);
+            let mut dconv = vec![0.0f32; n * g.side_out * g.side_out * g.cout];
+            layers.1[s].backward(&dy, &mut st.pooled_from, &mut dconv)?;
             let x = if s == 0 { &x0 } else { &stages[s - 1].blocks[1].out };
             let dconv_in = input(&dconv, self.precision);
             let (dw, db) = conv.backward_weights(&input(x, self.precision), &dconv_in)?;
@@ -270,42 +279,4 @@ impl Net {
         dx.iter_mut().zip(&da).for_each(|(d, &e)| *d += e);
         Ok(dx)
     }
-}
-
-/// Max-pool 3x3, stride 2, padding 1 of channels-last `x` (`side` square, `c` channels) to
-/// `out_side`: the maxima and the index each came from. Among equal values the first in the
-/// window (row by row) wins, as in Burn's. Samples in parallel.
-fn max_pool(x: &[f32], side: usize, out_side: usize, c: usize) -> (Vec<f32>, Vec<u32>) {
-    use rayon::prelude::*;
-    let n = x.len() / (side * side * c);
-    let per = out_side * out_side * c;
-    let mut out = vec![f32::NEG_INFINITY; n * per];
-    let mut arg = vec![0u32; out.len()];
-    let samples = out.par_chunks_mut(per).zip(arg.par_chunks_mut(per)).enumerate();
-    samples.for_each(|(b, (out, arg))| {
-        for oy in 0..out_side {
-            for ox in 0..out_side {
-                let o = (oy * out_side + ox) * c;
-                let (best, from) = (&mut out[o..o + c], &mut arg[o..o + c]);
-                for ky in 0..3 {
-                    let Some(iy) = (oy * 2 + ky).checked_sub(1).filter(|&y| y < side) else {
-                        continue;
-                    };
-                    for kx in 0..3 {
-                        let Some(ix) = (ox * 2 + kx).checked_sub(1).filter(|&x| x < side) else {
-                            continue;
-                        };
-                        let i = ((b * side + iy) * side + ix) * c;
-                        for ch in 0..c {
-                            if x[i + ch] > best[ch] {
-                                best[ch] = x[i + ch];
-                                from[ch] = (i + ch) as u32;
-                            }
-                        }
-                    }
-                }
-            }
-        }
-    });
-    (out, arg)
 }

@@ -17,6 +17,7 @@ pub mod ffi;
 mod head;
 pub mod impala;
 pub mod nature;
+mod pooling;
 mod primitives;
 
 pub use primitives::{Weights, next_version};

@@ -42,11 +42,11 @@ impl Geometry {
 }
 
 /// An owned memory descriptor.
-struct Md(Handle);
+pub(super) struct Md(pub Handle);
 /// An owned primitive descriptor.
-struct Pd(Handle);
+pub(super) struct Pd(pub Handle);
 /// An owned primitive.
-struct Prim(Handle);
+pub(super) struct Prim(Handle);
 
 impl Drop for Md {
     fn drop(&mut self) {
@@ -67,7 +67,7 @@ impl Drop for Prim {
     }
 }
 
-fn api() -> &'static ffi::Api {
+pub(super) fn api() -> &'static ffi::Api {
     &Onednn::get().expect("oneDNN is loaded before any of its objects exist").api
 }
 
@@ -75,7 +75,7 @@ fn api() -> &'static ffi::Api {
 /// the calling thread: OpenMP would otherwise start one per core whatever a Slurm task was
 /// given. Every creation and execution comes through here, since OpenMP keeps the setting per
 /// calling thread and oneDNN fixes a primitive's threads when it creates it.
-fn dnnl() -> &'static Onednn {
+pub(super) fn dnnl() -> &'static Onednn {
     let d = Onednn::get().expect("oneDNN is loaded");
     if let Some(set) = d.api.omp_set_num_threads {
         // SAFETY: takes any positive count.
@@ -84,7 +84,7 @@ fn dnnl() -> &'static Onednn {
     d
 }
 
-fn md(dims: &[usize], dt: i32, tag: i32) -> Result<Md, String> {
+pub(super) fn md(dims: &[usize], dt: i32, tag: i32) -> Result<Md, String> {
     let d: Vec<i64> = dims.iter().map(|&x| x as i64).collect();
     let mut h: Handle = std::ptr::null_mut();
     // SAFETY: `d` holds `dims.len()` dims.
@@ -96,7 +96,7 @@ fn md(dims: &[usize], dt: i32, tag: i32) -> Result<Md, String> {
 }
 
 /// An owned copy of the descriptor a primitive descriptor chose for `what`.
-fn query(pd: &Pd, what: i32) -> Result<Md, String> {
+pub(super) fn query(pd: &Pd, what: i32) -> Result<Md, String> {
     // SAFETY: the queried descriptor lives as long as `pd`; the clone is ours.
     unsafe {
         let q = (api().primitive_desc_query_md)(pd.0, what, 0);
@@ -109,7 +109,7 @@ fn query(pd: &Pd, what: i32) -> Result<Md, String> {
     }
 }
 
-fn prim(pd: &Pd) -> Result<Prim, String> {
+pub(super) fn prim(pd: &Pd) -> Result<Prim, String> {
     let mut h: Handle = std::ptr::null_mut();
     // SAFETY: a valid primitive descriptor.
     check(unsafe { (api().primitive_create)(&mut h, pd.0) }, "primitive_create")?;
@@ -129,13 +129,13 @@ fn reorder(from: &Md, to: &Md) -> Result<Prim, String> {
     prim(&Pd(pd))
 }
 
-fn size_of(m: &Md) -> usize {
+pub(super) fn size_of(m: &Md) -> usize {
     // SAFETY: a valid descriptor.
     unsafe { (api().memory_desc_get_size)(m.0) }
 }
 
 /// Runs `p` on oneDNN's stream with `args` (argument, descriptor, data) and waits.
-fn exec(p: &Prim, args: &[(i32, &Md, *mut c_void)]) -> Result<(), String> {
+pub(super) fn exec(p: &Prim, args: &[(i32, &Md, *mut c_void)]) -> Result<(), String> {
     let d = dnnl();
     let stream = d.stream.lock().unwrap_or_else(|e| e.into_inner());
     let mut mems = Vec::with_capacity(args.len());
@@ -164,12 +164,12 @@ fn exec(p: &Prim, args: &[(i32, &Md, *mut c_void)]) -> Result<(), String> {
 #[derive(Clone, Copy)]
 struct Line([u8; 64]);
 
-struct Buf(Vec<Line>);
+pub(super) struct Buf(Vec<Line>);
 impl Buf {
-    fn new(bytes: usize) -> Self {
+    pub fn new(bytes: usize) -> Self {
         Buf(vec![Line([0; 64]); bytes.div_ceil(64)])
     }
-    fn ptr(&mut self) -> *mut c_void {
+    pub fn ptr(&mut self) -> *mut c_void {
         self.0.as_mut_ptr().cast()
     }
 }
