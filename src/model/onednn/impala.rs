@@ -13,7 +13,9 @@ use std::sync::{Arc, Mutex};
 
 use super::head::{Head, flatten};
 use super::pooling::{MaxPool, Workspace};
-use super::primitives::{Geometry, Layer, Weights, frames_nhwc, input, per_batch, relu_mask};
+use super::primitives::{
+    Geometry, Layer, Spare, Weights, frames_nhwc, input, per_batch, relu_into, relu_mask,
+};
 use super::{Onednn, Precision};
 use crate::env::{FRAME_SIDE, STACK};
 use crate::model::host::Frozen;
@@ -65,9 +67,7 @@ unsafe impl Sync for Layers {}
 struct Block {
     /// `relu(x)`.
     a: Vec<f32>,
-    /// `conv1(a)`.
-    h: Vec<f32>,
-    /// `relu(h)`.
+    /// `relu(conv1(a))` (its ReLU's mask is that of `conv1(a)`: positive at the same places).
     r: Vec<f32>,
     out: Vec<f32>,
 }
@@ -97,6 +97,8 @@ pub struct Net {
     head: Head,
     pub precision: Precision,
     layers: Mutex<HashMap<usize, Arc<Layers>>>,
+    /// Activation and gradient buffers between passes.
+    spare: Spare,
 }
 
 impl Net {
@@ -106,7 +108,8 @@ impl Net {
         let c = config.channels;
         let [.., (_, g3)] = geometries(c);
         let head = Head::new(config, c[2] * g3.side_out * g3.side_out);
-        let net = Net { c, head, precision, layers: Mutex::new(HashMap::new()) };
+        let (layers, spare) = (Mutex::new(HashMap::new()), Spare::default());
+        let net = Net { c, head, precision, layers, spare };
         net.layers(1)?;
         Ok(net)
     }
@@ -138,22 +141,21 @@ impl Net {
             let x = stages.last().map_or(x0, |st| st.blocks[1].out.as_slice());
             let n = x.len() / (g.side_in * g.side_in * g.cin);
             let (w, b) = paths(s, None);
-            let mut out = vec![0.0f32; n * g.side_out * g.side_out * g.cout];
+            let mut out = self.spare.take(n * g.side_out * g.side_out * g.cout);
             conv.forward(&input(x, self.precision), p.weight(&w), p.get(&b), &mut out)?;
-            let mut pooled = vec![0.0f32; n * gb.side_in * gb.side_in * g.cout];
+            let mut pooled = self.spare.take(n * gb.side_in * gb.side_in * g.cout);
             let mut pooled_from = layers.1[s].workspace();
             layers.1[s].forward(&out, &mut pooled, &mut pooled_from)?;
-            let mut blocks: Vec<Block> = Vec::with_capacity(2);
-            for k in 0..2 {
-                let x = blocks.last().map_or(pooled.as_slice(), |b| b.out.as_slice());
-                blocks.push(self.residual(block, p, x, s, k)?);
-            }
-            let blocks = [blocks.remove(0), blocks.remove(0)];
-            stages.push(Stage { pooled_from, blocks });
+            let first = self.residual(block, p, &pooled, s, 0)?;
+            let second = self.residual(block, p, &first.out, s, 1)?;
+            self.spare.give([out, pooled]);
+            stages.push(Stage { pooled_from, blocks: [first, second] });
         }
-        let z: Vec<f32> = stages[2].blocks[1].out.iter().map(|v| v.max(0.0)).collect();
-        let mut features = vec![0.0f32; z.len()];
+        let mut z = self.spare.take(stages[2].blocks[1].out.len());
+        relu_into(&stages[2].blocks[1].out, &mut z);
+        let mut features = self.spare.take(z.len());
         flatten(&z, &mut features, self.head.features, self.c[2], false);
+        self.spare.give([z]);
         Ok((stages, features))
     }
 
@@ -166,21 +168,21 @@ impl Net {
         s: usize,
         k: usize,
     ) -> Result<Block, String> {
-        let relu = |v: &[f32]| v.iter().map(|v| v.max(0.0)).collect::<Vec<f32>>();
-        let a = relu(x);
+        let mut a = self.spare.take(x.len());
+        relu_into(x, &mut a);
         let ((w1, b1), (w2, b2)) = (paths(s, Some((k, 0))), paths(s, Some((k, 1))));
-        let mut h = vec![0.0f32; x.len()];
-        conv.forward(&input(&a, self.precision), p.weight(&w1), p.get(&b1), &mut h)?;
-        let r = relu(&h);
-        let mut out = vec![0.0f32; x.len()];
+        let mut r = self.spare.take(x.len());
+        conv.forward(&input(&a, self.precision), p.weight(&w1), p.get(&b1), &mut r)?;
+        r.iter_mut().for_each(|v| *v = v.max(0.0));
+        let mut out = self.spare.take(x.len());
         conv.forward(&input(&r, self.precision), p.weight(&w2), p.get(&b2), &mut out)?;
         out.iter_mut().zip(x).for_each(|(o, &x)| *o += x);
-        Ok(Block { a, h, r, out })
+        Ok(Block { a, r, out })
     }
 
     /// The whole forward pass of `n` observations.
     fn pass(&self, layers: &Layers, p: Weights, obs: &[u8], n: usize) -> Result<Pass, String> {
-        let mut x0 = vec![0.0f32; n * FRAME_SIDE * FRAME_SIDE * STACK];
+        let mut x0 = self.spare.take(n * FRAME_SIDE * FRAME_SIDE * STACK);
         frames_nhwc(obs, &mut x0);
         let (stages, features) = self.encode(layers, p, &x0)?;
         let (mut h, mut q) = (vec![0.0; n * self.head.hidden], vec![0.0; n * self.head.actions]);
@@ -188,9 +190,21 @@ impl Net {
         Ok(Pass { x0, stages, features, h, q })
     }
 
+    /// Keeps a pass's buffers for the next.
+    fn give_back(&self, layers: &Layers, x0: Vec<f32>, stages: Vec<Stage>, features: Vec<f32>) {
+        self.spare.give([x0, features]);
+        for (s, st) in stages.into_iter().enumerate() {
+            layers.1[s].give_back(st.pooled_from);
+            self.spare.give(st.blocks.into_iter().flat_map(|b| [b.a, b.r, b.out]));
+        }
+    }
+
     /// Q-values `[B, A]` of `batch` stacked u8 observations `[B, 4, 84, 84]`.
     pub fn forward(&self, p: Weights, obs: &[u8], batch: usize) -> Result<Vec<f32>, String> {
-        Ok(self.pass(&*self.layers(batch)?, p, obs, batch)?.q)
+        let layers = self.layers(batch)?;
+        let Pass { x0, stages, features, q, .. } = self.pass(&layers, p, obs, batch)?;
+        self.give_back(&layers, x0, stages, features);
+        Ok(q)
     }
 
     /// Forward and backward as the Nature network's: the same `loss_grad` contract, the
@@ -218,33 +232,58 @@ impl Net {
             wanted,
             &mut grads,
         )?;
-        let Some(df) = df else { return Ok((q, grads)) };
-        let mut dy = vec![0.0f32; df.len()];
+        drop(x);
+        if let Some(df) = df {
+            self.encoder_backward(&layers, p, &x0, &mut stages, df, frozen, &mut grads)?;
+        }
+        self.give_back(&layers, x0, stages, features);
+        Ok((q, grads))
+    }
+
+    /// The stages' gradients, from the features' `df` down to the first stage not frozen.
+    #[allow(clippy::too_many_arguments)]
+    fn encoder_backward(
+        &self,
+        layers: &Layers,
+        p: Weights,
+        x0: &[f32],
+        stages: &mut [Stage],
+        df: Vec<f32>,
+        frozen: Frozen,
+        grads: &mut NamedParams,
+    ) -> Result<(), String> {
+        let mut dy = self.spare.take(df.len());
         flatten(&df, &mut dy, self.head.features, self.c[2], true);
         relu_mask(&mut dy, &stages[2].blocks[1].out);
         let geometry = geometries(self.c);
         for s in (frozen.conv_layers..3).rev() {
-            let ((conv, block), (g, _)) = (&layers.0[s], geometry[s]);
+            let ((conv, block), (g, gb)) = (&layers.0[s], geometry[s]);
             let st = &mut stages[s];
             for k in (0..2).rev() {
-                dy = self.residual_backward(block, p, &st.blocks[k], dy, (s, k), &mut grads)?;
+                dy = self.residual_backward(block, p, &st.blocks[k], dy, (s, k), grads)?;
             }
-            let n = dy.len() / (g.cout * geometry[s].1.side_in * geometry[s].1.side_in);
-            let mut dconv = vec![0.0f32; n * g.side_out * g.side_out * g.cout];
+            let n = dy.len() / (g.cout * gb.side_in * gb.side_in);
+            let mut dconv = self.spare.take(n * g.side_out * g.side_out * g.cout);
             layers.1[s].backward(&dy, &mut st.pooled_from, &mut dconv)?;
-            let x = if s == 0 { &x0 } else { &stages[s - 1].blocks[1].out };
+            let x = if s == 0 { x0 } else { &stages[s - 1].blocks[1].out };
             let dconv_in = input(&dconv, self.precision);
             let (dw, db) = conv.backward_weights(&input(x, self.precision), &dconv_in)?;
             let (w, b) = paths(s, None);
             grads.insert(w.clone(), HostTensor { shape: vec![g.cout, g.cin, 3, 3], data: dw });
             grads.insert(b, HostTensor { shape: vec![g.cout], data: db });
-            if s > frozen.conv_layers {
-                let mut dx = vec![0.0f32; x.len()];
+            // The stage's input gradient becomes the next stage's output gradient.
+            let done = if s > frozen.conv_layers {
+                let mut dx = self.spare.take(x.len());
                 conv.backward_data(&dconv_in, p.weight(&w), &mut dx)?;
-                dy = dx;
-            }
+                std::mem::replace(&mut dy, dx)
+            } else {
+                std::mem::take(&mut dy)
+            };
+            drop(dconv_in);
+            self.spare.give([dconv, done]);
         }
-        Ok((q, grads))
+        self.spare.give([dy].into_iter().filter(|d| !d.is_empty()));
+        Ok(())
     }
 
     /// The backward of residual block `k` of stage `s` from its output's gradient `dout`: its
@@ -266,17 +305,20 @@ impl Net {
         let ((w1, b1), (w2, b2)) = (paths(s, Some((k, 0))), paths(s, Some((k, 1))));
         let dout_in = input(&dout, self.precision);
         put((w2.clone(), b2), conv.backward_weights(&input(&block.r, self.precision), &dout_in)?);
-        let mut dr = vec![0.0f32; dout.len()];
+        let mut dr = self.spare.take(dout.len());
         conv.backward_data(&dout_in, p.weight(&w2), &mut dr)?;
-        relu_mask(&mut dr, &block.h);
+        drop(dout_in);
+        relu_mask(&mut dr, &block.r);
         let dr_in = input(&dr, self.precision);
         put((w1.clone(), b1), conv.backward_weights(&input(&block.a, self.precision), &dr_in)?);
-        let mut da = vec![0.0f32; dout.len()];
+        let mut da = self.spare.take(dout.len());
         conv.backward_data(&dr_in, p.weight(&w1), &mut da)?;
+        drop(dr_in);
         // a = relu(x): x > 0 exactly where a > 0.
         relu_mask(&mut da, &block.a);
         let mut dx = dout;
         dx.iter_mut().zip(&da).for_each(|(d, &e)| *d += e);
+        self.spare.give([dr, da]);
         Ok(dx)
     }
 }

@@ -5,6 +5,8 @@
 //! window wins, as in Burn's, and tests/onednn.rs holds the two equal.
 
 use super::check;
+use std::sync::Mutex;
+
 use super::ffi;
 use super::primitives::{Buf, Md, Pd, Prim, api, dnnl, exec, md, prim, query, size_of};
 
@@ -15,6 +17,8 @@ pub(super) struct MaxPool {
     workspace: Md,
     fwd: Prim,
     bwd: Prim,
+    /// Workspaces given back after a pass, for the next.
+    spare: Mutex<Vec<Workspace>>,
 }
 
 /// Where a forward pass's maxima came from, for its backward.
@@ -78,13 +82,20 @@ impl MaxPool {
             )?;
             let b = Pd(b);
             let workspace = query(&f, ffi::QUERY_WORKSPACE_MD)?;
-            Ok(MaxPool { src, dst, workspace, fwd: prim(&f)?, bwd: prim(&b)? })
+            let (fwd, bwd, spare) = (prim(&f)?, prim(&b)?, Mutex::new(Vec::new()));
+            Ok(MaxPool { src, dst, workspace, fwd, bwd, spare })
         }
     }
 
-    /// A workspace for [`MaxPool::forward`] to fill (allocate once, reuse across passes).
+    /// A workspace for [`MaxPool::forward`] to fill: one given back, or a new one.
     pub fn workspace(&self) -> Workspace {
-        Workspace(Buf::new(size_of(&self.workspace)))
+        let spare = self.spare.lock().unwrap_or_else(|e| e.into_inner()).pop();
+        spare.unwrap_or_else(|| Workspace(Buf::new(size_of(&self.workspace))))
+    }
+
+    /// Keeps `ws` for a later pass.
+    pub fn give_back(&self, ws: Workspace) {
+        self.spare.lock().unwrap_or_else(|e| e.into_inner()).push(ws);
     }
 
     /// `y` = the maxima of `x`; `ws` records where each came from.

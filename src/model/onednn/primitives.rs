@@ -626,6 +626,27 @@ pub(super) fn per_batch<T>(
     Ok(l)
 }
 
+/// Float buffers kept across passes by length. A pass of the IMPALA network at batch 128
+/// makes tens of MB of activations; fresh ones cost a zeroing or the kernel's page faults at
+/// every pass. What [`Spare::take`] gives holds an earlier pass's values: for outputs written
+/// whole.
+#[derive(Default)]
+pub(super) struct Spare(Mutex<HashMap<usize, Vec<Vec<f32>>>>);
+
+impl Spare {
+    pub fn take(&self, len: usize) -> Vec<f32> {
+        let mut spare = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        spare.get_mut(&len).and_then(Vec::pop).unwrap_or_else(|| vec![0.0; len])
+    }
+
+    pub fn give(&self, buffers: impl IntoIterator<Item = Vec<f32>>) {
+        let mut spare = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        for b in buffers {
+            spare.entry(b.len()).or_default().push(b);
+        }
+    }
+}
+
 /// Stacked u8 frames `[n, 4, 84, 84]` as float `[n, 84, 84, 4]` (channels-last) in [0, 1].
 pub(super) fn frames_nhwc(obs: &[u8], x: &mut [f32]) {
     let px = FRAME_SIDE * FRAME_SIDE;
@@ -636,6 +657,11 @@ pub(super) fn frames_nhwc(obs: &[u8], x: &mut [f32]) {
             }
         }
     }
+}
+
+/// `out = max(x, 0)`.
+pub(super) fn relu_into(x: &[f32], out: &mut [f32]) {
+    out.iter_mut().zip(x).for_each(|(o, &v)| *o = v.max(0.0));
 }
 
 pub(super) fn relu_mask(dh: &mut [f32], h: &[f32]) {
