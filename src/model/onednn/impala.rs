@@ -191,9 +191,9 @@ impl Net {
     }
 
     /// Keeps a pass's buffers for the next.
-    fn give_back(&self, layers: &Layers, x0: Vec<f32>, stages: Vec<Stage>, features: Vec<f32>) {
-        self.spare.give([x0, features]);
-        for (s, st) in stages.into_iter().enumerate() {
+    fn give_back(&self, layers: &Layers, pass: Pass) {
+        self.spare.give([pass.x0, pass.features]);
+        for (s, st) in pass.stages.into_iter().enumerate() {
             layers.1[s].give_back(st.pooled_from);
             self.spare.give(st.blocks.into_iter().flat_map(|b| [b.a, b.r, b.out]));
         }
@@ -202,8 +202,9 @@ impl Net {
     /// Q-values `[B, A]` of `batch` stacked u8 observations `[B, 4, 84, 84]`.
     pub fn forward(&self, p: Weights, obs: &[u8], batch: usize) -> Result<Vec<f32>, String> {
         let layers = self.layers(batch)?;
-        let Pass { x0, stages, features, q, .. } = self.pass(&layers, p, obs, batch)?;
-        self.give_back(&layers, x0, stages, features);
+        let mut pass = self.pass(&layers, p, obs, batch)?;
+        let q = std::mem::take(&mut pass.q);
+        self.give_back(&layers, pass);
         Ok(q)
     }
 
@@ -219,14 +220,14 @@ impl Net {
         loss_grad: impl Fn(usize, &[f32], &mut [f32]),
     ) -> Result<(Vec<f32>, NamedParams), String> {
         let layers = self.layers(n)?;
-        let Pass { x0, mut stages, features, h, q } = self.pass(&layers, p, obs, n)?;
-        let x = input(&features, self.precision);
+        let mut pass = self.pass(&layers, p, obs, n)?;
+        let x = input(&pass.features, self.precision);
         let mut grads = NamedParams::new();
         let wanted = (frozen.head, frozen.conv_layers < 3);
         let df = self.head.backward(
             &layers.2,
             p,
-            (&x, &h, &q),
+            (&x, &pass.h, &pass.q),
             loss_grad,
             self.precision,
             wanted,
@@ -234,24 +235,25 @@ impl Net {
         )?;
         drop(x);
         if let Some(df) = df {
-            self.encoder_backward(&layers, p, &x0, &mut stages, df, frozen, &mut grads)?;
+            self.encoder_backward(&layers, p, &mut pass, df, frozen, &mut grads)?;
         }
-        self.give_back(&layers, x0, stages, features);
+        let q = std::mem::take(&mut pass.q);
+        self.give_back(&layers, pass);
         Ok((q, grads))
     }
 
-    /// The stages' gradients, from the features' `df` down to the first stage not frozen.
-    #[allow(clippy::too_many_arguments)]
+    /// The stages' gradients into `grads`, from the features' `df` down to the first stage not
+    /// frozen.
     fn encoder_backward(
         &self,
         layers: &Layers,
         p: Weights,
-        x0: &[f32],
-        stages: &mut [Stage],
+        pass: &mut Pass,
         df: Vec<f32>,
         frozen: Frozen,
         grads: &mut NamedParams,
     ) -> Result<(), String> {
+        let (x0, stages) = (pass.x0.as_slice(), &mut pass.stages);
         let mut dy = self.spare.take(df.len());
         flatten(&df, &mut dy, self.head.features, self.c[2], true);
         relu_mask(&mut dy, &stages[2].blocks[1].out);
