@@ -54,9 +54,15 @@ fn paths(stage: usize, block: Option<(usize, usize)>) -> (String, String) {
     (format!("{prefix}.weight"), format!("{prefix}.bias"))
 }
 
-/// Each stage's first convolution and its residual blocks' (one for the four), its pooling,
-/// and the head's hidden layer, for one batch size.
-struct Layers([(Layer, Layer); 3], [MaxPool; 3], Layer);
+/// One batch size's primitives.
+struct Layers {
+    /// Each stage's first convolution and its residual blocks' (one for the four).
+    convs: [(Layer, Layer); 3],
+    /// Each stage's pooling, after its first convolution.
+    pools: [MaxPool; 3],
+    /// The head's hidden layer.
+    fc: Layer,
+}
 
 // SAFETY: as for the Nature network's: oneDNN primitives are immutable once created, every
 // execution goes through the one stream under its mutex.
@@ -123,8 +129,9 @@ impl Net {
                 MaxPool::new(n, a.cout, (a.side_out, b.side_in), POOL)
             };
             let fc = Layer::inner_product(n, self.head.features, self.head.hidden, self.precision)?;
-            let pools = [pool(s1)?, pool(s2)?, pool(s3)?];
-            Ok(Layers([stage(s1)?, stage(s2)?, stage(s3)?], pools, fc))
+            let (convs, pools) =
+                ([stage(s1)?, stage(s2)?, stage(s3)?], [pool(s1)?, pool(s2)?, pool(s3)?]);
+            Ok(Layers { convs, pools, fc })
         })
     }
 
@@ -136,16 +143,16 @@ impl Net {
         x0: &[f32],
     ) -> Result<(Vec<Stage>, Vec<f32>), String> {
         let geometry = geometries(self.c);
+        let n = x0.len() / (FRAME_SIDE * FRAME_SIDE * STACK);
         let mut stages: Vec<Stage> = Vec::with_capacity(3);
-        for (s, ((conv, block), (g, gb))) in layers.0.iter().zip(geometry).enumerate() {
+        for (s, ((conv, block), (g, gb))) in layers.convs.iter().zip(geometry).enumerate() {
             let x = stages.last().map_or(x0, |st| st.blocks[1].out.as_slice());
-            let n = x.len() / (g.side_in * g.side_in * g.cin);
             let (w, b) = paths(s, None);
             let mut out = self.spare.take(n * g.side_out * g.side_out * g.cout);
             conv.forward(&input(x, self.precision), p.weight(&w), p.get(&b), &mut out)?;
             let mut pooled = self.spare.take(n * gb.side_in * gb.side_in * g.cout);
-            let mut pooled_from = layers.1[s].workspace();
-            layers.1[s].forward(&out, &mut pooled, &mut pooled_from)?;
+            let mut pooled_from = layers.pools[s].workspace();
+            layers.pools[s].forward(&out, &mut pooled, &mut pooled_from)?;
             let first = self.residual(block, p, &pooled, s, 0)?;
             let second = self.residual(block, p, &first.out, s, 1)?;
             self.spare.give([out, pooled]);
@@ -186,7 +193,7 @@ impl Net {
         frames_nhwc(obs, &mut x0);
         let (stages, features) = self.encode(layers, p, &x0)?;
         let (mut h, mut q) = (vec![0.0; n * self.head.hidden], vec![0.0; n * self.head.actions]);
-        self.head.forward(&layers.2, p, &input(&features, self.precision), &mut h, &mut q)?;
+        self.head.forward(&layers.fc, p, &input(&features, self.precision), &mut h, &mut q)?;
         Ok(Pass { x0, stages, features, h, q })
     }
 
@@ -194,7 +201,7 @@ impl Net {
     fn give_back(&self, layers: &Layers, pass: Pass) {
         self.spare.give([pass.x0, pass.features]);
         for (s, st) in pass.stages.into_iter().enumerate() {
-            layers.1[s].give_back(st.pooled_from);
+            layers.pools[s].give_back(st.pooled_from);
             self.spare.give(st.blocks.into_iter().flat_map(|b| [b.a, b.r, b.out]));
         }
     }
@@ -225,7 +232,7 @@ impl Net {
         let mut grads = NamedParams::new();
         let wanted = (frozen.head, frozen.conv_layers < 3);
         let df = self.head.backward(
-            &layers.2,
+            &layers.fc,
             p,
             (&x, &pass.h, &pass.q),
             loss_grad,
@@ -233,7 +240,6 @@ impl Net {
             wanted,
             &mut grads,
         )?;
-        drop(x);
         if let Some(df) = df {
             self.encoder_backward(&layers, p, &mut pass, df, frozen, &mut grads)?;
         }
@@ -254,19 +260,19 @@ impl Net {
         grads: &mut NamedParams,
     ) -> Result<(), String> {
         let (x0, stages) = (pass.x0.as_slice(), &mut pass.stages);
+        let n = x0.len() / (FRAME_SIDE * FRAME_SIDE * STACK);
         let mut dy = self.spare.take(df.len());
         flatten(&df, &mut dy, self.head.features, self.c[2], true);
         relu_mask(&mut dy, &stages[2].blocks[1].out);
         let geometry = geometries(self.c);
         for s in (frozen.conv_layers..3).rev() {
-            let ((conv, block), (g, gb)) = (&layers.0[s], geometry[s]);
+            let ((conv, block), (g, _)) = (&layers.convs[s], geometry[s]);
             let st = &mut stages[s];
             for k in (0..2).rev() {
                 dy = self.residual_backward(block, p, &st.blocks[k], dy, (s, k), grads)?;
             }
-            let n = dy.len() / (g.cout * gb.side_in * gb.side_in);
             let mut dconv = self.spare.take(n * g.side_out * g.side_out * g.cout);
-            layers.1[s].backward(&dy, &mut st.pooled_from, &mut dconv)?;
+            layers.pools[s].backward(&dy, &mut st.pooled_from, &mut dconv)?;
             let x = if s == 0 { x0 } else { &stages[s - 1].blocks[1].out };
             let dconv_in = input(&dconv, self.precision);
             let (dw, db) = conv.backward_weights(&input(x, self.precision), &dconv_in)?;
@@ -274,17 +280,14 @@ impl Net {
             grads.insert(w.clone(), HostTensor { shape: vec![g.cout, g.cin, 3, 3], data: dw });
             grads.insert(b, HostTensor { shape: vec![g.cout], data: db });
             // The stage's input gradient becomes the next stage's output gradient.
-            let done = if s > frozen.conv_layers {
+            if s > frozen.conv_layers {
                 let mut dx = self.spare.take(x.len());
                 conv.backward_data(&dconv_in, p.weight(&w), &mut dx)?;
-                std::mem::replace(&mut dy, dx)
-            } else {
-                std::mem::take(&mut dy)
-            };
-            drop(dconv_in);
-            self.spare.give([dconv, done]);
+                self.spare.give([std::mem::replace(&mut dy, dx)]);
+            }
+            self.spare.give([dconv]);
         }
-        self.spare.give([dy].into_iter().filter(|d| !d.is_empty()));
+        self.spare.give([dy]);
         Ok(())
     }
 
@@ -309,13 +312,11 @@ impl Net {
         put((w2.clone(), b2), conv.backward_weights(&input(&block.r, self.precision), &dout_in)?);
         let mut dr = self.spare.take(dout.len());
         conv.backward_data(&dout_in, p.weight(&w2), &mut dr)?;
-        drop(dout_in);
         relu_mask(&mut dr, &block.r);
         let dr_in = input(&dr, self.precision);
         put((w1.clone(), b1), conv.backward_weights(&input(&block.a, self.precision), &dr_in)?);
         let mut da = self.spare.take(dout.len());
         conv.backward_data(&dr_in, p.weight(&w1), &mut da)?;
-        drop(dr_in);
         // a = relu(x): x > 0 exactly where a > 0.
         relu_mask(&mut da, &block.a);
         let mut dx = dout;

@@ -4,11 +4,10 @@
 //! (oneDNN skips it, as Burn pads with minus infinity); among equal values the first in the
 //! window wins, as in Burn's, and tests/onednn.rs holds the two equal.
 
-use super::check;
 use std::sync::Mutex;
 
-use super::ffi;
 use super::primitives::{Buf, Md, Pd, Prim, api, dnnl, exec, md, prim, query, size_of};
+use super::{check, ffi};
 
 /// One max-pooling's two primitives for one batch size.
 pub(super) struct MaxPool {
