@@ -126,15 +126,26 @@ fn impala_q_values_and_gradients_equal_burns_autodiff() {
     check(net.with_dueling(true), dqn, Precision::F32, 1, 2e-4);
 }
 
+/// bfloat16 on this CPU's bfloat16 kernels, or where it has none emulated (the same rounding
+/// on float32 kernels), so that every CPU checks what bfloat16 does to the numbers.
+fn bf16_here() {
+    use uga::model::onednn::{Onednn, emulate_bf16};
+    if Onednn::get().is_ok_and(|d| !d.has_bf16()) {
+        eprintln!("no bfloat16 kernels here: bfloat16 emulated");
+        emulate_bf16();
+    }
+}
+
 #[test]
 fn bfloat16_gradients_are_the_host_learners_within_bfloat16_rounding() {
     // bfloat16 keeps 8 bits of mantissa (relative rounding 2^-9 = 0.2% per operand); the
     // gradients of conv1 pass through three bfloat16 backward products (measured on AMX:
     // 2-6% for the convolutions, 0.02-2% for the head), and stay within 8%
     // of float32's (L2 over each parameter).
+    bf16_here();
     let dqn = DqnConfig { batch_size: 32, ..DqnConfig::preset(Preset::Nature) };
     check(QNetworkConfig::new(), dqn.clone(), Precision::Bf16, 0, 0.08);
-    // IMPALA's fifteen convolutions against autodiff's float32 (skipped without bfloat16).
+    // IMPALA's fifteen convolutions against autodiff's float32.
     check(impala(), dqn, Precision::Bf16, 0, 0.08);
 }
 
@@ -221,6 +232,7 @@ fn the_onednn_learner_learns_toy_catch_in_bfloat16() {
     use uga::curriculum;
     use uga::run_dir::RunDir;
     use uga::train;
+    bf16_here();
     let dir = tempfile::tempdir().unwrap();
     let plan = curriculum::parse(&catch("bf16"), std::path::Path::new("catch.toml"), 1.0).unwrap();
     let rd = RunDir::create_at(&dir.path().join("run"), &plan).unwrap();

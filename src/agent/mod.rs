@@ -197,12 +197,18 @@ fn onednn_net(net: &QNetworkConfig, precision: Precision) -> Option<onednn::Net>
         }
     };
     if precision == Precision::Bf16 {
-        if !dnnl.has_bf16() {
+        let emulated = onednn::bf16_emulated();
+        if !emulated && !dnnl.has_bf16() {
             notice(&format!(
                 "bf16: this CPU has no bfloat16 instructions (oneDNN's ISA: {}); training in f32",
                 dnnl.isa_name()
             ));
         } else {
+            if emulated {
+                notice(
+                    "bf16 emulated: bfloat16's rounding on float32 kernels (its numbers, float32's speed)",
+                );
+            }
             match onednn::Net::new(net, Precision::Bf16) {
                 Ok(n) => return Some(n),
                 Err(e) => {

@@ -3,7 +3,8 @@
 //! (float32, or bfloat16 inputs with float32 accumulation) and its three max-poolings
 //! ([`super::pooling`]), activations channels-last in float32 between them; the ReLUs and
 //! residual sums on the host (elementwise); the head as the Nature network's
-//! ([`super::head`]).
+//! ([`super::head`]). In bfloat16 each activation a convolution reads is copied to bfloat16
+//! once, when it is made, and the copy serves the forward and the weight gradient.
 //! A stage's four residual convolutions share one set of primitives: they have one geometry,
 //! and the weights come in at each call. Burn's autodiff computes the same network, and
 //! tests/onednn.rs holds the two equal.
@@ -14,7 +15,8 @@ use std::sync::{Arc, Mutex};
 use super::head::{Head, flatten};
 use super::pooling::{MaxPool, Workspace};
 use super::primitives::{
-    Geometry, Layer, Spare, Weights, frames_nhwc, input, per_batch, relu_into, relu_mask,
+    Compute, Geometry, Input, Layer, Spare, Weights, frames_nhwc, par_bf16_into, per_batch,
+    relu_into, relu_mask,
 };
 use super::{Onednn, Precision};
 use crate::env::{FRAME_SIDE, STACK};
@@ -76,10 +78,14 @@ struct Block {
     /// `relu(conv1(a))` (its ReLU's mask is that of `conv1(a)`: positive at the same places).
     r: Vec<f32>,
     out: Vec<f32>,
+    /// The bfloat16 copies of `a` and `r` (empty in float32).
+    bf: [Vec<u16>; 2],
 }
 
 /// One stage's activations.
 struct Stage {
+    /// The bfloat16 copy of the stage's input (empty in float32).
+    input_bf: Vec<u16>,
     /// Where each pooled value came from in the convolution's output.
     pooled_from: Workspace,
     blocks: [Block; 2],
@@ -90,8 +96,8 @@ struct Pass {
     /// The frames, channels-last floats.
     x0: Vec<f32>,
     stages: Vec<Stage>,
-    /// `relu(stage3)` flattened, the head's input.
-    features: Vec<f32>,
+    /// `relu(stage3)` flattened, the head's input, and its bfloat16 copy (empty in float32).
+    features: (Vec<f32>, Vec<u16>),
     /// The head's hidden layer after its ReLU.
     h: Vec<f32>,
     q: Vec<f32>,
@@ -101,10 +107,11 @@ struct Pass {
 pub struct Net {
     c: [usize; 3],
     head: Head,
-    pub precision: Precision,
+    compute: Compute,
     layers: Mutex<HashMap<usize, Arc<Layers>>>,
-    /// Activation and gradient buffers between passes.
-    spare: Spare,
+    /// Activation and gradient buffers between passes, and their bfloat16 copies.
+    spare: Spare<f32>,
+    spare_bf: Spare<u16>,
 }
 
 impl Net {
@@ -114,21 +121,45 @@ impl Net {
         let c = config.channels;
         let [.., (_, g3)] = geometries(c);
         let head = Head::new(config, c[2] * g3.side_out * g3.side_out);
-        let (layers, spare) = (Mutex::new(HashMap::new()), Spare::default());
-        let net = Net { c, head, precision, layers, spare };
+        let (layers, compute) = (Mutex::new(HashMap::new()), Compute::new(precision));
+        let (spare, spare_bf) = (Spare::default(), Spare::default());
+        let net = Net { c, head, compute, layers, spare, spare_bf };
         net.layers(1)?;
         Ok(net)
     }
 
+    pub fn precision(&self) -> Precision {
+        self.compute.precision()
+    }
+
+    /// `x` as the layers read it: itself in float32; in bfloat16 a copy made into `bf`, which
+    /// the caller keeps (for the weight gradient) or gives back.
+    fn read<'a>(&self, x: &'a [f32], bf: &'a mut Vec<u16>) -> Input<'a> {
+        if self.precision() == Precision::F32 {
+            return Input::F32(x);
+        }
+        *bf = self.spare_bf.take(x.len());
+        par_bf16_into(x, bf);
+        Input::Bf16Of(bf)
+    }
+
+    /// `x` again as [`Net::read`] gave it, its copy in `bf`.
+    fn again<'a>(&self, x: &'a [f32], bf: &'a [u16]) -> Input<'a> {
+        match self.precision() {
+            Precision::F32 => Input::F32(x),
+            Precision::Bf16 => Input::Bf16Of(bf),
+        }
+    }
+
     fn layers(&self, n: usize) -> Result<Arc<Layers>, String> {
         per_batch(&self.layers, n, || {
-            let conv = |g| Layer::conv(g, n, self.precision);
+            let conv = |g| Layer::conv(g, n, self.compute);
             let [s1, s2, s3] = geometries(self.c);
             let stage = |(a, b)| Ok::<_, String>((conv(a)?, conv(b)?));
             let pool = |(a, b): (Geometry, Geometry)| {
                 MaxPool::new(n, a.cout, (a.side_out, b.side_in), POOL)
             };
-            let fc = Layer::inner_product(n, self.head.features, self.head.hidden, self.precision)?;
+            let fc = Layer::inner_product(n, self.head.features, self.head.hidden, self.compute)?;
             let (convs, pools) =
                 ([stage(s1)?, stage(s2)?, stage(s3)?], [pool(s1)?, pool(s2)?, pool(s3)?]);
             Ok(Layers { convs, pools, fc })
@@ -149,14 +180,15 @@ impl Net {
             let x = stages.last().map_or(x0, |st| st.blocks[1].out.as_slice());
             let (w, b) = paths(s, None);
             let mut out = self.spare.take(n * g.side_out * g.side_out * g.cout);
-            conv.forward(&input(x, self.precision), p.weight(&w), p.get(&b), &mut out)?;
+            let mut input_bf = Vec::new();
+            conv.forward(&self.read(x, &mut input_bf), p.weight(&w), p.get(&b), &mut out)?;
             let mut pooled = self.spare.take(n * gb.side_in * gb.side_in * g.cout);
             let mut pooled_from = layers.pools[s].workspace();
             layers.pools[s].forward(&out, &mut pooled, &mut pooled_from)?;
             let first = self.residual(block, p, &pooled, s, 0)?;
             let second = self.residual(block, p, &first.out, s, 1)?;
             self.spare.give([out, pooled]);
-            stages.push(Stage { pooled_from, blocks: [first, second] });
+            stages.push(Stage { input_bf, pooled_from, blocks: [first, second] });
         }
         let mut z = self.spare.take(stages[2].blocks[1].out.len());
         relu_into(&stages[2].blocks[1].out, &mut z);
@@ -178,13 +210,13 @@ impl Net {
         let mut a = self.spare.take(x.len());
         relu_into(x, &mut a);
         let ((w1, b1), (w2, b2)) = (paths(s, Some((k, 0))), paths(s, Some((k, 1))));
-        let mut r = self.spare.take(x.len());
-        conv.forward(&input(&a, self.precision), p.weight(&w1), p.get(&b1), &mut r)?;
+        let (mut r, mut bf) = (self.spare.take(x.len()), [Vec::new(), Vec::new()]);
+        conv.forward(&self.read(&a, &mut bf[0]), p.weight(&w1), p.get(&b1), &mut r)?;
         r.iter_mut().for_each(|v| *v = v.max(0.0));
         let mut out = self.spare.take(x.len());
-        conv.forward(&input(&r, self.precision), p.weight(&w2), p.get(&b2), &mut out)?;
+        conv.forward(&self.read(&r, &mut bf[1]), p.weight(&w2), p.get(&b2), &mut out)?;
         out.iter_mut().zip(x).for_each(|(o, &x)| *o += x);
-        Ok(Block { a, r, out })
+        Ok(Block { a, r, out, bf })
     }
 
     /// The whole forward pass of `n` observations.
@@ -193,16 +225,28 @@ impl Net {
         frames_nhwc(obs, &mut x0);
         let (stages, features) = self.encode(layers, p, &x0)?;
         let (mut h, mut q) = (vec![0.0; n * self.head.hidden], vec![0.0; n * self.head.actions]);
-        self.head.forward(&layers.fc, p, &input(&features, self.precision), &mut h, &mut q)?;
-        Ok(Pass { x0, stages, features, h, q })
+        let mut features_bf = Vec::new();
+        self.head.forward(
+            &layers.fc,
+            p,
+            &self.read(&features, &mut features_bf),
+            &mut h,
+            &mut q,
+        )?;
+        Ok(Pass { x0, stages, features: (features, features_bf), h, q })
     }
 
     /// Keeps a pass's buffers for the next.
     fn give_back(&self, layers: &Layers, pass: Pass) {
-        self.spare.give([pass.x0, pass.features]);
+        self.spare.give([pass.x0, pass.features.0]);
+        self.spare_bf.give([pass.features.1]);
         for (s, st) in pass.stages.into_iter().enumerate() {
             layers.pools[s].give_back(st.pooled_from);
-            self.spare.give(st.blocks.into_iter().flat_map(|b| [b.a, b.r, b.out]));
+            self.spare_bf.give([st.input_bf]);
+            for b in st.blocks {
+                self.spare.give([b.a, b.r, b.out]);
+                self.spare_bf.give(b.bf);
+            }
         }
     }
 
@@ -228,7 +272,7 @@ impl Net {
     ) -> Result<(Vec<f32>, NamedParams), String> {
         let layers = self.layers(n)?;
         let mut pass = self.pass(&layers, p, obs, n)?;
-        let x = input(&pass.features, self.precision);
+        let x = self.again(&pass.features.0, &pass.features.1);
         let mut grads = NamedParams::new();
         let wanted = (frozen.head, frozen.conv_layers < 3);
         let df = self.head.backward(
@@ -236,7 +280,7 @@ impl Net {
             p,
             (&x, &pass.h, &pass.q),
             loss_grad,
-            self.precision,
+            self.precision(),
             wanted,
             &mut grads,
         )?;
@@ -274,8 +318,10 @@ impl Net {
             let mut dconv = self.spare.take(n * g.side_out * g.side_out * g.cout);
             layers.pools[s].backward(&dy, &mut st.pooled_from, &mut dconv)?;
             let x = if s == 0 { x0 } else { &stages[s - 1].blocks[1].out };
-            let dconv_in = input(&dconv, self.precision);
-            let (dw, db) = conv.backward_weights(&input(x, self.precision), &dconv_in)?;
+            let mut dconv_bf = Vec::new();
+            let dconv_in = self.read(&dconv, &mut dconv_bf);
+            let x_in = self.again(x, &stages[s].input_bf);
+            let (dw, db) = conv.backward_weights(&x_in, &dconv_in)?;
             let (w, b) = paths(s, None);
             grads.insert(w.clone(), HostTensor { shape: vec![g.cout, g.cin, 3, 3], data: dw });
             grads.insert(b, HostTensor { shape: vec![g.cout], data: db });
@@ -286,6 +332,7 @@ impl Net {
                 self.spare.give([std::mem::replace(&mut dy, dx)]);
             }
             self.spare.give([dconv]);
+            self.spare_bf.give([dconv_bf]);
         }
         self.spare.give([dy]);
         Ok(())
@@ -308,13 +355,15 @@ impl Net {
             grads.insert(b, HostTensor { shape: vec![c], data: db });
         };
         let ((w1, b1), (w2, b2)) = (paths(s, Some((k, 0))), paths(s, Some((k, 1))));
-        let dout_in = input(&dout, self.precision);
-        put((w2.clone(), b2), conv.backward_weights(&input(&block.r, self.precision), &dout_in)?);
+        let (a_in, r_in) = (self.again(&block.a, &block.bf[0]), self.again(&block.r, &block.bf[1]));
+        let (mut dout_bf, mut dr_bf) = (Vec::new(), Vec::new());
+        let dout_in = self.read(&dout, &mut dout_bf);
+        put((w2.clone(), b2), conv.backward_weights(&r_in, &dout_in)?);
         let mut dr = self.spare.take(dout.len());
         conv.backward_data(&dout_in, p.weight(&w2), &mut dr)?;
         relu_mask(&mut dr, &block.r);
-        let dr_in = input(&dr, self.precision);
-        put((w1.clone(), b1), conv.backward_weights(&input(&block.a, self.precision), &dr_in)?);
+        let dr_in = self.read(&dr, &mut dr_bf);
+        put((w1.clone(), b1), conv.backward_weights(&a_in, &dr_in)?);
         let mut da = self.spare.take(dout.len());
         conv.backward_data(&dr_in, p.weight(&w1), &mut da)?;
         // a = relu(x): x > 0 exactly where a > 0.
@@ -322,6 +371,7 @@ impl Net {
         let mut dx = dout;
         dx.iter_mut().zip(&da).for_each(|(d, &e)| *d += e);
         self.spare.give([dr, da]);
+        self.spare_bf.give([dout_bf, dr_bf]);
         Ok(dx)
     }
 }

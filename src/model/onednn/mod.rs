@@ -23,6 +23,7 @@ mod primitives;
 pub use primitives::{Weights, next_version};
 
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Mutex, OnceLock};
 
 use ffi::{Api, Handle};
@@ -49,6 +50,24 @@ fn library_path() -> PathBuf {
 }
 
 pub use super::Precision;
+
+static EMULATE_BF16: AtomicBool = AtomicBool::new(false);
+
+/// From now on, bfloat16 networks run on float32 kernels with every operand rounded to
+/// bfloat16 first: bfloat16's numbers (the products exact, float32 accumulation; only the
+/// summation order can differ from oneDNN's bfloat16 kernels) at float32's speed, on any CPU.
+/// For checking what bfloat16 does to gradients and learning where the CPU has no bfloat16
+/// instructions; `UGA_ONEDNN_BF16=emulate` asks the same of a process.
+pub fn emulate_bf16() {
+    EMULATE_BF16.store(true, Ordering::Relaxed);
+}
+
+/// Whether bfloat16 networks made now are emulated ([`emulate_bf16`]).
+pub fn bf16_emulated() -> bool {
+    static FROM_ENV: OnceLock<bool> = OnceLock::new();
+    EMULATE_BF16.load(Ordering::Relaxed)
+        || *FROM_ENV.get_or_init(|| std::env::var("UGA_ONEDNN_BF16").is_ok_and(|v| v == "emulate"))
+}
 
 /// A loaded oneDNN with one CPU engine and stream.
 pub struct Onednn {
@@ -170,8 +189,8 @@ impl Net {
 
     pub fn precision(&self) -> Precision {
         match self {
-            Net::Nature(n) => n.precision,
-            Net::Impala(n) => n.precision,
+            Net::Nature(n) => n.precision(),
+            Net::Impala(n) => n.precision(),
         }
     }
 

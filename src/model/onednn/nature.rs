@@ -12,7 +12,7 @@ use std::sync::{Arc, Mutex};
 
 use super::head::{Head, flatten};
 use super::primitives::{
-    Geometry, Input, Layer, Weights, bf16_into, frames_nhwc, input, per_batch, relu_mask,
+    Compute, Geometry, Input, Layer, Weights, bf16_into, frames_nhwc, input, per_batch, relu_mask,
 };
 use super::{Onednn, Precision};
 use crate::env::{FRAME_SIDE, STACK};
@@ -41,7 +41,7 @@ unsafe impl Sync for Layers {}
 pub struct Net {
     c: [usize; 3],
     head: Head,
-    pub precision: Precision,
+    compute: Compute,
     layers: Mutex<HashMap<usize, Arc<Layers>>>,
     /// Spare activation buffers by batch size.
     pool: Mutex<HashMap<usize, Vec<Activations>>>,
@@ -79,7 +79,7 @@ impl Activations {
         let side = |g: Geometry| n * g.side_out * g.side_out * g.cout;
         let x0 = vec![0.0; n * g1.side_in * g1.side_in * g1.cin];
         let f = net.features();
-        let bf = match net.precision {
+        let bf = match net.precision() {
             Precision::F32 => Default::default(),
             Precision::Bf16 => {
                 [vec![0; x0.len()], vec![0; side(g1)], vec![0; side(g2)], vec![0; n * f]]
@@ -126,7 +126,7 @@ impl Net {
         let net = Net {
             c,
             head,
-            precision,
+            compute: Compute::new(precision),
             layers: Mutex::new(HashMap::new()),
             pool: Mutex::new(HashMap::new()),
         };
@@ -137,12 +137,16 @@ impl Net {
     fn layers(&self, n: usize) -> Result<Arc<Layers>, String> {
         per_batch(&self.layers, n, || {
             let [g1, g2, g3] = geometries(self.c);
-            let conv = |g| Ok::<_, String>((g, Layer::conv(g, n, self.precision)?));
+            let conv = |g| Ok::<_, String>((g, Layer::conv(g, n, self.compute)?));
             Ok(Layers(
                 [conv(g1)?, conv(g2)?, conv(g3)?],
-                Layer::inner_product(n, self.features(), self.head.hidden, self.precision)?,
+                Layer::inner_product(n, self.features(), self.head.hidden, self.compute)?,
             ))
         })
+    }
+
+    pub fn precision(&self) -> Precision {
+        self.compute.precision()
     }
 
     fn features(&self) -> usize {
@@ -166,13 +170,13 @@ impl Net {
         for (l, (_, conv)) in layers.0.iter().enumerate() {
             let (w, bias) = (p.weight(CONV_PATHS[l].0), p.get(CONV_PATHS[l].1));
             let mut y = std::mem::take(&mut acts.h[l]);
-            conv.forward(&acts.input(l, self.precision, true), w, bias, &mut y)?;
+            conv.forward(&acts.input(l, self.precision(), true), w, bias, &mut y)?;
             y.iter_mut().for_each(|v| *v = v.max(0.0));
             acts.h[l] = y;
         }
         flatten(&acts.h[2], &mut acts.x4, self.features(), self.c[2], false);
         let (mut h4, mut q) = (std::mem::take(&mut acts.h4), std::mem::take(&mut acts.q));
-        self.head.forward(&layers.1, p, &acts.input(3, self.precision, true), &mut h4, &mut q)?;
+        self.head.forward(&layers.1, p, &acts.input(3, self.precision(), true), &mut h4, &mut q)?;
         (acts.h4, acts.q) = (h4, q);
         Ok(acts)
     }
@@ -202,9 +206,9 @@ impl Net {
         let dx4 = self.head.backward(
             &layers.1,
             p,
-            (&acts.input(3, self.precision, false), &h4, &q),
+            (&acts.input(3, self.precision(), false), &h4, &q),
             loss_grad,
-            self.precision,
+            self.precision(),
             (frozen.head, frozen.conv_layers < 3),
             &mut grads,
         )?;
@@ -217,8 +221,8 @@ impl Net {
             for l in (frozen.conv_layers..3).rev() {
                 relu_mask(&mut dy, &acts.h[l]);
                 let (g, conv) = &layers.0[l];
-                let dy_in = input(&dy, self.precision);
-                let x = acts.input(l, self.precision, false);
+                let dy_in = input(&dy, self.precision());
+                let x = acts.input(l, self.precision(), false);
                 let (w, b) = conv.backward_weights(&x, &dy_in)?;
                 let mut put = |path: &str, shape: Vec<usize>, data: Vec<f32>| {
                     grads.insert(path.to_string(), HostTensor { shape, data });

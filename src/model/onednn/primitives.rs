@@ -41,6 +41,37 @@ impl Geometry {
     }
 }
 
+/// What a layer's products run in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Compute {
+    F32,
+    /// oneDNN's bfloat16 kernels: bfloat16 operands, float32 accumulation and outputs.
+    Bf16,
+    /// The same numbers on float32 kernels: every operand (input, weight, output gradient)
+    /// rounded to bfloat16 first, so the products are exact and only the summation order can
+    /// differ from [`Compute::Bf16`]'s. For checking bfloat16's numerics on a CPU without
+    /// bfloat16 kernels ([`super::emulate_bf16`]); float32's speed, not bfloat16's.
+    Bf16Emulated,
+}
+
+impl Compute {
+    /// `precision` on this process's kernels: bfloat16 emulated where asked for.
+    pub fn new(precision: Precision) -> Self {
+        match precision {
+            Precision::F32 => Compute::F32,
+            Precision::Bf16 if super::bf16_emulated() => Compute::Bf16Emulated,
+            Precision::Bf16 => Compute::Bf16,
+        }
+    }
+
+    pub fn precision(self) -> Precision {
+        match self {
+            Compute::F32 => Precision::F32,
+            Compute::Bf16 | Compute::Bf16Emulated => Precision::Bf16,
+        }
+    }
+}
+
 /// An owned memory descriptor.
 pub(super) struct Md(pub Handle);
 /// An owned primitive descriptor.
@@ -172,6 +203,13 @@ impl Buf {
     pub fn ptr(&mut self) -> *mut c_void {
         self.0.as_mut_ptr().cast()
     }
+
+    /// Its first `len` floats.
+    fn floats(&mut self, len: usize) -> &mut [f32] {
+        assert!(len * 4 <= self.0.len() * 64, "{len} floats in a buffer of {} lines", self.0.len());
+        // SAFETY: in bounds (above); 64-byte lines are aligned for f32, any bits are a float.
+        unsafe { std::slice::from_raw_parts_mut(self.ptr().cast(), len) }
+    }
 }
 
 /// bfloat16 of `x`, rounded to nearest even (branch-free so that it vectorizes; activations
@@ -183,12 +221,15 @@ fn bf16(x: f32) -> u16 {
 
 /// [`bf16`] of every element, on every core.
 pub(super) fn to_bf16(x: &[f32]) -> Vec<u16> {
-    use rayon::prelude::*;
     let mut out = vec![0u16; x.len()];
-    out.par_chunks_mut(1 << 14).zip(x.par_chunks(1 << 14)).for_each(|(o, i)| {
-        o.iter_mut().zip(i).for_each(|(o, &v)| *o = bf16(v));
-    });
+    par_bf16_into(x, &mut out);
     out
+}
+
+/// [`bf16`] of every element of `x` into `out` (of the same length), on every core.
+pub(super) fn par_bf16_into(x: &[f32], out: &mut [u16]) {
+    use rayon::prelude::*;
+    out.par_chunks_mut(1 << 14).zip(x.par_chunks(1 << 14)).for_each(|(o, i)| bf16_into(i, o));
 }
 
 /// A float32 buffer as oneDNN reads it for `precision`: borrowed as it is, or a bfloat16 copy.
@@ -199,6 +240,18 @@ pub(super) enum Input<'a> {
 }
 
 impl Input<'_> {
+    /// Where a layer computing in `compute` reads it: as it is, or (emulated bfloat16) widened
+    /// back to float32 into `wide`.
+    fn read(&self, compute: Compute, wide: &mut Vec<f32>) -> *mut c_void {
+        let bits: &[u16] = match self {
+            Input::Bf16(b) if compute == Compute::Bf16Emulated => b,
+            Input::Bf16Of(b) if compute == Compute::Bf16Emulated => b,
+            _ => return self.ptr(),
+        };
+        *wide = bits.iter().map(|&b| widen(b)).collect();
+        wide.as_mut_ptr().cast()
+    }
+
     /// For oneDNN's source arguments, which it only reads.
     fn ptr(&self) -> *mut c_void {
         match self {
@@ -212,6 +265,16 @@ impl Input<'_> {
 /// [`bf16`] of `x` into `out` (of the same length).
 pub(super) fn bf16_into(x: &[f32], out: &mut [u16]) {
     out.iter_mut().zip(x).for_each(|(o, &v)| *o = bf16(v));
+}
+
+/// The float32 value of a bfloat16 (exact).
+fn widen(b: u16) -> f32 {
+    f32::from_bits(u32::from(b) << 16)
+}
+
+/// `x` rounded to bfloat16's precision in place ([`Compute::Bf16Emulated`]'s weights).
+fn round_to_bf16(x: &mut [f32]) {
+    x.iter_mut().for_each(|v| *v = widen(bf16(*v)));
 }
 
 pub(super) fn input(x: &[f32], precision: Precision) -> Input<'_> {
@@ -242,6 +305,7 @@ pub(super) struct Layer {
     from_diff_w: Prim,
     /// Floats in the weights and in the bias.
     sizes: (usize, usize),
+    compute: Compute,
     /// The weights in `fwd_w`'s and `bwd_data_w`'s layouts by parameter path ([`Kept`]).
     reordered: [Mutex<HashMap<String, Kept>>; 2],
 }
@@ -324,11 +388,11 @@ impl Descriptors {
         w: &[usize],
         act_tag: i32,
         user_tag: i32,
-        precision: Precision,
+        compute: Compute,
     ) -> Result<Self, String> {
-        let dt = match precision {
-            Precision::F32 => ffi::F32,
-            Precision::Bf16 => ffi::BF16,
+        let dt = match compute {
+            Compute::F32 | Compute::Bf16Emulated => ffi::F32,
+            Compute::Bf16 => ffi::BF16,
         };
         Ok(Descriptors {
             src: md(src, dt, act_tag)?,
@@ -345,7 +409,12 @@ impl Descriptors {
 
 impl Layer {
     /// The layer of `d` from its three primitive descriptors.
-    fn from(d: Descriptors, f: Pd, bd: Pd, bw: Pd, sizes: (usize, usize)) -> Result<Self, String> {
+    fn from(
+        d: Descriptors,
+        (f, bd, bw): (Pd, Pd, Pd),
+        sizes: (usize, usize),
+        compute: Compute,
+    ) -> Result<Self, String> {
         let fwd_w = query(&f, ffi::QUERY_WEIGHTS_MD)?;
         let bwd_data_w = query(&bd, ffi::QUERY_WEIGHTS_MD)?;
         let diff_w = query(&bw, ffi::QUERY_DIFF_WEIGHTS_MD)?;
@@ -366,19 +435,20 @@ impl Layer {
             bwd_data_w,
             diff_w,
             sizes,
+            compute,
             reordered: Default::default(),
         })
     }
 
     /// A convolution of geometry `g` on `n` samples, channels-last.
-    pub(super) fn conv(g: Geometry, n: usize, precision: Precision) -> Result<Self, String> {
+    pub(super) fn conv(g: Geometry, n: usize, compute: Compute) -> Result<Self, String> {
         let d = Descriptors::new(
             &[n, g.cin, g.side_in, g.side_in],
             &[n, g.cout, g.side_out, g.side_out],
             &[g.cout, g.cin, g.k, g.k],
             ffi::TAG_ACDB,
             ffi::TAG_ABCD,
-            precision,
+            compute,
         )?;
         let (e, null) = (dnnl().engine, std::ptr::null_mut());
         let s = [g.stride as i64, g.stride as i64];
@@ -444,7 +514,7 @@ impl Layer {
                 "convolution_backward_weights_primitive_desc_create",
             )?;
             let sizes = (g.cout * g.cin * g.k * g.k, g.cout);
-            Layer::from(d, f, bd, Pd(bw), sizes)
+            Layer::from(d, (f, bd, Pd(bw)), sizes, compute)
         }
     }
 
@@ -453,10 +523,9 @@ impl Layer {
         n: usize,
         ic: usize,
         oc: usize,
-        precision: Precision,
+        compute: Compute,
     ) -> Result<Self, String> {
-        let d =
-            Descriptors::new(&[n, ic], &[n, oc], &[oc, ic], ffi::TAG_AB, ffi::TAG_BA, precision)?;
+        let d = Descriptors::new(&[n, ic], &[n, oc], &[oc, ic], ffi::TAG_AB, ffi::TAG_BA, compute)?;
         let (e, null) = (dnnl().engine, std::ptr::null_mut());
         let (mut f, mut bd, mut bw) = (null, null, null);
         // SAFETY: valid descriptors and engine; no attributes.
@@ -502,7 +571,7 @@ impl Layer {
                 ),
                 "inner_product_backward_weights_primitive_desc_create",
             )?;
-            Layer::from(d, f, bd, Pd(bw), (oc * ic, oc))
+            Layer::from(d, (f, bd, Pd(bw)), (oc * ic, oc), compute)
         }
     }
 
@@ -521,7 +590,12 @@ impl Layer {
         };
         let src = w.data.as_ptr() as *mut c_void;
         let reorder = |out: &mut Buf| {
-            exec(to, &[(ffi::ARG_SRC, &self.user_w, src), (ffi::ARG_DST, layout, out.ptr())])
+            exec(to, &[(ffi::ARG_SRC, &self.user_w, src), (ffi::ARG_DST, layout, out.ptr())])?;
+            if self.compute == Compute::Bf16Emulated {
+                // The whole buffer: a blocked layout interleaves its padding (zeros).
+                round_to_bf16(out.floats(size_of(layout) / 4));
+            }
+            Ok::<(), String>(())
         };
         let mut kept = self.reordered[reader as usize].lock().unwrap_or_else(|e| e.into_inner());
         if !kept.contains_key(w.path) {
@@ -552,11 +626,13 @@ impl Layer {
         b: &[f32],
         y: &mut [f32],
     ) -> Result<(), String> {
+        let mut wide = Vec::new();
+        let x = x.read(self.compute, &mut wide);
         self.with_weights(w, Reader::Forward, |wf| {
             exec(
                 &self.fwd,
                 &[
-                    (ffi::ARG_SRC, &self.src, x.ptr()),
+                    (ffi::ARG_SRC, &self.src, x),
                     (ffi::ARG_WEIGHTS, &self.fwd_w, wf),
                     (ffi::ARG_BIAS, &self.bias, b.as_ptr() as *mut c_void),
                     (ffi::ARG_DST, &self.dst, y.as_mut_ptr().cast()),
@@ -572,11 +648,13 @@ impl Layer {
         w: Weight,
         dx: &mut [f32],
     ) -> Result<(), String> {
+        let mut wide = Vec::new();
+        let dy = dy.read(self.compute, &mut wide);
         self.with_weights(w, Reader::BackwardData, |wb| {
             exec(
                 &self.bwd_data,
                 &[
-                    (ffi::ARG_DIFF_DST, &self.diff_dst, dy.ptr()),
+                    (ffi::ARG_DIFF_DST, &self.diff_dst, dy),
                     (ffi::ARG_WEIGHTS, &self.bwd_data_w, wb),
                     (ffi::ARG_DIFF_SRC, &self.diff_src, dx.as_mut_ptr().cast()),
                 ],
@@ -594,11 +672,12 @@ impl Layer {
         let (weights, bias) = self.sizes;
         let mut dw = Buf::new(size_of(&self.diff_w));
         let mut db = vec![0.0f32; bias];
+        let (mut wide_x, mut wide_dy) = (Vec::new(), Vec::new());
         exec(
             &self.bwd_w,
             &[
-                (ffi::ARG_SRC, &self.src, x.ptr()),
-                (ffi::ARG_DIFF_DST, &self.diff_dst, dy.ptr()),
+                (ffi::ARG_SRC, &self.src, x.read(self.compute, &mut wide_x)),
+                (ffi::ARG_DIFF_DST, &self.diff_dst, dy.read(self.compute, &mut wide_dy)),
                 (ffi::ARG_DIFF_WEIGHTS, &self.diff_w, dw.ptr()),
                 (ffi::ARG_DIFF_BIAS, &self.bias, db.as_mut_ptr().cast()),
             ],
@@ -626,22 +705,28 @@ pub(super) fn per_batch<T>(
     Ok(l)
 }
 
-/// Float buffers kept across passes by length. A pass of the IMPALA network at batch 128
-/// makes tens of MB of activations; fresh ones cost a zeroing or the kernel's page faults at
-/// every pass. What [`Spare::take`] gives holds an earlier pass's values: for outputs written
-/// whole.
-#[derive(Default)]
-pub(super) struct Spare(Mutex<HashMap<usize, Vec<Vec<f32>>>>);
+/// Buffers (of floats, or of their bfloat16 copies) kept across passes by length. A pass of
+/// the IMPALA network at batch 128 makes tens of MB of activations; fresh ones cost a zeroing
+/// or the kernel's page faults at every pass. What [`Spare::take`] gives holds an earlier
+/// pass's values: for outputs written whole.
+pub(super) struct Spare<T>(Mutex<HashMap<usize, Vec<Vec<T>>>>);
 
-impl Spare {
-    pub fn take(&self, len: usize) -> Vec<f32> {
+impl<T> Default for Spare<T> {
+    fn default() -> Self {
+        Spare(Mutex::default())
+    }
+}
+
+impl<T: Clone + Default> Spare<T> {
+    pub fn take(&self, len: usize) -> Vec<T> {
         let mut spare = self.0.lock().unwrap_or_else(|e| e.into_inner());
-        spare.get_mut(&len).and_then(Vec::pop).unwrap_or_else(|| vec![0.0; len])
+        spare.get_mut(&len).and_then(Vec::pop).unwrap_or_else(|| vec![T::default(); len])
     }
 
-    pub fn give(&self, buffers: impl IntoIterator<Item = Vec<f32>>) {
+    pub fn give(&self, buffers: impl IntoIterator<Item = Vec<T>>) {
         let mut spare = self.0.lock().unwrap_or_else(|e| e.into_inner());
-        for b in buffers {
+        // Empty ones (a float32 pass's absent bfloat16 copies) are nothing to keep.
+        for b in buffers.into_iter().filter(|b| !b.is_empty()) {
             spare.entry(b.len()).or_default().push(b);
         }
     }
