@@ -11,7 +11,8 @@
 //! [`Net`] runs a Q-network's convolutions and the head's hidden layer (forward, backward
 //! data, backward weights) on it in float32 or bfloat16 with float32 accumulation,
 //! activations channels-last: the Nature CNN ([`nature`]) or IMPALA's residual encoder
-//! ([`impala`]), built from the objects of [`primitives`].
+//! ([`impala`]), built from the objects of [`primitives`]. Where a CPU has no bfloat16 kernels,
+//! bfloat16 can be emulated on float32 ones ([`emulate_bf16`]), to check its numbers there.
 
 pub mod ffi;
 mod head;
