@@ -97,7 +97,7 @@ fn toy_replay(rng: &mut Pcg64) -> Result<(Replay, Vec<u8>)> {
 }
 
 /// The host learner; Burn's autodiff if asked; oneDNN beside them where it loads (first use
-/// installs it), in bfloat16 too where the CPU has its kernels.
+/// installs it), in bfloat16 too where it runs on the CPU's bfloat16 kernels (not emulated).
 fn learners(cfg: &BenchConfig, onednn: Option<&Onednn>) -> Vec<LearnerKind> {
     let mut learners = vec![LearnerKind::Host];
     if cfg.autodiff {
@@ -105,8 +105,7 @@ fn learners(cfg: &BenchConfig, onednn: Option<&Onednn>) -> Vec<LearnerKind> {
     }
     if let Some(d) = onednn {
         learners.push(LearnerKind::Onednn(Precision::F32));
-        // Emulated bfloat16 (UGA_ONEDNN_BF16=emulate) runs at float32's speed: no figure.
-        if d.has_bf16() && !crate::model::onednn::bf16_emulated() {
+        if d.runs_bf16_kernels() {
             learners.push(LearnerKind::Onednn(Precision::Bf16));
         }
     }

@@ -41,10 +41,8 @@ pub(super) fn toy_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -
 pub(super) fn train_figure(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Result<()> {
     let spec = env::games::resolve(&cfg.game)?;
     let (mut ours, mut theirs, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
-    // The oneDNN bfloat16 learner beside, where this CPU has bfloat16 instructions (and it
-    // is not emulated).
-    let bf16 = crate::model::onednn::Onednn::get().is_ok_and(|d| d.has_bf16())
-        && !crate::model::onednn::bf16_emulated();
+    // The oneDNN bfloat16 learner beside, where it runs on this CPU's bfloat16 kernels.
+    let bf16 = crate::model::onednn::Onednn::get().is_ok_and(|d| d.runs_bf16_kernels());
     let mut ours_bf16 = Vec::new();
     for _ in 0..if cfg.torch { 2 } else { 1 } {
         ours.push(train_sps(&spec.name, cfg.train_steps, Precision::F32)?);

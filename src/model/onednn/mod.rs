@@ -131,6 +131,12 @@ impl Onednn {
         has(ffi::ISA_AVX512_CORE_BF16) || has(ffi::ISA_AVX2_VNNI_2)
     }
 
+    /// Whether bfloat16 runs on this CPU's bfloat16 kernels: it has them and emulation
+    /// ([`emulate_bf16`]) is off. What a bfloat16 timing needs.
+    pub fn runs_bf16_kernels(&self) -> bool {
+        self.has_bf16() && !bf16_emulated()
+    }
+
     /// Whether its ISA has AMX tiles.
     pub fn has_amx(&self) -> bool {
         self.isa & ffi::ISA_AVX512_CORE_AMX == ffi::ISA_AVX512_CORE_AMX
