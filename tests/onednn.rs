@@ -300,7 +300,8 @@ fn bf16_picks_the_onednn_learner_and_the_others_refuse_it() {
 
 /// `precision = "bf16"` on a CPU without bfloat16 kernels trains in float32 and says so once;
 /// with `UGA_ONEDNN_BF16=emulate` it trains in emulated bfloat16 and says that instead; on a
-/// CPU with them, neither notice. The run finishes each way.
+/// CPU with them, neither notice. A value of `UGA_ONEDNN_BF16` uga does not know is named in
+/// one notice and changes nothing else. The run finishes each way.
 #[test]
 fn bf16_without_bfloat16_kernels_trains_in_f32_with_one_notice() {
     let native = uga::model::onednn::Onednn::get().is_ok_and(|d| d.has_bf16());
@@ -308,26 +309,30 @@ fn bf16_without_bfloat16_kernels_trains_in_f32_with_one_notice() {
     let file = dir.path().join("catch.toml");
     let text = catch("bf16").replace("budget = { steps = 6400 }", "budget = { steps = 300 }");
     std::fs::write(&file, text).unwrap();
-    for emulate in [false, true] {
-        let run = dir.path().join(format!("emulate_{emulate}"));
+    for setting in [None, Some("emulate"), Some("emulated")] {
+        let run = dir.path().join(format!("bf16_{}", setting.unwrap_or("unset")));
         let mut uga = std::process::Command::new(env!("CARGO_BIN_EXE_uga"));
         uga.args(["train", "--no-estimate", "--out"]).arg(&run).arg(&file);
-        if emulate {
-            uga.env("UGA_ONEDNN_BF16", "emulate");
-        } else {
-            uga.env_remove("UGA_ONEDNN_BF16");
-        }
+        match setting {
+            Some(value) => uga.env("UGA_ONEDNN_BF16", value),
+            None => uga.env_remove("UGA_ONEDNN_BF16"),
+        };
         let out = uga.output().unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(out.status.success(), "{err}");
-        let notices =
-            (err.matches("training in f32").count(), err.matches("bf16 emulated").count());
+        let notices = (
+            err.matches("training in f32").count(),
+            err.matches("bf16 emulated").count(),
+            err.matches("UGA_ONEDNN_BF16=\"emulated\" is not understood").count(),
+        );
+        let emulate = setting == Some("emulate");
+        let unknown = usize::from(setting == Some("emulated"));
         let expected = match (emulate, native) {
-            (true, _) => (0, 1),
-            (false, true) => (0, 0),
-            (false, false) => (1, 0),
+            (true, _) => (0, 1, 0),
+            (false, true) => (0, 0, unknown),
+            (false, false) => (1, 0, unknown),
         };
-        assert_eq!(notices, expected, "emulate {emulate}, native bf16 {native}: {err}");
+        assert_eq!(notices, expected, "UGA_ONEDNN_BF16 {setting:?}, native bf16 {native}: {err}");
         assert!(uga::run_dir::is_finished(&run), "{err}");
     }
 }

@@ -197,24 +197,31 @@ fn onednn_net(net: &QNetworkConfig, precision: Precision) -> Option<onednn::Net>
         }
     };
     if precision == Precision::Bf16 {
-        let emulated = onednn::bf16_emulated();
-        if !emulated && !dnnl.has_bf16() {
+        if let Err(value) = onednn::bf16_env() {
+            let (key, on) = onednn::EMULATE_BF16_ENV;
             notice(&format!(
-                "bf16: this CPU has no bfloat16 instructions (oneDNN's ISA: {}); training in f32",
-                dnnl.isa_name()
+                "{key}={value:?} is not understood (its one value is `{on}`); ignored"
             ));
-        } else {
-            if emulated {
-                notice(
-                    "bf16 emulated: bfloat16's rounding on float32 kernels (its numbers, float32's speed)",
-                );
-            }
+        }
+        if onednn::bf16_emulated() || dnnl.has_bf16() {
             match onednn::Net::new(net, Precision::Bf16) {
-                Ok(n) => return Some(n),
+                Ok(n) => {
+                    if n.emulated() {
+                        notice(
+                            "bf16 emulated: bfloat16's rounding on float32 kernels (its numbers, not its speed)",
+                        );
+                    }
+                    return Some(n);
+                }
                 Err(e) => {
                     notice(&format!("bf16: oneDNN has no kernel here ({e}); training in f32"))
                 }
             }
+        } else {
+            notice(&format!(
+                "bf16: this CPU has no bfloat16 instructions (oneDNN's ISA: {}); training in f32",
+                dnnl.isa_name()
+            ));
         }
     }
     match onednn::Net::new(net, Precision::F32) {

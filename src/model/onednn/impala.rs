@@ -132,6 +132,10 @@ impl Net {
         self.compute.precision()
     }
 
+    pub(super) fn compute(&self) -> Compute {
+        self.compute
+    }
+
     /// `x` as the layers read it: itself in float32; in bfloat16 a copy made into `bf`, which
     /// the caller keeps (for the weight gradient) or gives back.
     fn read<'a>(&self, x: &'a [f32], bf: &'a mut Vec<u16>) -> Input<'a> {

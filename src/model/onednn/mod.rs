@@ -56,18 +56,38 @@ static EMULATE_BF16: AtomicBool = AtomicBool::new(false);
 
 /// From now on, bfloat16 networks run on float32 kernels with every operand rounded to
 /// bfloat16 first: bfloat16's numbers (the products exact, float32 accumulation; only the
-/// summation order can differ from oneDNN's bfloat16 kernels) at float32's speed, on any CPU.
+/// summation order can differ from oneDNN's bfloat16 kernels) on any CPU, on float32's
+/// kernels plus a widening copy of each operand: a check of the numbers, not bfloat16's speed.
 /// For checking what bfloat16 does to gradients and learning where the CPU has no bfloat16
 /// instructions; `UGA_ONEDNN_BF16=emulate` asks the same of a process.
 pub fn emulate_bf16() {
     EMULATE_BF16.store(true, Ordering::Relaxed);
 }
 
-/// Whether bfloat16 networks made now are emulated ([`emulate_bf16`]).
+/// The one value `UGA_ONEDNN_BF16` takes.
+pub const EMULATE_BF16_ENV: (&str, &str) = ("UGA_ONEDNN_BF16", "emulate");
+
+/// What this process's `UGA_ONEDNN_BF16` asks for: `Ok(true)` for `emulate`, `Ok(false)`
+/// unset or empty, `Err(value)` for anything else (the caller says so; emulation stays off).
+pub fn bf16_env() -> Result<bool, &'static str> {
+    static FROM_ENV: OnceLock<Result<bool, String>> = OnceLock::new();
+    let (key, on) = EMULATE_BF16_ENV;
+    FROM_ENV
+        .get_or_init(|| match std::env::var(key) {
+            Ok(v) if v == on => Ok(true),
+            Ok(v) if v.is_empty() => Ok(false),
+            Ok(v) => Err(v),
+            Err(std::env::VarError::NotPresent) => Ok(false),
+            Err(std::env::VarError::NotUnicode(v)) => Err(v.to_string_lossy().into_owned()),
+        })
+        .as_ref()
+        .map(|b| *b)
+        .map_err(String::as_str)
+}
+
+/// Whether bfloat16 networks made now are emulated ([`emulate_bf16`], [`bf16_env`]).
 pub fn bf16_emulated() -> bool {
-    static FROM_ENV: OnceLock<bool> = OnceLock::new();
-    EMULATE_BF16.load(Ordering::Relaxed)
-        || *FROM_ENV.get_or_init(|| std::env::var("UGA_ONEDNN_BF16").is_ok_and(|v| v == "emulate"))
+    EMULATE_BF16.load(Ordering::Relaxed) || bf16_env() == Ok(true)
 }
 
 /// A loaded oneDNN with one CPU engine and stream.
@@ -195,9 +215,18 @@ impl Net {
     }
 
     pub fn precision(&self) -> Precision {
+        self.compute().precision()
+    }
+
+    /// Whether its bfloat16 is emulated on float32 kernels (fixed when it was made).
+    pub fn emulated(&self) -> bool {
+        self.compute() == primitives::Compute::Bf16Emulated
+    }
+
+    fn compute(&self) -> primitives::Compute {
         match self {
-            Net::Nature(n) => n.precision(),
-            Net::Impala(n) => n.precision(),
+            Net::Nature(n) => n.compute(),
+            Net::Impala(n) => n.compute(),
         }
     }
 

@@ -149,6 +149,10 @@ impl Net {
         self.compute.precision()
     }
 
+    pub(super) fn compute(&self) -> Compute {
+        self.compute
+    }
+
     fn features(&self) -> usize {
         self.head.features
     }

@@ -50,7 +50,7 @@ pub(super) enum Compute {
     /// The same numbers on float32 kernels: every operand (input, weight, output gradient)
     /// rounded to bfloat16 first, so the products are exact and only the summation order can
     /// differ from [`Compute::Bf16`]'s. For checking bfloat16's numerics on a CPU without
-    /// bfloat16 kernels ([`super::emulate_bf16`]); float32's speed, not bfloat16's.
+    /// bfloat16 kernels ([`super::emulate_bf16`]); float32's kernels, not bfloat16's speed.
     Bf16Emulated,
 }
 
