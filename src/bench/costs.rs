@@ -8,15 +8,18 @@ use crate::agent::{Agent, Batch, DqnConfig, GameHead, LearnerKind, Preset, Repla
 use crate::model::QNetworkConfig;
 
 /// IMPALA's residual encoder on the learner `auto` gives it (oneDNN where it loads, else
-/// Burn's autodiff: the host learner runs the Nature CNN only), and on autodiff too if asked:
-/// its update beside the Nature CNN's on the host learner at each batch size, and its acting
-/// step on 16 observations. About 6x the Nature CNN's arithmetic per sample.
+/// Burn's autodiff: the host learner runs the Nature CNN only), on autodiff too if asked, and
+/// on oneDNN in bfloat16 where the CPU runs its bfloat16 kernels: its update beside the Nature
+/// CNN's on the host learner at each batch size (and, in bfloat16, beside the Nature CNN's
+/// bfloat16 update), and its acting step on 16 observations. About 6x the Nature CNN's
+/// arithmetic per sample.
 pub(super) fn encoder_figures(
     cfg: &BenchConfig,
     replay: &Replay,
     head: &GameHead,
     update_times: &[Vec<f64>],
     agents: &[(usize, LearnerKind, Agent)],
+    bf16_kernels: bool,
     report: &mut impl FnMut(&Figure),
 ) {
     let device = agents[0].2.device().clone();
@@ -29,6 +32,10 @@ pub(super) fn encoder_figures(
     let mut learners = vec![None];
     if cfg.autodiff {
         learners.push(Some(LearnerKind::Autodiff));
+    }
+    let bf16 = LearnerKind::Onednn(crate::model::Precision::Bf16);
+    if bf16_kernels {
+        learners.push(Some(bf16));
     }
     for &batch in &cfg.batches {
         for learner in &learners {
@@ -45,11 +52,16 @@ pub(super) fn encoder_figures(
                 ("median", format!("{med:.1}")),
                 ("min", format!("{min:.1}")),
             ];
-            let nature = agents.iter().position(|(b, l, _)| *b == batch && *l == LearnerKind::Host);
-            if let Some(k) = nature {
+            let nature = |kind| agents.iter().position(|(b, l, _)| *b == batch && *l == kind);
+            if let Some(k) = nature(LearnerKind::Host) {
                 let (nature_med, _) = median_min(update_times[k].clone());
                 fields.push(("nature_host_median", format!("{nature_med:.1}")));
                 fields.push(("ratio", format!("{:.2}", med / nature_med)));
+            }
+            if let (Some(k), true) = (nature(bf16), agent.learner() == bf16) {
+                let (nature_med, _) = median_min(update_times[k].clone());
+                fields.push(("nature_bf16_median", format!("{nature_med:.1}")));
+                fields.push(("ratio_bf16", format!("{:.2}", med / nature_med)));
             }
             report(&Figure::new("impala_update_ms", &fields));
             if batch == cfg.batches[0] {
