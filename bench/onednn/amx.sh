@@ -8,23 +8,28 @@
 #   quality   SpaceInvaders from scratch at the results page's settings in bfloat16 on the
 #             CPU's kernels and in float32, the same oneDNN learner, seeds and steps; into
 #             OUT/quality/{f32,bf16}, then `uga results OUT/quality` (OUT/quality/results)
-# About 2 hours on 2 cores with the default seeds (each run about 20 minutes, two at a time).
+# About 2.5 hours on 2 cores with the default seeds, the seven docs/performance.md compares
+# (each run about 20 minutes, two at a time).
 # Running it again continues the sweeps where they stopped.
 #
-# Usage: bench/onednn/amx.sh OUT [--parts bench,quality] [--seeds 0-5] [--uga BINARY]
+# Usage: bench/onednn/amx.sh OUT [--parts bench,quality] [--seeds 0-6] [--uga BINARY]
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-usage="usage: bench/onednn/amx.sh OUT [--parts bench,quality] [--seeds 0-5] [--uga BINARY]"
-out=${1:?$usage}
+usage="usage: bench/onednn/amx.sh OUT [--parts bench,quality] [--seeds 0-6] [--uga BINARY]"
+bad() { echo "$usage" >&2; exit 2; }
+(($#)) && [[ $1 != -* ]] || bad
+out=$1
 shift
-parts=bench,quality seeds=0-5 uga=target/release/uga
+parts=bench,quality seeds=0-6 uga=target/release/uga
 while (($#)); do
+    (($# >= 2)) || bad
     case $1 in
-    --parts) parts=${2:?$usage}; shift 2 ;;
-    --seeds) seeds=${2:?$usage}; shift 2 ;;
-    --uga) uga=${2:?$usage}; shift 2 ;;
-    *) echo "$usage" >&2; exit 2 ;;
+    --parts) parts=$2 ;;
+    --seeds) seeds=$2 ;;
+    --uga) uga=$2 ;;
+    *) bad ;;
     esac
+    shift 2
 done
 for part in ${parts//,/ }; do
     [[ $part == bench || $part == quality ]] || { echo "--parts takes bench and quality, not '$part'" >&2; exit 2; }
