@@ -197,11 +197,8 @@ fn onednn_net(net: &QNetworkConfig, precision: Precision) -> Option<onednn::Net>
         }
     };
     if precision == Precision::Bf16 {
-        if let Err(value) = onednn::bf16_env() {
-            let (key, on) = onednn::EMULATE_BF16_ENV;
-            notice(&format!(
-                "{key}={value:?} is not understood (its one value is `{on}`); ignored"
-            ));
+        if let Err(unknown) = onednn::bf16_env() {
+            notice(unknown);
         }
         if onednn::bf16_emulated() || dnnl.has_bf16() {
             match onednn::Net::new(net, Precision::Bf16) {

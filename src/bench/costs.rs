@@ -9,7 +9,8 @@ use crate::model::QNetworkConfig;
 
 /// IMPALA's residual encoder on the learner `auto` gives it (oneDNN where it loads, else
 /// Burn's autodiff: the host learner runs the Nature CNN only), on autodiff too if asked, and
-/// on oneDNN in bfloat16 where the CPU runs its bfloat16 kernels: its update beside the Nature
+/// on oneDNN in bfloat16 where the Nature CNN's bfloat16 update was timed (the CPU runs
+/// bfloat16 kernels, `learners`): its update beside the Nature
 /// CNN's on the host learner at each batch size (and, in bfloat16, beside the Nature CNN's
 /// bfloat16 update), and its acting step on 16 observations. About 6x the Nature CNN's
 /// arithmetic per sample.
@@ -19,7 +20,6 @@ pub(super) fn encoder_figures(
     head: &GameHead,
     update_times: &[Vec<f64>],
     agents: &[(usize, LearnerKind, Agent)],
-    bf16_kernels: bool,
     report: &mut impl FnMut(&Figure),
 ) {
     let device = agents[0].2.device().clone();
@@ -34,7 +34,7 @@ pub(super) fn encoder_figures(
         learners.push(Some(LearnerKind::Autodiff));
     }
     let bf16 = LearnerKind::Onednn(crate::model::Precision::Bf16);
-    if bf16_kernels {
+    if agents.iter().any(|(_, l, _)| *l == bf16) {
         learners.push(Some(bf16));
     }
     for &batch in &cfg.batches {
@@ -52,16 +52,19 @@ pub(super) fn encoder_figures(
                 ("median", format!("{med:.1}")),
                 ("min", format!("{min:.1}")),
             ];
-            let nature = |kind| agents.iter().position(|(b, l, _)| *b == batch && *l == kind);
-            if let Some(k) = nature(LearnerKind::Host) {
-                let (nature_med, _) = median_min(update_times[k].clone());
-                fields.push(("nature_host_median", format!("{nature_med:.1}")));
-                fields.push(("ratio", format!("{:.2}", med / nature_med)));
+            // Against the Nature CNN's update on the host learner, and in bfloat16 against
+            // its bfloat16 update too.
+            let mut against = vec![(LearnerKind::Host, "nature_host_median", "ratio")];
+            if agent.learner() == bf16 {
+                against.push((bf16, "nature_bf16_median", "ratio_bf16"));
             }
-            if let (Some(k), true) = (nature(bf16), agent.learner() == bf16) {
+            for (kind, median_key, ratio_key) in against {
+                let Some(k) = agents.iter().position(|(b, l, _)| *b == batch && *l == kind) else {
+                    continue;
+                };
                 let (nature_med, _) = median_min(update_times[k].clone());
-                fields.push(("nature_bf16_median", format!("{nature_med:.1}")));
-                fields.push(("ratio_bf16", format!("{:.2}", med / nature_med)));
+                fields.push((median_key, format!("{nature_med:.1}")));
+                fields.push((ratio_key, format!("{:.2}", med / nature_med)));
             }
             report(&Figure::new("impala_update_ms", &fields));
             if batch == cfg.batches[0] {

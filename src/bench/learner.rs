@@ -64,8 +64,7 @@ pub(super) fn figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Re
     }
     costs::rehearsal_figures(cfg, &replay, &timings.updates, &agents, report);
     costs::ewc_figures(cfg, &replay, &head, report);
-    let bf16_kernels = onednn.is_some_and(Onednn::runs_bf16_kernels);
-    costs::encoder_figures(cfg, &replay, &head, &timings.updates, &agents, bf16_kernels, report);
+    costs::encoder_figures(cfg, &replay, &head, &timings.updates, &agents, report);
     report_acting(cfg, &mut agents, &timings, &obs, &head, report);
     Ok(())
 }

@@ -64,25 +64,21 @@ pub fn emulate_bf16() {
     EMULATE_BF16.store(true, Ordering::Relaxed);
 }
 
-/// The one value `UGA_ONEDNN_BF16` takes.
-pub const EMULATE_BF16_ENV: (&str, &str) = ("UGA_ONEDNN_BF16", "emulate");
-
 /// What this process's `UGA_ONEDNN_BF16` asks for: `Ok(true)` for `emulate`, `Ok(false)`
-/// unset or empty, `Err(value)` for anything else (the caller says so; emulation stays off).
+/// unset or empty; any other value is `Err`, a line naming it for the caller to show
+/// (emulation stays off).
 pub fn bf16_env() -> Result<bool, &'static str> {
     static FROM_ENV: OnceLock<Result<bool, String>> = OnceLock::new();
-    let (key, on) = EMULATE_BF16_ENV;
-    FROM_ENV
-        .get_or_init(|| match std::env::var(key) {
-            Ok(v) if v == on => Ok(true),
-            Ok(v) if v.is_empty() => Ok(false),
-            Ok(v) => Err(v),
-            Err(std::env::VarError::NotPresent) => Ok(false),
-            Err(std::env::VarError::NotUnicode(v)) => Err(v.to_string_lossy().into_owned()),
-        })
-        .as_ref()
-        .map(|b| *b)
-        .map_err(String::as_str)
+    let parsed = FROM_ENV.get_or_init(|| match std::env::var_os("UGA_ONEDNN_BF16") {
+        None => Ok(false),
+        Some(v) if v.is_empty() => Ok(false),
+        Some(v) if v == "emulate" => Ok(true),
+        Some(v) => Err(format!(
+            "UGA_ONEDNN_BF16={:?} is not understood (its one value is `emulate`); ignored",
+            v.to_string_lossy()
+        )),
+    });
+    parsed.as_ref().copied().map_err(String::as_str)
 }
 
 /// Whether bfloat16 networks made now are emulated ([`emulate_bf16`], [`bf16_env`]).
