@@ -248,7 +248,8 @@ fn the_onednn_learner_learns_toy_catch_in_bfloat16() {
 }
 
 /// A oneDNN that cannot load (here `UGA_ONEDNN_LIB` names a missing file) leaves the host
-/// learner and says so once; the run finishes.
+/// learner and says so once, though the time estimate makes an agent before the run does; the
+/// plan's header names the learner that trains; the run finishes.
 #[test]
 fn a_onednn_that_cannot_load_leaves_the_host_learner_with_one_notice() {
     let dir = tempfile::tempdir().unwrap();
@@ -261,7 +262,7 @@ fn a_onednn_that_cannot_load_leaves_the_host_learner_with_one_notice() {
         std::fs::write(&file, text).unwrap();
         let run = dir.path().join(name);
         let out = std::process::Command::new(env!("CARGO_BIN_EXE_uga"))
-            .args(["train", "--no-estimate", "--out"])
+            .args(["train", "--out"])
             .arg(&run)
             .arg(&file)
             .env("UGA_ONEDNN_LIB", dir.path().join("missing/libdnnl.so.3"))
@@ -270,8 +271,11 @@ fn a_onednn_that_cannot_load_leaves_the_host_learner_with_one_notice() {
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(out.status.success(), "{err}");
         let notices = err.matches("oneDNN learner unavailable").count();
-        assert!(notices >= 1 && err.contains("missing/libdnnl.so.3"), "{err}");
+        assert!(notices == 1 && err.contains("missing/libdnnl.so.3"), "{err}");
         assert!(err.contains(instead), "{name}: {err}");
+        let header = String::from_utf8_lossy(&out.stdout);
+        let learner = if name == "catch" { "  learner host  " } else { "  learner autodiff  " };
+        assert!(header.contains(learner), "{name}: {header}");
         assert!(uga::run_dir::is_finished(&run), "{err}");
     }
 }
@@ -298,10 +302,11 @@ fn bf16_picks_the_onednn_learner_and_the_others_refuse_it() {
     assert_eq!(LearnerKind::from_config(&impala, &asked, &device), LearnerKind::Autodiff);
 }
 
-/// `precision = "bf16"` on a CPU without bfloat16 kernels trains in float32 and says so once;
-/// with `UGA_ONEDNN_BF16=emulate` it trains in emulated bfloat16 and says that instead; on a
-/// CPU with them, neither notice. A value of `UGA_ONEDNN_BF16` uga does not know is named in
-/// one notice and changes nothing else. The run finishes each way.
+/// `precision = "bf16"` on a CPU without bfloat16 kernels trains in float32 and says so once
+/// (the time estimate's agent included), its plan's header naming `onednn_f32`; with
+/// `UGA_ONEDNN_BF16=emulate` it trains in emulated bfloat16 and says that instead; on a CPU
+/// with them, neither notice. A value of `UGA_ONEDNN_BF16` uga does not know is named in one
+/// notice and changes nothing else. The run finishes each way.
 #[test]
 fn bf16_without_bfloat16_kernels_trains_in_f32_with_one_notice() {
     let native = uga::model::onednn::Onednn::get().is_ok_and(|d| d.has_bf16());
@@ -312,7 +317,7 @@ fn bf16_without_bfloat16_kernels_trains_in_f32_with_one_notice() {
     for setting in [None, Some("emulate"), Some("emulated")] {
         let run = dir.path().join(format!("bf16_{}", setting.unwrap_or("unset")));
         let mut uga = std::process::Command::new(env!("CARGO_BIN_EXE_uga"));
-        uga.args(["train", "--no-estimate", "--out"]).arg(&run).arg(&file);
+        uga.args(["train", "--out"]).arg(&run).arg(&file);
         match setting {
             Some(value) => uga.env("UGA_ONEDNN_BF16", value),
             None => uga.env_remove("UGA_ONEDNN_BF16"),
@@ -333,6 +338,9 @@ fn bf16_without_bfloat16_kernels_trains_in_f32_with_one_notice() {
             (false, false) => (1, 0, unknown),
         };
         assert_eq!(notices, expected, "UGA_ONEDNN_BF16 {setting:?}, native bf16 {native}: {err}");
+        let learner = if emulate || native { "onednn_bf16" } else { "onednn_f32" };
+        let header = String::from_utf8_lossy(&out.stdout);
+        assert!(header.contains(&format!("  learner {learner}  ")), "{setting:?}: {header}");
         assert!(uga::run_dir::is_finished(&run), "{err}");
     }
 }

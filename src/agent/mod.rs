@@ -174,6 +174,26 @@ impl LearnerKind {
             _ => Self::for_network(net, device),
         }
     }
+
+    /// What an agent made now with this kind for `net` would train on, told without making
+    /// one: oneDNN's fallbacks as the agent takes them (float32 where bfloat16 has no kernels
+    /// and is not emulated; the host learner, or Burn's autodiff, where oneDNN cannot load),
+    /// each of which the agent names in a notice. Where oneDNN is not installed yet (it is on
+    /// first use) this is the kind itself: finding out would install it.
+    pub fn as_it_runs(self, net: &QNetworkConfig) -> Self {
+        let LearnerKind::Onednn(precision) = self else { return self };
+        if !onednn::installed() {
+            return self;
+        }
+        match onednn::Onednn::get() {
+            Err(_) if host::supports(net) => Self::Host,
+            Err(_) => Self::Autodiff,
+            Ok(d) if precision == Precision::Bf16 && !(d.has_bf16() || onednn::bf16_emulated()) => {
+                Self::Onednn(Precision::F32)
+            }
+            Ok(_) => self,
+        }
+    }
 }
 
 /// oneDNN's network for `net` at `precision`, or what to use instead: float32 where this CPU

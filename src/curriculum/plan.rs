@@ -327,11 +327,13 @@ impl Plan {
     pub fn describe(&self) -> String {
         use std::fmt::Write;
         let mut s = String::new();
-        // The learners the stages ask for (oneDNN falls back, with a notice, where it cannot
-        // load), one name where they agree.
+        // The learners the stages train on (after oneDNN's fallbacks, where it is installed),
+        // one name where they agree.
         let mut learners: Vec<&str> = match crate::agent::device(&self.device) {
             Ok(d) => {
-                let kind = |st: &StagePlan| LearnerKind::from_config(&self.network, &st.dqn, &d);
+                let kind = |st: &StagePlan| {
+                    LearnerKind::from_config(&self.network, &st.dqn, &d).as_it_runs(&self.network)
+                };
                 self.stages.iter().map(|st| kind(st).name()).collect()
             }
             Err(_) => vec!["-"],

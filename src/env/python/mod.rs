@@ -33,9 +33,16 @@ pub fn set_notice_handler(f: impl Fn(&str) + Send + Sync + 'static) {
     let _ = NOTICE.set(Box::new(f));
 }
 
-/// Passes `message` to the application's notice handler, if it set one.
+/// Passes `message` to the application's notice handler, if it set one, the first time this
+/// process gives it: a fallback is one fact however many agents meet it (a run's time estimate
+/// makes an agent before the run makes its own).
 pub(crate) fn notice(message: &str) {
-    if let Some(n) = NOTICE.get() {
+    static GIVEN: std::sync::Mutex<Vec<String>> = std::sync::Mutex::new(Vec::new());
+    let Some(n) = NOTICE.get() else { return };
+    let mut given = GIVEN.lock().unwrap_or_else(|e| e.into_inner());
+    if !given.iter().any(|m| m == message) {
+        given.push(message.to_string());
+        drop(given);
         n(message);
     }
 }

@@ -50,6 +50,12 @@ fn library_path() -> PathBuf {
     }
 }
 
+/// Whether [`Onednn::get`] would load without installing: the library is there, or
+/// `UGA_ONEDNN_LIB` names one (loading then says whether it is).
+pub fn installed() -> bool {
+    std::env::var_os("UGA_ONEDNN_LIB").is_some_and(|p| !p.is_empty()) || library_path().exists()
+}
+
 pub use super::Precision;
 
 static EMULATE_BF16: AtomicBool = AtomicBool::new(false);
@@ -109,10 +115,10 @@ impl Onednn {
     }
 
     fn load() -> Result<Onednn, String> {
-        let path = library_path();
-        if !path.exists() && std::env::var_os("UGA_ONEDNN_LIB").is_none() {
+        if !installed() {
             install()?;
         }
+        let path = library_path();
         let api = Api::load(&path)?;
         // SAFETY: dnnl_version returns a pointer to a static struct.
         let v = unsafe { &*(api.version)() };
@@ -143,8 +149,7 @@ impl Onednn {
     /// Whether this CPU runs bfloat16 products natively (oneDNN's effective ISA has
     /// AVX512-BF16, AMX or AVX2-VNNI-2).
     pub fn has_bf16(&self) -> bool {
-        let has = |bits: i32| self.isa & bits == bits;
-        has(ffi::ISA_AVX512_CORE_BF16) || has(ffi::ISA_AVX2_VNNI_2)
+        self.has(ffi::ISA_AVX512_CORE_BF16) || self.has(ffi::ISA_AVX2_VNNI_2)
     }
 
     /// Whether bfloat16 runs on this CPU's bfloat16 kernels: it has them and emulation
@@ -155,7 +160,7 @@ impl Onednn {
 
     /// Whether its ISA has AMX tiles.
     pub fn has_amx(&self) -> bool {
-        self.isa & ffi::ISA_AVX512_CORE_AMX == ffi::ISA_AVX512_CORE_AMX
+        self.has(ffi::ISA_AVX512_CORE_AMX)
     }
 
     /// A short name of the ISA, for notices and benchmarks.
