@@ -160,6 +160,12 @@ fn reorder(from: &Md, to: &Md) -> Result<Prim, String> {
     prim(&Pd(pd))
 }
 
+/// Whether `a` and `b` describe the same layout (a reorder between them would be a copy).
+fn same(a: &Md, b: &Md) -> bool {
+    // SAFETY: valid descriptors.
+    unsafe { (api().memory_desc_equal)(a.0, b.0) != 0 }
+}
+
 pub(super) fn size_of(m: &Md) -> usize {
     // SAFETY: a valid descriptor.
     unsafe { (api().memory_desc_get_size)(m.0) }
@@ -300,9 +306,13 @@ pub(super) struct Layer {
     bwd_data: Prim,
     bwd_data_w: Md,
     to_bwd_data_w: Prim,
+    /// Backward-data reads the forward's layout (the inner product's, at every ISA measured),
+    /// so it reads the forward's kept weights: one reorder a version, not two.
+    bwd_data_reads_fwd_w: bool,
     bwd_w: Prim,
     diff_w: Md,
-    from_diff_w: Prim,
+    /// None where the weight gradient comes out in the parameters' layout already.
+    from_diff_w: Option<Prim>,
     /// Floats in the weights and in the bias.
     sizes: (usize, usize),
     compute: Compute,
@@ -418,10 +428,13 @@ impl Layer {
         let fwd_w = query(&f, ffi::QUERY_WEIGHTS_MD)?;
         let bwd_data_w = query(&bd, ffi::QUERY_WEIGHTS_MD)?;
         let diff_w = query(&bw, ffi::QUERY_DIFF_WEIGHTS_MD)?;
+        let from_diff_w =
+            if same(&diff_w, &d.user_w) { None } else { Some(reorder(&diff_w, &d.user_w)?) };
         Ok(Layer {
             to_fwd_w: reorder(&d.user_w, &fwd_w)?,
             to_bwd_data_w: reorder(&d.user_w, &bwd_data_w)?,
-            from_diff_w: reorder(&diff_w, &d.user_w)?,
+            bwd_data_reads_fwd_w: same(&bwd_data_w, &fwd_w),
+            from_diff_w,
             fwd: prim(&f)?,
             bwd_data: prim(&bd)?,
             bwd_w: prim(&bw)?,
@@ -584,6 +597,10 @@ impl Layer {
         reader: Reader,
         f: impl FnOnce(*mut c_void) -> Result<R, String>,
     ) -> Result<R, String> {
+        let reader = match reader {
+            Reader::BackwardData if self.bwd_data_reads_fwd_w => Reader::Forward,
+            r => r,
+        };
         let (to, layout) = match reader {
             Reader::Forward => (&self.to_fwd_w, &self.fwd_w),
             Reader::BackwardData => (&self.to_bwd_data_w, &self.bwd_data_w),
@@ -670,21 +687,25 @@ impl Layer {
         dy: &Input,
     ) -> Result<(Vec<f32>, Vec<f32>), String> {
         let (weights, bias) = self.sizes;
-        let mut dw = Buf::new(size_of(&self.diff_w));
+        let mut w = vec![0.0f32; weights];
         let mut db = vec![0.0f32; bias];
+        // oneDNN's layout where it differs from the parameters', reordered into `w` after.
+        let mut dw = self.from_diff_w.as_ref().map(|_| Buf::new(size_of(&self.diff_w)));
+        let dw_ptr = dw.as_mut().map_or(w.as_mut_ptr().cast(), Buf::ptr);
         let (mut wide_x, mut wide_dy) = (Vec::new(), Vec::new());
         exec(
             &self.bwd_w,
             &[
                 (ffi::ARG_SRC, &self.src, x.read(self.compute, &mut wide_x)),
                 (ffi::ARG_DIFF_DST, &self.diff_dst, dy.read(self.compute, &mut wide_dy)),
-                (ffi::ARG_DIFF_WEIGHTS, &self.diff_w, dw.ptr()),
+                (ffi::ARG_DIFF_WEIGHTS, &self.diff_w, dw_ptr),
                 (ffi::ARG_DIFF_BIAS, &self.bias, db.as_mut_ptr().cast()),
             ],
         )?;
-        let mut w = vec![0.0f32; weights];
-        let to = (ffi::ARG_DST, &self.user_w, w.as_mut_ptr().cast());
-        exec(&self.from_diff_w, &[(ffi::ARG_SRC, &self.diff_w, dw.ptr()), to])?;
+        if let (Some(from), Some(dw)) = (&self.from_diff_w, &mut dw) {
+            let to = (ffi::ARG_DST, &self.user_w, w.as_mut_ptr().cast());
+            exec(from, &[(ffi::ARG_SRC, &self.diff_w, dw.ptr()), to])?;
+        }
         Ok((w, db))
     }
 }
