@@ -196,6 +196,19 @@ pub struct Api {
     /// OpenMP's (the wheel's oneDNN runs on GNU OpenMP, loaded with it): the threads of the
     /// calling thread's next parallel regions. None for a oneDNN on another threading runtime.
     pub omp_set_num_threads: Option<unsafe extern "C" fn(c_int)>,
+    /// GNU OpenMP's `GOMP_parallel` (what `#pragma omp parallel` compiles to), and who a
+    /// thread is in the team: uga's own work between oneDNN's calls on oneDNN's threads.
+    pub gomp: Option<Gomp>,
+}
+
+/// GNU OpenMP's parallel region and team queries.
+#[derive(Clone, Copy)]
+pub struct Gomp {
+    /// `void GOMP_parallel(void (*fn)(void *), void *data, unsigned num_threads, unsigned flags)`:
+    /// runs `fn(data)` on every thread of a new team (the caller's included), then returns.
+    pub parallel: unsafe extern "C" fn(unsafe extern "C" fn(*mut c_void), *mut c_void, u32, u32),
+    pub thread_num: unsafe extern "C" fn() -> c_int,
+    pub num_threads: unsafe extern "C" fn() -> c_int,
 }
 
 impl Api {
@@ -255,6 +268,21 @@ impl Api {
             primitive_execute: sym!("primitive_execute"),
             // SAFETY: OpenMP declares `void omp_set_num_threads(int)`.
             omp_set_num_threads: unsafe { lib.get(b"omp_set_num_threads\0") }.ok().map(|s| *s),
+            // SAFETY: the types GNU OpenMP declares for them.
+            gomp: unsafe {
+                match (
+                    lib.get(b"GOMP_parallel\0"),
+                    lib.get(b"omp_get_thread_num\0"),
+                    lib.get(b"omp_get_num_threads\0"),
+                ) {
+                    (Ok(parallel), Ok(thread_num), Ok(num_threads)) => Some(Gomp {
+                        parallel: *parallel,
+                        thread_num: *thread_num,
+                        num_threads: *num_threads,
+                    }),
+                    _ => None,
+                }
+            },
             _lib: lib,
         })
     }

@@ -112,16 +112,19 @@ impl Head {
 /// or (`back`) the other way; `features` a sample, `c` channels.
 pub(super) fn flatten(src: &[f32], dst: &mut [f32], features: usize, c: usize, back: bool) {
     let pos = features / c;
-    for (s, d) in src.chunks_exact(features).zip(dst.chunks_exact_mut(features)) {
-        for q in 0..pos {
-            for ch in 0..c {
-                let (last, flat) = (q * c + ch, ch * pos + q);
-                if back {
-                    d[last] = s[flat];
-                } else {
-                    d[flat] = s[last];
+    super::primitives::shares(dst, features, |at, dst| {
+        let src = &src[at..at + dst.len()];
+        for (s, d) in src.chunks_exact(features).zip(dst.chunks_exact_mut(features)) {
+            for q in 0..pos {
+                for ch in 0..c {
+                    let (last, flat) = (q * c + ch, ch * pos + q);
+                    if back {
+                        d[last] = s[flat];
+                    } else {
+                        d[flat] = s[last];
+                    }
                 }
             }
         }
-    }
+    });
 }

@@ -15,8 +15,8 @@ use std::sync::{Arc, Mutex};
 use super::head::{Head, flatten};
 use super::pooling::{MaxPool, Workspace};
 use super::primitives::{
-    Compute, Geometry, Input, Layer, Spare, Weights, frames_nhwc, par_bf16_into, per_batch,
-    relu_into, relu_mask,
+    Compute, Geometry, Input, Layer, Spare, Weights, add, frames_nhwc, par_bf16_into, per_batch,
+    relu, relu_into, relu_mask,
 };
 use super::{Onednn, Precision};
 use crate::env::{FRAME_SIDE, STACK};
@@ -216,10 +216,10 @@ impl Net {
         let ((w1, b1), (w2, b2)) = (paths(s, Some((k, 0))), paths(s, Some((k, 1))));
         let (mut r, mut bf) = (self.spare.take(x.len()), [Vec::new(), Vec::new()]);
         conv.forward(&self.read(&a, &mut bf[0]), p.weight(&w1), p.get(&b1), &mut r)?;
-        r.iter_mut().for_each(|v| *v = v.max(0.0));
+        relu(&mut r);
         let mut out = self.spare.take(x.len());
         conv.forward(&self.read(&r, &mut bf[1]), p.weight(&w2), p.get(&b2), &mut out)?;
-        out.iter_mut().zip(x).for_each(|(o, &x)| *o += x);
+        add(&mut out, x);
         Ok(Block { a, r, out, bf })
     }
 
@@ -373,7 +373,7 @@ impl Net {
         // a = relu(x): x > 0 exactly where a > 0.
         relu_mask(&mut da, &block.a);
         let mut dx = dout;
-        dx.iter_mut().zip(&da).for_each(|(d, &e)| *d += e);
+        add(&mut dx, &da);
         self.spare.give([dr, da]);
         self.spare_bf.give([dout_bf, dr_bf]);
         Ok(dx)

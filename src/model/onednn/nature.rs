@@ -12,7 +12,8 @@ use std::sync::{Arc, Mutex};
 
 use super::head::{Head, flatten};
 use super::primitives::{
-    Compute, Geometry, Input, Layer, Weights, bf16_into, frames_nhwc, input, per_batch, relu_mask,
+    Compute, Geometry, Input, Layer, Weights, frames_nhwc, input, par_bf16_into, per_batch, relu,
+    relu_mask,
 };
 use super::{Onednn, Precision};
 use crate::env::{FRAME_SIDE, STACK};
@@ -107,7 +108,7 @@ impl Activations {
             Precision::F32 => Input::F32(src),
             Precision::Bf16 => {
                 if convert {
-                    bf16_into(src, &mut self.bf[k]);
+                    par_bf16_into(src, &mut self.bf[k]);
                 }
                 Input::Bf16Of(&self.bf[k])
             }
@@ -175,7 +176,7 @@ impl Net {
             let (w, bias) = (p.weight(CONV_PATHS[l].0), p.get(CONV_PATHS[l].1));
             let mut y = std::mem::take(&mut acts.h[l]);
             conv.forward(&acts.input(l, self.precision(), true), w, bias, &mut y)?;
-            y.iter_mut().for_each(|v| *v = v.max(0.0));
+            relu(&mut y);
             acts.h[l] = y;
         }
         flatten(&acts.h[2], &mut acts.x4, self.features(), self.c[2], false);
