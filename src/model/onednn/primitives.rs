@@ -305,8 +305,8 @@ pub(super) struct Layer {
     bwd_data: Prim,
     bwd_data_w: Md,
     to_bwd_data_w: Prim,
-    /// Backward-data reads the forward's layout (the inner product's, at every ISA measured),
-    /// so it reads the forward's kept weights: one reorder a version, not two.
+    /// Backward-data reads the forward's layout (the inner product's does on AVX2), so it
+    /// reads the forward's kept weights: one reorder a version, not two.
     bwd_data_reads_fwd_w: bool,
     bwd_w: Prim,
     diff_w: Md,
@@ -686,27 +686,48 @@ impl Layer {
         dy: &Input,
     ) -> Result<(Vec<f32>, Vec<f32>), String> {
         let (weights, bias) = self.sizes;
-        let mut w = vec![0.0f32; weights];
         let mut db = vec![0.0f32; bias];
-        // oneDNN's layout where it differs from the parameters', reordered into `w` after.
-        let mut dw = self.from_diff_w.as_ref().map(|_| Buf::new(size_of(&self.diff_w)));
-        let dw_ptr = dw.as_mut().map_or(w.as_mut_ptr().cast(), Buf::ptr);
         let (mut wide_x, mut wide_dy) = (Vec::new(), Vec::new());
-        exec(
-            &self.bwd_w,
-            &[
-                (ffi::ARG_SRC, &self.src, x.read(self.compute, &mut wide_x)),
-                (ffi::ARG_DIFF_DST, &self.diff_dst, dy.read(self.compute, &mut wide_dy)),
-                (ffi::ARG_DIFF_WEIGHTS, &self.diff_w, dw_ptr),
-                (ffi::ARG_DIFF_BIAS, &self.bias, db.as_mut_ptr().cast()),
-            ],
-        )?;
-        if let (Some(from), Some(dw)) = (&self.from_diff_w, &mut dw) {
-            let to = (ffi::ARG_DST, &self.user_w, w.as_mut_ptr().cast());
-            exec(from, &[(ffi::ARG_SRC, &self.diff_w, dw.ptr()), to])?;
-        }
+        let x = x.read(self.compute, &mut wide_x);
+        let dy = dy.read(self.compute, &mut wide_dy);
+        let mut into = |dw: *mut c_void| {
+            exec(
+                &self.bwd_w,
+                &[
+                    (ffi::ARG_SRC, &self.src, x),
+                    (ffi::ARG_DIFF_DST, &self.diff_dst, dy),
+                    (ffi::ARG_DIFF_WEIGHTS, &self.diff_w, dw),
+                    (ffi::ARG_DIFF_BIAS, &self.bias, db.as_mut_ptr().cast()),
+                ],
+            )
+        };
+        let w = written_whole(weights, |w| match &self.from_diff_w {
+            None => into(w),
+            // oneDNN's layout differs from the parameters': reordered into `w` after.
+            Some(from) => {
+                let mut dw = Buf::new(size_of(&self.diff_w));
+                into(dw.ptr())?;
+                exec(
+                    from,
+                    &[(ffi::ARG_SRC, &self.diff_w, dw.ptr()), (ffi::ARG_DST, &self.user_w, w)],
+                )
+            }
+        })?;
         Ok((w, db))
     }
+}
+
+/// `len` floats that `fill` has a oneDNN primitive write whole (an output it fills, such as
+/// a gradient), not zeroed first: the head's weight gradient is 6.4 MB an update.
+pub(super) fn written_whole(
+    len: usize,
+    fill: impl FnOnce(*mut c_void) -> Result<(), String>,
+) -> Result<Vec<f32>, String> {
+    let mut v = Vec::<f32>::with_capacity(len);
+    fill(v.as_mut_ptr().cast())?;
+    // SAFETY: `fill` returned Ok, so the primitive wrote all `len` floats of the allocation.
+    unsafe { v.set_len(len) };
+    Ok(v)
 }
 
 /// The entry of `cache` for batch size `n`, built on first use: oneDNN compiles a kernel per
