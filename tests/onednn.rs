@@ -191,6 +191,32 @@ fn kept_weight_layouts_follow_every_change_of_the_weights() {
     }
 }
 
+/// The target network's weights are kept reordered between their changes too: under a hard
+/// target update (a copy of the online network every 2 updates here) and a soft one (a change
+/// at every update), each update's TD errors are those the reference learner computes from
+/// the same online and target weights as they are.
+#[test]
+fn kept_target_layouts_follow_every_change_of_the_target() {
+    use uga::agent::TargetUpdate;
+    let soft = DqnConfig { batch_size: 8, ..DqnConfig::preset(Preset::Paper) };
+    let hard = DqnConfig { target_update: TargetUpdate::Hard { every: 2 }, ..soft.clone() };
+    for dqn in [hard, soft] {
+        let what = format!("{:?}", dqn.target_update);
+        let Some((mut reference, mut dnnl)) = agents(QNetworkConfig::new(), dqn, Precision::F32)
+        else {
+            return;
+        };
+        let heads = [GameHead::new(&ToyGame::Shoot.spec(), dnnl.num_actions()).unwrap()];
+        let (b, _) = batch(8);
+        for update in 1..=5 {
+            reference.set_params(dnnl.online_params(), dnnl.target_params());
+            let expected = reference.update(b.clone(), &heads).td_errors;
+            let td = dnnl.update(b.clone(), &heads).td_errors;
+            assert_close(&td, &expected, 1e-4, &format!("{what}, update {update}"));
+        }
+    }
+}
+
 /// Training on one learner and continuing on the other: a checkpoint holds weights by name,
 /// whoever computed them.
 #[test]

@@ -200,8 +200,7 @@ impl Agent {
         let delta = self.dqn.huber_delta;
         let fail = |e: String| -> ! { panic!("oneDNN learner: {e}") };
         let forward = |p| net.forward(p, &batch.next_states, b).unwrap_or_else(|e| fail(e));
-        // The target changes every update (soft) and is read once: it keeps no version.
-        let qt = forward(onednn::Weights { params: target, version: None });
+        let qt = forward(onednn::Weights { params: target, version: Some(self.target_version) });
         let online = onednn::Weights { params: online, version: Some(self.online_version) };
         let online_next = self.dqn.double_dqn.then(|| forward(online));
         let y = td_targets(&batch, &qt, online_next.as_deref(), masks, a);
@@ -299,8 +298,9 @@ impl Agent {
             (Networks::Host { online, target }, TargetUpdate::Hard { .. }) if hard_copy => {
                 target.clone_from(online)
             }
-            _ => {}
+            _ => return,
         }
+        self.target_version = crate::model::onednn::next_version();
     }
 }
 

@@ -306,6 +306,9 @@ pub struct Agent {
     /// The online weights' version for oneDNN, which keeps them reordered into its layouts
     /// while it stays ([`onednn::Weights`]); a new one whenever they change.
     online_version: u64,
+    /// The target weights' version for oneDNN, likewise: a new one whenever they change (every
+    /// update under a soft target update, at each copy under a hard one).
+    target_version: u64,
     /// The oneDNN network when it computes the host-held weights' passes.
     onednn: Option<std::sync::Arc<onednn::Net>>,
 }
@@ -361,6 +364,7 @@ impl Agent {
             workspace: Default::default(),
             online_conv: Default::default(),
             online_version: onednn::next_version(),
+            target_version: onednn::next_version(),
             onednn,
         }
     }
@@ -434,6 +438,7 @@ impl Agent {
     /// into its modules by autodiff. Call [`Agent::freeze`] after.
     pub fn set_params(&mut self, online: NamedParams, target: NamedParams) {
         self.online_changed();
+        self.target_version = onednn::next_version();
         self.nets = match self.nets {
             Networks::Host { .. } => Networks::Host { online, target },
             Networks::Modules { .. } => {
@@ -446,6 +451,7 @@ impl Agent {
     /// Replaces both networks (their shapes must be this agent's); call [`Agent::freeze`] after.
     pub fn set_networks(&mut self, online: QNetwork, target: QNetwork) {
         self.online_changed();
+        self.target_version = onednn::next_version();
         self.nets = match self.nets {
             Networks::Modules { .. } => Networks::Modules { online, target: target.valid() },
             Networks::Host { .. } => Networks::Host {

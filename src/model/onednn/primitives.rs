@@ -319,20 +319,24 @@ pub(super) struct Layer {
     reordered: [Mutex<HashMap<String, Kept>>; 2],
 }
 
-/// One weight's buffers in one primitive's layout: the one kept across calls with the version
-/// it holds (None while being rewritten), and the one that weights without a version (the
-/// target network's) are reordered into at every read. Allocated at first use, then reused.
+/// One weight's buffers in one primitive's layout, two of them: the online network's and the
+/// target network's versions both stay while neither changes (a target copied from the online
+/// network every few thousand updates), and a version not kept goes into the buffer that was
+/// not read last, so the target's read at every update (a soft update changes it each time)
+/// leaves the online network's kept. Allocated at first use, then reused.
 #[derive(Default)]
 struct Kept {
-    version: Option<u64>,
-    versioned: Option<Buf>,
-    unversioned: Option<Buf>,
+    /// The version each buffer holds (None while being rewritten or never asked for again).
+    slots: [(Option<u64>, Option<Buf>); 2],
+    /// The slot read last.
+    last: usize,
 }
 
 /// A network's parameters by path as its layers read them, and the version that names these
 /// values while they stay the same ([`next_version`]): each layer reorders a weight into its
 /// primitives' layouts once per version and keeps it (acting between two updates, the
-/// update's passes), where `None` reorders at every call (weights that change each use).
+/// update's passes; two versions at a time, the online and the target network's), where
+/// `None` reorders at every call.
 #[derive(Clone, Copy)]
 pub struct Weights<'a> {
     pub params: &'a NamedParams,
@@ -617,19 +621,17 @@ impl Layer {
         if !kept.contains_key(w.path) {
             kept.insert(w.path.to_string(), Kept::default());
         }
-        let slot = kept.get_mut(w.path).expect("inserted above");
-        let new = || Buf::new(size_of(layout));
-        let Some(version) = w.version else {
-            let buf = slot.unversioned.get_or_insert_with(new);
+        let kept = kept.get_mut(w.path).expect("inserted above");
+        let held = kept.slots.iter().position(|(v, _)| v.is_some() && *v == w.version);
+        let i = held.unwrap_or(1 - kept.last);
+        kept.last = i;
+        let (version, buf) = &mut kept.slots[i];
+        let buf = buf.get_or_insert_with(|| Buf::new(size_of(layout)));
+        if held.is_none() {
+            // Into the buffer another version had: no allocation per update.
+            *version = None;
             reorder(buf)?;
-            return f(buf.ptr());
-        };
-        // A new version is reordered into the buffer the last one had: no allocation per update.
-        let buf = slot.versioned.get_or_insert_with(new);
-        if slot.version != Some(version) {
-            slot.version = None;
-            reorder(buf)?;
-            slot.version = Some(version);
+            *version = w.version;
         }
         f(buf.ptr())
     }
