@@ -182,18 +182,29 @@ impl LearnerKind {
     /// first use) this is the kind itself: finding out would install it.
     pub fn as_it_runs(self, net: &QNetworkConfig) -> Self {
         let LearnerKind::Onednn(precision) = self else { return self };
+        if !onednn::supports(net) {
+            return without_onednn(net);
+        }
         if !onednn::installed() {
             return self;
         }
         match onednn::Onednn::get() {
-            Err(_) if host::supports(net) => Self::Host,
-            Err(_) => Self::Autodiff,
-            Ok(d) if precision == Precision::Bf16 && !(d.has_bf16() || onednn::bf16_emulated()) => {
-                Self::Onednn(Precision::F32)
-            }
+            Err(_) => without_onednn(net),
+            Ok(d) if precision == Precision::Bf16 && !bf16_runs(d) => Self::Onednn(Precision::F32),
             Ok(_) => self,
         }
     }
+}
+
+/// What trains `net` where oneDNN does not: the host learner where it runs the network, else
+/// Burn's autodiff.
+fn without_onednn(net: &QNetworkConfig) -> LearnerKind {
+    if host::supports(net) { LearnerKind::Host } else { LearnerKind::Autodiff }
+}
+
+/// Whether bfloat16 networks run on `dnnl`: on its bfloat16 kernels, or emulated.
+fn bf16_runs(dnnl: &onednn::Onednn) -> bool {
+    onednn::bf16_emulated() || dnnl.has_bf16()
 }
 
 /// oneDNN's network for `net` at `precision`, or what to use instead: float32 where this CPU
@@ -202,7 +213,10 @@ impl LearnerKind {
 /// cannot load; each with one notice.
 fn onednn_net(net: &QNetworkConfig, precision: Precision) -> Option<onednn::Net> {
     use crate::env::python::notice;
-    let instead = if host::supports(net) { "the host learner" } else { "Burn's autodiff learner" };
+    let instead = match without_onednn(net) {
+        LearnerKind::Host => "the host learner",
+        _ => "Burn's autodiff learner",
+    };
     if !onednn::supports(net) {
         notice(&format!(
             "oneDNN learner: it computes the Nature and IMPALA encoders on raw frames only; {instead} trains this network"
@@ -220,7 +234,7 @@ fn onednn_net(net: &QNetworkConfig, precision: Precision) -> Option<onednn::Net>
         if let Err(unknown) = onednn::bf16_env() {
             notice(unknown);
         }
-        if onednn::bf16_emulated() || dnnl.has_bf16() {
+        if bf16_runs(dnnl) {
             match onednn::Net::new(net, Precision::Bf16) {
                 Ok(n) => {
                     if n.emulated() {
@@ -338,8 +352,8 @@ impl Agent {
         };
         let learner = match learner {
             LearnerKind::Onednn(_) if onednn.is_some() => learner,
-            LearnerKind::Host | LearnerKind::Onednn(_) if host::supports(&net) => LearnerKind::Host,
-            _ => LearnerKind::Autodiff,
+            LearnerKind::Autodiff => LearnerKind::Autodiff,
+            LearnerKind::Host | LearnerKind::Onednn(_) => without_onednn(&net),
         };
         let nets = match learner {
             LearnerKind::Autodiff => Networks::Modules { target: online.valid(), online },

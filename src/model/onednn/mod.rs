@@ -42,18 +42,20 @@ pub fn install_dir() -> PathBuf {
     crate::uga_home().join("onednn")
 }
 
-/// The library to load: `UGA_ONEDNN_LIB`, else the installed one.
-fn library_path() -> PathBuf {
-    match std::env::var_os("UGA_ONEDNN_LIB") {
-        Some(p) if !p.is_empty() => PathBuf::from(p),
-        _ => install_dir().join("lib").join("libdnnl.so.3"),
-    }
+/// The library `UGA_ONEDNN_LIB` names, if it is set and not empty.
+fn library_from_env() -> Option<PathBuf> {
+    std::env::var_os("UGA_ONEDNN_LIB").filter(|p| !p.is_empty()).map(PathBuf::from)
 }
 
-/// Whether [`Onednn::get`] would load without installing: the library is there, or
-/// `UGA_ONEDNN_LIB` names one (loading then says whether it is).
+/// The library to load: `UGA_ONEDNN_LIB`, else the installed one.
+fn library_path() -> PathBuf {
+    library_from_env().unwrap_or_else(|| install_dir().join("lib").join("libdnnl.so.3"))
+}
+
+/// Whether [`Onednn::get`] would load without installing: `UGA_ONEDNN_LIB` names a library
+/// (loading then says whether it is one), or the installed one is there.
 pub fn installed() -> bool {
-    std::env::var_os("UGA_ONEDNN_LIB").is_some_and(|p| !p.is_empty()) || library_path().exists()
+    library_from_env().is_some() || library_path().exists()
 }
 
 pub use super::Precision;
