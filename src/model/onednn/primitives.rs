@@ -326,7 +326,8 @@ pub(super) struct Layer {
 /// leaves the online network's kept. Allocated at first use, then reused.
 #[derive(Default)]
 struct Kept {
-    /// The version each buffer holds (None while being rewritten or never asked for again).
+    /// The version each buffer holds (None while being rewritten, or for weights read without
+    /// a version, which never match).
     slots: [(Option<u64>, Option<Buf>); 2],
     /// The slot read last.
     last: usize,
