@@ -1,0 +1,452 @@
+//! [`Layer`]: a convolution's or inner product's three primitives (forward, backward data,
+//! backward weights) for one batch size, weights passed in at each call in the parameters' own
+//! layout ([`Weights`]) and reordered into the primitives' once per version of them.
+
+use std::collections::HashMap;
+use std::ffi::c_void;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use super::buffers::{Buf, written_whole};
+use super::objects::{Md, Pd, Prim, api, dnnl, exec, md, prim, query, reorder, same, size_of};
+use super::precision::{Compute, Input, round_to_bf16};
+use crate::model::onednn::{check, ffi};
+use crate::model::params::NamedParams;
+
+/// One convolution's geometry.
+#[derive(Debug, Clone, Copy)]
+pub struct Geometry {
+    pub cin: usize,
+    pub cout: usize,
+    pub k: usize,
+    pub stride: usize,
+    /// Zeros added on every side (IMPALA's "same" 3x3 convolutions: 1).
+    pub pad: usize,
+    pub side_in: usize,
+    pub side_out: usize,
+}
+
+impl Geometry {
+    pub fn new(
+        cin: usize,
+        cout: usize,
+        k: usize,
+        stride: usize,
+        pad: usize,
+        side_in: usize,
+    ) -> Self {
+        let side_out = (side_in + 2 * pad - k) / stride + 1;
+        Geometry { cin, cout, k, stride, pad, side_in, side_out }
+    }
+}
+
+/// One layer's three primitives (forward, backward-data, backward-weights) for one batch size,
+/// the weight layouts they chose, and the reorders between those and the parameters' own
+/// layout: what a convolution and an inner product share.
+pub struct Layer {
+    src: Md,
+    dst: Md,
+    diff_dst: Md,
+    diff_src: Md,
+    bias: Md,
+    user_w: Md,
+    fwd: Prim,
+    fwd_w: Md,
+    to_fwd_w: Prim,
+    bwd_data: Prim,
+    bwd_data_w: Md,
+    to_bwd_data_w: Prim,
+    /// Backward-data reads the forward's layout (the inner product's does on AVX2), so it
+    /// reads the forward's kept weights: one reorder a version, not two.
+    bwd_data_reads_fwd_w: bool,
+    bwd_w: Prim,
+    diff_w: Md,
+    /// None where the weight gradient comes out in the parameters' layout already.
+    from_diff_w: Option<Prim>,
+    /// Floats in the weights and in the bias.
+    sizes: (usize, usize),
+    compute: Compute,
+    /// The weights in `fwd_w`'s and `bwd_data_w`'s layouts by parameter path ([`Kept`]).
+    reordered: [Mutex<HashMap<String, Kept>>; 2],
+}
+
+/// One weight's buffers in one primitive's layout, two of them: the online network's and the
+/// target network's versions both stay while neither changes (a target copied from the online
+/// network every few thousand updates), and a version not kept goes into the buffer that was
+/// not read last, so the target's read at every update (a soft update changes it each time)
+/// leaves the online network's kept. Allocated at first use, then reused.
+#[derive(Default)]
+struct Kept {
+    /// The version each buffer holds (None while being rewritten, or for weights read without
+    /// a version, which never match).
+    slots: [(Option<u64>, Option<Buf>); 2],
+    /// The slot read last.
+    last: usize,
+}
+
+/// A network's parameters by path as its layers read them, and the version that names these
+/// values while they stay the same ([`next_version`]): each layer reorders a weight into its
+/// primitives' layouts once per version and keeps it (acting between two updates, the
+/// update's passes; two versions at a time, the online and the target network's), where
+/// `None` reorders at every call.
+#[derive(Clone, Copy)]
+pub struct Weights<'a> {
+    pub params: &'a NamedParams,
+    pub version: Option<u64>,
+}
+
+/// A version no other parameters in this process had: take one whenever weights change.
+pub fn next_version() -> u64 {
+    static NEXT: AtomicU64 = AtomicU64::new(1);
+    NEXT.fetch_add(1, Ordering::Relaxed)
+}
+
+/// One weight of [`Weights`], with its path and version.
+#[derive(Clone, Copy)]
+pub struct Weight<'a> {
+    path: &'a str,
+    data: &'a [f32],
+    version: Option<u64>,
+}
+
+impl<'a> Weights<'a> {
+    /// The values of `path`.
+    pub fn get(&self, path: &str) -> &'a [f32] {
+        let t = self.params.get(path).unwrap_or_else(|| panic!("parameter {path} missing"));
+        &t.data
+    }
+
+    /// The weight at `path`, for a layer to reorder (or find reordered).
+    pub fn weight<'b>(&self, path: &'b str) -> Weight<'b>
+    where
+        'a: 'b,
+    {
+        Weight { path, data: self.get(path), version: self.version }
+    }
+}
+
+/// Which of a layer's primitives reads the weights.
+#[derive(Clone, Copy)]
+enum Reader {
+    Forward,
+    BackwardData,
+}
+
+/// The descriptors a layer is built from: its activations and gradients as oneDNN reads them,
+/// weights and weight gradients left to the primitives (`any`), and the parameters' layout.
+struct Descriptors {
+    src: Md,
+    dst: Md,
+    diff_dst: Md,
+    diff_src: Md,
+    any_w: Md,
+    any_dw: Md,
+    user_w: Md,
+    bias: Md,
+}
+
+impl Descriptors {
+    /// `src`/`dst` dims, the weights' dims, their tags, and the parameters' weight tag.
+    fn new(
+        src: &[usize],
+        dst: &[usize],
+        w: &[usize],
+        act_tag: i32,
+        user_tag: i32,
+        compute: Compute,
+    ) -> Result<Self, String> {
+        let dt = match compute {
+            Compute::F32 | Compute::Bf16Emulated => ffi::F32,
+            Compute::Bf16 => ffi::BF16,
+        };
+        Ok(Descriptors {
+            src: md(src, dt, act_tag)?,
+            dst: md(dst, ffi::F32, act_tag)?,
+            diff_dst: md(dst, dt, act_tag)?,
+            diff_src: md(src, ffi::F32, act_tag)?,
+            any_w: md(w, dt, ffi::TAG_ANY)?,
+            any_dw: md(w, ffi::F32, ffi::TAG_ANY)?,
+            user_w: md(w, ffi::F32, user_tag)?,
+            bias: md(&[w[0]], ffi::F32, ffi::TAG_A)?,
+        })
+    }
+}
+
+impl Layer {
+    /// The layer of `d` from its three primitive descriptors.
+    fn from(
+        d: Descriptors,
+        (f, bd, bw): (Pd, Pd, Pd),
+        sizes: (usize, usize),
+        compute: Compute,
+    ) -> Result<Self, String> {
+        let fwd_w = query(&f, ffi::QUERY_WEIGHTS_MD)?;
+        let bwd_data_w = query(&bd, ffi::QUERY_WEIGHTS_MD)?;
+        let diff_w = query(&bw, ffi::QUERY_DIFF_WEIGHTS_MD)?;
+        let from_diff_w =
+            if same(&diff_w, &d.user_w) { None } else { Some(reorder(&diff_w, &d.user_w)?) };
+        Ok(Layer {
+            to_fwd_w: reorder(&d.user_w, &fwd_w)?,
+            to_bwd_data_w: reorder(&d.user_w, &bwd_data_w)?,
+            bwd_data_reads_fwd_w: same(&bwd_data_w, &fwd_w),
+            from_diff_w,
+            fwd: prim(&f)?,
+            bwd_data: prim(&bd)?,
+            bwd_w: prim(&bw)?,
+            src: d.src,
+            dst: d.dst,
+            diff_dst: d.diff_dst,
+            diff_src: d.diff_src,
+            bias: d.bias,
+            user_w: d.user_w,
+            fwd_w,
+            bwd_data_w,
+            diff_w,
+            sizes,
+            compute,
+            reordered: Default::default(),
+        })
+    }
+
+    /// A convolution of geometry `g` on `n` samples, channels-last.
+    pub fn conv(g: Geometry, n: usize, compute: Compute) -> Result<Self, String> {
+        let d = Descriptors::new(
+            &[n, g.cin, g.side_in, g.side_in],
+            &[n, g.cout, g.side_out, g.side_out],
+            &[g.cout, g.cin, g.k, g.k],
+            ffi::TAG_ACDB,
+            ffi::TAG_ABCD,
+            compute,
+        )?;
+        let (e, null) = (dnnl().engine, std::ptr::null_mut());
+        let s = [g.stride as i64, g.stride as i64];
+        let zero = [0i64; 2];
+        let pad = [g.pad as i64; 2];
+        let (mut f, mut bd, mut bw) = (null, null, null);
+        // SAFETY: valid descriptors, engine, 2-d strides, dilations and paddings; no attributes.
+        unsafe {
+            let a = api();
+            check(
+                (a.convolution_forward_primitive_desc_create)(
+                    &mut f,
+                    e,
+                    ffi::FORWARD_TRAINING,
+                    ffi::CONVOLUTION_DIRECT,
+                    d.src.0,
+                    d.any_w.0,
+                    d.bias.0,
+                    d.dst.0,
+                    s.as_ptr(),
+                    zero.as_ptr(),
+                    pad.as_ptr(),
+                    pad.as_ptr(),
+                    null,
+                ),
+                "convolution_forward_primitive_desc_create",
+            )?;
+            let f = Pd(f);
+            check(
+                (a.convolution_backward_data_primitive_desc_create)(
+                    &mut bd,
+                    e,
+                    ffi::CONVOLUTION_DIRECT,
+                    d.diff_src.0,
+                    d.any_w.0,
+                    d.diff_dst.0,
+                    s.as_ptr(),
+                    zero.as_ptr(),
+                    pad.as_ptr(),
+                    pad.as_ptr(),
+                    f.0,
+                    null,
+                ),
+                "convolution_backward_data_primitive_desc_create",
+            )?;
+            let bd = Pd(bd);
+            check(
+                (a.convolution_backward_weights_primitive_desc_create)(
+                    &mut bw,
+                    e,
+                    ffi::CONVOLUTION_DIRECT,
+                    d.src.0,
+                    d.any_dw.0,
+                    d.bias.0,
+                    d.diff_dst.0,
+                    s.as_ptr(),
+                    zero.as_ptr(),
+                    pad.as_ptr(),
+                    pad.as_ptr(),
+                    f.0,
+                    null,
+                ),
+                "convolution_backward_weights_primitive_desc_create",
+            )?;
+            let sizes = (g.cout * g.cin * g.k * g.k, g.cout);
+            Layer::from(d, (f, bd, Pd(bw)), sizes, compute)
+        }
+    }
+
+    /// The head's hidden layer (`[in, out]` as Burn stores it) on `n` samples.
+    pub fn inner_product(n: usize, ic: usize, oc: usize, compute: Compute) -> Result<Self, String> {
+        let d = Descriptors::new(&[n, ic], &[n, oc], &[oc, ic], ffi::TAG_AB, ffi::TAG_BA, compute)?;
+        let (e, null) = (dnnl().engine, std::ptr::null_mut());
+        let (mut f, mut bd, mut bw) = (null, null, null);
+        // SAFETY: valid descriptors and engine; no attributes.
+        unsafe {
+            let a = api();
+            check(
+                (a.inner_product_forward_primitive_desc_create)(
+                    &mut f,
+                    e,
+                    ffi::FORWARD_TRAINING,
+                    d.src.0,
+                    d.any_w.0,
+                    d.bias.0,
+                    d.dst.0,
+                    null,
+                ),
+                "inner_product_forward_primitive_desc_create",
+            )?;
+            let f = Pd(f);
+            check(
+                (a.inner_product_backward_data_primitive_desc_create)(
+                    &mut bd,
+                    e,
+                    d.diff_src.0,
+                    d.any_w.0,
+                    d.diff_dst.0,
+                    f.0,
+                    null,
+                ),
+                "inner_product_backward_data_primitive_desc_create",
+            )?;
+            let bd = Pd(bd);
+            check(
+                (a.inner_product_backward_weights_primitive_desc_create)(
+                    &mut bw,
+                    e,
+                    d.src.0,
+                    d.any_dw.0,
+                    d.bias.0,
+                    d.diff_dst.0,
+                    f.0,
+                    null,
+                ),
+                "inner_product_backward_weights_primitive_desc_create",
+            )?;
+            Layer::from(d, (f, bd, Pd(bw)), (oc * ic, oc), compute)
+        }
+    }
+
+    /// Runs `f` on `w` in the layout `reader` reads weights in: reordered from the parameters'
+    /// layout once per version of them and kept, or at this call for weights with no version
+    /// (into a buffer of their own, so the online network's kept weights stay).
+    fn with_weights<R>(
+        &self,
+        w: Weight,
+        reader: Reader,
+        f: impl FnOnce(*mut c_void) -> Result<R, String>,
+    ) -> Result<R, String> {
+        let reader = match reader {
+            Reader::BackwardData if self.bwd_data_reads_fwd_w => Reader::Forward,
+            r => r,
+        };
+        let (to, layout) = match reader {
+            Reader::Forward => (&self.to_fwd_w, &self.fwd_w),
+            Reader::BackwardData => (&self.to_bwd_data_w, &self.bwd_data_w),
+        };
+        let src = w.data.as_ptr() as *mut c_void;
+        let reorder = |out: &mut Buf| {
+            exec(to, &[(ffi::ARG_SRC, &self.user_w, src), (ffi::ARG_DST, layout, out.ptr())])?;
+            if self.compute == Compute::Bf16Emulated {
+                // The whole buffer: a blocked layout interleaves its padding (zeros).
+                round_to_bf16(out.floats(size_of(layout) / 4));
+            }
+            Ok::<(), String>(())
+        };
+        let mut kept = self.reordered[reader as usize].lock().unwrap_or_else(|e| e.into_inner());
+        if !kept.contains_key(w.path) {
+            kept.insert(w.path.to_string(), Kept::default());
+        }
+        let kept = kept.get_mut(w.path).expect("inserted above");
+        let held = kept.slots.iter().position(|(v, _)| v.is_some() && *v == w.version);
+        let i = held.unwrap_or(1 - kept.last);
+        kept.last = i;
+        let (version, buf) = &mut kept.slots[i];
+        let buf = buf.get_or_insert_with(|| Buf::new(size_of(layout)));
+        if held.is_none() {
+            // Into the buffer another version had: no allocation per update.
+            *version = None;
+            reorder(buf)?;
+            *version = w.version;
+        }
+        f(buf.ptr())
+    }
+
+    /// `y = layer(x) + b`.
+    pub fn forward(&self, x: &Input, w: Weight, b: &[f32], y: &mut [f32]) -> Result<(), String> {
+        let mut wide = Vec::new();
+        let x = x.read(self.compute, &mut wide);
+        self.with_weights(w, Reader::Forward, |wf| {
+            exec(
+                &self.fwd,
+                &[
+                    (ffi::ARG_SRC, &self.src, x),
+                    (ffi::ARG_WEIGHTS, &self.fwd_w, wf),
+                    (ffi::ARG_BIAS, &self.bias, b.as_ptr() as *mut c_void),
+                    (ffi::ARG_DST, &self.dst, y.as_mut_ptr().cast()),
+                ],
+            )
+        })
+    }
+
+    /// The input gradient `dx` (float32) of the output gradient `dy`.
+    pub fn backward_data(&self, dy: &Input, w: Weight, dx: &mut [f32]) -> Result<(), String> {
+        let mut wide = Vec::new();
+        let dy = dy.read(self.compute, &mut wide);
+        self.with_weights(w, Reader::BackwardData, |wb| {
+            exec(
+                &self.bwd_data,
+                &[
+                    (ffi::ARG_DIFF_DST, &self.diff_dst, dy),
+                    (ffi::ARG_WEIGHTS, &self.bwd_data_w, wb),
+                    (ffi::ARG_DIFF_SRC, &self.diff_src, dx.as_mut_ptr().cast()),
+                ],
+            )
+        })
+    }
+
+    /// Weight (the parameters' layout) and bias gradients from input `x` and output gradient
+    /// `dy`.
+    pub fn backward_weights(&self, x: &Input, dy: &Input) -> Result<(Vec<f32>, Vec<f32>), String> {
+        let (weights, bias) = self.sizes;
+        let mut db = vec![0.0f32; bias];
+        let (mut wide_x, mut wide_dy) = (Vec::new(), Vec::new());
+        let x = x.read(self.compute, &mut wide_x);
+        let dy = dy.read(self.compute, &mut wide_dy);
+        let mut into = |dw: *mut c_void| {
+            exec(
+                &self.bwd_w,
+                &[
+                    (ffi::ARG_SRC, &self.src, x),
+                    (ffi::ARG_DIFF_DST, &self.diff_dst, dy),
+                    (ffi::ARG_DIFF_WEIGHTS, &self.diff_w, dw),
+                    (ffi::ARG_DIFF_BIAS, &self.bias, db.as_mut_ptr().cast()),
+                ],
+            )
+        };
+        let w = written_whole(weights, |w| match &self.from_diff_w {
+            None => into(w),
+            // oneDNN's layout differs from the parameters': reordered into `w` after.
+            Some(from) => {
+                let mut dw = Buf::new(size_of(&self.diff_w));
+                into(dw.ptr())?;
+                exec(
+                    from,
+                    &[(ffi::ARG_SRC, &self.diff_w, dw.ptr()), (ffi::ARG_DST, &self.user_w, w)],
+                )
+            }
+        })?;
+        Ok((w, db))
+    }
+}

@@ -1,0 +1,16 @@
+//! The oneDNN objects both encoders are built from: owned descriptors and primitives
+//! ([`objects`]), buffers ([`buffers`]), float32 or bfloat16 operands ([`precision`]), the
+//! host's passes between oneDNN's calls ([`passes`]) and [`Layer`], one convolution or inner
+//! product with its weights kept in its primitives' layouts ([`layer`]).
+
+mod buffers;
+mod layer;
+mod objects;
+mod passes;
+mod precision;
+
+pub use buffers::{Buf, Spare, per_batch};
+pub use layer::{Geometry, Layer, Weights, next_version};
+pub use objects::{Md, Pd, Prim, api, dnnl, exec, md, prim, query, size_of};
+pub use passes::{add, frames_nhwc, relu, relu_into, relu_mask, shares};
+pub use precision::{Compute, Input, input, par_bf16_into};

@@ -1,0 +1,99 @@
+//! The host's passes between oneDNN's calls (the frames' layout, ReLUs and their masks,
+//! residual sums), run on oneDNN's own OpenMP threads ([`shares`]).
+
+use std::ffi::c_void;
+
+use super::objects::dnnl;
+use crate::env::{FRAME_SIDE, STACK};
+use crate::model::onednn::ffi;
+
+/// Elements below which a pass between oneDNN's calls stays on the calling thread.
+const SHARE_MIN: usize = 1 << 15;
+
+/// One parallel region's work: `f` on a thread's share of `len` elements at `ptr`.
+struct Region<'a, T, F> {
+    ptr: *mut T,
+    len: usize,
+    unit: usize,
+    f: &'a F,
+    gomp: ffi::Gomp,
+}
+
+/// Each OpenMP thread's share of a [`Region`]: whole `unit`s, the last thread's to the end.
+unsafe extern "C" fn share<T, F: Fn(usize, &mut [T]) + Sync>(data: *mut c_void) {
+    // SAFETY: `data` is the `Region` that `shares` keeps alive until the team has joined; the
+    // threads' ranges are disjoint and inside its slice.
+    unsafe {
+        let r = &*(data as *const Region<T, F>);
+        let (t, nt) = ((r.gomp.thread_num)() as usize, (r.gomp.num_threads)().max(1) as usize);
+        let units = r.len / r.unit;
+        let from = units * t / nt * r.unit;
+        let to = if t + 1 == nt { r.len } else { units * (t + 1) / nt * r.unit };
+        if from < to {
+            (r.f)(from, std::slice::from_raw_parts_mut(r.ptr.add(from), to - from));
+        }
+    }
+}
+
+/// `f(offset, part)` over disjoint parts of `x` (cut at multiples of `unit` elements) on
+/// oneDNN's own OpenMP threads, a part each: the host's passes between oneDNN's calls (ReLUs,
+/// layouts, bfloat16 copies) then use every core as the kernels do. On Rayon's threads they
+/// got slower instead (OpenMP's workers spin for a while after each call, on the same cores).
+/// Small passes, and a oneDNN on another threading runtime, run on the calling thread. `f`
+/// must not panic (a panic cannot unwind out of an OpenMP thread: the process aborts).
+pub fn shares<T: Send, F: Fn(usize, &mut [T]) + Sync>(x: &mut [T], unit: usize, f: F) {
+    let d = dnnl();
+    match d.api.gomp {
+        Some(gomp) if x.len() >= SHARE_MIN && x.len() >= 2 * unit => {
+            let region = Region { ptr: x.as_mut_ptr(), len: x.len(), unit, f: &f, gomp };
+            let data = &region as *const Region<T, F> as *mut c_void;
+            // SAFETY: `share` reads `region` (alive until this returns, when the team has
+            // joined) and hands each thread a disjoint part of `x`, borrowed mutably here.
+            unsafe { (gomp.parallel)(share::<T, F>, data, 0, 0) };
+        }
+        _ => f(0, x),
+    }
+}
+
+/// Stacked u8 frames `[n, 4, 84, 84]` as float `[n, 84, 84, 4]` (channels-last) in [0, 1].
+pub fn frames_nhwc(obs: &[u8], x: &mut [f32]) {
+    let px = FRAME_SIDE * FRAME_SIDE;
+    shares(x, px * STACK, |at, x| {
+        let obs = &obs[at..at + x.len()];
+        for (xs, o) in x.chunks_exact_mut(px * STACK).zip(obs.chunks_exact(px * STACK)) {
+            for (i, pixel) in xs.chunks_exact_mut(STACK).enumerate() {
+                for (c, v) in pixel.iter_mut().enumerate() {
+                    *v = f32::from(o[c * px + i]) * (1.0 / 255.0);
+                }
+            }
+        }
+    });
+}
+
+/// `x = max(x, 0)`.
+pub fn relu(x: &mut [f32]) {
+    shares(x, 1, |_, x| x.iter_mut().for_each(|v| *v = v.max(0.0)));
+}
+
+/// `y += x` (a residual sum).
+pub fn add(y: &mut [f32], x: &[f32]) {
+    shares(y, 1, |at, y| y.iter_mut().zip(&x[at..]).for_each(|(y, &x)| *y += x));
+}
+
+/// `out = max(x, 0)`.
+pub fn relu_into(x: &[f32], out: &mut [f32]) {
+    shares(out, 1, |at, out| {
+        out.iter_mut().zip(&x[at..]).for_each(|(o, &v)| *o = v.max(0.0));
+    });
+}
+
+/// `dh` zeroed where the ReLU's output `h` is: the ReLU's backward.
+pub fn relu_mask(dh: &mut [f32], h: &[f32]) {
+    shares(dh, 1, |at, dh| {
+        dh.iter_mut().zip(&h[at..]).for_each(|(d, &v)| {
+            if v <= 0.0 {
+                *d = 0.0
+            }
+        })
+    });
+}

@@ -1,0 +1,123 @@
+//! What a layer's products run in ([`Compute`]: float32, bfloat16, or bfloat16 emulated on
+//! float32 kernels) and the bfloat16 copies of what they read ([`Input`]).
+
+use std::ffi::c_void;
+
+use super::passes::shares;
+use crate::model::onednn::Precision;
+
+/// What a layer's products run in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Compute {
+    F32,
+    /// oneDNN's bfloat16 kernels: bfloat16 operands, float32 accumulation and outputs.
+    Bf16,
+    /// The same numbers on float32 kernels: every operand (input, weight, output gradient)
+    /// rounded to bfloat16 first, so the products are exact and only the summation order can
+    /// differ from [`Compute::Bf16`]'s. For checking bfloat16's numerics on a CPU without
+    /// bfloat16 kernels ([`crate::model::onednn::emulate_bf16`]); float32's kernels, not bfloat16's speed.
+    Bf16Emulated,
+}
+
+impl Compute {
+    /// `precision` on this process's kernels: bfloat16 emulated where asked for.
+    pub fn new(precision: Precision) -> Self {
+        match precision {
+            Precision::F32 => Compute::F32,
+            Precision::Bf16 if crate::model::onednn::bf16_emulated() => Compute::Bf16Emulated,
+            Precision::Bf16 => Compute::Bf16,
+        }
+    }
+
+    pub fn precision(self) -> Precision {
+        match self {
+            Compute::F32 => Precision::F32,
+            Compute::Bf16 | Compute::Bf16Emulated => Precision::Bf16,
+        }
+    }
+}
+
+/// bfloat16 of `x`, rounded to nearest even (branch-free so that it vectorizes; activations
+/// and gradients are finite, the learner stops on a non-finite loss).
+fn bf16(x: f32) -> u16 {
+    let b = x.to_bits();
+    (b.wrapping_add(0x7fff + ((b >> 16) & 1)) >> 16) as u16
+}
+
+/// [`bf16`] of every element, on every core.
+pub fn to_bf16(x: &[f32]) -> Vec<u16> {
+    let mut out = vec![0u16; x.len()];
+    par_bf16_into(x, &mut out);
+    out
+}
+
+/// [`bf16`] of every element of `x` into `out` (of the same length), on every core.
+pub fn par_bf16_into(x: &[f32], out: &mut [u16]) {
+    shares(out, 1, |at, out| bf16_into(&x[at..at + out.len()], out));
+}
+
+/// A float32 buffer as oneDNN reads it for `precision`: borrowed as it is, or a bfloat16 copy.
+pub enum Input<'a> {
+    F32(&'a [f32]),
+    Bf16(Vec<u16>),
+    Bf16Of(&'a [u16]),
+}
+
+impl Input<'_> {
+    /// Where a layer computing in `compute` reads it: as it is, or (emulated bfloat16) widened
+    /// back to float32 into `wide`.
+    pub(super) fn read(&self, compute: Compute, wide: &mut Vec<f32>) -> *mut c_void {
+        let bits: &[u16] = match self {
+            Input::Bf16(b) if compute == Compute::Bf16Emulated => b,
+            Input::Bf16Of(b) if compute == Compute::Bf16Emulated => b,
+            _ => return self.ptr(),
+        };
+        *wide = bits.iter().map(|&b| widen(b)).collect();
+        wide.as_mut_ptr().cast()
+    }
+
+    /// For oneDNN's source arguments, which it only reads.
+    fn ptr(&self) -> *mut c_void {
+        match self {
+            Input::F32(x) => x.as_ptr() as *mut c_void,
+            Input::Bf16(x) => x.as_ptr() as *mut c_void,
+            Input::Bf16Of(x) => x.as_ptr() as *mut c_void,
+        }
+    }
+}
+
+/// [`bf16`] of `x` into `out` (of the same length).
+pub fn bf16_into(x: &[f32], out: &mut [u16]) {
+    out.iter_mut().zip(x).for_each(|(o, &v)| *o = bf16(v));
+}
+
+/// The float32 value of a bfloat16 (exact).
+fn widen(b: u16) -> f32 {
+    f32::from_bits(u32::from(b) << 16)
+}
+
+/// `x` rounded to bfloat16's precision in place ([`Compute::Bf16Emulated`]'s weights).
+pub(super) fn round_to_bf16(x: &mut [f32]) {
+    x.iter_mut().for_each(|v| *v = widen(bf16(*v)));
+}
+
+pub fn input(x: &[f32], precision: Precision) -> Input<'_> {
+    match precision {
+        Precision::F32 => Input::F32(x),
+        Precision::Bf16 => Input::Bf16(to_bf16(x)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn bfloat16_rounds_to_nearest_even() {
+        use super::bf16;
+        assert_eq!(bf16(1.0), 0x3f80);
+        assert_eq!(bf16(-2.5), 0xc020);
+        // 1 + 2^-8 is halfway between 1 and 1 + 2^-7: even (1.0) wins; a hair above rounds up.
+        assert_eq!(bf16(1.0 + 1.0 / 256.0), 0x3f80);
+        assert_eq!(bf16(f32::from_bits(0x3f80_8001)), 0x3f81);
+        assert_eq!(super::to_bf16(&[0.0, -0.0, 1.0]), vec![0, 0x8000, 0x3f80]);
+    }
+}
