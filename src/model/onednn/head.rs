@@ -1,8 +1,8 @@
 //! The Q head on oneDNN, shared by the encoders: its hidden layer (features -> hidden, ReLU) an
 //! inner product, its small output layer (and the dueling value stream) on the host.
 
-use super::Precision;
 use super::primitives::{Input, Layer, Weights, input, relu_mask};
+use crate::model::Precision;
 use crate::model::host::{self, gemm as mm};
 use crate::model::params::{HostTensor, NamedParams};
 

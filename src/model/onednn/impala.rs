@@ -13,13 +13,14 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
 use super::head::{Head, flatten};
+use super::library::Onednn;
 use super::pooling::{MaxPool, Workspace};
 use super::primitives::{
     Compute, Geometry, Input, Layer, Spare, Weights, add, frames_nhwc, par_bf16_into, per_batch,
     relu, relu_into, relu_mask,
 };
-use super::{Onednn, Precision};
 use crate::env::{FRAME_SIDE, STACK};
+use crate::model::Precision;
 use crate::model::host::Frozen;
 use crate::model::params::{HostTensor, NamedParams};
 use crate::model::{EncoderKind, QNetworkConfig};

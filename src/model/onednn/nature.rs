@@ -11,12 +11,13 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
 use super::head::{Head, flatten};
+use super::library::Onednn;
 use super::primitives::{
     Compute, Geometry, Input, Layer, Weights, frames_nhwc, input, par_bf16_into, per_batch, relu,
     relu_mask,
 };
-use super::{Onednn, Precision};
 use crate::env::{FRAME_SIDE, STACK};
+use crate::model::Precision;
 use crate::model::QNetworkConfig;
 use crate::model::host::Frozen;
 use crate::model::params::{HostTensor, NamedParams};

@@ -6,8 +6,9 @@
 
 use std::sync::Mutex;
 
+use super::ffi;
+use super::library::check;
 use super::primitives::{Buf, Md, Pd, Prim, api, dnnl, exec, md, prim, query, size_of};
-use super::{check, ffi};
 
 /// One max-pooling's two primitives for one batch size.
 pub(super) struct MaxPool {

@@ -10,7 +10,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use super::buffers::{Buf, written_whole};
 use super::objects::{Md, Pd, Prim, api, dnnl, exec, md, prim, query, reorder, same, size_of};
 use super::precision::{Compute, Input, round_to_bf16};
-use crate::model::onednn::{check, ffi};
+use crate::model::onednn::ffi;
+use crate::model::onednn::library::check;
 use crate::model::params::NamedParams;
 
 /// One convolution's geometry.

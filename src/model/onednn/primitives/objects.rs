@@ -4,7 +4,7 @@
 use std::ffi::c_void;
 
 use crate::model::onednn::ffi::{self, Handle};
-use crate::model::onednn::{Onednn, check};
+use crate::model::onednn::library::{Onednn, check};
 
 /// An owned memory descriptor.
 pub struct Md(pub Handle);

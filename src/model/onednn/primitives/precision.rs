@@ -4,7 +4,7 @@
 use std::ffi::c_void;
 
 use super::passes::shares;
-use crate::model::onednn::Precision;
+use crate::model::Precision;
 
 /// What a layer's products run in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -15,7 +15,7 @@ pub enum Compute {
     /// The same numbers on float32 kernels: every operand (input, weight, output gradient)
     /// rounded to bfloat16 first, so the products are exact and only the summation order can
     /// differ from [`Compute::Bf16`]'s. For checking bfloat16's numerics on a CPU without
-    /// bfloat16 kernels ([`crate::model::onednn::emulate_bf16`]); float32's kernels, not bfloat16's speed.
+    /// bfloat16 kernels ([`crate::model::onednn::library::emulate_bf16`]); float32's kernels, not bfloat16's speed.
     Bf16Emulated,
 }
 
@@ -24,7 +24,9 @@ impl Compute {
     pub fn new(precision: Precision) -> Self {
         match precision {
             Precision::F32 => Compute::F32,
-            Precision::Bf16 if crate::model::onednn::bf16_emulated() => Compute::Bf16Emulated,
+            Precision::Bf16 if crate::model::onednn::library::bf16_emulated() => {
+                Compute::Bf16Emulated
+            }
             Precision::Bf16 => Compute::Bf16,
         }
     }
