@@ -4,14 +4,14 @@
 //! Installed on first use from PyPI into `$UGA_HOME/onednn` (the Python lock's `onednn` group:
 //! the `onednn-cpu-gomp` wheel, 39 MB, pinned by version and sha256, under the same file lock
 //! and pip as ale-py) and loaded with
-//! libloading through [`ffi`] ([`library`]): `cargo build` stays pure Rust. `UGA_ONEDNN_LIB` names another
+//! libloading through [`ffi`] (`library.rs`): `cargo build` stays pure Rust. `UGA_ONEDNN_LIB` names another
 //! `libdnnl.so.3` to load instead. [`Onednn::get`] loads it once per process and says what
 //! failed if it cannot; the learner then keeps the host learner (the agent's `Learner`).
 //!
 //! [`Net`] runs a Q-network's convolutions and the head's hidden layer (forward, backward
 //! data, backward weights) on it in float32 or bfloat16 with float32 accumulation,
 //! activations channels-last: the Nature CNN ([`nature`]) or IMPALA's residual encoder
-//! ([`impala`]), built from the objects of [`primitives`]. Where a CPU has no bfloat16 kernels,
+//! ([`impala`]), built from the objects of `primitives/`. Where a CPU has no bfloat16 kernels,
 //! bfloat16 can be emulated on float32 ones ([`emulate_bf16`]), to check its numbers there.
 
 pub mod ffi;
@@ -31,7 +31,7 @@ pub use super::Precision;
 use crate::model::host::Frozen;
 use crate::model::params::NamedParams;
 
-/// A Q-network on oneDNN: the encoders it computes, each with the head of [`head`].
+/// A Q-network on oneDNN: the encoders it computes, each with the head of `head.rs`.
 pub enum Net {
     Nature(nature::Net),
     Impala(impala::Net),
