@@ -244,6 +244,24 @@ fn a_checkpoint_trained_on_onednn_continues_on_the_host_learner() {
     assert!(back.update(b, &heads).loss.is_finite());
 }
 
+#[test]
+fn the_onednn_clock_counts_an_updates_kernels_and_reorders() {
+    let dqn = DqnConfig { batch_size: 8, ..DqnConfig::preset(Preset::Paper) };
+    let Some((_, mut dnnl)) = agents(QNetworkConfig::new(), dqn, Precision::F32) else { return };
+    let heads = [GameHead::new(&ToyGame::Shoot.spec(), dnnl.num_actions()).unwrap()];
+    let (b, _) = batch(8);
+    let before = uga::model::onednn::clock();
+    assert!(dnnl.update(b, &heads).loss.is_finite());
+    let spent = uga::model::onednn::clock().since(before);
+    // Lower bounds only: other tests of this process may run oneDNN at the same time. An
+    // update runs at least three convolutions and the head's layer forward (online and
+    // target) and backward, and reorders new weights into the primitives' layouts.
+    assert!(spent.calls >= 4 * 4, "{} oneDNN calls", spent.calls);
+    assert!(
+        spent.kernels > std::time::Duration::ZERO && spent.reorders > std::time::Duration::ZERO
+    );
+}
+
 /// The learning test's ToyCatch curriculum on the oneDNN learner (`agent.learner` and
 /// `agent.precision` as a user sets them).
 fn catch(precision: &str) -> String {

@@ -3,7 +3,10 @@
 
 use rand::SeedableRng;
 
-use super::{BenchConfig, Figure, learner_name, median_min, time_ms, time_updates};
+use super::{
+    BenchConfig, Figure, learner_name, median_min, onednn_shares, time_ms, time_updates,
+    time_updates_in_onednn,
+};
 use crate::agent::{Agent, Batch, DqnConfig, GameHead, LearnerKind, Preset, Replay};
 use crate::model::QNetworkConfig;
 
@@ -44,8 +47,9 @@ pub(super) fn encoder_figures(
                 Some(l) => Agent::with_learner(net.clone(), dqn, &device, 0, *l),
                 None => Agent::new(net.clone(), dqn, &device, 0),
             };
-            let times = time_updates(&mut agent, replay, head, batch, 1, iters, &mut rng);
-            let (med, min) = median_min(times);
+            let (times, in_onednn) =
+                time_updates_in_onednn(&mut agent, replay, head, batch, (1, iters), &mut rng);
+            let (med, min) = median_min(times.clone());
             let mut fields = vec![
                 ("batch", batch.to_string()),
                 ("learner", learner_name(agent.learner()).into()),
@@ -65,6 +69,9 @@ pub(super) fn encoder_figures(
                 let (nature_med, _) = median_min(update_times[k].clone());
                 fields.push((median_key, format!("{nature_med:.1}")));
                 fields.push((ratio_key, format!("{:.2}", med / nature_med)));
+            }
+            if matches!(agent.learner(), LearnerKind::Onednn(_)) {
+                fields.extend(onednn_shares(&times, &in_onednn));
             }
             report(&Figure::new("impala_update_ms", &fields));
             if batch == cfg.batches[0] {

@@ -7,12 +7,15 @@ use std::collections::BTreeMap;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 
-use super::{BenchConfig, Figure, costs, learner_name, median_min, time_ms, time_updates, torch};
+use super::{
+    BenchConfig, Figure, costs, learner_name, median_min, onednn_shares, time_ms,
+    time_updates_in_onednn, torch,
+};
 use crate::Result;
 use crate::agent::{Agent, DqnConfig, GameHead, LearnerKind, Precision, Preset, Replay};
 use crate::env::{self, EnvConfig, OBS_BYTES, toy::ToyGame};
 use crate::model::QNetworkConfig;
-use crate::model::onednn::Onednn;
+use crate::model::onednn::{self, Onednn};
 
 /// The learners measured at one batch size each.
 type Agents = Vec<(usize, LearnerKind, Agent)>;
@@ -23,6 +26,8 @@ struct Timings {
     rounds: usize,
     /// Every timed update, ms.
     updates: Vec<Vec<f64>>,
+    /// The time those updates spent in oneDNN's calls.
+    in_onednn: Vec<onednn::Clock>,
     /// Each round's median over PyTorch's in the same precision, and PyTorch's median.
     ratios: Vec<Vec<f64>>,
     torch_medians: Vec<Vec<f64>>,
@@ -129,6 +134,7 @@ fn time_rounds(
     let mut t = Timings {
         rounds,
         updates: vec![Vec::new(); n],
+        in_onednn: vec![onednn::Clock::default(); n],
         ratios: vec![Vec::new(); n],
         torch_medians: vec![Vec::new(); n],
         ..Default::default()
@@ -139,7 +145,9 @@ fn time_rounds(
         let torch = if cfg.torch { Some(torch::update(cfg, false)?) } else { None };
         let torch_bf16 = if cfg.torch && has_bf16 { Some(torch::update(cfg, true)?) } else { None };
         for (k, (batch, learner, agent)) in agents.iter_mut().enumerate() {
-            let times = time_updates(agent, replay, head, *batch, 2, cfg.iters, rng);
+            let (times, spent) =
+                time_updates_in_onednn(agent, replay, head, *batch, (2, cfg.iters), rng);
+            t.in_onednn[k] += spent;
             let (med, _) = median_min(times.clone());
             t.updates[k].extend(times);
             // Each learner against PyTorch in its own precision.
@@ -191,6 +199,7 @@ fn report_updates(
         {
             fields.push(("vs_host", format!("{:.2}", med / host)));
             fields.push(("isa", d.isa_name().into()));
+            fields.extend(onednn_shares(&t.updates[k], &t.in_onednn[k]));
         }
         if !t.ratios[k].is_empty() {
             let bf16 = *learner == LearnerKind::Onednn(Precision::Bf16);
@@ -225,18 +234,22 @@ fn report_acting(
         .iter_mut()
         .filter(|(b, l, _)| matches!(l, LearnerKind::Onednn(_)) && *b == cfg.batches[0])
     {
-        let times = time_ms(2, cfg.iters, || {
+        time_ms(2, 0, || {
             agent.act(obs, head, 0.0);
         });
-        let (m, min) = median_min(times);
-        report(&Figure::new(
-            "act16_ms",
-            &[
-                ("learner", learner_name(*learner).into()),
-                ("median", format!("{m:.2}")),
-                ("min", format!("{min:.2}")),
-                ("vs_host", format!("{:.2}", m / med)),
-            ],
-        ));
+        let before = onednn::clock();
+        let times = time_ms(0, cfg.iters, || {
+            agent.act(obs, head, 0.0);
+        });
+        let in_onednn = onednn::clock().since(before);
+        let (m, min) = median_min(times.clone());
+        let mut fields = vec![
+            ("learner", learner_name(*learner).into()),
+            ("median", format!("{m:.2}")),
+            ("min", format!("{min:.2}")),
+            ("vs_host", format!("{:.2}", m / med)),
+        ];
+        fields.extend(onednn_shares(&times, &in_onednn));
+        report(&Figure::new("act16_ms", &fields));
     }
 }

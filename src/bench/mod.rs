@@ -16,6 +16,7 @@ use std::time::Instant;
 
 use crate::Result;
 use crate::agent::{Agent, GameHead, LearnerKind, Replay};
+use crate::model::onednn;
 
 pub use throughput::train_sps;
 
@@ -83,6 +84,39 @@ pub(super) fn time_updates(
         }
     }
     times
+}
+
+/// [`time_updates`], and the time its timed updates spent in oneDNN's calls.
+pub(super) fn time_updates_in_onednn(
+    agent: &mut Agent,
+    replay: &Replay,
+    head: &GameHead,
+    batch: usize,
+    (warmup, iters): (usize, usize),
+    rng: &mut rand_pcg::Pcg64,
+) -> (Vec<f64>, onednn::Clock) {
+    time_updates(agent, replay, head, batch, warmup, 0, rng);
+    let before = onednn::clock();
+    let times = time_updates(agent, replay, head, batch, 0, iters, rng);
+    (times, onednn::clock().since(before))
+}
+
+/// Where updates timed at `times` (ms) went, given the `in_onednn` they spent in oneDNN's
+/// calls: the shares of oneDNN's kernels, of its reorders and of the rest (the host's glue
+/// around them: ReLUs, layouts, the loss, Adam), and oneDNN's calls an update.
+pub(super) fn onednn_shares(
+    times: &[f64],
+    in_onednn: &onednn::Clock,
+) -> Vec<(&'static str, String)> {
+    let total: f64 = times.iter().sum();
+    let share = |d: std::time::Duration| d.as_secs_f64() * 1e3 / total;
+    let (kernels, reorders) = (share(in_onednn.kernels), share(in_onednn.reorders));
+    vec![
+        ("share_kernels", format!("{kernels:.2}")),
+        ("share_reorders", format!("{reorders:.2}")),
+        ("share_host", format!("{:.2}", 1.0 - kernels - reorders)),
+        ("onednn_calls", format!("{:.0}", in_onednn.calls as f64 / times.len() as f64)),
+    ]
 }
 
 /// What to measure.

@@ -2,6 +2,8 @@
 //! primitives destroyed on drop, their creation, and one execution on the process's stream.
 
 use std::ffi::c_void;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
 
 use crate::model::onednn::ffi::{self, Handle};
 use crate::model::onednn::library::{Onednn, check};
@@ -11,7 +13,11 @@ pub struct Md(pub Handle);
 /// An owned primitive descriptor.
 pub struct Pd(pub Handle);
 /// An owned primitive.
-pub struct Prim(Handle);
+pub struct Prim {
+    handle: Handle,
+    /// Whether it is a reorder (the [`Clock`] keeps them apart).
+    reorder: bool,
+}
 
 impl Drop for Md {
     fn drop(&mut self) {
@@ -28,7 +34,7 @@ impl Drop for Pd {
 impl Drop for Prim {
     fn drop(&mut self) {
         // SAFETY: as for Md.
-        unsafe { (api().primitive_destroy)(self.0) };
+        unsafe { (api().primitive_destroy)(self.handle) };
     }
 }
 
@@ -75,10 +81,14 @@ pub fn query(pd: &Pd, what: i32) -> Result<Md, String> {
 }
 
 pub fn prim(pd: &Pd) -> Result<Prim, String> {
+    create(pd, false)
+}
+
+fn create(pd: &Pd, reorder: bool) -> Result<Prim, String> {
     let mut h: Handle = std::ptr::null_mut();
     // SAFETY: a valid primitive descriptor.
     check(unsafe { (api().primitive_create)(&mut h, pd.0) }, "primitive_create")?;
-    Ok(Prim(h))
+    Ok(Prim { handle: h, reorder })
 }
 
 pub(super) fn reorder(from: &Md, to: &Md) -> Result<Prim, String> {
@@ -91,7 +101,7 @@ pub(super) fn reorder(from: &Md, to: &Md) -> Result<Prim, String> {
         },
         "reorder_primitive_desc_create",
     )?;
-    prim(&Pd(pd))
+    create(&Pd(pd), true)
 }
 
 /// Whether `a` and `b` describe the same layout (a reorder between them would be a copy).
@@ -105,10 +115,55 @@ pub fn size_of(m: &Md) -> usize {
     unsafe { (api().memory_desc_get_size)(m.0) }
 }
 
+/// Wall-clock time this process has spent in oneDNN's executions ([`exec`], each from its
+/// arguments' creation to the stream's end): what a benchmark subtracts from an update's time
+/// to see the host's share, the glue around the kernels. Two reads of an atomic a call.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Clock {
+    /// Convolutions, inner products, poolings.
+    pub kernels: Duration,
+    /// Reorders between layouts (weights into the primitives' layouts, gradients out).
+    pub reorders: Duration,
+    pub calls: u64,
+}
+
+impl Clock {
+    /// What was spent between `earlier` and `self`.
+    pub fn since(self, earlier: Clock) -> Clock {
+        Clock {
+            kernels: self.kernels.saturating_sub(earlier.kernels),
+            reorders: self.reorders.saturating_sub(earlier.reorders),
+            calls: self.calls - earlier.calls,
+        }
+    }
+}
+
+impl std::ops::AddAssign for Clock {
+    fn add_assign(&mut self, more: Clock) {
+        self.kernels += more.kernels;
+        self.reorders += more.reorders;
+        self.calls += more.calls;
+    }
+}
+
+/// Nanoseconds in kernels, in reorders, and executions, since the process started.
+static CLOCK: [AtomicU64; 3] = [AtomicU64::new(0), AtomicU64::new(0), AtomicU64::new(0)];
+
+/// The process's [`Clock`] now.
+pub fn clock() -> Clock {
+    let read = |i: usize| CLOCK[i].load(Ordering::Relaxed);
+    Clock {
+        kernels: Duration::from_nanos(read(0)),
+        reorders: Duration::from_nanos(read(1)),
+        calls: read(2),
+    }
+}
+
 /// Runs `p` on oneDNN's stream with `args` (argument, descriptor, data) and waits.
 pub fn exec(p: &Prim, args: &[(i32, &Md, *mut c_void)]) -> Result<(), String> {
     let d = dnnl();
     let stream = d.stream.lock().unwrap_or_else(|e| e.into_inner());
+    let start = Instant::now();
     let mut mems = Vec::with_capacity(args.len());
     let mut exec_args = Vec::with_capacity(args.len());
     for &(arg, m, data) in args {
@@ -120,12 +175,20 @@ pub fn exec(p: &Prim, args: &[(i32, &Md, *mut c_void)]) -> Result<(), String> {
     }
     // SAFETY: every argument the primitive needs is given, each buffer large enough.
     let status = unsafe {
-        let s = (d.api.primitive_execute)(p.0, *stream, exec_args.len() as i32, exec_args.as_ptr());
+        let s = (d.api.primitive_execute)(
+            p.handle,
+            *stream,
+            exec_args.len() as i32,
+            exec_args.as_ptr(),
+        );
         if s == ffi::SUCCESS { (d.api.stream_wait)(*stream) } else { s }
     };
     for m in mems {
         // SAFETY: created above, destroyed once.
         unsafe { (d.api.memory_destroy)(m) };
     }
+    let spent = start.elapsed().as_nanos() as u64;
+    CLOCK[usize::from(p.reorder)].fetch_add(spent, Ordering::Relaxed);
+    CLOCK[2].fetch_add(1, Ordering::Relaxed);
     check(status, "primitive_execute")
 }
