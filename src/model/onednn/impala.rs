@@ -16,8 +16,8 @@ use super::head::{Head, flatten};
 use super::library::Onednn;
 use super::pooling::{MaxPool, Workspace};
 use super::primitives::{
-    Compute, Geometry, Input, Layer, Spare, Weights, add, frames_nhwc, par_bf16_into, per_batch,
-    relu, relu_into, relu_mask,
+    Compute, Geometry, Input, Layer, Spare, Weights, add, frames_nhwc, frames_nhwc_bf16,
+    par_bf16_into, per_batch, relu, relu_into, relu_mask,
 };
 use crate::env::{FRAME_SIDE, STACK};
 use crate::model::Precision;
@@ -94,7 +94,8 @@ struct Stage {
 
 /// A forward pass's activations, kept for the backward.
 struct Pass {
-    /// The frames, channels-last floats.
+    /// The frames, channels-last floats (float32 only: in bfloat16 they are stage 1's
+    /// `input_bf`).
     x0: Vec<f32>,
     stages: Vec<Stage>,
     /// `relu(stage3)` flattened, the head's input, and its bfloat16 copy (empty in float32).
@@ -171,28 +172,35 @@ impl Net {
         })
     }
 
-    /// The three stages' activations and the flattened features `relu(stage3)`.
+    /// The three stages' activations and the flattened features `relu(stage3)` of `n` frames:
+    /// `x0` in float32, or `x0_bf` in bfloat16.
     fn encode(
         &self,
         layers: &Layers,
         p: Weights,
-        x0: &[f32],
+        (x0, x0_bf): (&[f32], Vec<u16>),
+        n: usize,
     ) -> Result<(Vec<Stage>, Vec<f32>), String> {
         let geometry = geometries(self.c);
-        let n = x0.len() / (FRAME_SIDE * FRAME_SIDE * STACK);
         let mut stages: Vec<Stage> = Vec::with_capacity(3);
+        let mut input_bf = x0_bf;
         for (s, ((conv, block), (g, gb))) in layers.convs.iter().zip(geometry).enumerate() {
             let x = stages.last().map_or(x0, |st| st.blocks[1].out.as_slice());
             let (w, b) = paths(s, None);
             let mut out = self.spare.take(n * g.side_out * g.side_out * g.cout);
-            let mut input_bf = Vec::new();
-            conv.forward(&self.read(x, &mut input_bf), p.weight(&w), p.get(&b), &mut out)?;
+            let x_in = if input_bf.is_empty() {
+                self.read(x, &mut input_bf)
+            } else {
+                Input::Bf16Of(&input_bf)
+            };
+            conv.forward(&x_in, p.weight(&w), p.get(&b), &mut out)?;
             let mut pooled = self.spare.take(n * gb.side_in * gb.side_in * g.cout);
             let mut pooled_from = layers.pools[s].workspace();
             layers.pools[s].forward(&out, &mut pooled, &mut pooled_from)?;
             let first = self.residual(block, p, &pooled, s, 0)?;
             let second = self.residual(block, p, &first.out, s, 1)?;
             self.spare.give([out, pooled]);
+            let input_bf = std::mem::take(&mut input_bf);
             stages.push(Stage { input_bf, pooled_from, blocks: [first, second] });
         }
         let mut z = self.spare.take(stages[2].blocks[1].out.len());
@@ -226,9 +234,20 @@ impl Net {
 
     /// The whole forward pass of `n` observations.
     fn pass(&self, layers: &Layers, p: Weights, obs: &[u8], n: usize) -> Result<Pass, String> {
-        let mut x0 = self.spare.take(n * FRAME_SIDE * FRAME_SIDE * STACK);
-        frames_nhwc(obs, &mut x0);
-        let (stages, features) = self.encode(layers, p, &x0)?;
+        let len = n * FRAME_SIDE * FRAME_SIDE * STACK;
+        // In bfloat16 the frames go straight into stage 1's bfloat16 input: no float32 copy.
+        let (mut x0, mut x0_bf) = (Vec::new(), Vec::new());
+        match self.precision() {
+            Precision::F32 => {
+                x0 = self.spare.take(len);
+                frames_nhwc(obs, &mut x0);
+            }
+            Precision::Bf16 => {
+                x0_bf = self.spare_bf.take(len);
+                frames_nhwc_bf16(obs, &mut x0_bf);
+            }
+        }
+        let (stages, features) = self.encode(layers, p, (&x0, x0_bf), n)?;
         let (mut h, mut q) = (vec![0.0; n * self.head.hidden], vec![0.0; n * self.head.actions]);
         let mut features_bf = Vec::new();
         self.head.forward(
@@ -309,7 +328,7 @@ impl Net {
         grads: &mut NamedParams,
     ) -> Result<(), String> {
         let (x0, stages) = (pass.x0.as_slice(), &mut pass.stages);
-        let n = x0.len() / (FRAME_SIDE * FRAME_SIDE * STACK);
+        let n = pass.h.len() / self.head.hidden;
         let mut dy = self.spare.take(df.len());
         flatten(&df, &mut dy, self.head.features, self.c[2], true);
         relu_mask(&mut dy, &stages[2].blocks[1].out);

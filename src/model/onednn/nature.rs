@@ -13,8 +13,8 @@ use std::sync::{Arc, Mutex};
 use super::head::{Head, flatten};
 use super::library::Onednn;
 use super::primitives::{
-    Compute, Geometry, Input, Layer, Weights, frames_nhwc, input, par_bf16_into, per_batch, relu,
-    relu_mask,
+    Compute, Geometry, Input, Layer, Weights, frames_nhwc, frames_nhwc_bf16, input, par_bf16_into,
+    per_batch, relu, relu_mask,
 };
 use crate::env::{FRAME_SIDE, STACK};
 use crate::model::Precision;
@@ -65,6 +65,7 @@ const CONV_PATHS: [(&str, &str); 3] = [
 /// batch size and reused ([`Net::take`]), since fresh zeroed buffers every pass cost more than
 /// the bfloat16 convolutions.
 struct Activations {
+    /// The frames (float32 only: bfloat16 makes their copy in `bf` at once).
     x0: Vec<f32>,
     h: [Vec<f32>; 3],
     x4: Vec<f32>,
@@ -79,13 +80,15 @@ impl Activations {
     fn new(net: &Net, n: usize) -> Self {
         let [g1, g2, g3] = geometries(net.c);
         let side = |g: Geometry| n * g.side_out * g.side_out * g.cout;
-        let x0 = vec![0.0; n * g1.side_in * g1.side_in * g1.cin];
+        let frames = n * g1.side_in * g1.side_in * g1.cin;
         let f = net.features();
-        let bf = match net.precision() {
-            Precision::F32 => Default::default(),
-            Precision::Bf16 => {
-                [vec![0; x0.len()], vec![0; side(g1)], vec![0; side(g2)], vec![0; n * f]]
-            }
+        // In bfloat16 the frames go straight into their bfloat16 copy: no float32 `x0`.
+        let (x0, bf) = match net.precision() {
+            Precision::F32 => (vec![0.0; frames], Default::default()),
+            Precision::Bf16 => (
+                Vec::new(),
+                [vec![0; frames], vec![0; side(g1)], vec![0; side(g2)], vec![0; n * f]],
+            ),
         };
         Activations {
             x0,
@@ -172,11 +175,15 @@ impl Net {
     fn forward_acts(&self, p: Weights, obs: &[u8], n: usize) -> Result<Activations, String> {
         let layers = self.layers(n)?;
         let mut acts = self.take(n);
-        frames_nhwc(obs, &mut acts.x0);
+        match self.precision() {
+            Precision::F32 => frames_nhwc(obs, &mut acts.x0),
+            Precision::Bf16 => frames_nhwc_bf16(obs, &mut acts.bf[0]),
+        }
         for (l, (_, conv)) in layers.0.iter().enumerate() {
             let (w, bias) = (p.weight(CONV_PATHS[l].0), p.get(CONV_PATHS[l].1));
             let mut y = std::mem::take(&mut acts.h[l]);
-            conv.forward(&acts.input(l, self.precision(), true), w, bias, &mut y)?;
+            // The frames' bfloat16 copy is made above; the layers' below, from their outputs.
+            conv.forward(&acts.input(l, self.precision(), l > 0), w, bias, &mut y)?;
             relu(&mut y);
             acts.h[l] = y;
         }

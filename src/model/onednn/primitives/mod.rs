@@ -13,4 +13,4 @@ pub use buffers::{Buf, Spare, per_batch};
 pub use layer::{Geometry, Layer, Weights, next_version};
 pub use objects::{Clock, Md, Pd, Prim, api, clock, dnnl, exec, md, prim, query, size_of};
 pub use passes::{add, frames_nhwc, relu, relu_into, relu_mask, shares};
-pub use precision::{Compute, Input, input, par_bf16_into};
+pub use precision::{Compute, Input, frames_nhwc_bf16, input, par_bf16_into};

@@ -57,13 +57,19 @@ pub fn shares<T: Send, F: Fn(usize, &mut [T]) + Sync>(x: &mut [T], unit: usize, 
 
 /// Stacked u8 frames `[n, 4, 84, 84]` as float `[n, 84, 84, 4]` (channels-last) in [0, 1].
 pub fn frames_nhwc(obs: &[u8], x: &mut [f32]) {
+    frames_nhwc_as(obs, x, |v| v);
+}
+
+/// [`frames_nhwc`] with each float `as_t` of it: itself, or its bfloat16 (a bfloat16 network's
+/// input made in one pass, not through a float32 copy four times the frames' size).
+pub fn frames_nhwc_as<T: Send>(obs: &[u8], x: &mut [T], as_t: impl Fn(f32) -> T + Sync) {
     let px = FRAME_SIDE * FRAME_SIDE;
     shares(x, px * STACK, |at, x| {
         let obs = &obs[at..at + x.len()];
         for (xs, o) in x.chunks_exact_mut(px * STACK).zip(obs.chunks_exact(px * STACK)) {
             for (i, pixel) in xs.chunks_exact_mut(STACK).enumerate() {
                 for (c, v) in pixel.iter_mut().enumerate() {
-                    *v = f32::from(o[c * px + i]) * (1.0 / 255.0);
+                    *v = as_t(f32::from(o[c * px + i]) * (1.0 / 255.0));
                 }
             }
         }

@@ -3,7 +3,7 @@
 
 use std::ffi::c_void;
 
-use super::passes::shares;
+use super::passes::{frames_nhwc_as, shares};
 use crate::model::Precision;
 
 /// What a layer's products run in.
@@ -56,6 +56,12 @@ pub fn to_bf16(x: &[f32]) -> Vec<u16> {
 /// [`bf16`] of every element of `x` into `out` (of the same length), on every core.
 pub fn par_bf16_into(x: &[f32], out: &mut [u16]) {
     shares(out, 1, |at, out| bf16_into(&x[at..at + out.len()], out));
+}
+
+/// Stacked u8 frames as a bfloat16 network's input: [`super::frames_nhwc`]'s floats, each
+/// rounded to bfloat16 ([`bf16`]), written at once.
+pub fn frames_nhwc_bf16(obs: &[u8], out: &mut [u16]) {
+    frames_nhwc_as(obs, out, bf16);
 }
 
 /// A float32 buffer as oneDNN reads it for `precision`: borrowed as it is, or a bfloat16 copy.
@@ -121,5 +127,20 @@ mod tests {
         assert_eq!(bf16(1.0 + 1.0 / 256.0), 0x3f80);
         assert_eq!(bf16(f32::from_bits(0x3f80_8001)), 0x3f81);
         assert_eq!(super::to_bf16(&[0.0, -0.0, 1.0]), vec![0, 0x8000, 0x3f80]);
+    }
+
+    #[test]
+    fn frames_in_bfloat16_are_the_float_frames_rounded() {
+        if crate::model::onednn::Onednn::get().is_err() {
+            return; // its passes run on oneDNN's threads
+        }
+        let n = crate::env::OBS_BYTES;
+        let obs: Vec<u8> = (0..3 * n).map(|i| (i * 7919 % 256) as u8).collect();
+        let mut x = vec![0.0f32; obs.len()];
+        super::super::frames_nhwc(&obs, &mut x);
+        let mut direct = vec![0u16; obs.len()];
+        super::frames_nhwc_bf16(&obs, &mut direct);
+        assert_eq!(direct, super::to_bf16(&x));
+        assert!(direct.iter().any(|&b| b != 0) && x.iter().any(|&v| v > 0.5));
     }
 }
