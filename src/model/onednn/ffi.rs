@@ -29,6 +29,7 @@ pub const TAG_ACDB: c_int = 22; // nhwc
 pub const FORWARD_TRAINING: c_int = 64;
 pub const CONVOLUTION_DIRECT: c_int = 1;
 pub const POOLING_MAX: c_int = 0x1ff;
+pub const ELTWISE_RELU: c_int = 0x20;
 
 // dnnl_query_t
 pub const QUERY_IMPL_INFO_STR: c_int = 8;
@@ -187,6 +188,12 @@ pub struct Api {
     ) -> Status,
     pub reorder_primitive_desc_create:
         unsafe extern "C" fn(*mut Handle, Handle, Handle, Handle, Handle, Handle) -> Status,
+    pub primitive_attr_create: unsafe extern "C" fn(*mut Handle) -> Status,
+    pub primitive_attr_destroy: unsafe extern "C" fn(Handle) -> Status,
+    pub primitive_attr_set_post_ops: unsafe extern "C" fn(Handle, Handle) -> Status,
+    pub post_ops_create: unsafe extern "C" fn(*mut Handle) -> Status,
+    pub post_ops_destroy: unsafe extern "C" fn(Handle) -> Status,
+    pub post_ops_append_eltwise: unsafe extern "C" fn(Handle, c_int, f32, f32) -> Status,
     pub primitive_desc_query_md: unsafe extern "C" fn(Handle, c_int, c_int) -> Handle,
     pub primitive_desc_query: unsafe extern "C" fn(Handle, c_int, c_int, *mut c_void) -> Status,
     pub primitive_desc_destroy: unsafe extern "C" fn(Handle) -> Status,
@@ -260,6 +267,12 @@ impl Api {
             pooling_forward_primitive_desc_create: sym!("pooling_forward_primitive_desc_create"),
             pooling_backward_primitive_desc_create: sym!("pooling_backward_primitive_desc_create"),
             reorder_primitive_desc_create: sym!("reorder_primitive_desc_create"),
+            primitive_attr_create: sym!("primitive_attr_create"),
+            primitive_attr_destroy: sym!("primitive_attr_destroy"),
+            primitive_attr_set_post_ops: sym!("primitive_attr_set_post_ops"),
+            post_ops_create: sym!("post_ops_create"),
+            post_ops_destroy: sym!("post_ops_destroy"),
+            post_ops_append_eltwise: sym!("post_ops_append_eltwise"),
             primitive_desc_query_md: sym!("primitive_desc_query_md"),
             primitive_desc_query: sym!("primitive_desc_query"),
             primitive_desc_destroy: sym!("primitive_desc_destroy"),

@@ -34,8 +34,8 @@ impl Head {
         q: &mut [f32],
     ) -> Result<(), String> {
         let n = h.len() / self.hidden;
+        // `fc` is made with its ReLU (`Output::Relu`).
         fc.forward(x, p.weight("head.fc.weight"), p.get("head.fc.bias"), h)?;
-        h.iter_mut().for_each(|v| *v = v.max(0.0));
         mm(n, self.actions, self.hidden, q, h, false, p.get("head.out.weight"), false);
         host::add_bias(q, p.get("head.out.bias"));
         if self.dueling {

@@ -16,7 +16,7 @@ use super::head::{Head, flatten};
 use super::library::Onednn;
 use super::pooling::{MaxPool, Workspace};
 use super::primitives::{
-    Compute, Geometry, Input, Layer, Spare, Weights, add, frames_nhwc, frames_nhwc_bf16,
+    Compute, Geometry, Input, Layer, Output, Spare, Weights, add, frames_nhwc, frames_nhwc_bf16,
     par_bf16_into, per_batch, relu, relu_into, relu_mask,
 };
 use crate::env::{FRAME_SIDE, STACK};
@@ -159,13 +159,14 @@ impl Net {
 
     fn layers(&self, n: usize) -> Result<Arc<Layers>, String> {
         per_batch(&self.layers, n, || {
-            let conv = |g| Layer::conv(g, n, self.compute);
+            let conv = |g| Layer::conv(g, n, self.compute, Output::Linear);
             let [s1, s2, s3] = geometries(self.c);
             let stage = |(a, b)| Ok::<_, String>((conv(a)?, conv(b)?));
             let pool = |(a, b): (Geometry, Geometry)| {
                 MaxPool::new(n, a.cout, (a.side_out, b.side_in), POOL)
             };
-            let fc = Layer::inner_product(n, self.head.features, self.head.hidden, self.compute)?;
+            let (features, hidden) = (self.head.features, self.head.hidden);
+            let fc = Layer::inner_product(n, (features, hidden), self.compute, Output::Relu)?;
             let (convs, pools) =
                 ([stage(s1)?, stage(s2)?, stage(s3)?], [pool(s1)?, pool(s2)?, pool(s3)?]);
             Ok(Layers { convs, pools, fc })

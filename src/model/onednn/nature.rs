@@ -1,8 +1,8 @@
 //! The Nature CNN on oneDNN: its three convolutions forward, backward-data and
 //! backward-weights as oneDNN primitives (float32, or bfloat16 inputs with float32
 //! accumulation and outputs), activations channels-last (`nhwc`) in float32 between them; the
-//! head's hidden layer as a oneDNN inner product, its small output layer and the ReLUs on the
-//! host. Weights come
+//! head's hidden layer as a oneDNN inner product; each of the four with its ReLU as a oneDNN
+//! post-op; the small output layer on the host. Weights come
 //! in and gradients go out in the parameters' own layout and names ([`NamedParams`]), so the
 //! optimizer, checkpoints and transfer are the host learner's; tests/onednn.rs holds both
 //! equal. Primitives are built once per batch size (oneDNN compiles a kernel for each).
@@ -13,8 +13,8 @@ use std::sync::{Arc, Mutex};
 use super::head::{Head, flatten};
 use super::library::Onednn;
 use super::primitives::{
-    Compute, Geometry, Input, Layer, Weights, frames_nhwc, frames_nhwc_bf16, input, par_bf16_into,
-    per_batch, relu, relu_mask,
+    Compute, Geometry, Input, Layer, Output, Weights, frames_nhwc, frames_nhwc_bf16, input,
+    par_bf16_into, per_batch, relu_mask,
 };
 use crate::env::{FRAME_SIDE, STACK};
 use crate::model::Precision;
@@ -142,10 +142,15 @@ impl Net {
     fn layers(&self, n: usize) -> Result<Arc<Layers>, String> {
         per_batch(&self.layers, n, || {
             let [g1, g2, g3] = geometries(self.c);
-            let conv = |g| Ok::<_, String>((g, Layer::conv(g, n, self.compute)?));
+            let conv = |g| Ok::<_, String>((g, Layer::conv(g, n, self.compute, Output::Relu)?));
             Ok(Layers(
                 [conv(g1)?, conv(g2)?, conv(g3)?],
-                Layer::inner_product(n, self.features(), self.head.hidden, self.compute)?,
+                Layer::inner_product(
+                    n,
+                    (self.features(), self.head.hidden),
+                    self.compute,
+                    Output::Relu,
+                )?,
             ))
         })
     }
@@ -184,7 +189,6 @@ impl Net {
             let mut y = std::mem::take(&mut acts.h[l]);
             // The frames' bfloat16 copy is made above; the layers' below, from their outputs.
             conv.forward(&acts.input(l, self.precision(), l > 0), w, bias, &mut y)?;
-            relu(&mut y);
             acts.h[l] = y;
         }
         flatten(&acts.h[2], &mut acts.x4, self.features(), self.c[2], false);

@@ -8,11 +8,32 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use super::buffers::{Buf, written_whole};
-use super::objects::{Md, Pd, Prim, api, dnnl, exec, md, prim, query, reorder, same, size_of};
+use super::objects::{
+    Attr, Md, Pd, Prim, api, dnnl, exec, md, prim, query, relu_after, reorder, same, size_of,
+};
 use super::precision::{Compute, Input, round_to_bf16};
 use crate::model::onednn::ffi;
 use crate::model::onednn::library::check;
 use crate::model::params::NamedParams;
+
+/// What a layer's forward does to its output as it writes it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Output {
+    Linear,
+    /// ReLU, as a oneDNN post-op: no pass of its own over the output. The backward reads its
+    /// mask off the output (positive where the input was).
+    Relu,
+}
+
+impl Output {
+    /// The attributes that ask oneDNN for it (none for `Linear`).
+    fn attr(self) -> Result<Option<Attr>, String> {
+        match self {
+            Output::Linear => Ok(None),
+            Output::Relu => relu_after().map(Some),
+        }
+    }
+}
 
 /// One convolution's geometry.
 #[derive(Debug, Clone, Copy)]
@@ -209,8 +230,8 @@ impl Layer {
         })
     }
 
-    /// A convolution of geometry `g` on `n` samples, channels-last.
-    pub fn conv(g: Geometry, n: usize, compute: Compute) -> Result<Self, String> {
+    /// A convolution of geometry `g` on `n` samples, channels-last, its output `output`.
+    pub fn conv(g: Geometry, n: usize, compute: Compute, output: Output) -> Result<Self, String> {
         let d = Descriptors::new(
             &[n, g.cin, g.side_in, g.side_in],
             &[n, g.cout, g.side_out, g.side_out],
@@ -224,7 +245,10 @@ impl Layer {
         let zero = [0i64; 2];
         let pad = [g.pad as i64; 2];
         let (mut f, mut bd, mut bw) = (null, null, null);
-        // SAFETY: valid descriptors, engine, 2-d strides, dilations and paddings; no attributes.
+        let attr = output.attr()?;
+        let attr = attr.as_ref().map_or(null, |a| a.0);
+        // SAFETY: valid descriptors, engine, 2-d strides, dilations and paddings; the forward's
+        // attributes alive until it is made (it keeps a copy).
         unsafe {
             let a = api();
             check(
@@ -241,7 +265,7 @@ impl Layer {
                     zero.as_ptr(),
                     pad.as_ptr(),
                     pad.as_ptr(),
-                    null,
+                    attr,
                 ),
                 "convolution_forward_primitive_desc_create",
             )?;
@@ -288,11 +312,18 @@ impl Layer {
     }
 
     /// The head's hidden layer (`[in, out]` as Burn stores it) on `n` samples.
-    pub fn inner_product(n: usize, ic: usize, oc: usize, compute: Compute) -> Result<Self, String> {
+    pub fn inner_product(
+        n: usize,
+        (ic, oc): (usize, usize),
+        compute: Compute,
+        output: Output,
+    ) -> Result<Self, String> {
         let d = Descriptors::new(&[n, ic], &[n, oc], &[oc, ic], ffi::TAG_AB, ffi::TAG_BA, compute)?;
         let (e, null) = (dnnl().engine, std::ptr::null_mut());
         let (mut f, mut bd, mut bw) = (null, null, null);
-        // SAFETY: valid descriptors and engine; no attributes.
+        let attr = output.attr()?;
+        let attr = attr.as_ref().map_or(null, |a| a.0);
+        // SAFETY: valid descriptors and engine; the forward's attributes alive until it is made.
         unsafe {
             let a = api();
             check(
@@ -304,7 +335,7 @@ impl Layer {
                     d.any_w.0,
                     d.bias.0,
                     d.dst.0,
-                    null,
+                    attr,
                 ),
                 "inner_product_forward_primitive_desc_create",
             )?;

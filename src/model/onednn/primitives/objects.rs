@@ -19,6 +19,35 @@ pub struct Prim {
     reorder: bool,
 }
 
+/// Owned primitive attributes.
+pub struct Attr(pub Handle);
+
+impl Drop for Attr {
+    fn drop(&mut self) {
+        // SAFETY: created by `relu_after`, destroyed once.
+        unsafe { (api().primitive_attr_destroy)(self.0) };
+    }
+}
+
+/// Attributes that have a forward primitive apply ReLU to its output as it writes it (a
+/// post-op): one pass over the output fewer than a ReLU after it.
+pub fn relu_after() -> Result<Attr, String> {
+    let a = api();
+    let (mut attr, mut ops): (Handle, Handle) = (std::ptr::null_mut(), std::ptr::null_mut());
+    // SAFETY: out-pointers to locals; the attributes keep their own copy of the post-ops.
+    unsafe {
+        check((a.primitive_attr_create)(&mut attr), "primitive_attr_create")?;
+        let attr = Attr(attr);
+        check((a.post_ops_create)(&mut ops), "post_ops_create")?;
+        let appended = (a.post_ops_append_eltwise)(ops, ffi::ELTWISE_RELU, 0.0, 0.0);
+        let set = (a.primitive_attr_set_post_ops)(attr.0, ops);
+        (a.post_ops_destroy)(ops);
+        check(appended, "post_ops_append_eltwise")?;
+        check(set, "primitive_attr_set_post_ops")?;
+        Ok(attr)
+    }
+}
+
 impl Drop for Md {
     fn drop(&mut self) {
         // SAFETY: created or cloned by this module, destroyed once.
