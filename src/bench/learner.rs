@@ -8,7 +8,7 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 
 use super::{
-    BenchConfig, Figure, costs, learner_name, median_min, onednn_shares, time_ms,
+    BenchConfig, Figure, costs, in_onednn, learner_name, median_min, onednn_shares, time_ms,
     time_updates_in_onednn, torch,
 };
 use crate::Result;
@@ -237,11 +237,11 @@ fn report_acting(
         time_ms(2, 0, || {
             agent.act(obs, head, 0.0);
         });
-        let before = onednn::clock();
-        let times = time_ms(0, cfg.iters, || {
-            agent.act(obs, head, 0.0);
+        let (times, spent) = in_onednn(|| {
+            time_ms(0, cfg.iters, || {
+                agent.act(obs, head, 0.0);
+            })
         });
-        let in_onednn = onednn::clock().since(before);
         let (m, min) = median_min(times.clone());
         let mut fields = vec![
             ("learner", learner_name(*learner).into()),
@@ -249,7 +249,7 @@ fn report_acting(
             ("min", format!("{min:.2}")),
             ("vs_host", format!("{:.2}", m / med)),
         ];
-        fields.extend(onednn_shares(&times, &in_onednn));
+        fields.extend(onednn_shares(&times, &spent));
         report(&Figure::new("act16_ms", &fields));
     }
 }

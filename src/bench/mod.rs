@@ -86,6 +86,13 @@ pub(super) fn time_updates(
     times
 }
 
+/// What `f` returns, and the time it spent in oneDNN's calls.
+pub(super) fn in_onednn<T>(f: impl FnOnce() -> T) -> (T, onednn::Clock) {
+    let before = onednn::clock();
+    let out = f();
+    (out, onednn::clock().since(before))
+}
+
 /// [`time_updates`], and the time its timed updates spent in oneDNN's calls.
 pub(super) fn time_updates_in_onednn(
     agent: &mut Agent,
@@ -96,9 +103,7 @@ pub(super) fn time_updates_in_onednn(
     rng: &mut rand_pcg::Pcg64,
 ) -> (Vec<f64>, onednn::Clock) {
     time_updates(agent, replay, head, batch, warmup, 0, rng);
-    let before = onednn::clock();
-    let times = time_updates(agent, replay, head, batch, 0, iters, rng);
-    (times, onednn::clock().since(before))
+    in_onednn(|| time_updates(agent, replay, head, batch, 0, iters, rng))
 }
 
 /// Where updates timed at `times` (ms) went, given the `in_onednn` they spent in oneDNN's
