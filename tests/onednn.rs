@@ -262,6 +262,25 @@ fn the_onednn_clock_counts_an_updates_kernels_and_reorders() {
     );
 }
 
+/// Every primitive of both encoders, float32 and bfloat16 (on this CPU's bfloat16 kernels
+/// where it has them), forward and backward, runs on an optimized kernel: a layout that
+/// leaves oneDNN only its reference code (tens of times slower, and it says nothing) fails
+/// here, on whatever CPU runs it.
+#[test]
+fn neither_encoder_runs_on_onednns_reference_code() {
+    let dqn = DqnConfig { batch_size: 8, double_dqn: true, ..DqnConfig::preset(Preset::Nature) };
+    let (b, _) = batch(8);
+    for net in [QNetworkConfig::new(), impala()] {
+        for precision in [Precision::F32, Precision::Bf16] {
+            let Some((_, mut dnnl)) = agents(net.clone(), dqn.clone(), precision) else { continue };
+            let heads = [GameHead::new(&ToyGame::Shoot.spec(), dnnl.num_actions()).unwrap()];
+            assert!(dnnl.update(b.clone(), &heads).loss.is_finite());
+        }
+    }
+    let on_reference = uga::model::onednn::reference_kernels();
+    assert!(on_reference.is_empty(), "on oneDNN's reference code: {on_reference:?}");
+}
+
 /// The learning test's ToyCatch curriculum on the oneDNN learner (`agent.learner` and
 /// `agent.precision` as a user sets them).
 fn catch(precision: &str) -> String {

@@ -199,6 +199,9 @@ fn report_updates(
         {
             fields.push(("vs_host", format!("{:.2}", med / host)));
             fields.push(("isa", d.isa_name().into()));
+            // Primitives on oneDNN's reference code (each named in a notice): 0, or a
+            // figure that times oneDNN's fallback rather than its kernels.
+            fields.push(("reference_kernels", onednn::reference_kernels().len().to_string()));
             fields.extend(onednn_shares(&t.updates[k], &t.in_onednn[k]));
         }
         if !t.ratios[k].is_empty() {

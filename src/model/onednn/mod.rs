@@ -25,7 +25,7 @@ mod primitives;
 pub use library::{
     ONEDNN_WHEEL, Onednn, bf16_emulated, bf16_env, emulate_bf16, install_dir, installed,
 };
-pub use primitives::{Clock, Weights, clock, next_version};
+pub use primitives::{Clock, Weights, clock, next_version, reference_kernels};
 
 pub use super::Precision;
 use crate::model::host::Frozen;

@@ -82,7 +82,9 @@ impl MaxPool {
             )?;
             let b = Pd(b);
             let workspace = query(&f, ffi::QUERY_WORKSPACE_MD)?;
-            let (fwd, bwd, spare) = (prim(&f)?, prim(&b)?, Mutex::new(Vec::new()));
+            let what = format!("the {k}x{k} max-pooling of {n} {side_in}x{side_in}x{c} inputs");
+            let fwd = prim(&f, &format!("{what}, forward"))?;
+            let (bwd, spare) = (prim(&b, &format!("{what}, backward"))?, Mutex::new(Vec::new()));
             Ok(MaxPool { src, dst, workspace, fwd, bwd, spare })
         }
     }

@@ -195,26 +195,32 @@ impl Descriptors {
 }
 
 impl Layer {
-    /// The layer of `d` from its three primitive descriptors.
+    /// The layer of `d`, which computes `what` (its kind and shape, for
+    /// [`super::reference_kernels`]), from its three primitive descriptors.
     fn from(
         d: Descriptors,
         (f, bd, bw): (Pd, Pd, Pd),
+        what: &str,
         sizes: (usize, usize),
         compute: Compute,
     ) -> Result<Self, String> {
         let fwd_w = query(&f, ffi::QUERY_WEIGHTS_MD)?;
         let bwd_data_w = query(&bd, ffi::QUERY_WEIGHTS_MD)?;
         let diff_w = query(&bw, ffi::QUERY_DIFF_WEIGHTS_MD)?;
-        let from_diff_w =
-            if same(&diff_w, &d.user_w) { None } else { Some(reorder(&diff_w, &d.user_w)?) };
+        let from_diff_w = if same(&diff_w, &d.user_w) {
+            None
+        } else {
+            Some(reorder(&diff_w, &d.user_w, &format!("{what}'s weight gradient"))?)
+        };
+        let weights = format!("{what}'s weights");
         Ok(Layer {
-            to_fwd_w: reorder(&d.user_w, &fwd_w)?,
-            to_bwd_data_w: reorder(&d.user_w, &bwd_data_w)?,
+            to_fwd_w: reorder(&d.user_w, &fwd_w, &weights)?,
+            to_bwd_data_w: reorder(&d.user_w, &bwd_data_w, &weights)?,
             bwd_data_reads_fwd_w: same(&bwd_data_w, &fwd_w),
             from_diff_w,
-            fwd: prim(&f)?,
-            bwd_data: prim(&bd)?,
-            bwd_w: prim(&bw)?,
+            fwd: prim(&f, &format!("{what}, forward"))?,
+            bwd_data: prim(&bd, &format!("{what}, backward data"))?,
+            bwd_w: prim(&bw, &format!("{what}, backward weights"))?,
             src: d.src,
             dst: d.dst,
             diff_dst: d.diff_dst,
@@ -307,7 +313,16 @@ impl Layer {
                 "convolution_backward_weights_primitive_desc_create",
             )?;
             let sizes = (g.cout * g.cin * g.k * g.k, g.cout);
-            Layer::from(d, (f, bd, Pd(bw)), sizes, compute)
+            let what = format!(
+                "the {k}x{k} convolution {}->{} stride {} of {n} {s}x{s} inputs in {}",
+                g.cin,
+                g.cout,
+                g.stride,
+                compute.name(),
+                k = g.k,
+                s = g.side_in,
+            );
+            Layer::from(d, (f, bd, Pd(bw)), &what, sizes, compute)
         }
     }
 
@@ -366,7 +381,8 @@ impl Layer {
                 ),
                 "inner_product_backward_weights_primitive_desc_create",
             )?;
-            Layer::from(d, (f, bd, Pd(bw)), (oc * ic, oc), compute)
+            let what = format!("the inner product {ic}->{oc} of {n} inputs in {}", compute.name());
+            Layer::from(d, (f, bd, Pd(bw)), &what, (oc * ic, oc), compute)
         }
     }
 

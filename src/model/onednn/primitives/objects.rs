@@ -109,18 +109,74 @@ pub fn query(pd: &Pd, what: i32) -> Result<Md, String> {
     }
 }
 
-pub fn prim(pd: &Pd) -> Result<Prim, String> {
-    create(pd, false)
+/// The primitive of `pd`, which computes `what` (for [`reference_kernels`]).
+pub fn prim(pd: &Pd, what: &str) -> Result<Prim, String> {
+    create(pd, false, what)
 }
 
-fn create(pd: &Pd, reorder: bool) -> Result<Prim, String> {
+fn create(pd: &Pd, reorder: bool, what: &str) -> Result<Prim, String> {
     let mut h: Handle = std::ptr::null_mut();
     // SAFETY: a valid primitive descriptor.
     check(unsafe { (api().primitive_create)(&mut h, pd.0) }, "primitive_create")?;
-    Ok(Prim { handle: h, reorder })
+    let prim = Prim { handle: h, reorder };
+    let implementation = implementation(pd);
+    if is_reference(&implementation) {
+        on_reference(what, &implementation);
+    }
+    Ok(prim)
 }
 
-pub(super) fn reorder(from: &Md, to: &Md) -> Result<Prim, String> {
+/// oneDNN's name for the code it chose for `pd`: `brg:avx2`, `jit:avx2`, `gemm:jit`, or for
+/// its reference code `ref:any`.
+pub fn implementation(pd: &Pd) -> String {
+    let mut name: *const std::ffi::c_char = std::ptr::null();
+    // SAFETY: the query writes a pointer to a string that lives as long as `pd`.
+    let status = unsafe {
+        (api().primitive_desc_query)(pd.0, ffi::QUERY_IMPL_INFO_STR, 0, (&raw mut name).cast())
+    };
+    if status != ffi::SUCCESS || name.is_null() {
+        return String::new();
+    }
+    // SAFETY: a NUL-terminated string oneDNN owns, copied before `pd` goes.
+    unsafe { std::ffi::CStr::from_ptr(name) }.to_string_lossy().into_owned()
+}
+
+/// Whether `implementation` is oneDNN's reference code: correct, but plain loops that it
+/// falls back to, without a word, where no optimized kernel takes a primitive's layouts or
+/// data types; tens to hundreds of times slower (a backward convolution took 1.9 s a call
+/// where its JIT kernel takes milliseconds, docs/performance.md).
+pub fn is_reference(implementation: &str) -> bool {
+    implementation.starts_with("ref")
+}
+
+/// The primitives made in this process that run on oneDNN's reference code, each as
+/// `what (implementation)`.
+pub fn reference_kernels() -> Vec<String> {
+    REFERENCE.lock().unwrap_or_else(|e| e.into_inner()).clone()
+}
+
+static REFERENCE: std::sync::Mutex<Vec<String>> = std::sync::Mutex::new(Vec::new());
+
+/// Records a primitive on reference code and says so once: a learner that slow is a fact its
+/// user needs before the hours it would take.
+fn on_reference(what: &str, implementation: &str) {
+    let found = format!("{what} ({implementation})");
+    let mut list = REFERENCE.lock().unwrap_or_else(|e| e.into_inner());
+    if list.contains(&found) {
+        return;
+    }
+    list.push(found.clone());
+    drop(list);
+    let isa = Onednn::get().map_or("unknown", |d| d.isa_name());
+    crate::env::python::notice(&format!(
+        "oneDNN runs {found} on its reference code on this CPU (ISA {isa}): correct, but tens \
+         of times slower than its optimized kernels; learner = \"host\" (the Nature CNN) or \
+         \"autodiff\" trains without oneDNN"
+    ));
+}
+
+/// A reorder from `from`'s layout into `to`'s, of `what`.
+pub(super) fn reorder(from: &Md, to: &Md, what: &str) -> Result<Prim, String> {
     let e = dnnl().engine;
     let mut pd: Handle = std::ptr::null_mut();
     // SAFETY: valid descriptors and engine; no attributes.
@@ -130,7 +186,7 @@ pub(super) fn reorder(from: &Md, to: &Md) -> Result<Prim, String> {
         },
         "reorder_primitive_desc_create",
     )?;
-    create(&Pd(pd), true)
+    create(&Pd(pd), true, what)
 }
 
 /// Whether `a` and `b` describe the same layout (a reorder between them would be a copy).
@@ -220,4 +276,76 @@ pub fn exec(p: &Prim, args: &[(i32, &Md, *mut c_void)]) -> Result<(), String> {
     CLOCK[usize::from(p.reorder)].fetch_add(spent, Ordering::Relaxed);
     CLOCK[2].fetch_add(1, Ordering::Relaxed);
     check(status, "primitive_execute")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 8x8 stride-4 convolution forward on 8 channels-last 84x84 frames, its weights in
+    /// `weights_tag` (`TAG_ANY`: oneDNN's choice).
+    fn conv_forward(weights_tag: i32) -> Pd {
+        let (e, null) = (dnnl().engine, std::ptr::null_mut());
+        let src = md(&[8, 4, 84, 84], ffi::F32, ffi::TAG_ACDB).unwrap();
+        let w = md(&[32, 4, 8, 8], ffi::F32, weights_tag).unwrap();
+        let b = md(&[32], ffi::F32, ffi::TAG_A).unwrap();
+        let dst = md(&[8, 32, 20, 20], ffi::F32, ffi::TAG_ACDB).unwrap();
+        let (s, z) = ([4i64; 2], [0i64; 2]);
+        let mut pd = null;
+        // SAFETY: valid descriptors and engine, 2-d strides, dilations and paddings.
+        let status = unsafe {
+            (api().convolution_forward_primitive_desc_create)(
+                &mut pd,
+                e,
+                ffi::FORWARD_TRAINING,
+                ffi::CONVOLUTION_DIRECT,
+                src.0,
+                w.0,
+                b.0,
+                dst.0,
+                s.as_ptr(),
+                z.as_ptr(),
+                z.as_ptr(),
+                z.as_ptr(),
+                null,
+            )
+        };
+        check(status, "convolution_forward_primitive_desc_create").unwrap();
+        Pd(pd)
+    }
+
+    /// Weights forced into the parameters' plain layout leave no optimized kernel on AVX2
+    /// (measured: `ref:any` there, `brgconv:avx2` for oneDNN's own choice): what a primitive
+    /// on reference code looks like, recorded and said once however often it is made.
+    #[test]
+    fn a_primitive_on_reference_code_is_recorded_and_said_once() {
+        static SAID: std::sync::Mutex<Vec<String>> = std::sync::Mutex::new(Vec::new());
+        crate::env::python::set_notice_handler(|m| SAID.lock().unwrap().push(m.to_string()));
+        Onednn::get().expect("oneDNN loads (installed on first use)");
+        let chosen = conv_forward(ffi::TAG_ANY);
+        let chosen_impl = implementation(&chosen);
+        assert!(!chosen_impl.is_empty() && !is_reference(&chosen_impl), "{chosen_impl}");
+        prim(&chosen, "oneDNN's own layout").unwrap();
+        let plain = conv_forward(ffi::TAG_ABCD);
+        let plain_impl = implementation(&plain);
+        for _ in 0..2 {
+            prim(&plain, "the plain layout").unwrap();
+        }
+        let recorded = reference_kernels();
+        assert!(!recorded.iter().any(|r| r.starts_with("oneDNN's own layout")), "{recorded:?}");
+        let said = SAID.lock().unwrap().clone();
+        let about: Vec<_> = said.iter().filter(|m| m.contains("the plain layout")).collect();
+        if is_reference(&plain_impl) {
+            assert_eq!(recorded, [format!("the plain layout ({plain_impl})")]);
+            assert_eq!(about.len(), 1, "{said:?}");
+            assert!(about[0].contains("reference code") && about[0].contains("learner = "));
+        } else {
+            // A CPU with a kernel for that layout: nothing to say.
+            assert!(recorded.is_empty() && about.is_empty(), "{plain_impl}: {recorded:?}");
+        }
+        let isa = Onednn::get().unwrap().isa_name();
+        if isa == "avx2" {
+            assert!(is_reference(&plain_impl), "on {isa}, {plain_impl}");
+        }
+    }
 }

@@ -31,6 +31,15 @@ impl Compute {
         }
     }
 
+    /// As notices name it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Compute::F32 => "float32",
+            Compute::Bf16 => "bfloat16",
+            Compute::Bf16Emulated => "bfloat16 emulated on float32",
+        }
+    }
+
     pub fn precision(self) -> Precision {
         match self {
             Compute::F32 => Precision::F32,
