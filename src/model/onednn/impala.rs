@@ -1,13 +1,15 @@
 //! IMPALA's residual encoder on oneDNN (the network of [`crate::model::ImpalaEncoder`]): its
 //! fifteen 3x3 convolutions forward, backward-data and backward-weights as oneDNN primitives
 //! (float32, or bfloat16 inputs with float32 accumulation) and its three max-poolings
-//! ([`super::pooling`]), activations channels-last in float32 between them; the ReLUs and
-//! residual sums on the host (elementwise); the head as the Nature network's
-//! ([`super::head`]). In bfloat16 each activation a convolution reads is copied to bfloat16
-//! once, when it is made, and the copy serves the forward and the weight gradient.
-//! A stage's four residual convolutions share one set of primitives: they have one geometry,
-//! and the weights come in at each call. Burn's autodiff computes the same network, and
-//! tests/onednn.rs holds the two equal.
+//! ([`super::pooling`]), activations channels-last in float32 between them; the ReLU after
+//! each residual block's first convolution a oneDNN post-op, the other ReLUs and the residual
+//! sums on the host (elementwise: their inputs are also needed without them); the head as the
+//! Nature network's ([`super::head`]). In bfloat16 each activation a convolution reads is
+//! copied to bfloat16 once, when it is made, and the copy serves the forward and the weight
+//! gradient. A stage's residual convolutions share two sets of primitives, the blocks' first
+//! convolutions (with the ReLU) and their second: each pair has one geometry, and the weights
+//! come in at each call. Burn's autodiff computes the same network, and tests/onednn.rs holds
+//! the two equal.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -17,7 +19,7 @@ use super::library::Onednn;
 use super::pooling::{MaxPool, Workspace};
 use super::primitives::{
     Compute, Geometry, Input, Layer, Output, Spare, Weights, add, frames_nhwc, frames_nhwc_bf16,
-    par_bf16_into, per_batch, relu, relu_into, relu_mask,
+    par_bf16_into, per_batch, relu_into, relu_mask,
 };
 use crate::env::{FRAME_SIDE, STACK};
 use crate::model::Precision;
@@ -57,10 +59,18 @@ fn paths(stage: usize, block: Option<(usize, usize)>) -> (String, String) {
     (format!("{prefix}.weight"), format!("{prefix}.bias"))
 }
 
+/// A stage's residual blocks' two convolutions, one set of primitives each for its two
+/// blocks.
+struct Residual {
+    /// `relu(conv1(a))`, the ReLU a post-op.
+    conv1: Layer,
+    conv2: Layer,
+}
+
 /// One batch size's primitives.
 struct Layers {
-    /// Each stage's first convolution and its residual blocks' (one for the four).
-    convs: [(Layer, Layer); 3],
+    /// Each stage's first convolution and its residual blocks'.
+    convs: [(Layer, Residual); 3],
     /// Each stage's pooling, after its first convolution.
     pools: [MaxPool; 3],
     /// The head's hidden layer.
@@ -159,9 +169,13 @@ impl Net {
 
     fn layers(&self, n: usize) -> Result<Arc<Layers>, String> {
         per_batch(&self.layers, n, || {
-            let conv = |g| Layer::conv(g, n, self.compute, Output::Linear);
+            let conv = |g, output| Layer::conv(g, n, self.compute, output);
             let [s1, s2, s3] = geometries(self.c);
-            let stage = |(a, b)| Ok::<_, String>((conv(a)?, conv(b)?));
+            let stage = |(a, b)| {
+                let residual =
+                    Residual { conv1: conv(b, Output::Relu)?, conv2: conv(b, Output::Linear)? };
+                Ok::<_, String>((conv(a, Output::Linear)?, residual))
+            };
             let pool = |(a, b): (Geometry, Geometry)| {
                 MaxPool::new(n, a.cout, (a.side_out, b.side_in), POOL)
             };
@@ -215,7 +229,7 @@ impl Net {
     /// Residual block `k` of stage `s` on `x`.
     fn residual(
         &self,
-        conv: &Layer,
+        conv: &Residual,
         p: Weights,
         x: &[f32],
         s: usize,
@@ -225,10 +239,9 @@ impl Net {
         relu_into(x, &mut a);
         let ((w1, b1), (w2, b2)) = (paths(s, Some((k, 0))), paths(s, Some((k, 1))));
         let (mut r, mut bf) = (self.spare.take(x.len()), [Vec::new(), Vec::new()]);
-        conv.forward(&self.read(&a, &mut bf[0]), p.weight(&w1), p.get(&b1), &mut r)?;
-        relu(&mut r);
+        conv.conv1.forward(&self.read(&a, &mut bf[0]), p.weight(&w1), p.get(&b1), &mut r)?;
         let mut out = self.spare.take(x.len());
-        conv.forward(&self.read(&r, &mut bf[1]), p.weight(&w2), p.get(&b2), &mut out)?;
+        conv.conv2.forward(&self.read(&r, &mut bf[1]), p.weight(&w2), p.get(&b2), &mut out)?;
         add(&mut out, x);
         Ok(Block { a, r, out, bf })
     }
@@ -367,7 +380,7 @@ impl Net {
     /// two convolutions' gradients into `grads`, and its input's gradient.
     fn residual_backward(
         &self,
-        conv: &Layer,
+        conv: &Residual,
         p: Weights,
         block: &Block,
         dout: Vec<f32>,
@@ -383,14 +396,14 @@ impl Net {
         let (a_in, r_in) = (self.again(&block.a, &block.bf[0]), self.again(&block.r, &block.bf[1]));
         let (mut dout_bf, mut dr_bf) = (Vec::new(), Vec::new());
         let dout_in = self.read(&dout, &mut dout_bf);
-        put((w2.clone(), b2), conv.backward_weights(&r_in, &dout_in)?);
+        put((w2.clone(), b2), conv.conv2.backward_weights(&r_in, &dout_in)?);
         let mut dr = self.spare.take(dout.len());
-        conv.backward_data(&dout_in, p.weight(&w2), &mut dr)?;
+        conv.conv2.backward_data(&dout_in, p.weight(&w2), &mut dr)?;
         relu_mask(&mut dr, &block.r);
         let dr_in = self.read(&dr, &mut dr_bf);
-        put((w1.clone(), b1), conv.backward_weights(&a_in, &dr_in)?);
+        put((w1.clone(), b1), conv.conv1.backward_weights(&a_in, &dr_in)?);
         let mut da = self.spare.take(dout.len());
-        conv.backward_data(&dr_in, p.weight(&w1), &mut da)?;
+        conv.conv1.backward_data(&dr_in, p.weight(&w1), &mut da)?;
         // a = relu(x): x > 0 exactly where a > 0.
         relu_mask(&mut da, &block.a);
         let mut dx = dout;

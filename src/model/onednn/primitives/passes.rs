@@ -76,11 +76,6 @@ pub fn frames_nhwc_as<T: Send>(obs: &[u8], x: &mut [T], as_t: impl Fn(f32) -> T 
     });
 }
 
-/// `x = max(x, 0)`.
-pub fn relu(x: &mut [f32]) {
-    shares(x, 1, |_, x| x.iter_mut().for_each(|v| *v = v.max(0.0)));
-}
-
 /// `y += x` (a residual sum).
 pub fn add(y: &mut [f32], x: &[f32]) {
     shares(y, 1, |at, y| y.iter_mut().zip(&x[at..]).for_each(|(y, &x)| *y += x));
