@@ -126,8 +126,8 @@ fn create(pd: &Pd, reorder: bool, what: &str) -> Result<Prim, String> {
     Ok(prim)
 }
 
-/// oneDNN's name for the code it chose for `pd`: `brg:avx2`, `jit:avx2`, `gemm:jit`, or for
-/// its reference code `ref:any`.
+/// oneDNN's name for the code it chose for `pd`: `brgconv:avx2`, `jit:avx2`, `gemm:jit`, or
+/// for its reference code `ref:any`.
 pub fn implementation(pd: &Pd) -> String {
     let mut name: *const std::ffi::c_char = std::ptr::null();
     // SAFETY: the query writes a pointer to a string that lives as long as `pd`.
