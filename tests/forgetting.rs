@@ -1,8 +1,16 @@
 //! Rehearsal and elastic weight consolidation against forgetting, measured as users measure it:
 //! the toy sequential curricula (`curricula/toy_sequential{,_rehearsal,_ewc}.toml`) on ToyDodge
-//! then ToyShoot, every game evaluated after every stage, over two seeds at equal budget. The
+//! then ToyShoot, every game evaluated after every stage, over five seeds at equal budget. The
 //! first game's forgetting (its score after its own stage minus its final score) must fall with
 //! either remedy by a margin.
+//!
+//! The runs narrow the files' Nature CNN (channels [16, 32, 32], a 256-unit hidden layer: about
+//! a third of its arithmetic) to afford seeds: the margins over two seeds of the full network
+//! were thin (plain 4.03 against the bar of 3.0, AMD EPYC). Measured narrow on the 2-core AMD
+//! EPYC, ToyDodge's forgetting by seed 0-5, plain / rehearsal / EWC: 8.19 / 6.12 / 3.19,
+//! 1.62 / -2.25 / -3.81, 4.31 / 0.88 / 5.62, 1.00 / -0.12 / -1.56, 12.81 / 0.25 / -1.06,
+//! 6.81 / -0.81 / -0.69; the means over seeds 0-4: 5.59 / 0.98 / 0.48. Five seeds of it take
+//! about 0.85x the time two took of the full network.
 //!
 //! ToyDodge is the first game here, not ToyCatch: ToyCatch's objects and ToyDodge's rocks look
 //! the same, so one network cannot both catch and dodge them; no remedy undoes that conflict
@@ -20,14 +28,16 @@ use uga::train;
 use common::Toy;
 
 const GAMES: &str = r#"stage.*.games=["ToyDodge","ToyShoot"]"#;
+const NARROW: [&str; 2] = ["network.channels=[16,32,32]", "network.hidden=256"];
 const SCALE: f64 = 0.75;
-const SEEDS: [u64; 2] = [0, 1];
+const SEEDS: [u64; 5] = [0, 1, 2, 3, 4];
 
 /// ToyDodge's forgetting in one run of `file` under `seed`.
 fn forgetting(file: &str, seed: u64) -> f64 {
-    let mut plan =
-        curriculum::load_with(Path::new(file), SCALE, &[GAMES.to_string()]).expect("a curriculum");
+    let overrides = [GAMES, NARROW[0], NARROW[1]].map(String::from);
+    let mut plan = curriculum::load_with(Path::new(file), SCALE, &overrides).expect("a curriculum");
     plan.seed = seed;
+    assert_eq!((plan.network.channels, plan.network.hidden), ([16, 32, 32], 256));
     let dir = tempfile::tempdir().unwrap();
     let rd = RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
     train::train(&plan, &rd, &mut train::Quiet, &AtomicBool::new(false)).unwrap();
