@@ -9,8 +9,9 @@
 //! were thin (plain 4.03 against the bar of 3.0, AMD EPYC). Measured narrow on the 2-core AMD
 //! EPYC, ToyDodge's forgetting by seed 0-5, plain / rehearsal / EWC: 8.19 / 6.12 / 3.19,
 //! 1.62 / -2.25 / -3.81, 4.31 / 0.88 / 5.62, 1.00 / -0.12 / -1.56, 12.81 / 0.25 / -1.06,
-//! 6.81 / -0.81 / -0.69; the means over seeds 0-4: 5.59 / 0.98 / 0.48. Five seeds of it take
-//! about 0.85x the time two took of the full network.
+//! 6.81 / -0.81 / -0.69; the means over seeds 0-4: 5.59 / 0.98 / 0.48. Two seeds narrow took
+//! 109-118 s and two at full width 330 s (release builds, the three curricula at once), so five
+//! narrow seeds cost about 0.85x what two full-width seeds did.
 //!
 //! ToyDodge is the first game here, not ToyCatch: ToyCatch's objects and ToyDodge's rocks look
 //! the same, so one network cannot both catch and dodge them; no remedy undoes that conflict
