@@ -125,22 +125,24 @@ fn metrics_on_a_hand_made_matrix() {
     assert_eq!(metrics.average_final_human_normalized, Some(hns), "only Breakout has a reference");
 }
 
-/// ToyCatch, then ToyDodge, then ToyShoot with one network (`curricula/toy_sequential.toml`,
-/// scaled to 4,800 steps a game): ToyDodge's head learns to avoid what ToyCatch must catch.
+/// ToyCatch, then ToyDodge with one network (`curricula/toy_sequential.toml` without its third
+/// game, 6,400 steps a game): ToyDodge's head learns to avoid what ToyCatch must catch.
+/// Measured on the 2-core AMD EPYC, seeds 0-5: ToyCatch 4.4-9.0 after its stage, forgotten by
+/// 12.8-18.6 (the file's seed 1: 6.6, 16.3). The file's three games at 4,800 steps each, as this
+/// test ran before, learned ToyCatch past 2 in one seed of six, and took 1.28x as long.
 #[test]
 fn sequential_toy_training_forgets_the_first_game() {
-    let plan = curriculum::load(Path::new("curricula/toy_sequential.toml"), 0.75).unwrap();
+    let games = [r#"stage.*.games=["ToyCatch","ToyDodge"]"#.to_string()];
+    let plan =
+        curriculum::load_with(Path::new("curricula/toy_sequential.toml"), 1.0, &games).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let rd = RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
     train::train(&plan, &rd, &mut train::Quiet, &AtomicBool::new(false)).unwrap();
     let csv = std::fs::read_to_string(rd.path.join("eval_matrix.csv")).unwrap();
-    assert_eq!(csv.lines().count(), 1 + 3, "a header and one row per stage:\n{csv}");
+    assert_eq!(csv.lines().count(), 1 + 2, "a header and one row per stage:\n{csv}");
     let header = csv.lines().next().unwrap();
-    let order: Vec<usize> = ["ToyCatch mean", "ToyDodge mean", "ToyShoot mean"]
-        .iter()
-        .map(|c| header.find(c).unwrap())
-        .collect();
-    assert!(order.windows(2).all(|w| w[0] < w[1]), "columns in curriculum order: {header}");
+    let (catch_col, dodge_col) = (header.find("ToyCatch mean"), header.find("ToyDodge mean"));
+    assert!(catch_col.unwrap() < dodge_col.unwrap(), "columns in curriculum order: {header}");
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(rd.path.join("cl_metrics.json")).unwrap())
             .unwrap();

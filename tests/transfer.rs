@@ -2,9 +2,12 @@
 //! ToyShoot, under a fresh head, learns ToyCatch faster than a network from scratch
 //! (`curricula/toy_transfer.toml`, 3,200 ToyCatch steps each). Measured on the 2-core dev
 //! machine, greedy over 32 episodes with this test's seed: scratch -4.19 +- 2.75, transferred
-//! encoder -0.50 +- 3.24 (margin 3.7, about 5 standard errors; 94 s with the host learner). With `uga eval`'s seed:
-//! -3.9 +- 2.2 against -0.8 +- 3.0, and keeping the source head as well gave -7.8 +- 2.0, since
-//! ToyDodge's head learned to avoid what ToyCatch must catch. The test asks for a margin of 1.5.
+//! encoder -0.50 +- 3.24 (margin 3.7, about 5 standard errors; 94 s with the host learner); on
+//! the 2-core AMD EPYC of 2026-12-22, -4.56 +- 2.30 against -0.69 +- 2.53 (margin 3.9). With
+//! `uga eval`'s seed: -3.9 +- 2.2 against -0.8 +- 3.0, and keeping the source head as well gave
+//! -7.8 +- 2.0, since ToyDodge's head learned to avoid what ToyCatch must catch. The test asks
+//! for a margin of 1.5, and leaves out the file's fourth stage (that kept head): the scores are
+//! the same without it, in 0.84x the time (two pairs of runs, AMD EPYC).
 
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
@@ -16,10 +19,12 @@ use uga::train;
 
 #[test]
 fn a_transferred_encoder_beats_scratch_at_equal_budget() {
-    let plan = curriculum::load(Path::new("curricula/toy_transfer.toml"), 1.0).unwrap();
+    let mut plan = curriculum::load(Path::new("curricula/toy_transfer.toml"), 1.0).unwrap();
     let names: Vec<&str> = plan.stages.iter().map(|s| s.name.as_str()).collect();
     assert_eq!(names, ["source", "catch_scratch", "catch_encoder", "catch_encoder_head"]);
     assert_eq!(plan.stages[1].budget, plan.stages[2].budget, "equal budgets");
+    // The kept-head stage: for users to look at, unasserted (the header has its score).
+    plan.stages.truncate(3);
     let dir = tempfile::tempdir().unwrap();
     let rd = RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
     let summary = train::train(&plan, &rd, &mut train::Quiet, &AtomicBool::new(false)).unwrap();
