@@ -236,14 +236,29 @@ pub struct Heatmap {
 }
 
 const CELL: (i32, i32) = (130, 44);
+
+/// Pixels `s` takes in the embedded font at `size` (0 if it cannot be measured).
+fn text_width(s: &str, size: u32) -> i32 {
+    fonts();
+    (FONT, size).into_font().box_size(s).map_or(0, |(w, _)| w as i32)
+}
+/// The row labels' column at least; wider where a label needs it.
 const ROW_LABELS: i32 = 260;
 const HEAD: i32 = 110;
 
 impl Heatmap {
+    /// Where the cells start: after the longest row label.
+    fn cells_x(&self) -> i32 {
+        self.rows.iter().map(|r| text_width(r, 14) + 2 * 12).fold(ROW_LABELS, i32::max)
+    }
+
     fn size(&self) -> (u32, u32) {
-        let w = ROW_LABELS + CELL.0 * self.columns.len() as i32 + 20;
+        let cells = self.cells_x() + CELL.0 * self.columns.len() as i32 + 20;
+        // A matrix of one or two games is narrower than its title and subtitle: fit those too.
+        let line = |s: &str, size: u32| text_width(s, size) + 2 * 12;
+        let w = cells.max(line(&self.title, 20)).max(line(&self.subtitle, 13)).max(420);
         let h = HEAD + CELL.1 * self.rows.len() as i32 + 20;
-        (w.max(420) as u32, h as u32)
+        (w as u32, h as u32)
     }
 
     fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), String> {
@@ -256,15 +271,16 @@ impl Heatmap {
         let centre = Pos::new(HPos::Center, VPos::Center);
         root.draw(&text(&self.title, 20, (12, 22), left, BLACK)).map_err(err)?;
         root.draw(&text(&self.subtitle, 13, (12, 48), left, RGBColor(90, 90, 90))).map_err(err)?;
+        let cells_x = self.cells_x();
         for (c, name) in self.columns.iter().enumerate() {
-            let x = ROW_LABELS + CELL.0 * c as i32 + CELL.0 / 2;
+            let x = cells_x + CELL.0 * c as i32 + CELL.0 / 2;
             root.draw(&text(name, 14, (x, HEAD - 18), centre, BLACK)).map_err(err)?;
         }
         for (r, name) in self.rows.iter().enumerate() {
             let y0 = HEAD + CELL.1 * r as i32;
             root.draw(&text(name, 14, (12, y0 + CELL.1 / 2), left, BLACK)).map_err(err)?;
             for c in 0..self.columns.len() {
-                let x0 = ROW_LABELS + CELL.0 * c as i32;
+                let x0 = cells_x + CELL.0 * c as i32;
                 let value = self.colour.get(r).and_then(|row| row.get(c)).copied().flatten();
                 let fill = cell_colour(value);
                 root.draw(&Rectangle::new([(x0, y0), (x0 + CELL.0, y0 + CELL.1)], fill.filled()))
@@ -348,4 +364,49 @@ pub fn xy_plot(
     let x_range = if x0 < x1 { (x0.min(0.0), x1) } else { (0.0, 1.0) };
     let lines: Vec<Line> = series.iter().map(Line::from_xy).collect();
     render(title, axes, x_range, &lines, marks)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Heatmap;
+
+    /// (width, RGB rows) of a PNG.
+    fn decode(png: &[u8]) -> (usize, Vec<u8>) {
+        let mut reader = png::Decoder::new(std::io::Cursor::new(png)).read_info().unwrap();
+        let mut rgb = vec![0; reader.output_buffer_size()];
+        let info = reader.next_frame(&mut rgb).unwrap();
+        (info.width as usize, rgb)
+    }
+
+    /// Each line of text is drawn inside the figure: the subtitle, too wide for one game's
+    /// cells, and a row label longer than the labels' column.
+    #[test]
+    fn a_heatmap_is_wide_enough_for_its_text() {
+        let label = "after 3. transfer_from_space_invaders_rehearsal/Phoenix";
+        let map = Heatmap {
+            title: "one game: evaluation after every stage".into(),
+            subtitle: "mean raw score; colour: human-normalized score, or score / the column's \
+                       largest |score| (blue above 0, red below)"
+                .into(),
+            rows: vec![label.into()],
+            columns: vec!["ToyCatch".into()],
+            colour: vec![vec![None]],
+            text: vec![vec![String::new()]],
+        };
+        let (w, rgb) = decode(&map.png());
+        let ink = |x: usize, y: usize| rgb[(y * w + x) * 3..][..3] != [255, 255, 255];
+        // The subtitle's line (drawn at y = 48): ink in it, none in the right margin.
+        let band = 38..58;
+        assert!(band.clone().any(|y| (0..w).any(|x| ink(x, y))), "the subtitle is drawn");
+        assert!(
+            band.clone().all(|y| (w - 8..w).all(|x| !ink(x, y))),
+            "the subtitle runs off the right edge of a {w}-pixel figure"
+        );
+        // The row's line (the cell from x0 on, 110..154): the label's ink ends before the cell.
+        let x0 = map.cells_x() as usize;
+        let row = 112..152;
+        let last = (0..x0).rev().find(|&x| row.clone().any(|y| ink(x, y))).unwrap();
+        assert!(last + 4 < x0, "the label reaches x = {last}, its cell starts at {x0}");
+        assert!(last > 260, "the label is longer than the column it had");
+    }
 }
