@@ -107,6 +107,12 @@ fn padded_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
+/// How many x ticks: ten at most, no more than the whole numbers in the range.
+fn x_ticks((lo, hi): (f64, f64)) -> usize {
+    let whole = (hi.floor() - lo.ceil() + 1.0).max(2.0);
+    if whole < 10.0 { whole as usize } else { 10 }
+}
+
 /// One line figure: the styled mesh, dashed vertical `marks`, every band under every line,
 /// a legend entry per labelled line (an empty label: none, so one entry can stand for several
 /// lines).
@@ -136,6 +142,8 @@ fn draw<DB: DrawingBackend>(
         .configure_mesh()
         .x_desc(axes.0)
         .y_desc(axes.1)
+        // Ticks on whole numbers (episodes, steps): a short run's axis would repeat "1 1 1 2 2".
+        .x_labels(x_ticks(x_range))
         .x_label_formatter(&|x| format!("{x:.0}"))
         .y_label_formatter(&|y| {
             // Rounded first: a tick a hair below zero reads 0, not -0.00.
@@ -167,7 +175,9 @@ fn draw<DB: DrawingBackend>(
         let colour = l.colour;
         let style = if l.faint { colour.mix(0.35).stroke_width(1) } else { colour.stroke_width(2) };
         let series = LineSeries::new(l.points.iter().copied(), style);
-        let series = if l.dots { series.point_size(3) } else { series };
+        // A line through one point draws nothing: mark it.
+        let dots = l.dots || l.points.len() == 1;
+        let series = if dots { series.point_size(3) } else { series };
         let drawn = chart.draw_series(series).map_err(err)?;
         if !l.label.is_empty() {
             let band = l.band.is_some();
@@ -217,9 +227,11 @@ pub fn line_plot(
     y_label: &str,
     series: &[Series],
 ) -> (String, Vec<u8>) {
-    let n = series.iter().map(|s| s.values.len()).max().unwrap_or(0).max(2);
+    let n = series.iter().map(|s| s.values.len()).max().unwrap_or(0).max(2) as f64;
     let lines: Vec<Line> = series.iter().map(Line::from_series).collect();
-    render(title, (x_label, y_label), (1.0, n as f64), &lines, &[])
+    // A few episodes: half an episode either side, so the first and last are not on the frame.
+    let x_range = if n < 10.0 { (0.5, n + 0.5) } else { (1.0, n) };
+    render(title, (x_label, y_label), x_range, &lines, &[])
 }
 
 /// A table of numbers as coloured cells: rows down, columns across, each cell coloured by a
@@ -408,5 +420,29 @@ mod tests {
         let last = (0..x0).rev().find(|&x| row.clone().any(|y| ink(x, y))).unwrap();
         assert!(last + 4 < x0, "the label reaches x = {last}, its cell starts at {x0}");
         assert!(last > 260, "the label is longer than the column it had");
+    }
+
+    #[test]
+    fn a_one_episode_curve_is_drawn_and_its_axis_counts_whole_episodes() {
+        let series = super::Series {
+            label: "reward".into(),
+            values: vec![180.0],
+            colour: "#d62728".into(),
+            faint: false,
+            band: None,
+        };
+        let (svg, png) = super::line_plot("one episode", "episode", "raw return", &[series]);
+        let (w, rgb) = decode(&png);
+        let red = rgb.chunks(3).enumerate().filter(|(_, p)| p == &[214, 39, 40]);
+        // The legend's sample (top left) is red too: the point is the red below it, mid-height,
+        // clear of the axis.
+        let (x, y) = red.map(|(i, _)| (i % w, i / w)).find(|&(_, y)| y > 150).expect("a point");
+        assert!(x > 120 && y < 300, "the single point at ({x}, {y})");
+        assert_eq!(super::x_ticks((1.0, 2.0)), 2);
+        assert_eq!(super::x_ticks((1.0, 500.0)), 10);
+        let texts: Vec<&str> =
+            svg.split("</text>").filter_map(|t| t.rsplit('>').next()).map(str::trim).collect();
+        let count = |label: &str| texts.iter().filter(|t| **t == label).count();
+        assert_eq!((count("1"), count("2")), (1, 1), "episodes 1 and 2 labelled once: {texts:?}");
     }
 }
