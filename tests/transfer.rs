@@ -7,7 +7,7 @@
 //! `uga eval`'s seed: -3.9 +- 2.2 against -0.8 +- 3.0, and keeping the source head as well gave
 //! -7.8 +- 2.0, since ToyDodge's head learned to avoid what ToyCatch must catch. The test asks
 //! for a margin of 1.5, and leaves out the file's fourth stage (that kept head): the scores are
-//! the same without it, in 0.84x the time (two pairs of runs, AMD EPYC).
+//! the same without it, in 0.84x the time (3 pairs of runs, AMD EPYC: 35.7 against 42.0 s).
 
 use std::path::Path;
 use std::sync::atomic::AtomicBool;

@@ -254,6 +254,7 @@ fn text_width(s: &str, size: u32) -> i32 {
     fonts();
     (FONT, size).into_font().box_size(s).map_or(0, |(w, _)| w as i32)
 }
+
 /// The row labels' column at least; wider where a label needs it.
 const ROW_LABELS: i32 = 260;
 const HEAD: i32 = 110;
