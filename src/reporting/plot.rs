@@ -374,7 +374,8 @@ pub fn xy_plot(
 ) -> (String, Vec<u8>) {
     let xs = series.iter().flat_map(|s| s.points.iter().map(|p| p.0)).chain(marks.iter().copied());
     let (x0, x1) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), x| (l.min(x), h.max(x)));
-    let x_range = if x0 < x1 { (x0.min(0.0), x1) } else { (0.0, 1.0) };
+    // 2% of room on the right: the last stage end's dots and dashed line clear of the frame.
+    let x_range = if x0 < x1 { (x0.min(0.0), x1 + (x1 - x0.min(0.0)) * 0.02) } else { (0.0, 1.0) };
     let lines: Vec<Line> = series.iter().map(Line::from_xy).collect();
     render(title, axes, x_range, &lines, marks)
 }
