@@ -129,7 +129,8 @@ fn metrics_on_a_hand_made_matrix() {
 /// game, 6,400 steps a game): ToyDodge's head learns to avoid what ToyCatch must catch.
 /// Measured on the 2-core AMD EPYC, seeds 0-5: ToyCatch 4.4-9.0 after its stage, forgotten by
 /// 12.8-18.6 (the file's seed 1: 6.6, 16.3). The file's three games at 4,800 steps each, as this
-/// test ran before, learned ToyCatch past 2 in one seed of six, and took 1.28x as long.
+/// test ran before, learned ToyCatch past 2 in one seed of six, and their run took 1.28x as
+/// long (`uga train`, 3 pairs).
 #[test]
 fn sequential_toy_training_forgets_the_first_game() {
     let games = [r#"stage.*.games=["ToyCatch","ToyDodge"]"#.to_string()];

@@ -28,14 +28,18 @@ use uga::train;
 
 use common::Toy;
 
-const GAMES: &str = r#"stage.*.games=["ToyDodge","ToyShoot"]"#;
-const NARROW: [&str; 2] = ["network.channels=[16,32,32]", "network.hidden=256"];
+/// The two games, and the narrowed network.
+const OVERRIDES: [&str; 3] = [
+    r#"stage.*.games=["ToyDodge","ToyShoot"]"#,
+    "network.channels=[16,32,32]",
+    "network.hidden=256",
+];
 const SCALE: f64 = 0.75;
 const SEEDS: [u64; 5] = [0, 1, 2, 3, 4];
 
 /// ToyDodge's forgetting in one run of `file` under `seed`.
 fn forgetting(file: &str, seed: u64) -> f64 {
-    let overrides = [GAMES, NARROW[0], NARROW[1]].map(String::from);
+    let overrides = OVERRIDES.map(String::from);
     let mut plan = curriculum::load_with(Path::new(file), SCALE, &overrides).expect("a curriculum");
     plan.seed = seed;
     assert_eq!((plan.network.channels, plan.network.hidden), ([16, 32, 32], 256));

@@ -109,8 +109,7 @@ fn padded_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
 
 /// How many x ticks: ten at most, no more than the whole numbers in the range.
 fn x_ticks((lo, hi): (f64, f64)) -> usize {
-    let whole = (hi.floor() - lo.ceil() + 1.0).max(2.0);
-    if whole < 10.0 { whole as usize } else { 10 }
+    (hi.floor() - lo.ceil() + 1.0).clamp(2.0, 10.0) as usize
 }
 
 /// One line figure: the styled mesh, dashed vertical `marks`, every band under every line,
@@ -257,18 +256,20 @@ fn text_width(s: &str, size: u32) -> i32 {
 
 /// The row labels' column at least; wider where a label needs it.
 const ROW_LABELS: i32 = 260;
+/// Text's distance from the figure's left edge, and the room kept after it.
+const MARGIN: i32 = 12;
 const HEAD: i32 = 110;
 
 impl Heatmap {
     /// Where the cells start: after the longest row label.
     fn cells_x(&self) -> i32 {
-        self.rows.iter().map(|r| text_width(r, 14) + 2 * 12).fold(ROW_LABELS, i32::max)
+        self.rows.iter().map(|r| text_width(r, 14) + 2 * MARGIN).fold(ROW_LABELS, i32::max)
     }
 
     fn size(&self) -> (u32, u32) {
         let cells = self.cells_x() + CELL.0 * self.columns.len() as i32 + 20;
         // A matrix of one or two games is narrower than its title and subtitle: fit those too.
-        let line = |s: &str, size: u32| text_width(s, size) + 2 * 12;
+        let line = |s: &str, size: u32| text_width(s, size) + 2 * MARGIN;
         let w = cells.max(line(&self.title, 20)).max(line(&self.subtitle, 13)).max(420);
         let h = HEAD + CELL.1 * self.rows.len() as i32 + 20;
         (w as u32, h as u32)
@@ -282,8 +283,9 @@ impl Heatmap {
         };
         let left = Pos::new(HPos::Left, VPos::Center);
         let centre = Pos::new(HPos::Center, VPos::Center);
-        root.draw(&text(&self.title, 20, (12, 22), left, BLACK)).map_err(err)?;
-        root.draw(&text(&self.subtitle, 13, (12, 48), left, RGBColor(90, 90, 90))).map_err(err)?;
+        root.draw(&text(&self.title, 20, (MARGIN, 22), left, BLACK)).map_err(err)?;
+        root.draw(&text(&self.subtitle, 13, (MARGIN, 48), left, RGBColor(90, 90, 90)))
+            .map_err(err)?;
         let cells_x = self.cells_x();
         for (c, name) in self.columns.iter().enumerate() {
             let x = cells_x + CELL.0 * c as i32 + CELL.0 / 2;
@@ -291,7 +293,7 @@ impl Heatmap {
         }
         for (r, name) in self.rows.iter().enumerate() {
             let y0 = HEAD + CELL.1 * r as i32;
-            root.draw(&text(name, 14, (12, y0 + CELL.1 / 2), left, BLACK)).map_err(err)?;
+            root.draw(&text(name, 14, (MARGIN, y0 + CELL.1 / 2), left, BLACK)).map_err(err)?;
             for c in 0..self.columns.len() {
                 let x0 = cells_x + CELL.0 * c as i32;
                 let value = self.colour.get(r).and_then(|row| row.get(c)).copied().flatten();
