@@ -100,13 +100,13 @@ pub struct TransferMetrics {
     /// Area under the transfer curve over area under the scratch curve (common length).
     pub total_reward_ratio: f64,
     /// Episodes scratch needs to reach `threshold` (moving average) over those transfer
-    /// needs; `None` if either never reaches it.
+    /// needs, each on its whole curve; `None` if either never reaches it.
     pub time_to_threshold_speedup: Option<f64>,
 }
 
 /// [`TransferMetrics`] of `curve` against `scratch` as the reports compute them: both cut to
 /// their common number of episodes, first and last windows of a quarter of that (at most
-/// 100 episodes), the threshold scratch's final moving average.
+/// 100 episodes), the threshold scratch's final moving average (its whole curve's).
 pub fn against_scratch(curve: &Curve, scratch: &Curve) -> TransferMetrics {
     let window = 100.min(scratch.returns.len().min(curve.returns.len()) / 4).max(1);
     let threshold = moving_average(&scratch.returns, window).last().copied().unwrap_or(0.0);
@@ -127,13 +127,19 @@ pub fn transfer_metrics(
     let last = |x: &[f64]| mean(&x[n.saturating_sub(w)..n]);
     let (t, s) = (&transfer[..n], &scratch[..n]);
     let area_s: f64 = s.iter().sum();
-    let reach =
-        |x: &[f64]| moving_average(x, w).iter().position(|&v| v >= threshold).map(|i| i + 1);
+    // Each curve whole: at equal steps a better agent plays longer, so fewer, episodes, and
+    // cut to the shorter curve scratch would not reach its own final level. Only full windows
+    // count, so that one lucky early episode is not a moving average.
+    let reach = |x: &[f64]| {
+        let first_full = w - 1;
+        let averages = moving_average(x, w);
+        averages.iter().skip(first_full).position(|&v| v >= threshold).map(|i| first_full + i + 1)
+    };
     TransferMetrics {
         jumpstart: first(t) - first(s),
         asymptotic_gain: last(t) - last(s),
         total_reward_ratio: if area_s != 0.0 { t.iter().sum::<f64>() / area_s } else { f64::NAN },
-        time_to_threshold_speedup: match (reach(t), reach(s)) {
+        time_to_threshold_speedup: match (reach(transfer), reach(scratch)) {
             (Some(a), Some(b)) => Some(b as f64 / a as f64),
             _ => None,
         },
@@ -165,5 +171,31 @@ mod tests {
         // Moving average (10) of episode i (from 0) is i - 4.5 for scratch, i + 5.5 for
         // transfer: it first reaches 50 at episode 56 (i = 55) and 46 (i = 45).
         assert!((m.time_to_threshold_speedup.unwrap() - 56.0 / 46.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn time_to_threshold_reads_each_curve_whole_and_full_windows_only() {
+        let curve = |returns: Vec<f64>| Curve {
+            run: "r".into(),
+            stage: "s".into(),
+            game: "g".into(),
+            name: "g".into(),
+            scratch: false,
+            returns,
+            lengths: vec![],
+            losses: vec![],
+        };
+        // At equal steps transfer plays 40 (longer) episodes to scratch's 120. Window 10 (a
+        // quarter of 40); scratch's final level, its last ten episodes' mean, is 28.2: it gets
+        // there at episode 120, transfer (i - 4.5 at episode i + 1) at episode 34.
+        let scratch: Vec<f64> = (0..120).map(|i| (i / 4) as f64).collect();
+        let transfer: Vec<f64> = (0..40).map(|i| i as f64).collect();
+        let m = against_scratch(&curve(transfer), &curve(scratch.clone()));
+        assert!((m.time_to_threshold_speedup.unwrap() - 120.0 / 34.0).abs() < 1e-9);
+        // A lucky first episode above 28.2 is not a moving average that reached it.
+        let mut lucky = scratch.clone();
+        lucky[0] = 30.0;
+        let m = transfer_metrics(&lucky, &scratch, 10, 28.2);
+        assert!((m.time_to_threshold_speedup.unwrap() - 1.0).abs() < 1e-9);
     }
 }

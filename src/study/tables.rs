@@ -232,7 +232,7 @@ impl Results {
 
 const SCRATCH_HEAD: &str = "\n## Scratch baselines\n\nTraining return at episode 100: the moving average of the stage's last 100 training episodes' raw returns at its 100th (epsilon-greedy as it trained), the measure of the paper's tables; - where a stage ended before it.\n\n| sweep / stage | game | budget | final score | random play | human-normalized | training return at episode 100 | n |\n|---|---|---|---|---|---|---|---|\n";
 
-const TRANSFER_HEAD: &str = "\n## Transfer against scratch at equal steps\n\nEach transfer stage against the scratch stage of its game in the same run (same seed, same budget), on their training curves as `uga report` computes them (Taylor and Stone 2009): both cut to their common number of episodes; jumpstart and the final gain over windows of a quarter of that (at most 100 episodes); total-reward ratio, transfer's area over scratch's; time-to-threshold speed-up, episodes scratch needs to reach its own final moving average over those transfer needs (over the seeds where both reach it). Final scores are greedy evaluations when each stage ended; the gain is transfer minus scratch, seed by seed. Training return at episode 100: the transfer stage's, as in the scratch table. Pretraining: what the source stage cost (its budget and mean wall-clock), which a transfer costs on top of its own.\n\n| sweep / stage | game | from | baseline | jumpstart | total-reward ratio | time-to-threshold speed-up | final score | scratch's final score | final gain | training return at episode 100 | pretraining | n |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+const TRANSFER_HEAD: &str = "\n## Transfer against scratch at equal steps\n\nEach transfer stage against the scratch stage of its game in the same run (same seed, same budget), on their training curves as `uga report` computes them (Taylor and Stone 2009): jumpstart over the first quarter of their common number of episodes (at most 100 episodes), total-reward ratio, transfer's area over scratch's over those common episodes; time-to-threshold speed-up, episodes scratch needs to reach its own final moving average over those transfer needs, each on its whole curve, once a full window's average reaches it (over the seeds where both reach it). Final scores are greedy evaluations when each stage ended; the gain is transfer minus scratch, seed by seed. Training return at episode 100: the transfer stage's, as in the scratch table. Pretraining: what the source stage cost (its budget and mean wall-clock), which a transfer costs on top of its own.\n\n| sweep / stage | game | from | baseline | jumpstart | total-reward ratio | time-to-threshold speed-up | final score | scratch's final score | final gain | training return at episode 100 | pretraining | n |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
 
 fn speedup_text(r: &TransferRow) -> String {
     let n = r.curve_seeds;
@@ -297,7 +297,7 @@ fn scratch_rows(arm: &Arm) -> Vec<ScratchRow> {
                 game: label,
                 budget: st.budget_text(),
                 final_score: Estimate::of(&finals),
-                random: crate::evaluation::baseline(&id).map(|(r, _)| r),
+                random: crate::evaluation::random_play(&id),
                 human_normalized: Estimate::of(&normalized),
                 train_return_ep100,
             });
@@ -431,7 +431,7 @@ fn zero_shot_rows(arm: &Arm, arms: &[Arm]) -> Vec<ZeroShotRow> {
             game: label.clone(),
             episodes: eval.episodes,
             score: Estimate::of(&per_seed),
-            random: crate::evaluation::baseline(&game.id).map(|(r, _)| r),
+            random: crate::evaluation::random_play(&game.id),
             scratch: scratch_elsewhere(arms, &label),
         });
     }
