@@ -20,21 +20,24 @@ pub const PLANES: usize = 10;
 pub const SIDE: usize = 10;
 
 /// One MinAtar game: its module name in the package, object planes, minimal actions (indices
-/// into [`ACTIONS`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// into [`ACTIONS`]) and random play's mean score.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MinAtarGame {
     pub module: &'static str,
     pub planes: usize,
     pub minimal: &'static [usize],
+    /// Random play as uga's random agent plays it (uniform over the minimal actions, sticky
+    /// 0.1): `bench/minatar/random_scores.py`, 300 episodes, seed 0. MinAtar publishes none.
+    pub random: f64,
 }
 
 /// MinAtar 1.0.15's games, as its `environments/*.py` define them.
 pub const GAMES: [MinAtarGame; 5] = [
-    MinAtarGame { module: "asterix", planes: 4, minimal: &[0, 1, 2, 3, 4] },
-    MinAtarGame { module: "breakout", planes: 4, minimal: &[0, 1, 3] },
-    MinAtarGame { module: "freeway", planes: 7, minimal: &[0, 2, 4] },
-    MinAtarGame { module: "seaquest", planes: 10, minimal: &[0, 1, 2, 3, 4, 5] },
-    MinAtarGame { module: "space_invaders", planes: 6, minimal: &[0, 1, 3, 5] },
+    MinAtarGame { module: "asterix", planes: 4, minimal: &[0, 1, 2, 3, 4], random: 0.53 },
+    MinAtarGame { module: "breakout", planes: 4, minimal: &[0, 1, 3], random: 0.40 },
+    MinAtarGame { module: "freeway", planes: 7, minimal: &[0, 2, 4], random: 0.38 },
+    MinAtarGame { module: "seaquest", planes: 10, minimal: &[0, 1, 2, 3, 4, 5], random: 0.10 },
+    MinAtarGame { module: "space_invaders", planes: 6, minimal: &[0, 1, 3, 5], random: 4.13 },
 ];
 
 impl MinAtarGame {

@@ -25,6 +25,14 @@ pub fn baseline(game_id: &str) -> Option<(f64, f64)> {
     })
 }
 
+/// Random play's mean score on a game: DQN Zoo's for Atari, uga's own measurement for MinAtar
+/// (which publishes none); None for the games without either (JourneyEscape, the toys).
+pub fn random_play(game_id: &str) -> Option<f64> {
+    baseline(game_id)
+        .map(|(random, _)| random)
+        .or_else(|| env::minatar::MinAtarGame::of_id(game_id).map(|g| g.random))
+}
+
 /// Human-normalized score: 0 is random play, 1 is human play.
 pub fn human_normalized(game_id: &str, score: f64) -> Option<f64> {
     baseline(game_id).map(|(r, h)| (score - r) / (h - r))
@@ -178,5 +186,15 @@ mod tests {
         let hns = human_normalized("breakout", 30.5).unwrap();
         assert!((hns - 1.0).abs() < 1e-9);
         assert_eq!(human_normalized("journey_escape", 100.0), None);
+    }
+
+    #[test]
+    fn random_play_covers_atari_and_minatar() {
+        assert_eq!(random_play("space_invaders"), Some(148.0));
+        assert_eq!(random_play("minatar_space_invaders"), Some(4.13));
+        // MinAtar has random play but no human reference, so nothing is human-normalized.
+        assert_eq!(human_normalized("minatar_breakout", 3.0), None);
+        assert_eq!(random_play("journey_escape"), None);
+        assert_eq!(random_play("toy_catch"), None);
     }
 }
