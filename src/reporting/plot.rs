@@ -112,6 +112,25 @@ fn x_ticks((lo, hi): (f64, f64)) -> usize {
     (hi.floor() - lo.ceil() + 1.0).clamp(2.0, 10.0) as usize
 }
 
+/// Decimals a y tick needs: the ticks (about ten, on steps of 1, 2 or 5 times a power of ten)
+/// step by 1 or more over a range of 10, by 0.1 or more over a range of 1.
+fn y_digits(range: f64) -> usize {
+    if range >= 10.0 {
+        0
+    } else if range >= 1.0 {
+        1
+    } else {
+        2
+    }
+}
+
+/// The largest title size, 20 down to 12, at which `title` fits a figure `width` pixels wide
+/// (a transfer figure's title names two stages and can be long).
+fn caption_size(title: &str, width: u32) -> u32 {
+    let room = width as i32 - 2 * MARGIN;
+    (12..=20).rev().find(|&size| text_width(title, size) <= room).unwrap_or(12)
+}
+
 /// One line figure: the styled mesh, dashed vertical `marks`, every band under every line,
 /// a legend entry per labelled line (an empty label: none, so one entry can stand for several
 /// lines).
@@ -131,7 +150,7 @@ fn draw<DB: DrawingBackend>(
     });
     let (lo, hi) = padded_range(ys);
     let mut chart = ChartBuilder::on(&root)
-        .caption(title, (FONT, 20))
+        .caption(title, (FONT, caption_size(title, root.dim_in_pixel().0)))
         .margin(12)
         .x_label_area_size(42)
         .y_label_area_size(64)
@@ -146,7 +165,8 @@ fn draw<DB: DrawingBackend>(
         .x_label_formatter(&|x| format!("{x:.0}"))
         .y_label_formatter(&|y| {
             // Rounded first: a tick a hair below zero reads 0, not -0.00.
-            let (digits, unit) = if (hi - lo) >= 20.0 { (0, 1.0) } else { (2, 0.01) };
+            let digits = y_digits(hi - lo);
+            let unit = 10f64.powi(-(digits as i32));
             let y = (y / unit).round() * unit + 0.0;
             format!("{y:.digits$}")
         })
@@ -448,5 +468,35 @@ mod tests {
             svg.split("</text>").filter_map(|t| t.rsplit('>').next()).map(str::trim).collect();
         let count = |label: &str| texts.iter().filter(|t| **t == label).count();
         assert_eq!((count("1"), count("2")), (1, 1), "episodes 1 and 2 labelled once: {texts:?}");
+    }
+
+    /// A long title is set smaller to fit the figure (at 20 px it ran off both edges), and a
+    /// y axis from 2 to 20 reads whole numbers, not "20.00".
+    #[test]
+    fn a_long_title_fits_and_the_y_axis_has_the_decimals_it_needs() {
+        let title = "MinAtar/SpaceInvaders: space_invaders_within_frozen against \
+                     space_invaders_scratch, moving average (74), 95% band";
+        let series = super::Series {
+            label: String::new(),
+            values: (0..300).map(|i| 2.0 + 18.0 * i as f64 / 299.0).collect(),
+            colour: "#1f77b4".into(),
+            faint: false,
+            band: None,
+        };
+        let (svg, png) = super::line_plot(title, "episode", "raw return", &[series]);
+        let (w, rgb) = decode(&png);
+        let ink = |x: usize, y: usize| rgb[(y * w + x) * 3..][..3] != [255, 255, 255];
+        // The caption's line, above the plotting area: drawn, and clear of both edges.
+        let band = 4..34;
+        assert!(band.clone().any(|y| (0..w).any(|x| ink(x, y))), "the title is drawn");
+        let edges = |y: usize| (0..6).chain(w - 6..w).all(|x| !ink(x, y));
+        assert!(band.clone().all(edges), "the title runs off the {w}-pixel figure");
+        assert!(super::caption_size(title, 800) < 20);
+        assert_eq!(super::caption_size("short", 800), 20);
+        let texts: Vec<&str> =
+            svg.split("</text>").filter_map(|t| t.rsplit('>').next()).map(str::trim).collect();
+        assert!(texts.contains(&"20"), "a tick at 20 reads 20: {texts:?}");
+        assert!(!texts.iter().any(|t| t.ends_with(".00")), "{texts:?}");
+        assert_eq!((super::y_digits(0.5), super::y_digits(5.0), super::y_digits(50.0)), (2, 1, 0));
     }
 }
