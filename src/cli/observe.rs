@@ -74,9 +74,11 @@ impl Observer for Terminal {
 }
 
 pub fn print_eval(r: &EvalResult) {
-    let hns = match r.human_normalized {
-        Some(h) => format!("human-normalized {h:.3}"),
-        None => "no random/human reference for this game".into(),
+    let hns = match (r.human_normalized, uga::evaluation::random_play(&r.game_id)) {
+        (Some(h), _) => format!("human-normalized {h:.3}"),
+        // MinAtar: random play measured here, no human score published.
+        (None, Some(random)) => format!("random play {random:.2}, no human reference"),
+        (None, None) => "no random/human reference for this game".into(),
     };
     let cut = r.truncated.iter().filter(|&&t| t).count();
     let cut = if cut > 0 {
