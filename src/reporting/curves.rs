@@ -99,8 +99,8 @@ pub struct TransferMetrics {
     pub asymptotic_gain: f64,
     /// Area under the transfer curve over area under the scratch curve (common length).
     pub total_reward_ratio: f64,
-    /// Episodes scratch needs to reach `threshold` (moving average) over those transfer
-    /// needs, each on its whole curve; `None` if either never reaches it.
+    /// Episodes scratch needs to reach `threshold` (a moving average over a full window) over
+    /// those transfer needs, each on its whole curve; `None` if either never reaches it.
     pub time_to_threshold_speedup: Option<f64>,
 }
 
