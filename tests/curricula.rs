@@ -40,10 +40,13 @@ fn shooters_is_the_universal_agent() {
     let inter = curriculum::load(Path::new("curricula/shooters_interleaved.toml"), 1.0).unwrap();
     assert_eq!(inter.stages.len(), 1);
     assert_eq!(inter.stages[0].games.len(), 3);
-    // The paper's curricula evaluate every game after every stage out of the box.
+    // The paper's curricula and MinAtar's evaluate every game after every stage out of the box
+    // (an interleaved one, of one stage, too: its row is what compares with sequential).
     for p in [
         "shooters.toml",
         "shooters_interleaved.toml",
+        "minatar_sequential.toml",
+        "minatar_interleaved.toml",
         "cross_space_invaders_to_assault.toml",
         "cross_assault_to_space_invaders.toml",
     ] {
