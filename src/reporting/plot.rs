@@ -25,6 +25,8 @@ pub const PALETTE: [&str; 6] = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#94
 
 const LINE_SIZE: (u32, u32) = (800, 450);
 const FONT: &str = "sans-serif";
+/// Room between text and a figure's edges, on each side (and a line figure's chart margin).
+const MARGIN: i32 = 12;
 
 /// Registers the embedded font once; every drawing calls it first.
 fn fonts() {
@@ -127,8 +129,7 @@ fn y_digits(range: f64) -> usize {
 /// The largest title size, 20 down to 12, at which `title` fits a figure `width` pixels wide
 /// (a transfer figure's title names two stages and can be long).
 fn caption_size(title: &str, width: u32) -> u32 {
-    let room = width as i32 - 2 * MARGIN;
-    (12..=20).rev().find(|&size| text_width(title, size) <= room).unwrap_or(12)
+    (12..=20).rev().find(|&size| text_line(title, size) <= width as i32).unwrap_or(12)
 }
 
 /// One line figure: the styled mesh, dashed vertical `marks`, every band under every line,
@@ -151,7 +152,7 @@ fn draw<DB: DrawingBackend>(
     let (lo, hi) = padded_range(ys);
     let mut chart = ChartBuilder::on(&root)
         .caption(title, (FONT, caption_size(title, root.dim_in_pixel().0)))
-        .margin(12)
+        .margin(MARGIN as u32)
         .x_label_area_size(42)
         .y_label_area_size(64)
         .build_cartesian_2d(x_range.0..x_range.1, lo..hi)
@@ -268,29 +269,27 @@ pub struct Heatmap {
 
 const CELL: (i32, i32) = (130, 44);
 
-/// Pixels `s` takes in the embedded font at `size` (0 if it cannot be measured).
-fn text_width(s: &str, size: u32) -> i32 {
+/// Pixels `s` takes in the embedded font at `size` (0 if it cannot be measured), with
+/// [`MARGIN`] either side: the width a line of text needs.
+fn text_line(s: &str, size: u32) -> i32 {
     fonts();
-    (FONT, size).into_font().box_size(s).map_or(0, |(w, _)| w as i32)
+    (FONT, size).into_font().box_size(s).map_or(0, |(w, _)| w as i32) + 2 * MARGIN
 }
 
 /// The row labels' column at least; wider where a label needs it.
 const ROW_LABELS: i32 = 260;
-/// Text's distance from the figure's left edge, and the room kept after it.
-const MARGIN: i32 = 12;
 const HEAD: i32 = 110;
 
 impl Heatmap {
     /// Where the cells start: after the longest row label.
     fn cells_x(&self) -> i32 {
-        self.rows.iter().map(|r| text_width(r, 14) + 2 * MARGIN).fold(ROW_LABELS, i32::max)
+        self.rows.iter().map(|r| text_line(r, 14)).fold(ROW_LABELS, i32::max)
     }
 
     fn size(&self) -> (u32, u32) {
         let cells = self.cells_x() + CELL.0 * self.columns.len() as i32 + 20;
         // A matrix of one or two games is narrower than its title and subtitle: fit those too.
-        let line = |s: &str, size: u32| text_width(s, size) + 2 * MARGIN;
-        let w = cells.max(line(&self.title, 20)).max(line(&self.subtitle, 13)).max(420);
+        let w = cells.max(text_line(&self.title, 20)).max(text_line(&self.subtitle, 13)).max(420);
         let h = HEAD + CELL.1 * self.rows.len() as i32 + 20;
         (w as u32, h as u32)
     }
