@@ -90,6 +90,11 @@ fn train_then_zero_shot_then_resume() {
         serde_json::from_str(&std::fs::read_to_string(run.join("zero_shot.json")).unwrap())
             .unwrap();
     assert_eq!(zs[0].scores.len(), 4);
+    // Every agent step of the four episodes is one action of ToyShoot's set, counted once.
+    let names: Vec<&str> = zs[0].actions.iter().map(|a| a.action.as_str()).collect();
+    assert_eq!(names, ["NOOP", "FIRE", "RIGHT", "LEFT", "RIGHTFIRE", "LEFTFIRE"]);
+    let steps: u64 = zs[0].episode_ends(4).iter().map(|e| e.steps).sum();
+    assert_eq!(zs[0].actions.iter().map(|a| a.count).sum::<u64>(), steps);
 
     let out = uga()
         .args(["eval"])
@@ -98,7 +103,8 @@ fn train_then_zero_shot_then_resume() {
         .output()
         .unwrap();
     assert!(out.status.success());
-    assert!(String::from_utf8_lossy(&out.stdout).contains("over 3 episodes"));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("over 3 episodes") && stdout.contains("; actions "), "{stdout}");
 
     let gif = dir.path().join("play.gif");
     let out = uga()

@@ -87,9 +87,30 @@ pub fn print_eval(r: &EvalResult) {
         String::new()
     };
     println!(
-        "{}: mean raw score {:.1} ± {:.1} over {} episodes (epsilon {}), {hns}{cut}",
-        r.game, r.mean, r.std, r.episodes, r.epsilon
+        "{}: mean raw score {:.1} ± {:.1} over {} episodes (epsilon {}), {hns}{cut}{}",
+        r.game,
+        r.mean,
+        r.std,
+        r.episodes,
+        r.epsilon,
+        actions_taken(&r.actions)
     );
+}
+
+/// "; actions UP 93%, NOOP 5%, DOWN 2%": the three most taken, so a policy stuck on one
+/// action shows in the score's line.
+fn actions_taken(actions: &[uga::evaluation::ActionCount]) -> String {
+    let shares = uga::evaluation::action_shares(actions);
+    if shares.is_empty() {
+        return String::new();
+    }
+    let top: Vec<String> =
+        shares.iter().take(3).map(|(a, s)| format!("{a} {:.0}%", s * 100.0)).collect();
+    let more = match shares.len().saturating_sub(3) {
+        0 => String::new(),
+        n => format!(" and {n} more"),
+    };
+    format!("; actions {}{more}", top.join(", "))
 }
 
 /// Lines for a log file, where a progress bar would be noise: each stage, each evaluation and

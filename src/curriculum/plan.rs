@@ -400,9 +400,11 @@ impl Plan {
             .collect();
         let (budget, from, init) = (st.budget_text(), self.source_text(i), st.init_text());
         let flavour: String = st.env.flavour().iter().map(|f| format!("  {f}")).collect();
+        // Every stage's games start in one column, however long the longest name.
+        let name_width = self.stages.iter().map(|st| st.name.len()).max().unwrap_or(0).max(28);
         let _ = writeln!(
             s,
-            "  {}. {:<28} {:<40} {:>16}  from {}: {}  envs {} sticky {}{}",
+            "  {}. {:<name_width$} {:<40} {:>16}  from {}: {}  envs {} sticky {}{}",
             i + 1,
             st.name,
             games.join(" + "),

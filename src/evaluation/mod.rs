@@ -75,6 +75,30 @@ pub struct EvalResult {
     pub std: f64,
     /// `None` where no random/human reference exists.
     pub human_normalized: Option<f64>,
+    /// Each of the game's actions and how many agent steps of the counted episodes took it,
+    /// the epsilon-random picks included (empty in files written before it was kept).
+    #[serde(default)]
+    pub actions: Vec<ActionCount>,
+}
+
+/// One action of a game's set (ALE's name for it) and how often an evaluation took it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ActionCount {
+    pub action: String,
+    pub count: u64,
+}
+
+/// The actions an evaluation took, most taken first (ties in the game's order), each with its
+/// share of all steps; an action never taken is left out.
+pub fn action_shares(actions: &[ActionCount]) -> Vec<(&str, f64)> {
+    let total: u64 = actions.iter().map(|a| a.count).sum();
+    let mut shares: Vec<(&str, f64)> = actions
+        .iter()
+        .filter(|a| a.count > 0)
+        .map(|a| (a.action.as_str(), a.count as f64 / total as f64))
+        .collect();
+    shares.sort_by(|a, b| b.1.total_cmp(&a.1));
+    shares
 }
 
 impl EvalResult {
@@ -141,6 +165,7 @@ pub fn evaluate_or_stop(
     let mut lengths = Vec::with_capacity(episodes);
     let mut clipped = Vec::with_capacity(episodes);
     let mut truncated = Vec::with_capacity(episodes);
+    let mut taken = vec![0u64; env.spec().actions.len()];
     let mut obs = env.reset(seed)?.to_vec();
     while scores.len() < episodes {
         if stop.load(Ordering::Relaxed) {
@@ -148,6 +173,12 @@ pub fn evaluate_or_stop(
         }
         let picks = agent.act(&obs, &head, epsilon);
         let actions: Vec<u32> = picks.iter().map(|&a| head.to_env[a].unwrap_or(0)).collect();
+        // An env past its share of episodes plays on until the others finish: not counted.
+        for (i, &a) in actions.iter().enumerate() {
+            if done[i] < quota[i] {
+                taken[a as usize] += 1;
+            }
+        }
         let step = env.step(&actions)?;
         for e in step.finished {
             if done[e.env] < quota[e.env] {
@@ -161,6 +192,12 @@ pub fn evaluate_or_stop(
         obs.copy_from_slice(step.obs);
     }
     let (mean, std) = mean_std(&scores);
+    let names = env.spec().actions.names();
+    let actions = names
+        .iter()
+        .zip(taken)
+        .map(|(name, count)| ActionCount { action: (*name).into(), count })
+        .collect();
     Ok(EvalResult {
         game: spec.name.clone(),
         game_id: spec.id.clone(),
@@ -173,6 +210,7 @@ pub fn evaluate_or_stop(
         mean,
         std,
         human_normalized: human_normalized(&spec.id, mean),
+        actions,
     })
 }
 
@@ -186,6 +224,14 @@ mod tests {
         let hns = human_normalized("breakout", 30.5).unwrap();
         assert!((hns - 1.0).abs() < 1e-9);
         assert_eq!(human_normalized("journey_escape", 100.0), None);
+    }
+
+    #[test]
+    fn action_shares_are_most_taken_first_without_the_untaken() {
+        let count = |action: &str, count| ActionCount { action: action.into(), count };
+        let taken = [count("NOOP", 1), count("UP", 6), count("DOWN", 0), count("FIRE", 1)];
+        assert_eq!(action_shares(&taken), [("UP", 0.75), ("NOOP", 0.125), ("FIRE", 0.125)]);
+        assert!(action_shares(&[]).is_empty());
     }
 
     #[test]
