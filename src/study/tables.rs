@@ -8,7 +8,7 @@ use serde::Serialize;
 
 use super::{Arm, Run};
 use crate::Result;
-use crate::curriculum::Source;
+use crate::curriculum::{Plan, Source};
 use crate::evaluation::stats::{Aggregate, interval, moving_average};
 use crate::reporting::{across_seeds, against_scratch, plot};
 
@@ -232,7 +232,7 @@ impl Results {
 
 const SCRATCH_HEAD: &str = "\n## Scratch baselines\n\nTraining return at episode 100: the moving average of the stage's last 100 training episodes' raw returns at its 100th (epsilon-greedy as it trained), the measure of the paper's tables; - where a stage ended before it.\n\n| sweep / stage | game | budget | final score | random play | human-normalized | training return at episode 100 | n |\n|---|---|---|---|---|---|---|---|\n";
 
-const TRANSFER_HEAD: &str = "\n## Transfer against scratch at equal steps\n\nEach transfer stage against the scratch stage of its game in the same run (same seed, same budget), on their training curves as `uga report` computes them (Taylor and Stone 2009): jumpstart over the first quarter of their common number of episodes (at most 100 episodes), total-reward ratio, transfer's area over scratch's over those common episodes; time-to-threshold speed-up, episodes scratch needs to reach its own final moving average over those transfer needs, each on its whole curve, once a full window's average reaches it (over the seeds where both reach it). Final scores are greedy evaluations when each stage ended; the gain is transfer minus scratch, seed by seed. Training return at episode 100: the transfer stage's, as in the scratch table. Pretraining: what the source stage cost (its budget and mean wall-clock), which a transfer costs on top of its own.\n\n| sweep / stage | game | from | baseline | jumpstart | total-reward ratio | time-to-threshold speed-up | final score | scratch's final score | final gain | training return at episode 100 | pretraining | n |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+const TRANSFER_HEAD: &str = "\n## Transfer against scratch at equal steps\n\nEach transfer stage against the scratch stage of its game in the same run (same seed, same budget), on their training curves as `uga report` computes them (Taylor and Stone 2009): jumpstart over the first quarter of their common number of episodes (at most 100 episodes), total-reward ratio, transfer's area over scratch's over those common episodes; time-to-threshold speed-up, episodes scratch needs to reach its own final moving average over those transfer needs, each on its whole curve, once a full window's average reaches it (over the seeds where both reach it). Final scores are greedy evaluations when each stage ended; the gain is transfer minus scratch, seed by seed. Training return at episode 100: the transfer stage's, as in the scratch table. Pretraining: what the source stage cost with the stages it was itself trained from (their budgets, each a stage's, and mean wall-clock), which a transfer costs on top of its own.\n\n| sweep / stage | game | from | baseline | jumpstart | total-reward ratio | time-to-threshold speed-up | final score | scratch's final score | final gain | training return at episode 100 | pretraining | n |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
 
 fn speedup_text(r: &TransferRow) -> String {
     let n = r.curve_seeds;
@@ -349,15 +349,13 @@ fn transfer_row(
         }
     }
     let plan = &arm.runs[0].plan;
-    let source = match plan.stages[i].source {
-        Source::Stage(k) => Some(k),
-        _ => None,
-    };
-    let pretraining_s = source.map_or(0.0, |k| {
-        let secs: Vec<f64> =
-            arm.runs.iter().map(|r| stage_seconds(r, &plan.stages[k].name)).collect();
-        secs.iter().sum::<f64>() / secs.len().max(1) as f64
-    });
+    let chain = source_chain(plan, i);
+    let secs: Vec<f64> = arm
+        .runs
+        .iter()
+        .map(|r| chain.iter().map(|&k| stage_seconds(r, &plan.stages[k].name)).sum())
+        .collect();
+    let pretraining_s = secs.iter().sum::<f64>() / secs.len().max(1) as f64;
     let figure = transfer_figure(arm, stage, scratch, label, &pairs, out)?;
     Ok(TransferRow {
         arm: arm.name.clone(),
@@ -374,10 +372,38 @@ fn transfer_row(
         final_gain: Estimate::of(&gain),
         curve_seeds: pairs.len(),
         train_return_ep100: returns_at_paper_episode(arm, stage, label),
-        pretraining: source.map_or("-".into(), |k| plan.stages[k].budget_text()),
+        pretraining: pretraining_text(plan, &chain),
         pretraining_s,
         figure,
     })
+}
+
+/// The stages stage `i`'s weights were trained in before it, first trained first: its source
+/// stage, the stage that one loaded from, and so on back to one that began from scratch (or
+/// from a file). A curriculum's last stage stands on all of it.
+fn source_chain(plan: &Plan, i: usize) -> Vec<usize> {
+    let mut chain = Vec::new();
+    let mut at = &plan.stages[i].source;
+    while let Source::Stage(k) = *at {
+        chain.push(k);
+        at = &plan.stages[k].source;
+    }
+    chain.reverse();
+    chain
+}
+
+/// The chain's budgets: `60000 steps`, `3 stages of 60000 steps`, or each in turn joined by
+/// `+`; `-` for a stage that stands on none.
+fn pretraining_text(plan: &Plan, chain: &[usize]) -> String {
+    let budgets: Vec<String> = chain.iter().map(|&k| plan.stages[k].budget_text()).collect();
+    match budgets.as_slice() {
+        [] => "-".into(),
+        [one] => one.clone(),
+        [first, rest @ ..] if rest.iter().all(|b| b == first) => {
+            format!("{} stages of {first}", budgets.len())
+        }
+        _ => budgets.join(" + "),
+    }
 }
 
 /// `ARM_STAGE.svg|png`: the transfer stage's and its scratch stage's training curves,
@@ -471,8 +497,22 @@ fn cost_row(arm: &Arm) -> CostRow {
 
 #[cfg(test)]
 mod tests {
-    use super::return_at_episode;
+    use super::{pretraining_text, return_at_episode, source_chain};
     use crate::reporting::Curve;
+
+    #[test]
+    fn pretraining_counts_every_stage_the_source_stood_on() {
+        let path = std::path::Path::new("curricula/minatar_held_out.toml");
+        let plan = crate::curriculum::load(path, 1.0).unwrap();
+        let stage = |name: &str| plan.stages.iter().position(|s| s.name == name).unwrap();
+        let pretraining = |name: &str| pretraining_text(&plan, &source_chain(&plan, stage(name)));
+        // Freeway continued from Asterix, which continued from Breakout.
+        let chain = source_chain(&plan, stage("space_invaders_curriculum_frozen"));
+        assert_eq!(chain, [stage("breakout"), stage("asterix"), stage("freeway")]);
+        assert_eq!(pretraining("space_invaders_curriculum_frozen"), "3 stages of 60000 steps");
+        assert_eq!(pretraining("space_invaders_breakout_frozen"), "60000 steps");
+        assert_eq!(pretraining("space_invaders_scratch"), "-");
+    }
 
     fn curve(returns: Vec<f64>) -> Curve {
         Curve {
