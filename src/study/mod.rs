@@ -1,7 +1,8 @@
 //! A study: the sweeps of one investigation side by side in one directory (`bench/paper/run.sh`
 //! makes the paper's), read into its results tables (`uga results DIR`; docs/results.md):
 //! every scratch stage's greedy score against random play, every transfer stage against the
-//! scratch stage of its game in the same run (equal steps, same seed), every zero-shot score
+//! scratch stage of its game in the same run (equal steps, same seed), every two transfer stages
+//! of one game that load alike from different sources against each other, every zero-shot score
 //! against random play and against a scratch agent of that game, and what each cost. Every
 //! figure is the mean over seeds with its 95% stratified-bootstrap interval, as the seed
 //! groups' reports compute them ([`crate::evaluation::stats`]).

@@ -105,10 +105,29 @@ pub(crate) struct TransferRow {
     pub curve_seeds: usize,
     /// The transfer stage's training return's moving average at its episode [`PAPER_EPISODE`].
     pub train_return_ep100: Option<Estimate>,
-    /// What the source cost: its budget and mean wall-clock seconds (the stage's own).
+    /// What the source cost: the budgets and mean wall-clock seconds of the source stage and of
+    /// every stage it loaded from in turn.
     pub pretraining: String,
     pub pretraining_s: f64,
     pub figure: String,
+}
+
+/// Two transfer stages of one game that load alike (the same `init`) from different sources,
+/// in the same runs: a curriculum's encoder against one game's, say.
+#[derive(Debug, Serialize)]
+pub(crate) struct SourcePairRow {
+    pub arm: String,
+    pub game: String,
+    /// What both load and freeze: `encoder load+freeze, head fresh`.
+    pub init: String,
+    pub stage: String,
+    pub source: String,
+    pub against: String,
+    pub against_source: String,
+    /// The stage's final score minus the other's, seed by seed.
+    pub difference: Option<Estimate>,
+    /// Seeds on which the stage ends ahead.
+    pub ahead: usize,
 }
 
 #[derive(Debug, Serialize)]
@@ -135,6 +154,7 @@ pub(crate) struct CostRow {
 pub(crate) struct Results {
     pub scratch: Vec<ScratchRow>,
     pub transfer: Vec<TransferRow>,
+    pub source_pairs: Vec<SourcePairRow>,
     pub zero_shot: Vec<ZeroShotRow>,
     pub cost: Vec<CostRow>,
 }
@@ -149,6 +169,7 @@ impl Results {
         Ok(Self {
             scratch: arms.iter().flat_map(scratch_rows).collect(),
             transfer,
+            source_pairs: arms.iter().flat_map(source_pair_rows).collect(),
             zero_shot: arms.iter().flat_map(|a| zero_shot_rows(a, arms)).collect(),
             cost: arms.iter().map(cost_row).collect(),
         })
@@ -199,6 +220,30 @@ impl Results {
                 r.final_gain.map_or(0, |e| e.n)
             );
         }
+        md.push_str(SOURCE_PAIRS_HEAD);
+        if self.source_pairs.is_empty() {
+            md.push_str(
+                "\nNo two transfer stages of one game load alike from different sources here.\n",
+            );
+        } else {
+            md.push_str(SOURCE_PAIRS_TABLE);
+        }
+        for r in &self.source_pairs {
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                r.arm,
+                r.game,
+                r.init,
+                r.stage,
+                r.source,
+                r.against,
+                r.against_source,
+                Estimate::text(r.difference, 1),
+                r.ahead,
+                r.difference.map_or(0, |e| e.n)
+            );
+        }
         md.push_str("\n## Zero-shot\n\n| sweep | game | episodes a seed | zero-shot score | random play | scratch at the study's steps |\n|---|---|---|---|---|---|\n");
         for r in &self.zero_shot {
             let scratch = r.scratch.as_ref().map_or("-".into(), |(what, e)| {
@@ -233,6 +278,10 @@ impl Results {
 const SCRATCH_HEAD: &str = "\n## Scratch baselines\n\nTraining return at episode 100: the moving average of the stage's last 100 training episodes' raw returns at its 100th (epsilon-greedy as it trained), the measure of the paper's tables; - where a stage ended before it.\n\n| sweep / stage | game | budget | final score | random play | human-normalized | training return at episode 100 | n |\n|---|---|---|---|---|---|---|---|\n";
 
 const TRANSFER_HEAD: &str = "\n## Transfer against scratch at equal steps\n\nEach transfer stage against the scratch stage of its game in the same run (same seed, same budget), on their training curves as `uga report` computes them (Taylor and Stone 2009): jumpstart over the first quarter of their common number of episodes (at most 100 episodes), total-reward ratio, transfer's area over scratch's over those common episodes; time-to-threshold speed-up, episodes scratch needs to reach its own final moving average over those transfer needs, each on its whole curve, once a full window's average reaches it (over the seeds where both reach it). Final scores are greedy evaluations when each stage ended; the gain is transfer minus scratch, seed by seed. Training return at episode 100: the transfer stage's, as in the scratch table. Pretraining: what the source stage cost with the stages it was itself trained from (their budgets, each a stage's, and mean wall-clock), which a transfer costs on top of its own.\n\n| sweep / stage | game | from | baseline | jumpstart | total-reward ratio | time-to-threshold speed-up | final score | scratch's final score | final gain | training return at episode 100 | pretraining | n |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+
+const SOURCE_PAIRS_HEAD: &str = "\n## One source against another\n\nTwo transfer stages of one game that load alike (the same encoder and head settings) from different sources, in the same runs: the first's final score minus the second's, seed by seed, and on how many seeds the first ends ahead.\n";
+
+const SOURCE_PAIRS_TABLE: &str = "\n| sweep | game | loads | stage | from | against | from | final-score difference | seeds ahead | n |\n|---|---|---|---|---|---|---|---|---|---|\n";
 
 fn speedup_text(r: &TransferRow) -> String {
     let n = r.curve_seeds;
@@ -376,6 +425,45 @@ fn transfer_row(
         pretraining_s,
         figure,
     })
+}
+
+/// Every pair of transfer stages of one game with the same `init` and different sources.
+fn source_pair_rows(arm: &Arm) -> Vec<SourcePairRow> {
+    let Some(first) = arm.runs.first() else { return Vec::new() };
+    let plan = &first.plan;
+    let transfers: Vec<(usize, String)> = (0..plan.stages.len())
+        .filter(|&i| !is_scratch(first, i))
+        .flat_map(|i| labels(first, i).into_iter().map(move |(label, _)| (i, label)))
+        .collect();
+    let mut rows = Vec::new();
+    for (k, (i, label)) in transfers.iter().enumerate() {
+        for (j, other) in &transfers[k + 1..] {
+            let (a, b) = (&plan.stages[*i], &plan.stages[*j]);
+            let alike = other == label && a.init_text() == b.init_text();
+            if !alike || plan.source_text(*i) == plan.source_text(*j) {
+                continue;
+            }
+            let diffs: Vec<f64> = arm
+                .runs
+                .iter()
+                .filter_map(|r| {
+                    Some(stage_end_score(r, *i, label)? - stage_end_score(r, *j, label)?)
+                })
+                .collect();
+            rows.push(SourcePairRow {
+                arm: arm.name.clone(),
+                game: label.clone(),
+                init: a.init_text(),
+                stage: a.name.clone(),
+                source: plan.source_text(*i),
+                against: b.name.clone(),
+                against_source: plan.source_text(*j),
+                difference: Estimate::of(&diffs),
+                ahead: diffs.iter().filter(|&&d| d > 0.0).count(),
+            });
+        }
+    }
+    rows
 }
 
 /// The stages stage `i`'s weights were trained in before it, first trained first: its source
