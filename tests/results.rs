@@ -1,78 +1,47 @@
 //! `uga results` on a toy study whose transfers load alike from two sources: the two are held
 //! against each other, seed by seed, beside each one against scratch.
 
-use std::process::Command;
+mod common;
 
-const CURRICULUM: &str = r#"
-name = "two_sources"
-seed = 1
-preset = "nature"
+use common::{Toy, uga, write_curriculum};
 
-[env]
-num_envs = 2
+/// ToyShoot and ToyDodge from scratch, then ToyCatch from scratch, under each one's frozen
+/// encoder, and under ToyDodge's fine-tuned: one pair of stages loads alike from two sources.
+fn curriculum() -> String {
+    let init = |from: &str, encoder: &str| {
+        format!("init = {{ from = \"stage:{from}\", encoder = \"{encoder}\", head = \"fresh\" }}\n")
+    };
+    Toy::new("two_sources")
+        .top("seed", "1")
+        .top("eval_episodes", "2")
+        .env("num_envs", "2")
+        .stage("shoot", &["ToyShoot"], "steps = 300")
+        .stage("dodge", &["ToyDodge"], "steps = 300")
+        .stage("catch_scratch", &["ToyCatch"], "steps = 300")
+        .stage("catch_from_shoot", &["ToyCatch"], "steps = 300")
+        .tables(&init("shoot", "load+freeze"))
+        .stage("catch_from_dodge", &["ToyCatch"], "steps = 300")
+        .tables(&init("dodge", "load+freeze"))
+        .stage("catch_from_dodge_tuned", &["ToyCatch"], "steps = 300")
+        .tables(&init("dodge", "load"))
+        .toml()
+}
 
-[[stage]]
-name = "shoot"
-games = ["ToyShoot"]
-budget = { steps = 300 }
-
-[[stage]]
-name = "dodge"
-games = ["ToyDodge"]
-budget = { steps = 300 }
-
-[[stage]]
-name = "catch_scratch"
-games = ["ToyCatch"]
-budget = { steps = 300 }
-
-[[stage]]
-name = "catch_from_shoot"
-games = ["ToyCatch"]
-budget = { steps = 300 }
-init = { from = "stage:shoot", encoder = "load+freeze", head = "fresh" }
-
-[[stage]]
-name = "catch_from_dodge"
-games = ["ToyCatch"]
-budget = { steps = 300 }
-init = { from = "stage:dodge", encoder = "load+freeze", head = "fresh" }
-
-[[stage]]
-name = "catch_from_dodge_tuned"
-games = ["ToyCatch"]
-budget = { steps = 300 }
-init = { from = "stage:dodge", encoder = "load", head = "fresh" }
-"#;
-
-fn uga(args: &[&str]) -> String {
-    let out = Command::new(env!("CARGO_BIN_EXE_uga")).args(args).output().unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "uga {args:?}: {stderr}");
-    String::from_utf8_lossy(&out.stdout).into_owned()
+/// `uga ARGS`, which must succeed.
+fn run(args: &[&str]) {
+    let out = uga().args(args).output().unwrap();
+    assert!(out.status.success(), "uga {args:?}: {}", String::from_utf8_lossy(&out.stderr));
 }
 
 #[test]
 fn transfers_from_two_sources_are_held_against_each_other() {
     let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("two_sources.toml");
-    std::fs::write(&file, CURRICULUM).unwrap();
+    let file = write_curriculum(dir.path(), "two_sources", &curriculum());
     let study = dir.path().join("study");
     let sweep = study.join("two_sources");
     let (file, sweep) = (file.to_str().unwrap(), sweep.to_str().unwrap());
-    uga(&[
-        "sweep",
-        file,
-        "--seeds",
-        "1-2",
-        "--jobs",
-        "2",
-        "--set",
-        "eval_episodes=2",
-        "--out",
-        sweep,
-    ]);
-    uga(&["results", study.to_str().unwrap()]);
+    run(&["sweep", file, "--seeds", "1-2", "--jobs", "2", "--out", sweep]);
+    run(&["results", study.to_str().unwrap()]);
 
     let results = study.join("results");
     let json: serde_json::Value =
