@@ -351,8 +351,10 @@ impl Plan {
             self.network.num_actions,
             if self.network.dueling { ", dueling" } else { "" }
         );
+        // Every stage's games start in one column, however long the longest name.
+        let name_width = self.stages.iter().map(|st| st.name.len()).max().unwrap_or(0).max(28);
         for (i, st) in self.stages.iter().enumerate() {
-            s.push_str(&self.describe_stage(i, st));
+            s.push_str(&self.describe_stage(i, st, name_width));
         }
         if let Some(e) = &self.evaluate {
             let games: Vec<&str> = e.games.iter().map(|g| g.name.as_str()).collect();
@@ -382,8 +384,9 @@ impl Plan {
     }
 
     /// One stage's lines of [`Plan::describe`]: games, budget, where it starts from, what it
-    /// loads and freezes, its envs; EWC and rehearsal when it has them.
-    fn describe_stage(&self, i: usize, st: &StagePlan) -> String {
+    /// loads and freezes, its envs; EWC and rehearsal when it has them. The name takes
+    /// `name_width` columns.
+    fn describe_stage(&self, i: usize, st: &StagePlan, name_width: usize) -> String {
         use std::fmt::Write;
         let mut s = String::new();
         let games: Vec<String> = st
@@ -400,8 +403,6 @@ impl Plan {
             .collect();
         let (budget, from, init) = (st.budget_text(), self.source_text(i), st.init_text());
         let flavour: String = st.env.flavour().iter().map(|f| format!("  {f}")).collect();
-        // Every stage's games start in one column, however long the longest name.
-        let name_width = self.stages.iter().map(|st| st.name.len()).max().unwrap_or(0).max(28);
         let _ = writeln!(
             s,
             "  {}. {:<name_width$} {:<40} {:>16}  from {}: {}  envs {} sticky {}{}",
