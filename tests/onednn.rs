@@ -149,6 +149,70 @@ fn bfloat16_gradients_are_the_host_learners_within_bfloat16_rounding() {
     check(impala(), dqn, Precision::Bf16, 0, 0.08);
 }
 
+/// Emulated bfloat16 (float32 kernels on operands rounded to bfloat16) is near the numbers of
+/// oneDNN's own bfloat16 kernels, on the Nature and IMPALA networks: far nearer than either
+/// is to float32, where an operand left unrounded puts it beyond bfloat16's own error (the
+/// weights unrounded: 1.3 times it on the Q-values). Measured on an AVX-512 CPU without
+/// bfloat16 instructions (oneDNN's kernels emulate them there): 0.5-6% of bfloat16's own
+/// error on the Nature network, up to 18% on IMPALA's. Where oneDNN has no bfloat16 kernel (a
+/// CPU with neither AVX-512 nor AVX2-VNNI-2) there is nothing to hold the emulation to.
+#[test]
+fn emulated_bfloat16_gives_the_numbers_of_onednns_bfloat16_kernels() {
+    use uga::model::host::Frozen;
+    use uga::model::onednn::{Compute, Net, Weights, next_version};
+    let device = uga::agent::device("flex").unwrap();
+    let dqn = DqnConfig { batch_size: 32, ..DqnConfig::preset(Preset::Nature) };
+    let (b, _) = batch(dqn.batch_size);
+    for config in [QNetworkConfig::new(), impala()] {
+        let kernels = match Net::with_compute(&config, Compute::Bf16) {
+            Ok(net) => net,
+            Err(e) => return eprintln!("skipped: no bfloat16 kernels in oneDNN here ({e})"),
+        };
+        let agent = Agent::with_learner(config.clone(), dqn.clone(), &device, 3, LearnerKind::Host);
+        let params = agent.online_params();
+        // Q-values and gradients of a fixed loss: each Q-value's gradient is the Q-value less
+        // a target that differs by action.
+        let run = |compute: Compute| {
+            let net = if compute == Compute::Bf16 {
+                &kernels
+            } else {
+                &Net::with_compute(&config, compute).unwrap()
+            };
+            let w = Weights { params: &params, version: Some(next_version()) };
+            let frozen = Frozen { conv_layers: 0, head: false };
+            let (q, grads) = net
+                .forward_backward(w, &b.states, dqn.batch_size, frozen, |_, q, g| {
+                    for (a, (g, q)) in g.iter_mut().zip(q).enumerate() {
+                        *g = q - 0.1 * a as f32;
+                    }
+                })
+                .unwrap();
+            let grads: BTreeMap<String, Vec<f32>> =
+                grads.into_iter().map(|(k, t)| (k, t.data)).collect();
+            (q, grads)
+        };
+        let (q32, g32) = run(Compute::F32);
+        let (qk, gk) = run(Compute::Bf16);
+        let (qe, ge) = run(Compute::Bf16Emulated);
+        let scale = |q: &[f32]| q.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        let gap =
+            |a: &[f32], b: &[f32]| a.iter().zip(b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+        let (q_emulated, q_rounding) = (gap(&qe, &qk) / scale(&qk), gap(&qk, &q32) / scale(&qk));
+        eprintln!(
+            "Q: emulated against the kernels {q_emulated:.2e}, kernels against f32 {q_rounding:.2e}"
+        );
+        assert!(q_emulated < 0.4 * q_rounding, "Q {q_emulated} apart, bf16 itself {q_rounding}");
+        let rounding: BTreeMap<_, _> = compare(&gk, &g32).into_iter().collect();
+        for (k, d) in compare(&ge, &gk) {
+            assert!(
+                d < 0.4 * rounding[&k],
+                "`{k}`: emulated {d} from the kernels', bfloat16's own error {}",
+                rounding[&k]
+            );
+        }
+    }
+}
+
 /// `q` equals `reference` within `tol` of the reference's largest magnitude.
 fn assert_close(q: &[f32], reference: &[f32], tol: f32, what: &str) {
     let scale = reference.iter().fold(0.0f32, |m, v| m.max(v.abs()));

@@ -127,13 +127,13 @@ pub struct Net {
 }
 
 impl Net {
-    /// Builds (and tries) the primitives for `config` at `precision`.
-    pub fn new(config: &QNetworkConfig, precision: Precision) -> Result<Self, String> {
+    /// Builds (and tries) the primitives for `config` computing in `compute`.
+    pub fn new(config: &QNetworkConfig, compute: Compute) -> Result<Self, String> {
         Onednn::get()?;
         let c = config.channels;
         let [.., (_, g3)] = geometries(c);
         let head = Head::new(config, c[2] * g3.side_out * g3.side_out);
-        let (layers, compute) = (Mutex::new(HashMap::new()), Compute::new(precision));
+        let layers = Mutex::new(HashMap::new());
         let (spare, spare_bf) = (Spare::default(), Spare::default());
         let net = Net { c, head, compute, layers, spare, spare_bf };
         net.layers(1)?;

@@ -25,7 +25,7 @@ mod primitives;
 pub use library::{
     ONEDNN_WHEEL, Onednn, bf16_emulated, bf16_env, emulate_bf16, install_dir, installed,
 };
-pub use primitives::{Clock, Weights, clock, next_version, reference_kernels};
+pub use primitives::{Clock, Compute, Weights, clock, next_version, reference_kernels};
 
 pub use super::Precision;
 use crate::model::host::Frozen;
@@ -43,13 +43,23 @@ pub fn supports(config: &crate::model::QNetworkConfig) -> bool {
 }
 
 impl Net {
-    /// Builds (and tries) the primitives for `config`'s encoder at `precision`.
+    /// Builds (and tries) the primitives for `config`'s encoder at `precision`, bfloat16
+    /// emulated where this process asks for it ([`emulate_bf16`]).
     pub fn new(
         config: &crate::model::QNetworkConfig,
         precision: Precision,
     ) -> Result<Self, String> {
+        Self::with_compute(config, Compute::new(precision))
+    }
+
+    /// The same computing in `compute` whatever the process asks for: oneDNN's bfloat16
+    /// kernels and their emulation side by side, say.
+    pub fn with_compute(
+        config: &crate::model::QNetworkConfig,
+        compute: Compute,
+    ) -> Result<Self, String> {
         if impala::supports(config) {
-            return Ok(Net::Impala(impala::Net::new(config, precision)?));
+            return Ok(Net::Impala(impala::Net::new(config, compute)?));
         }
         if !nature::supports(config) {
             return Err(format!(
@@ -58,7 +68,7 @@ impl Net {
                 if config.frame_difference { " on frame differences" } else { "" }
             ));
         }
-        Ok(Net::Nature(nature::Net::new(config, precision)?))
+        Ok(Net::Nature(nature::Net::new(config, compute)?))
     }
 
     pub fn precision(&self) -> Precision {

@@ -121,9 +121,9 @@ impl Activations {
 }
 
 impl Net {
-    /// Builds (and tries) the primitives for `config` at `precision`; the error says what
-    /// oneDNN could not do (e.g. bfloat16 on a CPU it has no kernel for).
-    pub fn new(config: &QNetworkConfig, precision: Precision) -> Result<Self, String> {
+    /// Builds (and tries) the primitives for `config` computing in `compute`; the error says
+    /// what oneDNN could not do (e.g. bfloat16 on a CPU it has no kernel for).
+    pub fn new(config: &QNetworkConfig, compute: Compute) -> Result<Self, String> {
         Onednn::get()?;
         let c = config.channels;
         let [.., g3] = geometries(c);
@@ -131,7 +131,7 @@ impl Net {
         let net = Net {
             c,
             head,
-            compute: Compute::new(precision),
+            compute,
             layers: Mutex::new(HashMap::new()),
             pool: Mutex::new(HashMap::new()),
         };
