@@ -112,22 +112,34 @@ pub(crate) struct TransferRow {
     pub figure: String,
 }
 
-/// Two transfer stages of one game that load alike (the same `init`) from different sources,
-/// in the same runs: a curriculum's encoder against one game's, say.
+/// Two transfer stages of one game in the same runs that differ in one thing: where their
+/// weights come from ([`Differs::Source`]: a curriculum's encoder against one game's) or how
+/// they load them ([`Differs::Loading`]: the whole agent going on against its encoder under a
+/// fresh head).
 #[derive(Debug, Serialize)]
-pub(crate) struct SourcePairRow {
+pub(crate) struct PairRow {
     pub arm: String,
     pub game: String,
-    /// What both load and freeze: `encoder load+freeze, head fresh`.
-    pub init: String,
     pub stage: String,
     pub source: String,
+    /// What it loads and freezes: `encoder load+freeze, head fresh`.
+    pub init: String,
     pub against: String,
     pub against_source: String,
+    pub against_init: String,
+    /// The stage's total reward over the other's, over their common episodes, seed by seed.
+    pub area_ratio: Option<Estimate>,
     /// The stage's final score minus the other's, seed by seed.
     pub difference: Option<Estimate>,
     /// Seeds on which the stage ends ahead.
     pub ahead: usize,
+}
+
+/// What the two stages of a [`PairRow`] differ in (the other is the same).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Differs {
+    Source,
+    Loading,
 }
 
 #[derive(Debug, Serialize)]
@@ -154,7 +166,8 @@ pub(crate) struct CostRow {
 pub(crate) struct Results {
     pub scratch: Vec<ScratchRow>,
     pub transfer: Vec<TransferRow>,
-    pub source_pairs: Vec<SourcePairRow>,
+    pub source_pairs: Vec<PairRow>,
+    pub loading_pairs: Vec<PairRow>,
     pub zero_shot: Vec<ZeroShotRow>,
     pub cost: Vec<CostRow>,
 }
@@ -169,7 +182,8 @@ impl Results {
         Ok(Self {
             scratch: arms.iter().flat_map(scratch_rows).collect(),
             transfer,
-            source_pairs: arms.iter().flat_map(source_pair_rows).collect(),
+            source_pairs: arms.iter().flat_map(|a| pair_rows(a, Differs::Source)).collect(),
+            loading_pairs: arms.iter().flat_map(|a| pair_rows(a, Differs::Loading)).collect(),
             zero_shot: arms.iter().flat_map(|a| zero_shot_rows(a, arms)).collect(),
             cost: arms.iter().map(cost_row).collect(),
         })
@@ -220,30 +234,8 @@ impl Results {
                 r.final_gain.map_or(0, |e| e.n)
             );
         }
-        md.push_str(SOURCE_PAIRS_HEAD);
-        if self.source_pairs.is_empty() {
-            md.push_str(
-                "\nNo two transfer stages of one game load alike from different sources here.\n",
-            );
-        } else {
-            md.push_str(SOURCE_PAIRS_TABLE);
-        }
-        for r in &self.source_pairs {
-            let _ = writeln!(
-                md,
-                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
-                r.arm,
-                r.game,
-                r.init,
-                r.stage,
-                r.source,
-                r.against,
-                r.against_source,
-                Estimate::text(r.difference, 1),
-                r.ahead,
-                r.difference.map_or(0, |e| e.n)
-            );
-        }
+        pairs_markdown(&mut md, &self.source_pairs, Differs::Source);
+        pairs_markdown(&mut md, &self.loading_pairs, Differs::Loading);
         md.push_str("\n## Zero-shot\n\n| sweep | game | episodes a seed | zero-shot score | random play | scratch at the study's steps |\n|---|---|---|---|---|---|\n");
         for r in &self.zero_shot {
             let scratch = r.scratch.as_ref().map_or("-".into(), |(what, e)| {
@@ -279,9 +271,43 @@ const SCRATCH_HEAD: &str = "\n## Scratch baselines\n\nTraining return at episode
 
 const TRANSFER_HEAD: &str = "\n## Transfer against scratch at equal steps\n\nEach transfer stage against the scratch stage of its game in the same run (same seed, same budget), on their training curves as `uga report` computes them (Taylor and Stone 2009): jumpstart over the first quarter of their common number of episodes (at most 100 episodes), total-reward ratio, transfer's area over scratch's over those common episodes; time-to-threshold speed-up, episodes scratch needs to reach its own final moving average over those transfer needs, each on its whole curve, once a full window's average reaches it (over the seeds where both reach it). Final scores are greedy evaluations when each stage ended; the gain is transfer minus scratch, seed by seed. Training return at episode 100: the transfer stage's, as in the scratch table. Pretraining: what the source stage cost with the stages it was itself trained from (their budgets, each a stage's, and mean wall-clock), which a transfer costs on top of its own.\n\n| sweep / stage | game | from | baseline | jumpstart | total-reward ratio | time-to-threshold speed-up | final score | scratch's final score | final gain | training return at episode 100 | pretraining | n |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
 
-const SOURCE_PAIRS_HEAD: &str = "\n## One source against another\n\nTwo transfer stages of one game that load alike (the same encoder and head settings) from different sources, in the same runs: the first's final score minus the second's, seed by seed, and on how many seeds the first ends ahead.\n";
+const SOURCE_PAIRS_HEAD: &str = "\n## One source against another\n\nTwo transfer stages of one game that load alike (the same encoder and head settings) from different sources, in the same runs: the first's total reward over the second's over their common episodes (the total-reward ratio), and its final score minus the second's, seed by seed, and on how many seeds the first ends ahead.\n";
 
-const SOURCE_PAIRS_TABLE: &str = "\n| sweep | game | loads | stage | from | against | from | final-score difference | seeds ahead | n |\n|---|---|---|---|---|---|---|---|---|---|\n";
+const LOADING_PAIRS_HEAD: &str = "\n## One loading against another\n\nTwo transfer stages of one game that load from the same source in different ways (what each loads and freezes of the encoder and the head), in the same runs: the first's total reward over the second's over their common episodes, and its final score minus the second's, seed by seed, and on how many seeds the first ends ahead.\n";
+
+const PAIRS_TABLE: &str = "\n| sweep | game | stage | from | loads | against | from | loads | total-reward ratio | final-score difference | seeds ahead | n |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+
+/// A pairs table under its heading, or a line saying there are none.
+fn pairs_markdown(md: &mut String, rows: &[PairRow], differs: Differs) {
+    let (head, none) = match differs {
+        Differs::Source => (SOURCE_PAIRS_HEAD, "load alike from different sources"),
+        Differs::Loading => (LOADING_PAIRS_HEAD, "load one source in different ways"),
+    };
+    md.push_str(head);
+    if rows.is_empty() {
+        let _ = writeln!(md, "\nNo two transfer stages of one game {none} here.");
+        return;
+    }
+    md.push_str(PAIRS_TABLE);
+    for r in rows {
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            r.arm,
+            r.game,
+            r.stage,
+            r.source,
+            r.init,
+            r.against,
+            r.against_source,
+            r.against_init,
+            Estimate::text(r.area_ratio, 2),
+            Estimate::text(r.difference, 1),
+            r.ahead,
+            r.difference.map_or(0, |e| e.n)
+        );
+    }
+}
 
 fn speedup_text(r: &TransferRow) -> String {
     let n = r.curve_seeds;
@@ -427,8 +453,8 @@ fn transfer_row(
     })
 }
 
-/// Every pair of transfer stages of one game with the same `init` and different sources.
-fn source_pair_rows(arm: &Arm) -> Vec<SourcePairRow> {
+/// Every pair of transfer stages of one game that differ in `differs` alone.
+fn pair_rows(arm: &Arm, differs: Differs) -> Vec<PairRow> {
     let Some(first) = arm.runs.first() else { return Vec::new() };
     let plan = &first.plan;
     let transfers: Vec<(usize, String)> = (0..plan.stages.len())
@@ -439,31 +465,51 @@ fn source_pair_rows(arm: &Arm) -> Vec<SourcePairRow> {
     for (k, (i, label)) in transfers.iter().enumerate() {
         for (j, other) in &transfers[k + 1..] {
             let (a, b) = (&plan.stages[*i], &plan.stages[*j]);
-            let alike = other == label && a.init_text() == b.init_text();
-            if !alike || plan.source_text(*i) == plan.source_text(*j) {
-                continue;
+            let same_init = a.init_text() == b.init_text();
+            let same_source = plan.source_text(*i) == plan.source_text(*j);
+            let wanted = match differs {
+                Differs::Source => same_init && !same_source,
+                Differs::Loading => same_source && !same_init,
+            };
+            if other == label && wanted {
+                rows.push(pair_row(arm, (*i, &a.name), (*j, &b.name), label));
             }
-            let diffs: Vec<f64> = arm
-                .runs
-                .iter()
-                .filter_map(|r| {
-                    Some(stage_end_score(r, *i, label)? - stage_end_score(r, *j, label)?)
-                })
-                .collect();
-            rows.push(SourcePairRow {
-                arm: arm.name.clone(),
-                game: label.clone(),
-                init: a.init_text(),
-                stage: a.name.clone(),
-                source: plan.source_text(*i),
-                against: b.name.clone(),
-                against_source: plan.source_text(*j),
-                difference: Estimate::of(&diffs),
-                ahead: diffs.iter().filter(|&&d| d > 0.0).count(),
-            });
         }
     }
     rows
+}
+
+/// Stage `i` against stage `j` on `label`, seed by seed.
+fn pair_row(
+    arm: &Arm,
+    (i, stage): (usize, &str),
+    (j, against): (usize, &str),
+    label: &str,
+) -> PairRow {
+    let (mut diffs, mut area) = (Vec::new(), Vec::new());
+    for run in &arm.runs {
+        if let (Some(a), Some(b)) = (stage_end_score(run, i, label), stage_end_score(run, j, label))
+        {
+            diffs.push(a - b);
+        }
+        if let (Some(t), Some(o)) = (curve_of(run, stage, label), curve_of(run, against, label)) {
+            area.push(against_scratch(t, o).total_reward_ratio);
+        }
+    }
+    let plan = &arm.runs[0].plan;
+    PairRow {
+        arm: arm.name.clone(),
+        game: label.to_string(),
+        stage: stage.to_string(),
+        source: plan.source_text(i),
+        init: plan.stages[i].init_text(),
+        against: against.to_string(),
+        against_source: plan.source_text(j),
+        against_init: plan.stages[j].init_text(),
+        area_ratio: Estimate::of(&area),
+        difference: Estimate::of(&diffs),
+        ahead: diffs.iter().filter(|&&d| d > 0.0).count(),
+    }
 }
 
 /// The stages stage `i`'s weights were trained in before it, first trained first: its source
