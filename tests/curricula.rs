@@ -76,6 +76,21 @@ fn the_summary_names_the_learner() {
     assert!(learner("curricula/shooters_impala.toml").contains("  learner onednn_f32  "));
 }
 
+/// Where `auto` keeps the host learner over oneDNN the summary says why, and only there.
+#[test]
+fn the_summary_says_why_auto_keeps_the_host_learner() {
+    let why = "learner auto: the host learner, as oneDNN's float32 update was no faster";
+    let summary = |file: &str, set: &[&str]| {
+        let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+        curriculum::load_with(Path::new(file), 1.0, &set).unwrap().describe()
+    };
+    assert!(summary("curricula/shooters.toml", &[]).contains(why));
+    for set in [&["agent.learner=host"][..], &["agent.learner=onednn"], &["agent.precision=bf16"]] {
+        assert!(!summary("curricula/shooters.toml", set).contains(why), "{set:?}");
+    }
+    assert!(!summary("curricula/shooters_impala.toml", &[]).contains(why));
+}
+
 fn bad(text: &str) -> Error {
     curriculum::parse(text, Path::new("bad.toml"), 1.0).expect_err("should be refused")
 }

@@ -366,7 +366,24 @@ impl Plan {
                 e.epsilon
             );
         }
+        if self.auto_keeps_host() {
+            s.push_str(
+                "  learner auto: the host learner, as oneDNN's float32 update was no faster \
+                 on any CPU measured (docs/performance.md); agent.learner = \"onednn\" \
+                 asks for oneDNN\n",
+            );
+        }
         s
+    }
+
+    /// Whether a stage leaves the learner to `auto` and `auto` picks the host learner there
+    /// over oneDNN, which the summary says why.
+    fn auto_keeps_host(&self) -> bool {
+        let Ok(device) = crate::agent::device(&self.device) else { return false };
+        self.stages.iter().any(|st| {
+            st.dqn.learner == crate::agent::LearnerChoice::Auto
+                && LearnerKind::from_config(&self.network, &st.dqn, &device) == LearnerKind::Host
+        })
     }
 
     /// Where stage `i` starts from: `scratch`, `stage `NAME``, a checkpoint's path or an
