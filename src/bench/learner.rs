@@ -55,6 +55,9 @@ pub(super) fn figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Re
     let mut actor = Agent::new(QNetworkConfig::new(), DqnConfig::default(), &device, 0);
     let timings = time_rounds(cfg, &replay, &head, &obs, &mut agents, &mut actor, &mut rng)?;
     report_updates(&agents, &timings, onednn, report);
+    if let Some(d) = onednn.filter(|d| !d.has_bf16()) {
+        bf16_kernels_without_instructions(cfg, d, &replay, &mut rng, report)?;
+    }
     for &batch in &cfg.batches {
         let times = time_ms(0, cfg.iters, || {
             replay.sample(batch, 0.4, &mut rng);
@@ -71,6 +74,54 @@ pub(super) fn figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Re
     costs::ewc_figures(cfg, &replay, &head, report);
     costs::encoder_figures(cfg, &replay, &head, &timings.updates, &agents, report);
     report_acting(cfg, &mut agents, &timings, &obs, &head, report);
+    Ok(())
+}
+
+/// `onednn_bf16_kernels_ms`: on a CPU without bfloat16 instructions where oneDNN still has
+/// bfloat16 kernels (AVX-512 ones: they emulate the instructions), the Nature network's
+/// forward and backward on them against float32's, the weights reordered at each call as in
+/// an update: why `precision = "bf16"` trains in float32 there. Nothing where it has none.
+fn bf16_kernels_without_instructions(
+    cfg: &BenchConfig,
+    d: &Onednn,
+    replay: &Replay,
+    rng: &mut Pcg64,
+    report: &mut impl FnMut(&Figure),
+) -> Result<()> {
+    use crate::model::host::Frozen;
+    use crate::model::onednn::{Compute, Net, Weights};
+    let config = QNetworkConfig::new();
+    let (Ok(kernels), Ok(f32_net)) =
+        (Net::with_compute(&config, Compute::Bf16), Net::with_compute(&config, Compute::F32))
+    else {
+        return Ok(());
+    };
+    let device = crate::agent::device("flex")?;
+    let params = Agent::new(config, DqnConfig::default(), &device, 0).online_params();
+    for &batch in &cfg.batches {
+        let Some(sample) = replay.sample(batch, 0.4, rng) else { continue };
+        let states = sample.states;
+        let time = |net: &Net| {
+            let mut pass = || {
+                let w = Weights { params: &params, version: None };
+                let frozen = Frozen { conv_layers: 0, head: false };
+                // A fixed output gradient: the pass's cost does not depend on it.
+                let grad = |_: usize, q: &[f32], g: &mut [f32]| g.copy_from_slice(q);
+                let _ = net.forward_backward(w, &states, batch, frozen, grad);
+            };
+            median_min(time_ms(2, cfg.iters, &mut pass))
+        };
+        let ((f, _), (b, b_min)) = (time(&f32_net), time(&kernels));
+        let fields = [
+            ("batch", batch.to_string()),
+            ("isa", d.isa_name().into()),
+            ("f32_median", format!("{f:.1}")),
+            ("bf16_median", format!("{b:.1}")),
+            ("bf16_min", format!("{b_min:.1}")),
+            ("ratio", format!("{:.2}", b / f)),
+        ];
+        report(&Figure::new("onednn_bf16_kernels_ms", &fields));
+    }
     Ok(())
 }
 
