@@ -195,75 +195,92 @@ impl Results {
             "# Results of the study in {}\n\nEvery figure: the mean over seeds [95% stratified-bootstrap interval, 10,000 resamples] (n = seeds). Scores are greedy evaluations (the runs' `eval_epsilon`) when a stage ended, episodes cut at `eval_max_frames`.\n",
             dir.display()
         );
-        md.push_str(SCRATCH_HEAD);
-        for r in &self.scratch {
-            let _ = writeln!(
-                md,
-                "| {} / {} | {} | {} | {} | {} | {} | {} | {} |",
-                r.arm,
-                r.stage,
-                r.game,
-                r.budget,
-                Estimate::text(r.final_score, 1),
-                r.random.map_or("-".into(), |v| format!("{v:.1}")),
-                Estimate::text(r.human_normalized, 3),
-                Estimate::text(r.train_return_ep100, 1),
-                r.final_score.map_or(0, |e| e.n)
-            );
-        }
-        md.push_str(TRANSFER_HEAD);
-        for r in &self.transfer {
-            let _ = writeln!(
-                md,
-                "| {} / {} | {} | {}: {} | {} | {} | {} | {} | {} | {} | {} | {} | {} ({:.0} s) | {} |",
-                r.arm,
-                r.stage,
-                r.game,
-                r.source,
-                r.init,
-                r.baseline,
-                Estimate::text(r.jumpstart, 1),
-                Estimate::text(r.area_ratio, 2),
-                speedup_text(r),
-                Estimate::text(r.final_transfer, 1),
-                Estimate::text(r.final_scratch, 1),
-                Estimate::text(r.final_gain, 1),
-                Estimate::text(r.train_return_ep100, 1),
-                r.pretraining,
-                r.pretraining_s,
-                r.final_gain.map_or(0, |e| e.n)
-            );
-        }
+        scratch_markdown(&mut md, &self.scratch);
+        transfer_markdown(&mut md, &self.transfer);
         pairs_markdown(&mut md, &self.source_pairs, Differs::Source);
         pairs_markdown(&mut md, &self.loading_pairs, Differs::Loading);
-        md.push_str("\n## Zero-shot\n\n| sweep | game | episodes a seed | zero-shot score | random play | scratch at the study's steps |\n|---|---|---|---|---|---|\n");
-        for r in &self.zero_shot {
-            let scratch = r.scratch.as_ref().map_or("-".into(), |(what, e)| {
-                format!("{} ({what})", Estimate::text(Some(*e), 1))
-            });
-            let _ = writeln!(
-                md,
-                "| {} | {} | {} | {} | {} | {scratch} |",
-                r.arm,
-                r.game,
-                r.episodes,
-                Estimate::text(r.score, 1),
-                r.random.map_or("-".into(), |v| format!("{v:.1}"))
-            );
-        }
-        md.push_str("\n## Cost\n\n| sweep | runs | not read | agent steps a run | wall-clock a run, s |\n|---|---|---|---|---|\n");
-        for r in &self.cost {
-            let _ = writeln!(
-                md,
-                "| {} | {} | {} | {} | {} |",
-                r.arm,
-                r.runs,
-                r.missing,
-                Estimate::text(r.agent_steps, 0),
-                Estimate::text(r.wall_s, 0)
-            );
-        }
+        zero_shot_markdown(&mut md, &self.zero_shot);
+        cost_markdown(&mut md, &self.cost);
         md
+    }
+}
+
+fn scratch_markdown(md: &mut String, rows: &[ScratchRow]) {
+    md.push_str(SCRATCH_HEAD);
+    for r in rows {
+        let _ = writeln!(
+            md,
+            "| {} / {} | {} | {} | {} | {} | {} | {} | {} |",
+            r.arm,
+            r.stage,
+            r.game,
+            r.budget,
+            Estimate::text(r.final_score, 1),
+            r.random.map_or("-".into(), |v| format!("{v:.1}")),
+            Estimate::text(r.human_normalized, 3),
+            Estimate::text(r.train_return_ep100, 1),
+            r.final_score.map_or(0, |e| e.n)
+        );
+    }
+}
+
+fn transfer_markdown(md: &mut String, rows: &[TransferRow]) {
+    md.push_str(TRANSFER_HEAD);
+    for r in rows {
+        let _ = writeln!(
+            md,
+            "| {} / {} | {} | {}: {} | {} | {} | {} | {} | {} | {} | {} | {} | {} ({:.0} s) | {} |",
+            r.arm,
+            r.stage,
+            r.game,
+            r.source,
+            r.init,
+            r.baseline,
+            Estimate::text(r.jumpstart, 1),
+            Estimate::text(r.area_ratio, 2),
+            speedup_text(r),
+            Estimate::text(r.final_transfer, 1),
+            Estimate::text(r.final_scratch, 1),
+            Estimate::text(r.final_gain, 1),
+            Estimate::text(r.train_return_ep100, 1),
+            r.pretraining,
+            r.pretraining_s,
+            r.final_gain.map_or(0, |e| e.n)
+        );
+    }
+}
+
+fn zero_shot_markdown(md: &mut String, rows: &[ZeroShotRow]) {
+    md.push_str("\n## Zero-shot\n\n| sweep | game | episodes a seed | zero-shot score | random play | scratch at the study's steps |\n|---|---|---|---|---|---|\n");
+    for r in rows {
+        let scratch = r
+            .scratch
+            .as_ref()
+            .map_or("-".into(), |(what, e)| format!("{} ({what})", Estimate::text(Some(*e), 1)));
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {} | {scratch} |",
+            r.arm,
+            r.game,
+            r.episodes,
+            Estimate::text(r.score, 1),
+            r.random.map_or("-".into(), |v| format!("{v:.1}"))
+        );
+    }
+}
+
+fn cost_markdown(md: &mut String, rows: &[CostRow]) {
+    md.push_str("\n## Cost\n\n| sweep | runs | not read | agent steps a run | wall-clock a run, s |\n|---|---|---|---|---|\n");
+    for r in rows {
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {} |",
+            r.arm,
+            r.runs,
+            r.missing,
+            Estimate::text(r.agent_steps, 0),
+            Estimate::text(r.wall_s, 0)
+        );
     }
 }
 
