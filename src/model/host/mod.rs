@@ -531,8 +531,7 @@ impl<'a> Net<'a> {
         frozen: Frozen,
         loss_grad: impl Fn(usize, &[f32], &mut [f32]) + Sync,
     ) -> (Vec<f32>, NamedParams) {
-        let (a, h, f) = (self.actions, self.hidden, self.features());
-        let dueling = self.value.is_some();
+        let (a, dueling) = (self.actions, self.value.is_some());
         let obs = Obs::new(obs, self.frame_difference);
         let ranges = shares(batch);
         let parts: Vec<ShareGrads> = ws
@@ -550,57 +549,80 @@ impl<'a> Net<'a> {
             .collect();
 
         let mut grads = NamedParams::new();
+        if !frozen.head {
+            self.head_grads(ws, &parts, batch, &mut grads);
+        }
+        self.encoder_grads(&parts, frozen.conv_layers, &mut grads);
+        (ws.q[..batch * a].to_vec(), grads)
+    }
+
+    /// The head's gradients over the whole batch at once, one well-shaped GEMM a weight, from
+    /// what the shares' backward left in `ws` and their bias sums.
+    fn head_grads(
+        &self,
+        ws: &Workspace,
+        parts: &[ShareGrads],
+        batch: usize,
+        grads: &mut NamedParams,
+    ) {
+        let (a, h, f) = (self.actions, self.hidden, self.features());
+        let dueling = self.value.is_some();
         let mut put = |path: &str, shape: Vec<usize>, data: Vec<f32>| {
             grads.insert(path.to_string(), HostTensor { shape, data });
         };
-        // The head's weight gradients over the whole batch at once: one well-shaped GEMM each.
-        if !frozen.head {
-            let par = gemm::Parallelism::Rayon(rayon::current_num_threads());
-            let mut fc_w = vec![0.0; f * h];
-            // SAFETY: as in `gemm`: x4 is [B, f], dh4 [B, h], fc_w [f, h], all row-major.
-            unsafe {
-                gemm::gemm(
-                    f,
-                    h,
-                    batch,
-                    fc_w.as_mut_ptr(),
-                    1,
-                    h as isize,
-                    false,
-                    ws.x4.as_ptr(),
-                    f as isize,
-                    1,
-                    ws.dh4.as_ptr(),
-                    1,
-                    h as isize,
-                    1.0,
-                    1.0,
-                    false,
-                    false,
-                    false,
-                    par,
-                );
-            }
-            put("head.fc.weight", vec![f, h], fc_w);
-            put("head.fc.bias", vec![h], sum_parts(parts.iter().map(|g| &g.fc_b)));
-            let mut out_w = vec![0.0; h * a];
-            gemm(h, a, batch, &mut out_w, &ws.h4, true, &ws.da, false);
-            put("head.out.weight", vec![h, a], out_w);
-            let mut out_b = vec![0.0; a];
-            col_sums(&ws.da[..batch * a], &mut out_b);
-            put("head.out.bias", vec![a], out_b);
-            if dueling {
-                let mut vw = vec![0.0; h];
-                for (hrow, &v) in ws.h4.chunks_exact(h).zip(&ws.dv[..batch]) {
-                    vw.iter_mut().zip(hrow).for_each(|(g, &x)| *g += x * v);
-                }
-                put("head.value.weight", vec![h, 1], vw);
-                put("head.value.bias", vec![1], vec![ws.dv[..batch].iter().sum()]);
-            }
+        let par = gemm::Parallelism::Rayon(rayon::current_num_threads());
+        let mut fc_w = vec![0.0; f * h];
+        // SAFETY: as in `gemm`: x4 is [B, f], dh4 [B, h], fc_w [f, h], all row-major.
+        unsafe {
+            gemm::gemm(
+                f,
+                h,
+                batch,
+                fc_w.as_mut_ptr(),
+                1,
+                h as isize,
+                false,
+                ws.x4.as_ptr(),
+                f as isize,
+                1,
+                ws.dh4.as_ptr(),
+                1,
+                h as isize,
+                1.0,
+                1.0,
+                false,
+                false,
+                false,
+                par,
+            );
         }
+        put("head.fc.weight", vec![f, h], fc_w);
+        put("head.fc.bias", vec![h], sum_parts(parts.iter().map(|g| &g.fc_b)));
+        let mut out_w = vec![0.0; h * a];
+        gemm(h, a, batch, &mut out_w, &ws.h4, true, &ws.da, false);
+        put("head.out.weight", vec![h, a], out_w);
+        let mut out_b = vec![0.0; a];
+        col_sums(&ws.da[..batch * a], &mut out_b);
+        put("head.out.bias", vec![a], out_b);
+        if dueling {
+            let mut vw = vec![0.0; h];
+            for (hrow, &v) in ws.h4.chunks_exact(h).zip(&ws.dv[..batch]) {
+                vw.iter_mut().zip(hrow).for_each(|(g, &x)| *g += x * v);
+            }
+            put("head.value.weight", vec![h, 1], vw);
+            put("head.value.bias", vec![1], vec![ws.dv[..batch].iter().sum()]);
+        }
+    }
+
+    /// The unfrozen convolutions' gradients: the shares' sums, from the GEMM layout back to
+    /// `[out, in, k, k]`.
+    fn encoder_grads(&self, parts: &[ShareGrads], frozen_layers: usize, grads: &mut NamedParams) {
+        let mut put = |path: &str, shape: Vec<usize>, data: Vec<f32>| {
+            grads.insert(path.to_string(), HostTensor { shape, data });
+        };
         let [c1, c2, c3] = self.c;
         let convs: [(usize, usize, usize); 3] = [(c1, STACK, 8), (c2, c1, 4), (c3, c2, 3)];
-        for (layer, &(o, c, k)) in convs.iter().enumerate().skip(frozen.conv_layers) {
+        for (layer, &(o, c, k)) in convs.iter().enumerate().skip(frozen_layers) {
             let gw = sum_parts(parts.iter().map(|g| &g.w[layer]));
             let mut w = vec![0.0; gw.len()];
             each_conv_weight(o, c, k, |i, oo, cc, ky, kx| {
@@ -617,7 +639,6 @@ impl<'a> Net<'a> {
                 sum_parts(parts.iter().map(|g| &g.b[layer])),
             );
         }
-        (ws.q[..batch * a].to_vec(), grads)
     }
 }
 
