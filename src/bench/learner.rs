@@ -16,6 +16,7 @@ use crate::agent::{Agent, DqnConfig, GameHead, LearnerKind, Precision, Preset, R
 use crate::env::{self, EnvConfig, OBS_BYTES, toy::ToyGame};
 use crate::model::QNetworkConfig;
 use crate::model::onednn::{self, Onednn};
+use crate::model::params::NamedParams;
 
 /// The learners measured at one batch size each.
 type Agents = Vec<(usize, LearnerKind, Agent)>;
@@ -56,7 +57,8 @@ pub(super) fn figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Re
     let timings = time_rounds(cfg, &replay, &head, &obs, &mut agents, &mut actor, &mut rng)?;
     report_updates(&agents, &timings, onednn, report);
     if let Some(d) = onednn.filter(|d| !d.has_bf16()) {
-        bf16_kernels_without_instructions(cfg, d, &replay, &mut rng, report)?;
+        let params = actor.online_params();
+        bf16_kernels_without_instructions(cfg, d, &params, &replay, &mut rng, report);
     }
     for &batch in &cfg.batches {
         let times = time_ms(0, cfg.iters, || {
@@ -80,30 +82,30 @@ pub(super) fn figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Re
 /// `onednn_bf16_kernels_ms`: on a CPU without bfloat16 instructions where oneDNN still has
 /// bfloat16 kernels (AVX-512 ones: they emulate the instructions), the Nature network's
 /// forward and backward on them against float32's, the weights reordered at each call as in
-/// an update: why `precision = "bf16"` trains in float32 there. Nothing where it has none.
+/// an update (`params`, the Nature network's): why `precision = "bf16"` trains in float32
+/// there. Nothing where it has none.
 fn bf16_kernels_without_instructions(
     cfg: &BenchConfig,
     d: &Onednn,
+    params: &NamedParams,
     replay: &Replay,
     rng: &mut Pcg64,
     report: &mut impl FnMut(&Figure),
-) -> Result<()> {
+) {
     use crate::model::host::Frozen;
     use crate::model::onednn::{Compute, Net, Weights};
     let config = QNetworkConfig::new();
     let (Ok(kernels), Ok(f32_net)) =
         (Net::with_compute(&config, Compute::Bf16), Net::with_compute(&config, Compute::F32))
     else {
-        return Ok(());
+        return;
     };
-    let device = crate::agent::device("flex")?;
-    let params = Agent::new(config, DqnConfig::default(), &device, 0).online_params();
     for &batch in &cfg.batches {
         let Some(sample) = replay.sample(batch, 0.4, rng) else { continue };
         let states = sample.states;
         let time = |net: &Net| {
             let mut pass = || {
-                let w = Weights { params: &params, version: None };
+                let w = Weights { params, version: None };
                 let frozen = Frozen { conv_layers: 0, head: false };
                 // A fixed output gradient: the pass's cost does not depend on it.
                 let grad = |_: usize, q: &[f32], g: &mut [f32]| g.copy_from_slice(q);
@@ -122,7 +124,6 @@ fn bf16_kernels_without_instructions(
         ];
         report(&Figure::new("onednn_bf16_kernels_ms", &fields));
     }
-    Ok(())
 }
 
 /// A replay of real toy frames (16 environments, 1,000 random steps) to sample batches from,
