@@ -549,27 +549,21 @@ impl<'a> Net<'a> {
             .collect();
 
         let mut grads = NamedParams::new();
+        let mut put = |path: &str, shape: Vec<usize>, data: Vec<f32>| {
+            grads.insert(path.to_string(), HostTensor { shape, data });
+        };
         if !frozen.head {
-            self.head_grads(ws, &parts, batch, &mut grads);
+            self.head_grads(ws, &parts, batch, &mut put);
         }
-        self.encoder_grads(&parts, frozen.conv_layers, &mut grads);
+        self.encoder_grads(&parts, frozen.conv_layers, &mut put);
         (ws.q[..batch * a].to_vec(), grads)
     }
 
     /// The head's gradients over the whole batch at once, one well-shaped GEMM a weight, from
-    /// what the shares' backward left in `ws` and their bias sums.
-    fn head_grads(
-        &self,
-        ws: &Workspace,
-        parts: &[ShareGrads],
-        batch: usize,
-        grads: &mut NamedParams,
-    ) {
+    /// what the shares' backward left in `ws` and their bias sums, each given to `put`.
+    fn head_grads(&self, ws: &Workspace, parts: &[ShareGrads], batch: usize, put: &mut Put) {
         let (a, h, f) = (self.actions, self.hidden, self.features());
         let dueling = self.value.is_some();
-        let mut put = |path: &str, shape: Vec<usize>, data: Vec<f32>| {
-            grads.insert(path.to_string(), HostTensor { shape, data });
-        };
         let par = gemm::Parallelism::Rayon(rayon::current_num_threads());
         let mut fc_w = vec![0.0; f * h];
         // SAFETY: as in `gemm`: x4 is [B, f], dh4 [B, h], fc_w [f, h], all row-major.
@@ -615,11 +609,8 @@ impl<'a> Net<'a> {
     }
 
     /// The unfrozen convolutions' gradients: the shares' sums, from the GEMM layout back to
-    /// `[out, in, k, k]`.
-    fn encoder_grads(&self, parts: &[ShareGrads], frozen_layers: usize, grads: &mut NamedParams) {
-        let mut put = |path: &str, shape: Vec<usize>, data: Vec<f32>| {
-            grads.insert(path.to_string(), HostTensor { shape, data });
-        };
+    /// `[out, in, k, k]`, each given to `put`.
+    fn encoder_grads(&self, parts: &[ShareGrads], frozen_layers: usize, put: &mut Put) {
         let [c1, c2, c3] = self.c;
         let convs: [(usize, usize, usize); 3] = [(c1, STACK, 8), (c2, c1, 4), (c3, c2, 3)];
         for (layer, &(o, c, k)) in convs.iter().enumerate().skip(frozen_layers) {
@@ -641,6 +632,9 @@ impl<'a> Net<'a> {
         }
     }
 }
+
+/// Where a weight gradient goes: its parameter path, shape and values.
+type Put<'p> = dyn FnMut(&str, Vec<usize>, Vec<f32>) + 'p;
 
 /// Backward through a convolution done as gather + GEMM: `dy` (`[n * out^2, cout]`) times its
 /// GEMM weight `w` (`[k*k*ch, cout]`) gives patch gradients, a chunk of samples at a time,
