@@ -175,6 +175,21 @@ impl LearnerKind {
         }
     }
 
+    /// Why `dqn.learner = "auto"` trains on the host learner rather than oneDNN, where it
+    /// does ([`LearnerKind::from_config`]'s float32 rule): the plan prints it.
+    pub fn why_auto_keeps_host(
+        net: &QNetworkConfig,
+        dqn: &DqnConfig,
+        device: &Device,
+    ) -> Option<&'static str> {
+        let host =
+            dqn.learner == LearnerChoice::Auto && Self::from_config(net, dqn, device) == Self::Host;
+        host.then_some(
+            "the host learner, as oneDNN's float32 update was no faster on any CPU measured \
+             (docs/performance.md); agent.learner = \"onednn\" asks for oneDNN",
+        )
+    }
+
     /// What an agent made now with this kind for `net` would train on, told without making
     /// one: oneDNN's fallbacks as the agent takes them (float32 where bfloat16 has no kernels
     /// and is not emulated; the host learner, or Burn's autodiff, where oneDNN cannot load),

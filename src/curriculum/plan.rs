@@ -328,15 +328,19 @@ impl Plan {
         use std::fmt::Write;
         let mut s = String::new();
         // The learners the stages train on (after oneDNN's fallbacks, where it is installed),
-        // one name where they agree.
-        let mut learners: Vec<&str> = match crate::agent::device(&self.device) {
+        // one name where they agree, and why `auto` kept the host learner where it did.
+        let (mut learners, why_host): (Vec<&str>, _) = match crate::agent::device(&self.device) {
             Ok(d) => {
                 let kind = |st: &StagePlan| {
                     LearnerKind::from_config(&self.network, &st.dqn, &d).as_it_runs(&self.network)
                 };
-                self.stages.iter().map(|st| kind(st).name()).collect()
+                let why = self
+                    .stages
+                    .iter()
+                    .find_map(|st| LearnerKind::why_auto_keeps_host(&self.network, &st.dqn, &d));
+                (self.stages.iter().map(|st| kind(st).name()).collect(), why)
             }
-            Err(_) => vec!["-"],
+            Err(_) => (vec!["-"], None),
         };
         learners.dedup();
         let learner = learners.join("/");
@@ -366,24 +370,10 @@ impl Plan {
                 e.epsilon
             );
         }
-        if self.auto_keeps_host() {
-            s.push_str(
-                "  learner auto: the host learner, as oneDNN's float32 update was no faster \
-                 on any CPU measured (docs/performance.md); agent.learner = \"onednn\" \
-                 asks for oneDNN\n",
-            );
+        if let Some(why) = why_host {
+            let _ = writeln!(s, "  learner auto: {why}");
         }
         s
-    }
-
-    /// Whether a stage leaves the learner to `auto` and `auto` picks the host learner there
-    /// over oneDNN, which the summary says why.
-    fn auto_keeps_host(&self) -> bool {
-        let Ok(device) = crate::agent::device(&self.device) else { return false };
-        self.stages.iter().any(|st| {
-            st.dqn.learner == crate::agent::LearnerChoice::Auto
-                && LearnerKind::from_config(&self.network, &st.dqn, &device) == LearnerKind::Host
-        })
     }
 
     /// Where stage `i` starts from: `scratch`, `stage `NAME``, a checkpoint's path or an
