@@ -154,7 +154,8 @@ fn bfloat16_gradients_are_the_host_learners_within_bfloat16_rounding() {
 /// is to float32, where an operand left unrounded puts it beyond bfloat16's own error (the
 /// weights unrounded: 1.3 times it on the Q-values). Measured on an AVX-512 CPU without
 /// bfloat16 instructions (oneDNN's kernels emulate them there): 0.5-6% of bfloat16's own
-/// error on the Nature network, up to 18% on IMPALA's. Where oneDNN has no bfloat16 kernel (a
+/// error on the Nature network, up to 18% on IMPALA's; on AVX512-BF16's instructions 0.02%
+/// on the Nature network and up to 12% on IMPALA's. Where oneDNN has no bfloat16 kernel (a
 /// CPU with neither AVX-512 nor AVX2-VNNI-2) there is nothing to hold the emulation to.
 #[test]
 fn emulated_bfloat16_gives_the_numbers_of_onednns_bfloat16_kernels() {
