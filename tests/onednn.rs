@@ -155,8 +155,10 @@ fn bfloat16_gradients_are_the_host_learners_within_bfloat16_rounding() {
 /// weights unrounded: 1.3 times it on the Q-values). Measured on an AVX-512 CPU without
 /// bfloat16 instructions (oneDNN's kernels emulate them there): 0.5-6% of bfloat16's own
 /// error on the Nature network, up to 18% on IMPALA's; on AVX512-BF16's instructions 0.02%
-/// on the Nature network and up to 12% on IMPALA's. Where oneDNN has no bfloat16 kernel (a
-/// CPU with neither AVX-512 nor AVX2-VNNI-2) there is nothing to hold the emulation to.
+/// on the Nature network and up to 12% on IMPALA's (float32's order of additions, amplified
+/// by the roundings of its fifteen layer inputs: docs/performance.md). Where oneDNN has no
+/// bfloat16 kernel (a CPU with neither AVX-512 nor AVX2-VNNI-2) there is nothing to hold the
+/// emulation to.
 #[test]
 fn emulated_bfloat16_gives_the_numbers_of_onednns_bfloat16_kernels() {
     use uga::model::host::Frozen;
