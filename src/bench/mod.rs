@@ -5,8 +5,10 @@
 //!
 //! The parts, a file each: [`learner`] (updates and acting, with PyTorch's beside), [`costs`]
 //! (what rehearsal, EWC and the IMPALA encoder add to an update), [`throughput`] (toy and Atari
-//! environments, the whole training loop) and [`torch`] (the PyTorch reference scripts).
+//! environments, the whole training loop) and [`torch`] (the PyTorch reference scripts);
+//! before them [`cores`], how many cores' work the machine's threads do at the moment.
 
+mod cores;
 mod costs;
 mod learner;
 mod throughput;
@@ -199,6 +201,8 @@ impl std::str::FromStr for Part {
 /// Runs the benchmarks `cfg` asks for, calling `report` with each figure as it is measured.
 pub fn run(cfg: &BenchConfig, mut report: impl FnMut(&Figure)) -> Result<()> {
     let wants = |p: Part| cfg.only.is_empty() || cfg.only.contains(&p);
+    // First, so that every run says which state of a shared machine its timings are from.
+    report(&cores::figure(cfg.threads, 5, cores::WORK));
     if wants(Part::Learner) {
         learner::figures(cfg, &mut report)?;
     }
