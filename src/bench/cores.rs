@@ -1,6 +1,6 @@
 //! `cores`: how many cores' work the machine's threads do at the moment. A shared VM's second
 //! core can be all but gone for minutes (docs/performance.md measured a learner's two threads
-//! doing one core's work for a quarter of an hour, then two); this figure, taken at the start
+//! doing one core's work for at least a quarter of an hour, then two); this figure, taken at the start
 //! of every `uga bench`, says which state a run's timings come from.
 
 use std::hint::black_box;
@@ -12,8 +12,8 @@ use super::{Figure, median_min};
 /// core of the machines here, short enough to repeat, long enough to span scheduler slices.
 pub(super) const WORK: u64 = 40_000_000;
 
-/// A compute-bound loop on registers only (eight independent chains, so it runs at the core's
-/// floating-point rate and touches no memory): what each thread does.
+/// A compute-bound loop (eight independent chains on a few stack slots, so it runs at the
+/// core's floating-point rate and reads no shared memory): what each thread does.
 fn spin(work: u64) -> f32 {
     let mut acc = [1.0f32, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7];
     for _ in 0..work / 8 {
