@@ -1,7 +1,7 @@
 //! `cores`: how many cores' work the machine's threads do at the moment. A shared VM's second
 //! core can be all but gone for minutes (docs/performance.md measured a learner's two threads
-//! doing one core's work for at least a quarter of an hour, then two); this figure, taken at the start
-//! of every `uga bench`, says which state a run's timings come from.
+//! doing one core's work for at least a quarter of an hour, then two); this figure, taken at
+//! the start of every `uga bench`, says which state a run's timings come from.
 
 use std::hint::black_box;
 use std::time::Instant;
