@@ -4,9 +4,8 @@
 //! the start of every `uga bench`, says which state a run's timings come from.
 
 use std::hint::black_box;
-use std::time::Instant;
 
-use super::{Figure, median_min};
+use super::{Figure, median_min, time_ms};
 
 /// Multiply-adds a thread does in one measurement of `uga bench`: tens of milliseconds on one
 /// core of the machines here, short enough to repeat, long enough to span scheduler slices.
@@ -24,15 +23,13 @@ fn spin(work: u64) -> f32 {
     acc.iter().sum()
 }
 
-/// Milliseconds for `threads` threads to each do `work` at once.
-fn together(threads: usize, work: u64) -> f64 {
-    let t = Instant::now();
+/// `threads` threads each doing `work` at once, until the last is done.
+fn together(threads: usize, work: u64) {
     std::thread::scope(|s| {
         for _ in 0..threads {
             s.spawn(move || black_box(spin(work)));
         }
     });
-    t.elapsed().as_secs_f64() * 1e3
 }
 
 /// The figure: one thread's time for `work` multiply-adds, `threads` threads' time for as
@@ -42,8 +39,8 @@ pub(super) fn figure(threads: usize, repeats: usize, work: u64) -> Figure {
     let threads = threads.max(1);
     let (mut one, mut all) = (Vec::new(), Vec::new());
     for _ in 0..repeats.max(1) {
-        one.push(together(1, work));
-        all.push(together(threads, work));
+        one.extend(time_ms(0, 1, || together(1, work)));
+        all.extend(time_ms(0, 1, || together(threads, work)));
     }
     let ((one, _), (all, _)) = (median_min(one), median_min(all));
     Figure::new(
