@@ -10,7 +10,7 @@
 #             CPU's kernels and in float32, the same oneDNN learner, seeds and steps; into
 #             OUT/quality/{f32,bf16}, then `uga results OUT/quality` (OUT/quality/results)
 # About 2.5 hours on 2 cores with the default seeds, the seven docs/performance.md compares
-# (each run about 20 minutes, two at a time; on the AMD EPYC with AVX512-BF16 7-8 minutes,
+# (each run about 20 minutes, two at a time; on the AMD EPYC with AVX512-BF16 7-9 minutes,
 # an hour for both sweeps).
 # Running it again continues the sweeps where they stopped.
 #
