@@ -216,6 +216,60 @@ fn emulated_bfloat16_gives_the_numbers_of_onednns_bfloat16_kernels() {
     }
 }
 
+/// The Nature network's conv1 rearranged space-to-depth (a 2x2 convolution on 64 channels)
+/// computes what conv1 computes: in float32 the same Q-values and gradients within float
+/// rounding (every gradient, conv1's back in its own layout), in bfloat16 (the kernels, or
+/// emulated where there are none) far nearer the direct form than either is to float32.
+#[test]
+fn the_rearranged_conv1_computes_what_conv1_does() {
+    use uga::model::host::Frozen;
+    use uga::model::onednn::{Compute, Conv1, Net, Onednn, Weights, next_version};
+    let Ok(d) = Onednn::get() else { return eprintln!("skipped: oneDNN does not load here") };
+    let device = uga::agent::device("flex").unwrap();
+    let dqn = DqnConfig { batch_size: 32, ..DqnConfig::preset(Preset::Nature) };
+    let (b, _) = batch(dqn.batch_size);
+    let config = QNetworkConfig::new();
+    let agent = Agent::with_learner(config.clone(), dqn.clone(), &device, 3, LearnerKind::Host);
+    let params = agent.online_params();
+    let run = |compute: Compute, conv1: Conv1| {
+        let net = Net::with_conv1(&config, compute, conv1).unwrap();
+        let w = Weights { params: &params, version: Some(next_version()) };
+        let frozen = Frozen { conv_layers: 0, head: false };
+        let (q, grads) = net
+            .forward_backward(w, &b.states, dqn.batch_size, frozen, |_, q, g| {
+                for (a, (g, q)) in g.iter_mut().zip(q).enumerate() {
+                    *g = q - 0.1 * a as f32;
+                }
+            })
+            .unwrap();
+        let grads: BTreeMap<String, Vec<f32>> =
+            grads.into_iter().map(|(k, t)| (k, t.data)).collect();
+        (q, grads)
+    };
+    let (q, g) = run(Compute::F32, Conv1::Direct);
+    let (qr, gr) = run(Compute::F32, Conv1::Rearranged);
+    assert_close(&qr, &q, 1e-5, "float32, conv1 rearranged");
+    assert_eq!(gr["encoder.conv1.weight"].len(), 32 * 4 * 8 * 8);
+    for (k, e) in compare(&gr, &g) {
+        assert!(e < 1e-5, "float32: `{k}` rearranged {e} from direct");
+    }
+    let bf16 = if d.has_bf16() { Compute::Bf16 } else { Compute::Bf16Emulated };
+    let (qb, gb) = run(bf16, Conv1::Direct);
+    let (qbr, gbr) = run(bf16, Conv1::Rearranged);
+    let scale = q.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    let gap = |a: &[f32], b: &[f32]| a.iter().zip(b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+    let (apart, rounding) = (gap(&qbr, &qb) / scale, gap(&qb, &q) / scale);
+    assert!(apart < 0.4 * rounding, "{bf16:?}: Q rearranged {apart} apart, bf16 itself {rounding}");
+    let rounding: BTreeMap<_, _> = compare(&gb, &g).into_iter().collect();
+    for (k, e) in compare(&gbr, &gb) {
+        assert!(
+            e < 0.4 * rounding[&k],
+            "{bf16:?}: `{k}` rearranged {e} apart, bf16 {}",
+            rounding[&k]
+        );
+    }
+}
+
 /// `q` equals `reference` within `tol` of the reference's largest magnitude.
 fn assert_close(q: &[f32], reference: &[f32], tol: f32, what: &str) {
     let scale = reference.iter().fold(0.0f32, |m, v| m.max(v.abs()));

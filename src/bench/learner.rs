@@ -60,6 +60,9 @@ pub(super) fn figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Re
         let params = actor.online_params();
         bf16_kernels_without_instructions(cfg, d, &params, &replay, &mut rng, report);
     }
+    if let Some(d) = onednn {
+        super::conv1::figures(cfg, d, &actor.online_params(), &replay, &mut rng, report);
+    }
     for &batch in &cfg.batches {
         let times = time_ms(0, cfg.iters, || {
             replay.sample(batch, 0.4, &mut rng);

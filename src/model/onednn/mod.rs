@@ -21,10 +21,12 @@ mod library;
 pub mod nature;
 mod pooling;
 mod primitives;
+mod space_to_depth;
 
 pub use library::{
     ONEDNN_WHEEL, Onednn, bf16_emulated, bf16_env, emulate_bf16, install_dir, installed,
 };
+pub use nature::Conv1;
 pub use primitives::{Clock, Compute, Weights, clock, next_version, reference_kernels};
 
 pub use super::Precision;
@@ -58,6 +60,16 @@ impl Net {
         config: &crate::model::QNetworkConfig,
         compute: Compute,
     ) -> Result<Self, String> {
+        Self::with_conv1(config, compute, Conv1::Direct)
+    }
+
+    /// The same with the Nature encoder's conv1 computed as `conv1` says (IMPALA's first
+    /// convolution, 3x3 at stride 1, is computed as itself).
+    pub fn with_conv1(
+        config: &crate::model::QNetworkConfig,
+        compute: Compute,
+        conv1: Conv1,
+    ) -> Result<Self, String> {
         if impala::supports(config) {
             return Ok(Net::Impala(impala::Net::new(config, compute)?));
         }
@@ -68,7 +80,7 @@ impl Net {
                 if config.frame_difference { " on frame differences" } else { "" }
             ));
         }
-        Ok(Net::Nature(nature::Net::new(config, compute)?))
+        Ok(Net::Nature(nature::Net::new(config, compute, conv1)?))
     }
 
     pub fn precision(&self) -> Precision {

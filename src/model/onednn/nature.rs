@@ -1,7 +1,8 @@
 //! The Nature CNN on oneDNN: its three convolutions forward, backward-data and
 //! backward-weights as oneDNN primitives (float32, or bfloat16 inputs with float32
-//! accumulation and outputs), activations channels-last (`nhwc`) in float32 between them; the
-//! head's hidden layer as a oneDNN inner product; each of the four with its ReLU as a oneDNN
+//! accumulation and outputs), activations channels-last (`nhwc`) in float32 between them (the
+//! first convolution, asked for [`Conv1::Rearranged`], as the 2x2 one it equals on the frames
+//! rearranged space-to-depth); the head's hidden layer as a oneDNN inner product; each of the four with its ReLU as a oneDNN
 //! post-op; the small output layer on the host. Weights come
 //! in and gradients go out in the parameters' own layout and names ([`NamedParams`]), so the
 //! optimizer, checkpoints and transfer are the host learner's; tests/onednn.rs holds both
@@ -13,9 +14,10 @@ use std::sync::{Arc, Mutex};
 use super::head::{Head, flatten};
 use super::library::Onednn;
 use super::primitives::{
-    Compute, Geometry, Input, Layer, Output, Weights, frames_nhwc, frames_nhwc_bf16, input,
-    par_bf16_into, per_batch, relu_mask,
+    Compute, Geometry, Input, Layer, Output, Weight, Weights, bf16, frames_nhwc, frames_nhwc_bf16,
+    input, par_bf16_into, per_batch, relu_mask,
 };
+use super::space_to_depth::{self, KERNEL, STRIDE};
 use crate::env::{FRAME_SIDE, STACK};
 use crate::model::Precision;
 use crate::model::QNetworkConfig;
@@ -24,14 +26,14 @@ use crate::model::params::{HostTensor, NamedParams};
 
 fn geometries(c: [usize; 3]) -> [Geometry; 3] {
     let g = |cin, cout, k, stride, side_in| Geometry::new(cin, cout, k, stride, 0, side_in);
-    let g1 = g(STACK, c[0], 8, 4, FRAME_SIDE);
+    let g1 = g(STACK, c[0], KERNEL, STRIDE, FRAME_SIDE);
     let g2 = g(c[0], c[1], 4, 2, g1.side_out);
     let g3 = g(c[1], c[2], 3, 1, g2.side_out);
     [g1, g2, g3]
 }
 
-/// The three convolutions (with their geometry) and the head's hidden layer for one batch
-/// size.
+/// The three convolutions (with their geometry; conv1's the parameters', its primitives the
+/// rearranged convolution's) and the head's hidden layer for one batch size.
 struct Layers([(Geometry, Layer); 3], Layer);
 
 // SAFETY: oneDNN primitives and descriptors are immutable once created and may be used from
@@ -47,6 +49,21 @@ pub struct Net {
     layers: Mutex<HashMap<usize, Arc<Layers>>>,
     /// Spare activation buffers by batch size.
     pool: Mutex<HashMap<usize, Vec<Activations>>>,
+    conv1: Conv1,
+}
+
+/// How the Nature network computes conv1 (8x8, stride 4, 4 input channels).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Conv1 {
+    /// As itself, on the frames channels-last.
+    #[default]
+    Direct,
+    /// As the 2x2 convolution it equals on 64 input channels, the frames rearranged
+    /// space-to-depth ([`super::space_to_depth`]). The same products; on the AVX512-BF16 EPYC
+    /// its weight gradient ran faster in bfloat16 and its forward slower in float32, an update
+    /// no faster overall (docs/performance.md); `uga bench` times both on every CPU
+    /// (`conv1_rearranged_ms`), for the CPUs where 4 input channels cost most (AMX).
+    Rearranged,
 }
 
 /// Whether [`Net`] computes `config`'s network: the Nature encoder on raw stacked frames.
@@ -123,7 +140,7 @@ impl Activations {
 impl Net {
     /// Builds (and tries) the primitives for `config` computing in `compute`; the error says
     /// what oneDNN could not do (e.g. bfloat16 on a CPU it has no kernel for).
-    pub fn new(config: &QNetworkConfig, compute: Compute) -> Result<Self, String> {
+    pub fn new(config: &QNetworkConfig, compute: Compute, conv1: Conv1) -> Result<Self, String> {
         Onednn::get()?;
         let c = config.channels;
         let [.., g3] = geometries(c);
@@ -134,6 +151,7 @@ impl Net {
             compute,
             layers: Mutex::new(HashMap::new()),
             pool: Mutex::new(HashMap::new()),
+            conv1,
         };
         net.layers(1)?;
         Ok(net)
@@ -142,9 +160,10 @@ impl Net {
     fn layers(&self, n: usize) -> Result<Arc<Layers>, String> {
         per_batch(&self.layers, n, || {
             let [g1, g2, g3] = geometries(self.c);
-            let conv = |g| Ok::<_, String>((g, Layer::conv(g, n, self.compute, Output::Relu)?));
+            let conv =
+                |g, on| Ok::<_, String>((g, Layer::conv(on, n, self.compute, Output::Relu)?));
             Ok(Layers(
-                [conv(g1)?, conv(g2)?, conv(g3)?],
+                [conv(g1, self.conv1_geometry(g1))?, conv(g2, g2)?, conv(g3, g3)?],
                 Layer::inner_product(
                     n,
                     (self.features(), self.head.hidden),
@@ -167,6 +186,21 @@ impl Net {
         self.head.features
     }
 
+    fn rearranged(&self) -> bool {
+        self.conv1 == Conv1::Rearranged
+    }
+
+    /// conv1's geometry `g1` as its primitives compute it.
+    fn conv1_geometry(&self, g1: Geometry) -> Geometry {
+        if self.rearranged() { space_to_depth::geometry(g1) } else { g1 }
+    }
+
+    /// Convolution `l`'s weights as its primitives read them (conv1's rearranged with it).
+    fn conv_weight<'a>(&self, p: Weights<'a>, l: usize) -> Weight<'a> {
+        let w = p.weight(CONV_PATHS[l].0);
+        if l == 0 && self.rearranged() { w.arranged(space_to_depth::weights) } else { w }
+    }
+
     fn take(&self, n: usize) -> Activations {
         let mut pool = self.pool.lock().unwrap_or_else(|e| e.into_inner());
         pool.get_mut(&n).and_then(Vec::pop).unwrap_or_else(|| Activations::new(self, n))
@@ -181,11 +215,17 @@ impl Net {
         let layers = self.layers(n)?;
         let mut acts = self.take(n);
         match self.precision() {
+            Precision::F32 if self.rearranged() => {
+                space_to_depth::frames_as(obs, &mut acts.x0, |v| v)
+            }
+            Precision::Bf16 if self.rearranged() => {
+                space_to_depth::frames_as(obs, &mut acts.bf[0], bf16)
+            }
             Precision::F32 => frames_nhwc(obs, &mut acts.x0),
             Precision::Bf16 => frames_nhwc_bf16(obs, &mut acts.bf[0]),
         }
         for (l, (_, conv)) in layers.0.iter().enumerate() {
-            let (w, bias) = (p.weight(CONV_PATHS[l].0), p.get(CONV_PATHS[l].1));
+            let (w, bias) = (self.conv_weight(p, l), p.get(CONV_PATHS[l].1));
             let mut y = std::mem::take(&mut acts.h[l]);
             // The frames' bfloat16 copy is made above; the layers' below, from their outputs.
             conv.forward(&acts.input(l, self.precision(), l > 0), w, bias, &mut y)?;
@@ -240,7 +280,10 @@ impl Net {
                 let (g, conv) = &layers.0[l];
                 let dy_in = input(&dy, self.precision());
                 let x = acts.input(l, self.precision(), false);
-                let (w, b) = conv.backward_weights(&x, &dy_in)?;
+                let (mut w, b) = conv.backward_weights(&x, &dy_in)?;
+                if l == 0 && self.rearranged() {
+                    w = space_to_depth::weight_gradient(&w);
+                }
                 let mut put = |path: &str, shape: Vec<usize>, data: Vec<f32>| {
                     grads.insert(path.to_string(), HostTensor { shape, data });
                 };
@@ -248,7 +291,7 @@ impl Net {
                 put(CONV_PATHS[l].1, vec![g.cout], b);
                 if l > frozen.conv_layers {
                     let mut dx = vec![0.0f32; acts.h[l - 1].len()];
-                    conv.backward_data(&dy_in, p.weight(CONV_PATHS[l].0), &mut dx)?;
+                    conv.backward_data(&dy_in, self.conv_weight(p, l), &mut dx)?;
                     dy = dx;
                 }
             }

@@ -129,6 +129,17 @@ pub struct Weight<'a> {
     path: &'a str,
     data: &'a [f32],
     version: Option<u64>,
+    /// What the layer's weights are of the parameter's (none: the parameter itself), applied
+    /// when it reorders them.
+    arrange: Option<fn(&[f32]) -> Vec<f32>>,
+}
+
+impl Weight<'_> {
+    /// The layer's weights are `arrange` of the parameter's, made when the layer reorders them
+    /// (once per version): the rearranged conv1 of [`crate::model::onednn::nature`].
+    pub fn arranged(self, arrange: fn(&[f32]) -> Vec<f32>) -> Self {
+        Weight { arrange: Some(arrange), ..self }
+    }
 }
 
 impl<'a> Weights<'a> {
@@ -143,7 +154,7 @@ impl<'a> Weights<'a> {
     where
         'a: 'b,
     {
-        Weight { path, data: self.get(path), version: self.version }
+        Weight { path, data: self.get(path), version: self.version, arrange: None }
     }
 }
 
@@ -403,8 +414,9 @@ impl Layer {
             Reader::Forward => (&self.to_fwd_w, &self.fwd_w),
             Reader::BackwardData => (&self.to_bwd_data_w, &self.bwd_data_w),
         };
-        let src = w.data.as_ptr() as *mut c_void;
         let reorder = |out: &mut Buf| {
+            let arranged = w.arrange.map(|arrange| arrange(w.data));
+            let src = arranged.as_deref().unwrap_or(w.data).as_ptr() as *mut c_void;
             exec(to, &[(ffi::ARG_SRC, &self.user_w, src), (ffi::ARG_DST, layout, out.ptr())])?;
             if self.compute == Compute::Bf16Emulated {
                 // The whole buffer: a blocked layout interleaves its padding (zeros).

@@ -10,9 +10,9 @@ mod passes;
 mod precision;
 
 pub use buffers::{Buf, Spare, per_batch};
-pub use layer::{Geometry, Layer, Output, Weights, next_version};
+pub use layer::{Geometry, Layer, Output, Weight, Weights, next_version};
 pub use objects::{
     Clock, Md, Pd, Prim, api, clock, dnnl, exec, md, prim, query, reference_kernels, size_of,
 };
 pub use passes::{add, frames_nhwc, relu_into, relu_mask, shares};
-pub use precision::{Compute, Input, frames_nhwc_bf16, input, par_bf16_into};
+pub use precision::{Compute, Input, bf16, frames_nhwc_bf16, input, par_bf16_into};

@@ -50,7 +50,7 @@ impl Compute {
 
 /// bfloat16 of `x`, rounded to nearest even (branch-free so that it vectorizes; activations
 /// and gradients are finite, the learner stops on a non-finite loss).
-fn bf16(x: f32) -> u16 {
+pub fn bf16(x: f32) -> u16 {
     let b = x.to_bits();
     (b.wrapping_add(0x7fff + ((b >> 16) & 1)) >> 16) as u16
 }

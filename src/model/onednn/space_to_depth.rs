@@ -1,0 +1,152 @@
+//! The Nature CNN's first convolution (8x8, stride 4, on 84x84 frames of 4 channels) as the
+//! 2x2 stride-1 convolution it equals on the frames rearranged space-to-depth: each 4x4 block
+//! of pixels one position of 64 channels (21x21x64). The products are the same; oneDNN's
+//! kernels run them at a fraction of their rate on 4 input channels (the weight gradient in
+//! bfloat16 no faster than in float32) and at their usual rate on 64. The frames go straight
+//! into the rearranged layout as they become floats; the weights are rearranged when a layer
+//! reorders them (once per version, [`super::primitives::Weights`]) and the weight gradient
+//! back, 8,192 floats each on the host.
+
+use super::primitives::{Geometry, shares};
+use crate::env::{FRAME_SIDE, STACK};
+
+/// conv1's kernel side and stride.
+pub const KERNEL: usize = 8;
+pub const STRIDE: usize = 4;
+
+/// The rearranged convolution's geometry for conv1's `g` (kernel [`KERNEL`], stride
+/// [`STRIDE`], no padding, on [`FRAME_SIDE`] frames): the same output.
+pub fn geometry(g: Geometry) -> Geometry {
+    assert!(g.k == KERNEL && g.stride == STRIDE && g.pad == 0 && g.side_in == FRAME_SIDE);
+    let s =
+        Geometry::new(g.cin * STRIDE * STRIDE, g.cout, KERNEL / STRIDE, 1, 0, g.side_in / STRIDE);
+    debug_assert_eq!(s.side_out, g.side_out);
+    s
+}
+
+/// Stacked u8 frames `[n, 4, 84, 84]` as the rearranged convolution's input, each float
+/// `as_t` of the pixel in [0, 1]: `[n, 21, 21, 64]` channels-last, channel `(c, dy, dx)` of
+/// position `(y, x)` the pixel `(4 y + dy, 4 x + dx)` of frame `c`.
+pub fn frames_as<T: Copy + Default + Send>(
+    obs: &[u8],
+    out: &mut [T],
+    as_t: impl Fn(f32) -> T + Sync,
+) {
+    let (px, side) = (FRAME_SIDE * FRAME_SIDE, FRAME_SIDE / STRIDE);
+    let block = STACK * STRIDE * STRIDE;
+    shares(out, px * STACK, |at, out| {
+        let obs = &obs[at..at + out.len()];
+        let mut row = [T::default(); FRAME_SIDE];
+        for (xs, o) in out.chunks_exact_mut(px * STACK).zip(obs.chunks_exact(px * STACK)) {
+            // A row of a frame at a time, converted whole (it vectorizes), then its blocks of
+            // 4 pixels to their positions' channels.
+            for (y, band) in xs.chunks_exact_mut(side * block).enumerate() {
+                for c in 0..STACK {
+                    for dy in 0..STRIDE {
+                        let at = c * px + (y * STRIDE + dy) * FRAME_SIDE;
+                        for (r, &v) in row.iter_mut().zip(&o[at..at + FRAME_SIDE]) {
+                            *r = as_t(f32::from(v) * (1.0 / 255.0));
+                        }
+                        let channel = (c * STRIDE + dy) * STRIDE;
+                        for (pixels, position) in
+                            row.chunks_exact(STRIDE).zip(band.chunks_exact_mut(block))
+                        {
+                            position[channel..channel + STRIDE].copy_from_slice(pixels);
+                        }
+                    }
+                }
+            }
+        }
+    });
+}
+
+/// Each conv1 weight's index in the parameters' `[o, c, ky, kx]` paired with its index in the
+/// rearranged convolution's `[o, (c, dy, dx), by, bx]` (`ky = 4 by + dy`, `kx = 4 bx + dx`),
+/// for weights of `len` floats.
+fn indices(len: usize) -> impl Iterator<Item = (usize, usize)> {
+    let (k, s, k2) = (KERNEL, STRIDE, KERNEL / STRIDE);
+    (0..len).map(move |at| {
+        let (o_c, ky, kx) = (at / (k * k), at / k % k, at % k);
+        let channel = (o_c * s + ky % s) * s + kx % s;
+        (at, (channel * k2 + ky / s) * k2 + kx / s)
+    })
+}
+
+/// conv1's weights `[o, 4, 8, 8]` as the rearranged convolution's `[o, 64, 2, 2]`.
+pub fn weights(w: &[f32]) -> Vec<f32> {
+    let mut out = vec![0.0; w.len()];
+    indices(w.len()).for_each(|(at, to)| out[to] = w[at]);
+    out
+}
+
+/// The rearranged convolution's weight gradient `[o, 64, 2, 2]` as conv1's `[o, 4, 8, 8]`.
+pub fn weight_gradient(dw: &[f32]) -> Vec<f32> {
+    let mut out = vec![0.0; dw.len()];
+    indices(dw.len()).for_each(|(at, from)| out[at] = dw[from]);
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// conv1 written out as its definition: `[o, 20, 20]` of one sample's frames `[4, 84, 84]`.
+    fn conv1(frames: &[f32], w: &[f32], cout: usize) -> Vec<f32> {
+        let (side, out_side) = (FRAME_SIDE, (FRAME_SIDE - KERNEL) / STRIDE + 1);
+        let mut y = vec![0.0f64; cout * out_side * out_side];
+        for o in 0..cout {
+            for (oy, ox) in (0..out_side).flat_map(|a| (0..out_side).map(move |b| (a, b))) {
+                let mut sum = 0.0f64;
+                for (c, ky, kx) in (0..STACK).flat_map(|c| {
+                    (0..KERNEL).flat_map(move |a| (0..KERNEL).map(move |b| (c, a, b)))
+                }) {
+                    let x = frames[(c * side + oy * STRIDE + ky) * side + ox * STRIDE + kx];
+                    sum +=
+                        f64::from(x) * f64::from(w[((o * STACK + c) * KERNEL + ky) * KERNEL + kx]);
+                }
+                y[(o * out_side + oy) * out_side + ox] = sum;
+            }
+        }
+        y.into_iter().map(|v| v as f32).collect()
+    }
+
+    /// The rearranged 2x2 convolution on the rearranged frames `[21, 21, 64]`, written out.
+    fn rearranged(x: &[f32], w: &[f32], cout: usize) -> Vec<f32> {
+        let g = geometry(Geometry::new(STACK, cout, KERNEL, STRIDE, 0, FRAME_SIDE));
+        let mut y = vec![0.0f64; cout * g.side_out * g.side_out];
+        for o in 0..cout {
+            for (oy, ox) in (0..g.side_out).flat_map(|a| (0..g.side_out).map(move |b| (a, b))) {
+                let mut sum = 0.0f64;
+                for (ch, by, bx) in (0..g.cin)
+                    .flat_map(|c| (0..g.k).flat_map(move |a| (0..g.k).map(move |b| (c, a, b))))
+                {
+                    let v = x[((oy + by) * g.side_in + ox + bx) * g.cin + ch];
+                    sum += f64::from(v) * f64::from(w[((o * g.cin + ch) * g.k + by) * g.k + bx]);
+                }
+                y[(o * g.side_out + oy) * g.side_out + ox] = sum;
+            }
+        }
+        y.into_iter().map(|v| v as f32).collect()
+    }
+
+    #[test]
+    fn the_rearranged_convolution_is_conv1() {
+        if crate::model::onednn::Onednn::get().is_err() {
+            return; // the frames' pass runs on oneDNN's threads
+        }
+        let cout = 3;
+        let obs: Vec<u8> = (0..crate::env::OBS_BYTES).map(|i| (i * 7919 % 251) as u8).collect();
+        let w: Vec<f32> = (0..cout * STACK * KERNEL * KERNEL)
+            .map(|i| ((i * 37 % 101) as f32 - 50.0) / 50.0)
+            .collect();
+        let frames: Vec<f32> = obs.iter().map(|&v| f32::from(v) * (1.0 / 255.0)).collect();
+        let mut x = vec![0.0f32; obs.len()];
+        frames_as(&obs, &mut x, |v| v);
+        let (want, got) = (conv1(&frames, &w, cout), rearranged(&x, &weights(&w), cout));
+        assert_eq!(want.len(), cout * 20 * 20);
+        let worst = want.iter().zip(&got).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+        assert!(worst < 1e-5, "the same products summed in f64 in another order: {worst}");
+        assert!(want.iter().any(|&v| v.abs() > 1.0));
+        assert_eq!(weight_gradient(&weights(&w)), w);
+    }
+}
