@@ -123,6 +123,9 @@ pub fn next_version() -> u64 {
     NEXT.fetch_add(1, Ordering::Relaxed)
 }
 
+/// A layer's weights made from a parameter's ([`Weight::arranged`]).
+pub type Arrange = fn(&[f32]) -> Vec<f32>;
+
 /// One weight of [`Weights`], with its path and version.
 #[derive(Clone, Copy)]
 pub struct Weight<'a> {
@@ -131,13 +134,13 @@ pub struct Weight<'a> {
     version: Option<u64>,
     /// What the layer's weights are of the parameter's (none: the parameter itself), applied
     /// when it reorders them.
-    arrange: Option<fn(&[f32]) -> Vec<f32>>,
+    arrange: Option<Arrange>,
 }
 
 impl Weight<'_> {
     /// The layer's weights are `arrange` of the parameter's, made when the layer reorders them
     /// (once per version): the rearranged conv1 of [`crate::model::onednn::nature`].
-    pub fn arranged(self, arrange: fn(&[f32]) -> Vec<f32>) -> Self {
+    pub fn arranged(self, arrange: Arrange) -> Self {
         Weight { arrange: Some(arrange), ..self }
     }
 }
