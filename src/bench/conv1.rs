@@ -1,8 +1,8 @@
 //! `conv1_rearranged_ms`: the Nature network on oneDNN with its conv1 computed as itself and
 //! rearranged space-to-depth ([`Conv1`]), side by side in alternating rounds: an update's
 //! forward and backward at each batch size, and acting on 16 observations, in float32 and
-//! (where the CPU has the kernels) bfloat16. The default stays direct until a CPU measures
-//! the rearranged one faster.
+//! (where the CPU has the kernels) bfloat16: the figures [`Conv1::for_compute`]'s choice
+//! stands on.
 
 use rand_pcg::Pcg64;
 
@@ -74,6 +74,7 @@ pub(super) fn figures(
                 ("rearranged_median", format!("{b:.2}")),
                 ("rearranged_min", format!("{b_min:.2}")),
                 ("ratio", format!("{:.2}", b / a)),
+                ("default", format!("{:?}", Conv1::for_compute(compute)).to_lowercase()),
             ];
             report(&Figure::new("conv1_rearranged_ms", &fields));
         }

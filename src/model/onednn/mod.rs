@@ -60,11 +60,12 @@ impl Net {
         config: &crate::model::QNetworkConfig,
         compute: Compute,
     ) -> Result<Self, String> {
-        Self::with_conv1(config, compute, Conv1::Direct)
+        Self::with_conv1(config, compute, Conv1::for_compute(compute))
     }
 
-    /// The same with the Nature encoder's conv1 computed as `conv1` says (IMPALA's first
-    /// convolution, 3x3 at stride 1, is computed as itself).
+    /// The same with the Nature encoder's conv1 computed as `conv1` says, not as `compute`'s
+    /// default ([`Conv1::for_compute`]); IMPALA's first convolution (3x3, stride 1) is
+    /// computed as itself.
     pub fn with_conv1(
         config: &crate::model::QNetworkConfig,
         compute: Compute,

@@ -1,8 +1,8 @@
 //! The Nature CNN on oneDNN: its three convolutions forward, backward-data and
 //! backward-weights as oneDNN primitives (float32, or bfloat16 inputs with float32
-//! accumulation and outputs), activations channels-last (`nhwc`) in float32 between them (the
-//! first convolution, asked for [`Conv1::Rearranged`], as the 2x2 one it equals on the frames
-//! rearranged space-to-depth); the head's hidden layer as a oneDNN inner product; each of the four with its ReLU as a oneDNN
+//! accumulation and outputs), activations channels-last (`nhwc`) in float32 between them (in
+//! bfloat16 the first convolution as the 2x2 one it equals on the frames rearranged
+//! space-to-depth, [`Conv1`]); the head's hidden layer as a oneDNN inner product; each of the four with its ReLU as a oneDNN
 //! post-op; the small output layer on the host. Weights come
 //! in and gradients go out in the parameters' own layout and names ([`NamedParams`]), so the
 //! optimizer, checkpoints and transfer are the host learner's; tests/onednn.rs holds both
@@ -53,17 +53,28 @@ pub struct Net {
 }
 
 /// How the Nature network computes conv1 (8x8, stride 4, 4 input channels).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Conv1 {
     /// As itself, on the frames channels-last.
-    #[default]
     Direct,
     /// As the 2x2 convolution it equals on 64 input channels, the frames rearranged
-    /// space-to-depth ([`super::space_to_depth`]). The same products; on the AVX512-BF16 EPYC
-    /// its weight gradient ran faster in bfloat16 and its forward slower in float32, an update
-    /// no faster overall (docs/performance.md); `uga bench` times both on every CPU
-    /// (`conv1_rearranged_ms`), for the CPUs where 4 input channels cost most (AMX).
+    /// space-to-depth ([`super::space_to_depth`]): the same products.
     Rearranged,
+}
+
+impl Conv1 {
+    /// The form a network computing in `compute` takes: bfloat16's rearranged, float32's
+    /// direct. On the AVX512-BF16 EPYC the rearranged weight gradient ran faster in bfloat16
+    /// and the rearranged forward slower in float32: a bfloat16 forward and backward 1-9%
+    /// faster, a float32 one 0-10% slower (docs/performance.md). `uga bench` times both on
+    /// every CPU (`conv1_rearranged_ms`).
+    pub fn for_compute(compute: Compute) -> Self {
+        match compute {
+            Compute::F32 => Conv1::Direct,
+            // The emulation follows the kernels' form: the same numbers to check.
+            Compute::Bf16 | Compute::Bf16Emulated => Conv1::Rearranged,
+        }
+    }
 }
 
 /// Whether [`Net`] computes `config`'s network: the Nature encoder on raw stacked frames.
