@@ -1,11 +1,12 @@
 //! The Nature CNN's first convolution (8x8, stride 4, on 84x84 frames of 4 channels) as the
 //! 2x2 stride-1 convolution it equals on the frames rearranged space-to-depth: each 4x4 block
-//! of pixels one position of 64 channels (21x21x64). The products are the same; oneDNN's
-//! kernels run them at a fraction of their rate on 4 input channels (the weight gradient in
-//! bfloat16 no faster than in float32) and at their usual rate on 64. The frames go straight
-//! into the rearranged layout as they become floats; the weights are rearranged when a layer
+//! of pixels one position of 64 channels (21x21x64). The products are the same. On 4 input
+//! channels oneDNN's bfloat16 weight gradient ran no faster than its float32 one; on 64 it
+//! took 0.72x the time at batch 128 (the AVX512-BF16 EPYC, docs/performance.md). The frames
+//! go straight into the rearranged layout as they become floats (0.78 ms for 128 observations
+//! there, against 0.60 into plain channels-last); the weights are rearranged when a layer
 //! reorders them (once per version, [`super::primitives::Weights`]) and the weight gradient
-//! back, 8,192 floats each on the host.
+//! back, 8,192 floats each, on the host.
 
 use super::primitives::{Geometry, shares};
 use crate::env::{FRAME_SIDE, STACK};
@@ -27,31 +28,26 @@ pub fn geometry(g: Geometry) -> Geometry {
 /// Stacked u8 frames `[n, 4, 84, 84]` as the rearranged convolution's input, each float
 /// `as_t` of the pixel in [0, 1]: `[n, 21, 21, 64]` channels-last, channel `(c, dy, dx)` of
 /// position `(y, x)` the pixel `(4 y + dy, 4 x + dx)` of frame `c`.
-pub fn frames_as<T: Copy + Default + Send>(
-    obs: &[u8],
-    out: &mut [T],
-    as_t: impl Fn(f32) -> T + Sync,
-) {
+pub fn frames_as<T: Copy + Send>(obs: &[u8], out: &mut [T], as_t: impl Fn(f32) -> T + Sync) {
     let (px, side) = (FRAME_SIDE * FRAME_SIDE, FRAME_SIDE / STRIDE);
     let block = STACK * STRIDE * STRIDE;
     shares(out, px * STACK, |at, out| {
         let obs = &obs[at..at + out.len()];
-        let mut row = [T::default(); FRAME_SIDE];
+        // Each of the 256 pixel values' float once: the pass is then lookups and stores.
+        let value: [T; 256] = std::array::from_fn(|v| as_t(f32::from(v as u8) * (1.0 / 255.0)));
         for (xs, o) in out.chunks_exact_mut(px * STACK).zip(obs.chunks_exact(px * STACK)) {
-            // A row of a frame at a time, converted whole (it vectorizes), then its blocks of
-            // 4 pixels to their positions' channels.
+            // A row of a frame at a time: its blocks of 4 pixels to their positions' channels.
             for (y, band) in xs.chunks_exact_mut(side * block).enumerate() {
                 for c in 0..STACK {
                     for dy in 0..STRIDE {
                         let at = c * px + (y * STRIDE + dy) * FRAME_SIDE;
-                        for (r, &v) in row.iter_mut().zip(&o[at..at + FRAME_SIDE]) {
-                            *r = as_t(f32::from(v) * (1.0 / 255.0));
-                        }
                         let channel = (c * STRIDE + dy) * STRIDE;
-                        for (pixels, position) in
-                            row.chunks_exact(STRIDE).zip(band.chunks_exact_mut(block))
-                        {
-                            position[channel..channel + STRIDE].copy_from_slice(pixels);
+                        let row = o[at..at + FRAME_SIDE].chunks_exact(STRIDE);
+                        for (pixels, position) in row.zip(band.chunks_exact_mut(block)) {
+                            // Exactly STRIDE long: the conversion cannot fail.
+                            let to: &mut [T; STRIDE] =
+                                (&mut position[channel..channel + STRIDE]).try_into().unwrap();
+                            *to = std::array::from_fn(|i| value[pixels[i] as usize]);
                         }
                     }
                 }
