@@ -6,7 +6,8 @@
 //! sums on the host (elementwise: their inputs are also needed without them); the head as the
 //! Nature network's ([`super::head`]). In bfloat16 each activation a convolution reads is
 //! copied to bfloat16 once, when it is made, and the copy serves the forward and the weight
-//! gradient. A stage's residual convolutions share two sets of primitives, the blocks' first
+//! gradient; the ReLU before each residual block's first convolution writes only that copy
+//! (its backward masks by it), not a float32 output as well. A stage's residual convolutions share two sets of primitives, the blocks' first
 //! convolutions (with the ReLU) and their second: each pair has one geometry, and the weights
 //! come in at each call. Burn's autodiff computes the same network, and tests/onednn.rs holds
 //! the two equal.
@@ -19,7 +20,7 @@ use super::library::Onednn;
 use super::pooling::{MaxPool, Workspace};
 use super::primitives::{
     Compute, Geometry, Input, Layer, Output, Spare, Weights, add, frames_nhwc, frames_nhwc_bf16,
-    par_bf16_into, per_batch, relu_into, relu_mask,
+    par_bf16_into, per_batch, relu_bf16_into, relu_into, relu_mask, relu_mask_bf16,
 };
 use crate::env::{FRAME_SIDE, STACK};
 use crate::model::Precision;
@@ -84,7 +85,7 @@ unsafe impl Sync for Layers {}
 
 /// One residual block's activations: `out = x + conv2(relu(conv1(relu(x))))`.
 struct Block {
-    /// `relu(x)`.
+    /// `relu(x)` (float32 only: in bfloat16 its copy `bf[0]` is made from `x` at once).
     a: Vec<f32>,
     /// `relu(conv1(a))` (its ReLU's mask is that of `conv1(a)`: positive at the same places).
     r: Vec<f32>,
@@ -235,15 +236,24 @@ impl Net {
         s: usize,
         k: usize,
     ) -> Result<Block, String> {
-        let mut a = self.spare.take(x.len());
-        relu_into(x, &mut a);
+        let (mut a, mut a_bf) = (Vec::new(), Vec::new());
+        match self.precision() {
+            Precision::F32 => {
+                a = self.spare.take(x.len());
+                relu_into(x, &mut a);
+            }
+            Precision::Bf16 => {
+                a_bf = self.spare_bf.take(x.len());
+                relu_bf16_into(x, &mut a_bf);
+            }
+        }
         let ((w1, b1), (w2, b2)) = (paths(s, Some((k, 0))), paths(s, Some((k, 1))));
-        let (mut r, mut bf) = (self.spare.take(x.len()), [Vec::new(), Vec::new()]);
-        conv.conv1.forward(&self.read(&a, &mut bf[0]), p.weight(&w1), p.get(&b1), &mut r)?;
+        let (mut r, mut r_bf) = (self.spare.take(x.len()), Vec::new());
+        conv.conv1.forward(&self.again(&a, &a_bf), p.weight(&w1), p.get(&b1), &mut r)?;
         let mut out = self.spare.take(x.len());
-        conv.conv2.forward(&self.read(&r, &mut bf[1]), p.weight(&w2), p.get(&b2), &mut out)?;
+        conv.conv2.forward(&self.read(&r, &mut r_bf), p.weight(&w2), p.get(&b2), &mut out)?;
         add(&mut out, x);
-        Ok(Block { a, r, out, bf })
+        Ok(Block { a, r, out, bf: [a_bf, r_bf] })
     }
 
     /// The whole forward pass of `n` observations.
@@ -405,7 +415,10 @@ impl Net {
         let mut da = self.spare.take(dout.len());
         conv.conv1.backward_data(&dr_in, p.weight(&w1), &mut da)?;
         // a = relu(x): x > 0 exactly where a > 0.
-        relu_mask(&mut da, &block.a);
+        match self.precision() {
+            Precision::F32 => relu_mask(&mut da, &block.a),
+            Precision::Bf16 => relu_mask_bf16(&mut da, &block.bf[0]),
+        }
         let mut dx = dout;
         add(&mut dx, &da);
         self.spare.give([dr, da]);

@@ -15,4 +15,6 @@ pub use objects::{
     Clock, Md, Pd, Prim, api, clock, dnnl, exec, md, prim, query, reference_kernels, size_of,
 };
 pub use passes::{add, frames_nhwc, relu_into, relu_mask, shares};
-pub use precision::{Compute, Input, bf16, frames_nhwc_bf16, input, par_bf16_into};
+pub use precision::{
+    Compute, Input, bf16, frames_nhwc_bf16, input, par_bf16_into, relu_bf16_into, relu_mask_bf16,
+};

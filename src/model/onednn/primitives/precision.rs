@@ -67,6 +67,28 @@ pub fn par_bf16_into(x: &[f32], out: &mut [u16]) {
     shares(out, 1, |at, out| bf16_into(&x[at..at + out.len()], out));
 }
 
+/// [`bf16`] of `max(x, 0)` into `out`, on every core: a ReLU's output as the next layer reads
+/// it in bfloat16, without a float32 copy.
+pub fn relu_bf16_into(x: &[f32], out: &mut [u16]) {
+    shares(out, 1, |at, out| {
+        out.iter_mut().zip(&x[at..]).for_each(|(o, &v)| *o = bf16(v.max(0.0)));
+    });
+}
+
+/// `dh` zeroed where the ReLU's bfloat16 output `h` is not positive: the ReLU's backward from
+/// [`relu_bf16_into`]'s copy (positive where the float32 output is, but for values below
+/// bfloat16's smallest, which round to zero).
+pub fn relu_mask_bf16(dh: &mut [f32], h: &[u16]) {
+    shares(dh, 1, |at, dh| {
+        dh.iter_mut().zip(&h[at..]).for_each(|(d, &v)| {
+            // The sign bit set (-0) or all zero: not positive.
+            if v as i16 <= 0 {
+                *d = 0.0
+            }
+        })
+    });
+}
+
 /// Stacked u8 frames as a bfloat16 network's input: [`super::frames_nhwc`]'s floats, each
 /// rounded to bfloat16 ([`bf16`]), written at once.
 pub fn frames_nhwc_bf16(obs: &[u8], out: &mut [u16]) {
@@ -136,6 +158,22 @@ mod tests {
         assert_eq!(bf16(1.0 + 1.0 / 256.0), 0x3f80);
         assert_eq!(bf16(f32::from_bits(0x3f80_8001)), 0x3f81);
         assert_eq!(super::to_bf16(&[0.0, -0.0, 1.0]), vec![0, 0x8000, 0x3f80]);
+    }
+
+    #[test]
+    fn a_relu_in_bfloat16_masks_its_backward_where_the_float_relu_does() {
+        if crate::model::onednn::Onednn::get().is_err() {
+            return; // its passes run on oneDNN's threads
+        }
+        let x = [-1.0, 0.0, -0.0, 2.5, 1e-30, -3e-38, 7.0];
+        let mut h = [0u16; 7];
+        super::relu_bf16_into(&x, &mut h);
+        let widened: Vec<f32> = h.iter().map(|&b| f32::from_bits(u32::from(b) << 16)).collect();
+        assert_eq!(widened[..4], [0.0, 0.0, 0.0, 2.5]);
+        assert_eq!(h[6], super::bf16(7.0));
+        let mut d = [1.0f32; 7];
+        super::relu_mask_bf16(&mut d, &h);
+        assert_eq!(d, [0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 1.0]);
     }
 
     #[test]
