@@ -21,7 +21,6 @@ use super::pooling::{MaxPool, Workspace};
 use super::primitives::{
     Compute, Geometry, Input, Layer, Output, Spare, Weights, add, frames_nhwc, frames_nhwc_bf16,
     par_bf16_into, per_batch, relu_bf16_into, relu_into, relu_mask, relu_mask_bf16,
-    relu_masked_bf16_into,
 };
 use crate::env::{FRAME_SIDE, STACK};
 use crate::model::Precision;
@@ -410,18 +409,8 @@ impl Net {
         put((w2.clone(), b2), conv.conv2.backward_weights(&r_in, &dout_in)?);
         let mut dr = self.spare.take(dout.len());
         conv.conv2.backward_data(&dout_in, p.weight(&w2), &mut dr)?;
-        // Masked by conv1's ReLU: in place, or in bfloat16 into the copy conv1 reads.
-        let dr_in = match self.precision() {
-            Precision::F32 => {
-                relu_mask(&mut dr, &block.r);
-                Input::F32(&dr)
-            }
-            Precision::Bf16 => {
-                dr_bf = self.spare_bf.take(dr.len());
-                relu_masked_bf16_into(&dr, &block.r, &mut dr_bf);
-                Input::Bf16Of(&dr_bf)
-            }
-        };
+        relu_mask(&mut dr, &block.r);
+        let dr_in = self.read(&dr, &mut dr_bf);
         put((w1.clone(), b1), conv.conv1.backward_weights(&a_in, &dr_in)?);
         let mut da = self.spare.take(dout.len());
         conv.conv1.backward_data(&dr_in, p.weight(&w1), &mut da)?;

@@ -15,7 +15,7 @@ use super::head::{Head, flatten};
 use super::library::Onednn;
 use super::primitives::{
     Compute, Geometry, Input, Layer, Output, Weight, Weights, bf16, frames_nhwc, frames_nhwc_bf16,
-    par_bf16_into, per_batch, relu_masked,
+    input, par_bf16_into, per_batch, relu_mask,
 };
 use super::space_to_depth::{self, KERNEL, STRIDE};
 use crate::env::{FRAME_SIDE, STACK};
@@ -287,8 +287,9 @@ impl Net {
             // Down from conv3: each layer's output gradient masked by its ReLU, then its
             // weight gradient, then (unless the layer below is frozen) its input gradient.
             for l in (frozen.conv_layers..3).rev() {
+                relu_mask(&mut dy, &acts.h[l]);
                 let (g, conv) = &layers.0[l];
-                let dy_in = relu_masked(&mut dy, &acts.h[l], self.precision());
+                let dy_in = input(&dy, self.precision());
                 let x = acts.input(l, self.precision(), false);
                 let (mut w, b) = conv.backward_weights(&x, &dy_in)?;
                 if l == 0 && self.rearranged() {

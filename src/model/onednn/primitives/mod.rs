@@ -17,5 +17,4 @@ pub use objects::{
 pub use passes::{add, frames_nhwc, relu_into, relu_mask, shares};
 pub use precision::{
     Compute, Input, bf16, frames_nhwc_bf16, input, par_bf16_into, relu_bf16_into, relu_mask_bf16,
-    relu_masked, relu_masked_bf16_into,
 };

@@ -147,52 +147,8 @@ pub fn input(x: &[f32], precision: Precision) -> Input<'_> {
     }
 }
 
-/// `dh` zeroed where the ReLU output `h` is not positive (the ReLU's backward), as a layer
-/// computing in `precision` reads it: masked in place in float32; in bfloat16 a masked copy
-/// made in the same pass ([`relu_masked_bf16_into`]), `dh` left as it was.
-pub fn relu_masked<'a>(dh: &'a mut [f32], h: &[f32], precision: Precision) -> Input<'a> {
-    match precision {
-        Precision::F32 => {
-            super::relu_mask(dh, h);
-            Input::F32(dh)
-        }
-        Precision::Bf16 => {
-            let mut out = vec![0u16; dh.len()];
-            relu_masked_bf16_into(dh, h, &mut out);
-            Input::Bf16(out)
-        }
-    }
-}
-
-/// [`bf16`] of `dh` where the ReLU output `h` is positive, 0 elsewhere, into `out`, on every
-/// core: the ReLU's backward and the bfloat16 copy the next product reads, in one pass.
-pub fn relu_masked_bf16_into(dh: &[f32], h: &[f32], out: &mut [u16]) {
-    shares(out, 1, |at, out| {
-        let (dh, h) = (&dh[at..at + out.len()], &h[at..at + out.len()]);
-        for ((o, &d), &v) in out.iter_mut().zip(dh).zip(h) {
-            *o = if v > 0.0 { bf16(d) } else { 0 };
-        }
-    });
-}
-
 #[cfg(test)]
 mod tests {
-    #[test]
-    fn a_masked_copy_is_the_masked_gradient_rounded() {
-        if crate::model::onednn::Onednn::get().is_err() {
-            return; // its passes run on oneDNN's threads
-        }
-        let n = 1 << 16;
-        let h: Vec<f32> = (0..n).map(|i| ((i * 37 % 11) as f32 - 5.0) / 3.0).collect();
-        let dh: Vec<f32> = (0..n).map(|i| ((i * 13 % 17) as f32 - 8.0) / 7.0).collect();
-        let mut masked = dh.clone();
-        crate::model::onednn::primitives::relu_mask(&mut masked, &h);
-        let mut copy = vec![0u16; n];
-        super::relu_masked_bf16_into(&dh, &h, &mut copy);
-        assert_eq!(copy, super::to_bf16(&masked));
-        assert!(masked.iter().any(|&v| v == 0.0) && masked.iter().any(|&v| v != 0.0));
-    }
-
     #[test]
     fn bfloat16_rounds_to_nearest_even() {
         use super::bf16;
