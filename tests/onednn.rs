@@ -149,6 +149,33 @@ fn bfloat16_gradients_are_the_host_learners_within_bfloat16_rounding() {
     check(impala(), dqn, Precision::Bf16, 0, 0.08);
 }
 
+/// Q-values and gradients (by path) of `net` on `b`'s states for a fixed loss: each Q-value's
+/// gradient is the Q-value less a target that differs by action.
+fn fixed_loss(
+    net: &uga::model::onednn::Net,
+    params: &uga::model::params::NamedParams,
+    b: &Batch,
+) -> (Vec<f32>, BTreeMap<String, Vec<f32>>) {
+    use uga::model::host::Frozen;
+    use uga::model::onednn::{Weights, next_version};
+    let w = Weights { params, version: Some(next_version()) };
+    let frozen = Frozen { conv_layers: 0, head: false };
+    let (q, grads) = net
+        .forward_backward(w, &b.states, b.len(), frozen, |_, q, g| {
+            for (a, (g, q)) in g.iter_mut().zip(q).enumerate() {
+                *g = q - 0.1 * a as f32;
+            }
+        })
+        .unwrap();
+    (q, grads.into_iter().map(|(k, t)| (k, t.data)).collect())
+}
+
+/// The largest difference between `a` and `b` relative to `b`'s largest magnitude.
+fn gap(a: &[f32], b: &[f32]) -> f32 {
+    let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    a.iter().zip(b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs())) / scale
+}
+
 /// Emulated bfloat16 (float32 kernels on operands rounded to bfloat16) is near the numbers of
 /// oneDNN's own bfloat16 kernels, on the Nature and IMPALA networks: far nearer than either
 /// is to float32, where an operand left unrounded puts it beyond bfloat16's own error (the
@@ -161,8 +188,7 @@ fn bfloat16_gradients_are_the_host_learners_within_bfloat16_rounding() {
 /// emulation to.
 #[test]
 fn emulated_bfloat16_gives_the_numbers_of_onednns_bfloat16_kernels() {
-    use uga::model::host::Frozen;
-    use uga::model::onednn::{Compute, Net, Weights, next_version};
+    use uga::model::onednn::{Compute, Net};
     let device = uga::agent::device("flex").unwrap();
     let dqn = DqnConfig { batch_size: 32, ..DqnConfig::preset(Preset::Nature) };
     let (b, _) = batch(dqn.batch_size);
@@ -173,34 +199,20 @@ fn emulated_bfloat16_gives_the_numbers_of_onednns_bfloat16_kernels() {
         };
         let agent = Agent::with_learner(config.clone(), dqn.clone(), &device, 3, LearnerKind::Host);
         let params = agent.online_params();
-        // Q-values and gradients of a fixed loss: each Q-value's gradient is the Q-value less
-        // a target that differs by action.
         let run = |compute: Compute| {
+            let own;
             let net = if compute == Compute::Bf16 {
                 &kernels
             } else {
-                &Net::with_compute(&config, compute).unwrap()
+                own = Net::with_compute(&config, compute).unwrap();
+                &own
             };
-            let w = Weights { params: &params, version: Some(next_version()) };
-            let frozen = Frozen { conv_layers: 0, head: false };
-            let (q, grads) = net
-                .forward_backward(w, &b.states, dqn.batch_size, frozen, |_, q, g| {
-                    for (a, (g, q)) in g.iter_mut().zip(q).enumerate() {
-                        *g = q - 0.1 * a as f32;
-                    }
-                })
-                .unwrap();
-            let grads: BTreeMap<String, Vec<f32>> =
-                grads.into_iter().map(|(k, t)| (k, t.data)).collect();
-            (q, grads)
+            fixed_loss(net, &params, &b)
         };
         let (q32, g32) = run(Compute::F32);
         let (qk, gk) = run(Compute::Bf16);
         let (qe, ge) = run(Compute::Bf16Emulated);
-        let scale = |q: &[f32]| q.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-        let gap =
-            |a: &[f32], b: &[f32]| a.iter().zip(b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
-        let (q_emulated, q_rounding) = (gap(&qe, &qk) / scale(&qk), gap(&qk, &q32) / scale(&qk));
+        let (q_emulated, q_rounding) = (gap(&qe, &qk), gap(&qk, &q32));
         eprintln!(
             "Q: emulated against the kernels {q_emulated:.2e}, kernels against f32 {q_rounding:.2e}"
         );
@@ -222,8 +234,7 @@ fn emulated_bfloat16_gives_the_numbers_of_onednns_bfloat16_kernels() {
 /// emulated where there are none) far nearer the direct form than either is to float32.
 #[test]
 fn the_rearranged_conv1_computes_what_conv1_does() {
-    use uga::model::host::Frozen;
-    use uga::model::onednn::{Compute, Conv1, Net, Onednn, Weights, next_version};
+    use uga::model::onednn::{Compute, Conv1, Net, Onednn};
     let Ok(d) = Onednn::get() else { return eprintln!("skipped: oneDNN does not load here") };
     let device = uga::agent::device("flex").unwrap();
     let dqn = DqnConfig { batch_size: 32, ..DqnConfig::preset(Preset::Nature) };
@@ -232,19 +243,7 @@ fn the_rearranged_conv1_computes_what_conv1_does() {
     let agent = Agent::with_learner(config.clone(), dqn.clone(), &device, 3, LearnerKind::Host);
     let params = agent.online_params();
     let run = |compute: Compute, conv1: Conv1| {
-        let net = Net::with_conv1(&config, compute, conv1).unwrap();
-        let w = Weights { params: &params, version: Some(next_version()) };
-        let frozen = Frozen { conv_layers: 0, head: false };
-        let (q, grads) = net
-            .forward_backward(w, &b.states, dqn.batch_size, frozen, |_, q, g| {
-                for (a, (g, q)) in g.iter_mut().zip(q).enumerate() {
-                    *g = q - 0.1 * a as f32;
-                }
-            })
-            .unwrap();
-        let grads: BTreeMap<String, Vec<f32>> =
-            grads.into_iter().map(|(k, t)| (k, t.data)).collect();
-        (q, grads)
+        fixed_loss(&Net::with_conv1(&config, compute, conv1).unwrap(), &params, &b)
     };
     let (q, g) = run(Compute::F32, Conv1::Direct);
     let (qr, gr) = run(Compute::F32, Conv1::Rearranged);
@@ -256,9 +255,7 @@ fn the_rearranged_conv1_computes_what_conv1_does() {
     let bf16 = if d.has_bf16() { Compute::Bf16 } else { Compute::Bf16Emulated };
     let (qb, gb) = run(bf16, Conv1::Direct);
     let (qbr, gbr) = run(bf16, Conv1::Rearranged);
-    let scale = q.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-    let gap = |a: &[f32], b: &[f32]| a.iter().zip(b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
-    let (apart, rounding) = (gap(&qbr, &qb) / scale, gap(&qb, &q) / scale);
+    let (apart, rounding) = (gap(&qbr, &qb), gap(&qb, &q));
     assert!(apart < 0.4 * rounding, "{bf16:?}: Q rearranged {apart} apart, bf16 itself {rounding}");
     let rounding: BTreeMap<_, _> = compare(&gb, &g).into_iter().collect();
     for (k, e) in compare(&gbr, &gb) {
