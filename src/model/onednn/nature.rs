@@ -65,9 +65,9 @@ pub enum Conv1 {
 impl Conv1 {
     /// The form a network computing in `compute` takes: bfloat16's rearranged, float32's
     /// direct. On the AVX512-BF16 EPYC the rearranged weight gradient ran faster in bfloat16
-    /// and the rearranged forward slower in float32: a bfloat16 forward and backward 1-9%
-    /// faster, a float32 one 0-10% slower (docs/performance.md). `uga bench` times both on
-    /// every CPU (`conv1_rearranged_ms`).
+    /// and the rearranged forward slower in float32: a bfloat16 forward and backward 0.91-1.02x
+    /// as long (median 0.965), a float32 one 1.00-1.10x (docs/performance.md). `uga bench`
+    /// times both on every CPU (`conv1_rearranged_ms`).
     pub fn for_compute(compute: Compute) -> Self {
         match compute {
             Compute::F32 => Conv1::Direct,
