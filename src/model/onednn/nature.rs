@@ -2,8 +2,8 @@
 //! backward-weights as oneDNN primitives (float32, or bfloat16 inputs with float32
 //! accumulation and outputs), activations channels-last (`nhwc`) in float32 between them (in
 //! bfloat16 the first convolution as the 2x2 one it equals on the frames rearranged
-//! space-to-depth, [`Conv1`]); the head's hidden layer as a oneDNN inner product; each of the four with its ReLU as a oneDNN
-//! post-op; the small output layer on the host. Weights come
+//! space-to-depth, [`Conv1`]); the head's hidden layer as a oneDNN inner product; each of the
+//! four with its ReLU as a oneDNN post-op; the small output layer on the host. Weights come
 //! in and gradients go out in the parameters' own layout and names ([`NamedParams`]), so the
 //! optimizer, checkpoints and transfer are the host learner's; tests/onednn.rs holds both
 //! equal. Primitives are built once per batch size (oneDNN compiles a kernel for each).
@@ -149,8 +149,9 @@ impl Activations {
 }
 
 impl Net {
-    /// Builds (and tries) the primitives for `config` computing in `compute`; the error says
-    /// what oneDNN could not do (e.g. bfloat16 on a CPU it has no kernel for).
+    /// Builds (and tries) the primitives for `config` computing in `compute`, conv1 as `conv1`
+    /// says; the error says what oneDNN could not do (e.g. bfloat16 on a CPU it has no kernel
+    /// for).
     pub fn new(config: &QNetworkConfig, compute: Compute, conv1: Conv1) -> Result<Self, String> {
         Onednn::get()?;
         let c = config.channels;
