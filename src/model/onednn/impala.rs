@@ -7,10 +7,10 @@
 //! Nature network's ([`super::head`]). In bfloat16 each activation a convolution reads is
 //! copied to bfloat16 once, when it is made, and the copy serves the forward and the weight
 //! gradient; the ReLU before each residual block's first convolution writes only that copy
-//! (its backward masks by it), not a float32 output as well. A stage's residual convolutions share two sets of primitives, the blocks' first
-//! convolutions (with the ReLU) and their second: each pair has one geometry, and the weights
-//! come in at each call. Burn's autodiff computes the same network, and tests/onednn.rs holds
-//! the two equal.
+//! (its backward masks by it), not a float32 output as well. A stage's residual convolutions
+//! share two sets of primitives, the blocks' first convolutions (with the ReLU) and their
+//! second: each pair has one geometry, and the weights come in at each call. Burn's autodiff
+//! computes the same network, and tests/onednn.rs holds the two equal.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
