@@ -15,12 +15,13 @@
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
-use super::head::{Head, flatten};
+use super::head::{Head, flatten, flatten_as};
 use super::library::Onednn;
 use super::pooling::{MaxPool, Workspace};
 use super::primitives::{
-    Compute, Geometry, Input, Layer, Output, Spare, Weights, add, frames_nhwc, frames_nhwc_bf16,
-    par_bf16_into, per_batch, relu_bf16_into, relu_into, relu_mask, relu_mask_bf16,
+    Compute, Geometry, Input, Layer, Output, Spare, Weights, add, bf16, frames_nhwc,
+    frames_nhwc_bf16, par_bf16_into, per_batch, relu_bf16_into, relu_into, relu_mask,
+    relu_mask_bf16,
 };
 use crate::env::{FRAME_SIDE, STACK};
 use crate::model::Precision;
@@ -188,15 +189,16 @@ impl Net {
         })
     }
 
-    /// The three stages' activations and the flattened features `relu(stage3)` of `n` frames:
-    /// `x0` in float32, or `x0_bf` in bfloat16.
+    /// The three stages' activations and the flattened features `relu(stage3)` of `n` frames
+    /// (float32, or in bfloat16 only their bfloat16 copy): `x0` in float32, or `x0_bf` in
+    /// bfloat16.
     fn encode(
         &self,
         layers: &Layers,
         p: Weights,
         (x0, x0_bf): (&[f32], Vec<u16>),
         n: usize,
-    ) -> Result<(Vec<Stage>, Vec<f32>), String> {
+    ) -> Result<(Vec<Stage>, (Vec<f32>, Vec<u16>)), String> {
         let geometry = geometries(self.c);
         let mut stages: Vec<Stage> = Vec::with_capacity(3);
         let mut input_bf = x0_bf;
@@ -219,11 +221,20 @@ impl Net {
             let input_bf = std::mem::take(&mut input_bf);
             stages.push(Stage { input_bf, pooled_from, blocks: [first, second] });
         }
-        let mut z = self.spare.take(stages[2].blocks[1].out.len());
-        relu_into(&stages[2].blocks[1].out, &mut z);
-        let mut features = self.spare.take(z.len());
-        flatten(&z, &mut features, self.head.features, self.c[2], false);
-        self.spare.give([z]);
+        // relu(stage 3) flattened in one pass, into the features or their bfloat16 copy.
+        let (out, shape) = (&stages[2].blocks[1].out, (self.head.features, self.c[2]));
+        let features = match self.precision() {
+            Precision::F32 => {
+                let mut x = self.spare.take(out.len());
+                flatten_as(out, &mut x, shape, |v| v.max(0.0));
+                (x, Vec::new())
+            }
+            Precision::Bf16 => {
+                let mut x = self.spare_bf.take(out.len());
+                flatten_as(out, &mut x, shape, |v| bf16(v.max(0.0)));
+                (Vec::new(), x)
+            }
+        };
         Ok((stages, features))
     }
 
@@ -273,15 +284,9 @@ impl Net {
         }
         let (stages, features) = self.encode(layers, p, (&x0, x0_bf), n)?;
         let (mut h, mut q) = (vec![0.0; n * self.head.hidden], vec![0.0; n * self.head.actions]);
-        let mut features_bf = Vec::new();
-        self.head.forward(
-            &layers.fc,
-            p,
-            &self.read(&features, &mut features_bf),
-            &mut h,
-            &mut q,
-        )?;
-        Ok(Pass { x0, stages, features: (features, features_bf), h, q })
+        let x = self.again(&features.0, &features.1);
+        self.head.forward(&layers.fc, p, &x, &mut h, &mut q)?;
+        Ok(Pass { x0, stages, features, h, q })
     }
 
     /// Keeps a pass's buffers for the next.

@@ -11,7 +11,7 @@
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
-use super::head::{Head, flatten};
+use super::head::{Head, flatten, flatten_as};
 use super::library::Onednn;
 use super::primitives::{
     Compute, Geometry, Input, Layer, Output, Weight, Weights, bf16, frames_nhwc, frames_nhwc_bf16,
@@ -96,6 +96,7 @@ struct Activations {
     /// The frames (float32 only: bfloat16 makes their copy in `bf` at once).
     x0: Vec<f32>,
     h: [Vec<f32>; 3],
+    /// The flattened features (float32 only, as `x0`).
     x4: Vec<f32>,
     h4: Vec<f32>,
     q: Vec<f32>,
@@ -110,10 +111,12 @@ impl Activations {
         let side = |g: Geometry| n * g.side_out * g.side_out * g.cout;
         let frames = n * g1.side_in * g1.side_in * g1.cin;
         let f = net.features();
-        // In bfloat16 the frames go straight into their bfloat16 copy: no float32 `x0`.
-        let (x0, bf) = match net.precision() {
-            Precision::F32 => (vec![0.0; frames], Default::default()),
+        // In bfloat16 the frames and the features go straight into their bfloat16 copies: no
+        // float32 `x0` and `x4`.
+        let (x0, x4, bf) = match net.precision() {
+            Precision::F32 => (vec![0.0; frames], vec![0.0; n * f], Default::default()),
             Precision::Bf16 => (
+                Vec::new(),
                 Vec::new(),
                 [vec![0; frames], vec![0; side(g1)], vec![0; side(g2)], vec![0; n * f]],
             ),
@@ -121,7 +124,7 @@ impl Activations {
         Activations {
             x0,
             h: [vec![0.0; side(g1)], vec![0.0; side(g2)], vec![0.0; side(g3)]],
-            x4: vec![0.0; n * f],
+            x4,
             h4: vec![0.0; n * net.head.hidden],
             q: vec![0.0; n * net.head.actions],
             bf,
@@ -243,9 +246,20 @@ impl Net {
             conv.forward(&acts.input(l, self.precision(), l > 0), w, bias, &mut y)?;
             acts.h[l] = y;
         }
-        flatten(&acts.h[2], &mut acts.x4, self.features(), self.c[2], false);
+        // Flattened into the head's input, or straight into its bfloat16 copy.
+        let shape = (self.features(), self.c[2]);
+        match self.precision() {
+            Precision::F32 => flatten_as(&acts.h[2], &mut acts.x4, shape, |v| v),
+            Precision::Bf16 => flatten_as(&acts.h[2], &mut acts.bf[3], shape, bf16),
+        }
         let (mut h4, mut q) = (std::mem::take(&mut acts.h4), std::mem::take(&mut acts.q));
-        self.head.forward(&layers.1, p, &acts.input(3, self.precision(), true), &mut h4, &mut q)?;
+        self.head.forward(
+            &layers.1,
+            p,
+            &acts.input(3, self.precision(), false),
+            &mut h4,
+            &mut q,
+        )?;
         (acts.h4, acts.q) = (h4, q);
         Ok(acts)
     }
