@@ -104,14 +104,17 @@ struct Stage {
     blocks: [Block; 2],
 }
 
+/// The head's input, `relu(stage3)` flattened: float32, or in bfloat16 only its bfloat16 copy
+/// (the other empty).
+type Features = (Vec<f32>, Vec<u16>);
+
 /// A forward pass's activations, kept for the backward.
 struct Pass {
     /// The frames, channels-last floats (float32 only: in bfloat16 they are stage 1's
     /// `input_bf`).
     x0: Vec<f32>,
     stages: Vec<Stage>,
-    /// `relu(stage3)` flattened, the head's input, and its bfloat16 copy (empty in float32).
-    features: (Vec<f32>, Vec<u16>),
+    features: Features,
     /// The head's hidden layer after its ReLU.
     h: Vec<f32>,
     q: Vec<f32>,
@@ -198,7 +201,7 @@ impl Net {
         p: Weights,
         (x0, x0_bf): (&[f32], Vec<u16>),
         n: usize,
-    ) -> Result<(Vec<Stage>, (Vec<f32>, Vec<u16>)), String> {
+    ) -> Result<(Vec<Stage>, Features), String> {
         let geometry = geometries(self.c);
         let mut stages: Vec<Stage> = Vec::with_capacity(3);
         let mut input_bf = x0_bf;
