@@ -6,10 +6,9 @@
 
 use rand_pcg::Pcg64;
 
-use super::{BenchConfig, Figure, median_min, time_ms};
+use super::{BenchConfig, Figure, median_min, onednn_pass, time_ms};
 use crate::agent::Replay;
 use crate::model::QNetworkConfig;
-use crate::model::host::Frozen;
 use crate::model::onednn::{Compute, Conv1, Net, Onednn, Weights, next_version};
 use crate::model::params::NamedParams;
 
@@ -54,10 +53,7 @@ pub(super) fn figures(
                 time_ms(2, cfg.iters, || {
                     // New weights every update, as training has them.
                     let w = Weights { params, version: Some(next_version()) };
-                    let frozen = Frozen { conv_layers: 0, head: false };
-                    // A fixed output gradient: the pass's cost does not depend on it.
-                    let grad = |_: usize, q: &[f32], g: &mut [f32]| g.copy_from_slice(q);
-                    drop(net.forward_backward(w, &states, batch, frozen, grad));
+                    onednn_pass(net, w, &states, batch)
                 })
             };
             let (mut a, mut b) = (Vec::new(), Vec::new());

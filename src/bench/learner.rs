@@ -8,8 +8,8 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 
 use super::{
-    BenchConfig, Figure, costs, in_onednn, learner_name, median_min, onednn_shares, time_ms,
-    time_updates_in_onednn, torch,
+    BenchConfig, Figure, costs, in_onednn, learner_name, median_min, onednn_pass, onednn_shares,
+    time_ms, time_updates_in_onednn, torch,
 };
 use crate::Result;
 use crate::agent::{Agent, DqnConfig, GameHead, LearnerKind, Precision, Preset, Replay};
@@ -95,7 +95,6 @@ fn bf16_kernels_without_instructions(
     rng: &mut Pcg64,
     report: &mut impl FnMut(&Figure),
 ) {
-    use crate::model::host::Frozen;
     use crate::model::onednn::{Compute, Net, Weights};
     let config = QNetworkConfig::new();
     let (Ok(kernels), Ok(f32_net)) =
@@ -107,14 +106,8 @@ fn bf16_kernels_without_instructions(
         let Some(sample) = replay.sample(batch, 0.4, rng) else { continue };
         let states = sample.states;
         let time = |net: &Net| {
-            let mut pass = || {
-                let w = Weights { params, version: None };
-                let frozen = Frozen { conv_layers: 0, head: false };
-                // A fixed output gradient: the pass's cost does not depend on it.
-                let grad = |_: usize, q: &[f32], g: &mut [f32]| g.copy_from_slice(q);
-                let _ = net.forward_backward(w, &states, batch, frozen, grad);
-            };
-            median_min(time_ms(2, cfg.iters, &mut pass))
+            let pass = || onednn_pass(net, Weights { params, version: None }, &states, batch);
+            median_min(time_ms(2, cfg.iters, pass))
         };
         let ((f, _), (b, b_min)) = (time(&f32_net), time(&kernels));
         let fields = [

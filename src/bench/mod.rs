@@ -90,6 +90,15 @@ pub(super) fn time_updates(
     times
 }
 
+/// One forward and backward of the oneDNN network `net` on `batch` stacked `states` with
+/// weights `w`, nothing frozen, a fixed output gradient (the pass's cost does not depend on
+/// it): what an update asks of the network, to time.
+pub(super) fn onednn_pass(net: &onednn::Net, w: onednn::Weights, states: &[u8], batch: usize) {
+    let frozen = crate::model::host::Frozen { conv_layers: 0, head: false };
+    let grad = |_: usize, q: &[f32], g: &mut [f32]| g.copy_from_slice(q);
+    drop(net.forward_backward(w, states, batch, frozen, grad));
+}
+
 /// What `f` returns, and the time it spent in oneDNN's calls.
 pub(super) fn in_onednn<T>(f: impl FnOnce() -> T) -> (T, onednn::Clock) {
     let before = onednn::clock();

@@ -111,28 +111,16 @@ impl Head {
 /// Channels-last features (`[pos, c]` a sample) into PyTorch's flatten order (`[c, pos]`),
 /// or (`back`) the other way; `features` a sample, `c` channels.
 pub(super) fn flatten(src: &[f32], dst: &mut [f32], features: usize, c: usize, back: bool) {
-    if !back {
-        return flatten_as(src, dst, (features, c), |v| v);
-    }
-    let pos = features / c;
-    super::primitives::shares(dst, features, |at, dst| {
-        let src = &src[at..at + dst.len()];
-        for (s, d) in src.chunks_exact(features).zip(dst.chunks_exact_mut(features)) {
-            for q in 0..pos {
-                for ch in 0..c {
-                    d[q * c + ch] = s[ch * pos + q];
-                }
-            }
-        }
-    });
+    flatten_as(src, dst, (features, c), back, |v| v);
 }
 
-/// [`flatten`] forward with each value `as_t` of it, in the same pass: the head's input as
-/// its inner product reads it (a bfloat16 copy, the last ReLU too) with no float32 copy.
+/// [`flatten`] with each value `as_t` of it, in the same pass: the head's input as its inner
+/// product reads it (a bfloat16 copy, the last ReLU too) with no float32 copy.
 pub(super) fn flatten_as<T: Send>(
     src: &[f32],
     dst: &mut [T],
     (features, c): (usize, usize),
+    back: bool,
     as_t: impl Fn(f32) -> T + Sync,
 ) {
     let pos = features / c;
@@ -141,7 +129,12 @@ pub(super) fn flatten_as<T: Send>(
         for (s, d) in src.chunks_exact(features).zip(dst.chunks_exact_mut(features)) {
             for q in 0..pos {
                 for ch in 0..c {
-                    d[ch * pos + q] = as_t(s[q * c + ch]);
+                    let (last, flat) = (q * c + ch, ch * pos + q);
+                    if back {
+                        d[last] = as_t(s[flat]);
+                    } else {
+                        d[flat] = as_t(s[last]);
+                    }
                 }
             }
         }

@@ -229,12 +229,12 @@ impl Net {
         let features = match self.precision() {
             Precision::F32 => {
                 let mut x = self.spare.take(out.len());
-                flatten_as(out, &mut x, shape, |v| v.max(0.0));
+                flatten_as(out, &mut x, shape, false, |v| v.max(0.0));
                 (x, Vec::new())
             }
             Precision::Bf16 => {
                 let mut x = self.spare_bf.take(out.len());
-                flatten_as(out, &mut x, shape, |v| bf16(v.max(0.0)));
+                flatten_as(out, &mut x, shape, false, |v| bf16(v.max(0.0)));
                 (Vec::new(), x)
             }
         };

@@ -249,8 +249,8 @@ impl Net {
         // Flattened into the head's input, or straight into its bfloat16 copy.
         let shape = (self.features(), self.c[2]);
         match self.precision() {
-            Precision::F32 => flatten_as(&acts.h[2], &mut acts.x4, shape, |v| v),
-            Precision::Bf16 => flatten_as(&acts.h[2], &mut acts.bf[3], shape, bf16),
+            Precision::F32 => flatten_as(&acts.h[2], &mut acts.x4, shape, false, |v| v),
+            Precision::Bf16 => flatten_as(&acts.h[2], &mut acts.bf[3], shape, false, bf16),
         }
         let (mut h4, mut q) = (std::mem::take(&mut acts.h4), std::mem::take(&mut acts.q));
         self.head.forward(

@@ -168,7 +168,7 @@ mod tests {
         let x = [-1.0, 0.0, -0.0, 2.5, 1e-30, -3e-38, 7.0];
         let mut h = [0u16; 7];
         super::relu_bf16_into(&x, &mut h);
-        let widened: Vec<f32> = h.iter().map(|&b| f32::from_bits(u32::from(b) << 16)).collect();
+        let widened: Vec<f32> = h.iter().map(|&b| super::widen(b)).collect();
         assert_eq!(widened[..4], [0.0, 0.0, 0.0, 2.5]);
         assert_eq!(h[6], super::bf16(7.0));
         let mut d = [1.0f32; 7];
