@@ -7,10 +7,10 @@ use std::collections::BTreeMap;
 use burn::prelude::*;
 
 use super::config::TargetUpdate;
+use super::optim::{Follow, Threads};
 use super::replay::Batch;
 use super::{Agent, GameHead, Networks};
 use crate::model::{Input, greedy, host, mask_bias, onednn, params};
-use crate::simd::multiversion;
 
 /// What one update measured.
 #[derive(Debug, Clone, PartialEq)]
@@ -81,7 +81,15 @@ impl Agent {
         let ewc = self.dqn.ewc.as_ref().map(|c| c.lambda).filter(|_| !self.ewc.by_path.is_empty());
         let (mut stats, grads) = self.gradients(batch, heads, ewc);
         stats.grad_norm = match &mut self.nets {
-            Networks::Host { online, .. } => self.optim.step_host_by_path(online, grads, &self.dqn),
+            Networks::Host { online, target } => {
+                // A soft target follows in the optimizer's pass, on the learner's threads.
+                let follow = match self.dqn.target_update {
+                    TargetUpdate::Soft { tau } => Some(Follow { target, tau }),
+                    TargetUpdate::Hard { .. } => None,
+                };
+                let threads = if self.onednn.is_some() { Threads::OpenMp } else { Threads::Rayon };
+                self.optim.step_host_by_path(online, grads, &self.dqn, follow, threads)
+            }
             Networks::Modules { online, .. } => {
                 let (new_online, norm) = self.optim.step_by_path(online.clone(), grads, &self.dqn);
                 *online = new_online;
@@ -280,18 +288,8 @@ impl Agent {
                     online.get(path).map(|o| t.mul_scalar(1.0 - tau) + o.clone().mul_scalar(tau))
                 });
             }
-            (Networks::Host { online, target }, TargetUpdate::Soft { tau }) => {
-                for (path, t) in target.iter_mut() {
-                    let o = &online[path].data;
-                    if o.len() < 1 << 16 {
-                        soft_update(&mut t.data, o, tau);
-                    } else {
-                        let (t0, t1) = t.data.split_at_mut(o.len() / 2);
-                        let (o0, o1) = o.split_at(o.len() / 2);
-                        rayon::join(|| soft_update(t0, o0, tau), || soft_update(t1, o1, tau));
-                    }
-                }
-            }
+            // The optimizer's step moved it ([`Follow`]).
+            (Networks::Host { .. }, TargetUpdate::Soft { .. }) => {}
             (Networks::Modules { online, target }, TargetUpdate::Hard { .. }) if hard_copy => {
                 *target = online.valid()
             }
@@ -301,13 +299,6 @@ impl Agent {
             _ => return,
         }
         self.target_version = crate::model::onednn::next_version();
-    }
-}
-
-multiversion! {
-    /// `target = (1 - tau) target + tau online`, elementwise.
-    fn soft_update(target: &mut [f32], online: &[f32], tau: f32) {
-        target.iter_mut().zip(online).for_each(|(t, &o)| *t = *t * (1.0 - tau) + o * tau);
     }
 }
 

@@ -7,6 +7,7 @@ use std::collections::BTreeMap;
 use burn::module::{ModuleMapper, ModuleVisitor, Param};
 use burn::prelude::*;
 use burn::tensor::Gradients;
+use rayon::prelude::*;
 
 use crate::agent::config::{DqnConfig, Optimizer};
 use crate::model::params::NamedParams;
@@ -105,7 +106,8 @@ impl Adam {
         grads: BTreeMap<String, Vec<f32>>,
         cfg: &DqnConfig,
     ) -> (M, f32) {
-        let (norm, clip) = self.begin_step(&grads, cfg);
+        let norm = norm_of(&grads);
+        let clip = self.begin_step(cfg, norm);
         let module = module.map(&mut Apply { opt: self, cfg, clip, grads, stack: Vec::new() });
         (module, norm)
     }
@@ -119,32 +121,41 @@ impl Adam {
     ) -> f32 {
         let grads: BTreeMap<String, Vec<f32>> =
             grads.into_iter().map(|(k, t)| (k, t.data)).collect();
-        self.step_host_by_path(params, grads, cfg)
+        self.step_host_by_path(params, grads, cfg, None, Threads::Rayon)
     }
 
-    /// [`Adam::step_host`] with the gradients by path.
+    /// [`Adam::step_host`] with the gradients by path, on `threads`; with `follow`, the target
+    /// network's soft update too, of every parameter (those without gradient included). The
+    /// gradients' norm, the step and the target's update run in one pass over memory, block by
+    /// block (see [`BLOCK`]); clipping by norm needs the norm first, one pass more.
     pub fn step_host_by_path(
         &mut self,
         params: &mut NamedParams,
         grads: BTreeMap<String, Vec<f32>>,
         cfg: &DqnConfig,
+        follow: Option<Follow>,
+        threads: Threads,
     ) -> f32 {
-        let (norm, clip) = self.begin_step(&grads, cfg);
-        for (path, g) in grads {
-            let p = &mut params
-                .get_mut(&path)
-                .unwrap_or_else(|| panic!("a gradient for unknown parameter `{path}`"))
-                .data;
-            self.apply(path, p, &g, cfg, clip);
+        let norm_first = cfg.grad_clip_norm.map(|_| norm_of(&grads));
+        let clip = self.begin_step(cfg, norm_first.unwrap_or(0.0));
+        let rule = self.rule(cfg, clip);
+        for (path, g) in &grads {
+            assert!(params.contains_key(path), "a gradient for unknown parameter `{path}`");
+            self.moments_for(path, g.len(), cfg);
         }
-        norm
+        let tau = follow.as_ref().map(|f| f.tau);
+        let mut blocks = blocks(params, &grads, &mut self.moments, follow);
+        let pass = Pass { rule, squares: norm_first.is_none(), tau };
+        match threads {
+            Threads::OpenMp => crate::model::onednn::each(&mut blocks, |b| pass.run(b)),
+            Threads::Rayon => blocks.par_iter_mut().for_each(|b| pass.run(b)),
+        }
+        norm_first.unwrap_or_else(|| blocks.iter().map(|b| b.squares).sum::<f64>().sqrt() as f32)
     }
 
-    /// Counts the step and measures the gradients' global norm (before clipping); returns it
-    /// with the clipping every gradient gets in [`Adam::apply`]: clamped to `cfg`'s value,
-    /// then scaled down to its norm.
-    fn begin_step(&mut self, grads: &BTreeMap<String, Vec<f32>>, cfg: &DqnConfig) -> (f32, Clip) {
-        let norm = grads.values().map(|g| halves(g, sum_squares)).sum::<f64>().sqrt() as f32;
+    /// Counts the step; returns the clipping every gradient gets in the step's pass: clamped to
+    /// `cfg`'s value, then scaled down to its norm (`norm`, the gradients' before clipping).
+    fn begin_step(&mut self, cfg: &DqnConfig, norm: f32) -> Clip {
         let mut clip = Clip { value: cfg.grad_clip_value.unwrap_or(f32::INFINITY), scale: 1.0 };
         if let Some(max) = cfg.grad_clip_norm
             && norm > max
@@ -152,26 +163,19 @@ impl Adam {
             clip.scale = max / (norm + 1e-6);
         }
         self.step += 1;
-        (norm, clip)
+        clip
     }
 
-    /// Adam(W) on one parameter with its clipped gradient, in place; large tensors are split
-    /// over two threads.
-    fn apply(&mut self, path: String, p: &mut [f32], g: &[f32], cfg: &DqnConfig, clip: Clip) {
-        let mo = self.moments.entry(path).or_insert_with(|| Moments {
-            m: vec![0.0; p.len()],
-            v: vec![0.0; p.len()],
-            v_max: if cfg.amsgrad { vec![0.0; p.len()] } else { Vec::new() },
-        });
+    /// This step's rule and constants.
+    fn rule(&self, cfg: &DqnConfig, clip: Clip) -> Rule {
         if cfg.optimizer == Optimizer::Rmsprop {
-            let h = RmsHyper {
+            return Rule::Rmsprop(RmsHyper {
                 alpha: cfg.rmsprop_alpha,
                 lr: cfg.learning_rate,
                 eps: cfg.rmsprop_eps,
                 centered: cfg.rmsprop_centered,
                 clip,
-            };
-            return rmsprop(p, g, &mut mo.m, &mut mo.v, h);
+            });
         }
         let t = self.step as i32;
         let [b1, b2] = cfg.adam_betas;
@@ -184,21 +188,167 @@ impl Adam {
             eps: cfg.adam_eps,
             clip,
         };
-        let amsgrad = cfg.amsgrad;
-        let update = |p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], vmax: &mut [f32]| {
-            if amsgrad { adam_amsgrad(p, g, m, v, vmax, h) } else { adam(p, g, m, v, h) }
-        };
-        if p.len() >= 1 << 16 {
-            let half = p.len() / 2;
-            let (p0, p1) = p.split_at_mut(half);
-            let (g0, g1) = g.split_at(half);
-            let (m0, m1) = mo.m.split_at_mut(half);
-            let (v0, v1) = mo.v.split_at_mut(half);
-            let (x0, x1) =
-                if amsgrad { mo.v_max.split_at_mut(half) } else { (&mut [][..], &mut [][..]) };
-            rayon::join(|| update(p0, g0, m0, v0, x0), || update(p1, g1, m1, v1, x1));
-        } else {
-            update(p, g, &mut mo.m, &mut mo.v, &mut mo.v_max);
+        if cfg.amsgrad { Rule::AmsGrad(h) } else { Rule::Adam(h) }
+    }
+
+    /// `path`'s moments, zero at its first step.
+    fn moments_for(&mut self, path: &str, len: usize, cfg: &DqnConfig) -> &mut Moments {
+        if !self.moments.contains_key(path) {
+            let v_max = if cfg.amsgrad { vec![0.0; len] } else { Vec::new() };
+            let zeros = Moments { m: vec![0.0; len], v: vec![0.0; len], v_max };
+            self.moments.insert(path.to_string(), zeros);
+        }
+        self.moments.get_mut(path).expect("just inserted")
+    }
+
+    /// The step on one parameter with its clipped gradient, in place, on Rayon's threads.
+    fn apply(&mut self, path: String, p: &mut [f32], g: &[f32], cfg: &DqnConfig, clip: Clip) {
+        let rule = self.rule(cfg, clip);
+        let mut blocks = Vec::new();
+        push_blocks(&mut blocks, p, Some(g), Some(self.moments_for(&path, p.len(), cfg)), &mut []);
+        let pass = Pass { rule, squares: false, tau: None };
+        blocks.par_iter_mut().for_each(|b| pass.run(b));
+    }
+}
+
+/// The gradients' global norm, summed over [`BLOCK`]s in order (the same on any thread count).
+fn norm_of(grads: &BTreeMap<String, Vec<f32>>) -> f32 {
+    let blocks = grads.values().flat_map(|g| g.chunks(BLOCK));
+    blocks.map(sum_squares).sum::<f64>().sqrt() as f32
+}
+
+/// The threads a host step runs on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Threads {
+    /// Rayon's pool: the host learner's.
+    Rayon,
+    /// oneDNN's OpenMP team: the oneDNN learner's. Its workers spin on the cores for a while
+    /// after each oneDNN call, where Rayon's would contend with them.
+    OpenMp,
+}
+
+/// The target network following the online one in the optimizer's pass:
+/// `target = (1 - tau) target + tau online`, the online weights just stepped.
+pub struct Follow<'a> {
+    pub target: &'a mut NamedParams,
+    pub tau: f32,
+}
+
+/// Elements of a parameter one task of a host step takes: its slices of up to six arrays
+/// (parameter, gradient, moments, target) stay in the core's cache between the step's
+/// kernels, so the norm, the step and the target's update read memory once.
+const BLOCK: usize = 8192;
+
+/// One task of a host step: a [`BLOCK`] of a parameter and of its arrays (empty where
+/// unused: `v_max` without AMSGrad, `target` without [`Follow`]).
+struct Block<'a> {
+    p: &'a mut [f32],
+    /// None for a parameter without gradient (frozen): only its target follows it.
+    g: Option<&'a [f32]>,
+    m: &'a mut [f32],
+    v: &'a mut [f32],
+    v_max: &'a mut [f32],
+    target: &'a mut [f32],
+    /// The gradient's sum of squares, when the pass takes it.
+    squares: f64,
+}
+
+/// Every parameter of `params` cut into [`Block`]s: those with a gradient in `grads` (and
+/// moments in `moments`), and with `follow` the others too, for the target alone.
+fn blocks<'a>(
+    params: &'a mut NamedParams,
+    grads: &'a BTreeMap<String, Vec<f32>>,
+    moments: &'a mut BTreeMap<String, Moments>,
+    follow: Option<Follow<'a>>,
+) -> Vec<Block<'a>> {
+    let mut out = Vec::new();
+    let mut moments = moments.iter_mut().filter(|(k, _)| grads.contains_key(*k));
+    let mut targets = follow.map(|f| f.target.iter_mut());
+    for (path, param) in params.iter_mut() {
+        let target = targets.as_mut().map(|t| {
+            let (at, t) = t.next().expect("the target network has the online's parameters");
+            assert_eq!(at, path, "the target network has the online's parameters");
+            &mut t.data[..]
+        });
+        let g = grads.get(path).map(|g| &g[..]);
+        if g.is_none() && target.is_none() {
+            continue;
+        }
+        let mo = g.map(|_| moments.next().expect("moments for every gradient").1);
+        push_blocks(&mut out, &mut param.data, g, mo, target.unwrap_or_default());
+    }
+    out
+}
+
+/// One parameter's [`Block`]s.
+fn push_blocks<'a>(
+    out: &mut Vec<Block<'a>>,
+    mut p: &'a mut [f32],
+    mut g: Option<&'a [f32]>,
+    mo: Option<&'a mut Moments>,
+    mut target: &'a mut [f32],
+) {
+    let (mut m, mut v, mut v_max): (&mut [f32], &mut [f32], &mut [f32]) = match mo {
+        Some(mo) => (&mut mo.m, &mut mo.v, &mut mo.v_max),
+        None => (&mut [], &mut [], &mut []),
+    };
+    while !p.is_empty() {
+        let n = BLOCK.min(p.len());
+        let g_n = g.map(|x| {
+            let (a, b) = x.split_at(n);
+            g = Some(b);
+            a
+        });
+        out.push(Block {
+            p: take(&mut p, n),
+            g: g_n,
+            m: take(&mut m, n),
+            v: take(&mut v, n),
+            v_max: take(&mut v_max, n),
+            target: take(&mut target, n),
+            squares: 0.0,
+        });
+    }
+}
+
+/// The first `n` elements of `x` (all of it if shorter: an unused empty array), `x` the rest.
+fn take<'a>(x: &mut &'a mut [f32], n: usize) -> &'a mut [f32] {
+    let n = n.min(x.len());
+    let (head, rest) = std::mem::take(x).split_at_mut(n);
+    *x = rest;
+    head
+}
+
+/// The optimizer's rule and this step's constants.
+#[derive(Clone, Copy)]
+enum Rule {
+    Adam(AdamHyper),
+    AmsGrad(AdamHyper),
+    Rmsprop(RmsHyper),
+}
+
+/// What a host step does on each [`Block`]: the gradient's sum of squares if `squares`, the
+/// step by `rule`, then the target's update with `tau`.
+struct Pass {
+    rule: Rule,
+    squares: bool,
+    tau: Option<f32>,
+}
+
+impl Pass {
+    fn run(&self, b: &mut Block) {
+        if let Some(g) = b.g {
+            if self.squares {
+                b.squares = sum_squares(g);
+            }
+            match self.rule {
+                Rule::Adam(h) => adam(b.p, g, b.m, b.v, h),
+                Rule::AmsGrad(h) => adam_amsgrad(b.p, g, b.m, b.v, b.v_max, h),
+                Rule::Rmsprop(h) => rmsprop(b.p, g, b.m, b.v, h),
+            }
+        }
+        if let Some(tau) = self.tau {
+            soft_update(b.target, b.p, tau);
         }
     }
 }
@@ -253,16 +403,6 @@ multiversion! {
     }
 }
 
-/// `f` over the two halves of a large slice on two threads, summed.
-fn halves(g: &[f32], f: fn(&[f32]) -> f64) -> f64 {
-    if g.len() < 1 << 16 {
-        return f(g);
-    }
-    let (a, b) = g.split_at(g.len() / 2);
-    let (x, y) = rayon::join(|| f(a), || f(b));
-    x + y
-}
-
 multiversion! {
     fn adam(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], h: AdamHyper) {
         for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
@@ -300,6 +440,13 @@ multiversion! {
             *l += (x as f64) * (x as f64);
         }
         lanes.iter().sum()
+    }
+}
+
+multiversion! {
+    /// `target = (1 - tau) target + tau online`, elementwise.
+    pub(crate) fn soft_update(target: &mut [f32], online: &[f32], tau: f32) {
+        target.iter_mut().zip(online).for_each(|(t, &o)| *t = *t * (1.0 - tau) + o * tau);
     }
 }
 
@@ -371,5 +518,44 @@ mod tests {
             );
         }
         assert_eq!(a, b, "fused clipping is the same arithmetic as clipping first");
+    }
+
+    /// The target's soft update and the norm inside the step's pass are the same arithmetic
+    /// as the step, then the update of every target parameter (a frozen one's too), then the
+    /// norm on its own.
+    #[test]
+    fn the_target_follows_in_the_steps_pass() {
+        let cfg = DqnConfig::preset(Preset::Paper);
+        assert!(cfg.grad_clip_norm.is_none() && cfg.amsgrad, "the preset the pass fuses");
+        let n = 3 * BLOCK + 5;
+        let wave = |k: usize| -> Vec<f32> {
+            (0..n).map(|i| ((i * k % 97) as f32 - 48.0) * 0.01).collect()
+        };
+        let net = |a: Vec<f32>, frozen: Vec<f32>| {
+            NamedParams::from([
+                ("a".to_string(), HostTensor { shape: vec![n], data: a }),
+                ("frozen".to_string(), HostTensor { shape: vec![3], data: frozen }),
+            ])
+        };
+        let (mut fused, mut plain) =
+            (net(wave(3), vec![1.0, 2.0, 3.0]), net(wave(3), vec![1.0, 2.0, 3.0]));
+        let (mut fused_t, mut plain_t) = (net(wave(5), vec![0.0; 3]), net(wave(5), vec![0.0; 3]));
+        let (mut opt_f, mut opt_p) = (Adam::default(), Adam::default());
+        let tau = 0.1;
+        for step in 1..4 {
+            let g = BTreeMap::from([("a".to_string(), wave(7 + step))]);
+            let follow = Some(Follow { target: &mut fused_t, tau });
+            let norm = opt_f.step_host_by_path(&mut fused, g.clone(), &cfg, follow, Threads::Rayon);
+            opt_p.step_host_by_path(&mut plain, g.clone(), &cfg, None, Threads::Rayon);
+            for (path, t) in plain_t.iter_mut() {
+                soft_update(&mut t.data, &plain[path].data, tau);
+            }
+            let want = g["a"].iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>().sqrt();
+            assert!((norm as f64 - want).abs() <= 1e-6 * want, "norm {norm} vs {want}");
+            assert_eq!(norm, norm_of(&g), "the same norm in the pass and on its own");
+        }
+        assert_eq!(fused, plain, "the online weights");
+        assert_eq!(fused_t, plain_t, "the target, the frozen parameter's included");
+        assert!(fused_t["frozen"].data[0] > 0.0, "the frozen parameter's target moved");
     }
 }

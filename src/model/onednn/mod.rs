@@ -27,7 +27,7 @@ pub use library::{
     ONEDNN_WHEEL, Onednn, bf16_emulated, bf16_env, emulate_bf16, install_dir, installed,
 };
 pub use nature::Conv1;
-pub use primitives::{Clock, Compute, Weights, clock, next_version, reference_kernels};
+pub use primitives::{Clock, Compute, Weights, clock, each, next_version, reference_kernels};
 
 pub use super::Precision;
 use crate::model::host::Frozen;

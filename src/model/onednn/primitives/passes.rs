@@ -42,9 +42,21 @@ unsafe extern "C" fn share<T, F: Fn(usize, &mut [T]) + Sync>(data: *mut c_void) 
 /// Small passes, and a oneDNN on another threading runtime, run on the calling thread. `f`
 /// must not panic (a panic cannot unwind out of an OpenMP thread: the process aborts).
 pub fn shares<T: Send, F: Fn(usize, &mut [T]) + Sync>(x: &mut [T], unit: usize, f: F) {
+    team(x, unit, SHARE_MIN, f)
+}
+
+/// `f` on every item of `items` on oneDNN's OpenMP threads, a run of consecutive items each,
+/// however few they are (tasks of similar size: the optimizer's blocks); on the calling
+/// thread under another threading runtime. `f` must not panic.
+pub fn each<T: Send>(items: &mut [T], f: impl Fn(&mut T) + Sync) {
+    team(items, 1, 2, |_, part| part.iter_mut().for_each(&f))
+}
+
+/// [`shares`] from `min` elements up.
+fn team<T: Send, F: Fn(usize, &mut [T]) + Sync>(x: &mut [T], unit: usize, min: usize, f: F) {
     let d = dnnl();
     match d.api.gomp {
-        Some(gomp) if x.len() >= SHARE_MIN && x.len() >= 2 * unit => {
+        Some(gomp) if x.len() >= min && x.len() >= 2 * unit => {
             let region = Region { ptr: x.as_mut_ptr(), len: x.len(), unit, f: &f, gomp };
             let data = &region as *const Region<T, F> as *mut c_void;
             // SAFETY: `share` reads `region` (alive until this returns, when the team has
