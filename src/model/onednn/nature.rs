@@ -230,11 +230,9 @@ impl Net {
         let layers = self.layers(n)?;
         let mut acts = self.take(n);
         match self.precision() {
-            Precision::F32 if self.rearranged() => {
-                space_to_depth::frames_as(obs, &mut acts.x0, |v| v)
-            }
+            Precision::F32 if self.rearranged() => space_to_depth::frames(obs, &mut acts.x0),
             Precision::Bf16 if self.rearranged() => {
-                space_to_depth::frames_as(obs, &mut acts.bf[0], bf16)
+                space_to_depth::frames_bf16(obs, &mut acts.bf[0])
             }
             Precision::F32 => frames_nhwc(obs, &mut acts.x0),
             Precision::Bf16 => frames_nhwc_bf16(obs, &mut acts.bf[0]),

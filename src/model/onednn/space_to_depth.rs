@@ -3,13 +3,14 @@
 //! of pixels one position of 64 channels (21x21x64). The products are the same. On 4 input
 //! channels oneDNN's bfloat16 weight gradient ran no faster than its float32 one; on 64 it
 //! took 0.72x the time at batch 128 (the AVX512-BF16 EPYC, docs/performance.md). The frames
-//! go straight into the rearranged layout as they become floats (0.78 ms for 128 observations
-//! there, against 0.60 into plain channels-last); the weights are rearranged when a layer
-//! reorders them (once per version, [`super::primitives::Weights`]) and the weight gradient
-//! back, 8,192 floats each, on the host.
+//! go straight into the rearranged layout as they become floats (0.23-0.25 ms for 128
+//! observations in bfloat16 there, against 0.17 into plain channels-last); the weights are
+//! rearranged when a layer reorders them (once per version, [`super::primitives::Weights`])
+//! and the weight gradient back, 8,192 floats each, on the host.
 
-use super::primitives::{Geometry, shares};
+use super::primitives::{Geometry, bf16, by_sample, row_as};
 use crate::env::{FRAME_SIDE, STACK};
+use crate::simd::multiversion;
 
 /// conv1's kernel side and stride.
 pub const KERNEL: usize = 8;
@@ -25,35 +26,55 @@ pub fn geometry(g: Geometry) -> Geometry {
     s
 }
 
-/// Stacked u8 frames `[n, 4, 84, 84]` as the rearranged convolution's input, each float
-/// `as_t` of the pixel in [0, 1]: `[n, 21, 21, 64]` channels-last, channel `(c, dy, dx)` of
-/// position `(y, x)` the pixel `(4 y + dy, 4 x + dx)` of frame `c`.
-pub fn frames_as<T: Copy + Send>(obs: &[u8], out: &mut [T], as_t: impl Fn(f32) -> T + Sync) {
+/// Stacked u8 frames `[n, 4, 84, 84]` as the rearranged convolution's input, each pixel's
+/// float in [0, 1]: `[n, 21, 21, 64]` channels-last, channel `(c, dy, dx)` of position `(y, x)`
+/// the pixel `(4 y + dy, 4 x + dx)` of frame `c`.
+pub fn frames(obs: &[u8], out: &mut [f32]) {
+    by_sample(obs, out, sample_f32);
+}
+
+/// [`frames`] as bfloat16, in the same pass.
+pub fn frames_bf16(obs: &[u8], out: &mut [u16]) {
+    by_sample(obs, out, sample_bf16);
+}
+
+/// One observation `o` into `xs`, a row of a frame at a time: the row's pixels to floats,
+/// then its blocks of 4 to their positions' channels.
+#[inline(always)]
+fn sample<T: Copy + Default>(o: &[u8], xs: &mut [T], as_t: impl Fn(f32) -> T) {
     let (px, side) = (FRAME_SIDE * FRAME_SIDE, FRAME_SIDE / STRIDE);
     let block = STACK * STRIDE * STRIDE;
-    shares(out, px * STACK, |at, out| {
-        let obs = &obs[at..at + out.len()];
-        // Each of the 256 pixel values' float once: the pass is then lookups and stores.
-        let value: [T; 256] = std::array::from_fn(|v| as_t(f32::from(v as u8) * (1.0 / 255.0)));
-        for (xs, o) in out.chunks_exact_mut(px * STACK).zip(obs.chunks_exact(px * STACK)) {
-            // A row of a frame at a time: its blocks of 4 pixels to their positions' channels.
-            for (y, band) in xs.chunks_exact_mut(side * block).enumerate() {
-                for c in 0..STACK {
-                    for dy in 0..STRIDE {
-                        let at = c * px + (y * STRIDE + dy) * FRAME_SIDE;
-                        let channel = (c * STRIDE + dy) * STRIDE;
-                        let row = o[at..at + FRAME_SIDE].chunks_exact(STRIDE);
-                        for (pixels, position) in row.zip(band.chunks_exact_mut(block)) {
-                            // Exactly STRIDE long: the conversion cannot fail.
-                            let to: &mut [T; STRIDE] =
-                                (&mut position[channel..channel + STRIDE]).try_into().unwrap();
-                            *to = std::array::from_fn(|i| value[pixels[i] as usize]);
-                        }
-                    }
+    let mut row = [T::default(); FRAME_SIDE];
+    for (y, band) in xs.chunks_exact_mut(side * block).enumerate() {
+        let (band, _) = band.as_chunks_mut::<STRIDE>();
+        for c in 0..STACK {
+            for dy in 0..STRIDE {
+                row_as(
+                    &o[c * px + (y * STRIDE + dy) * FRAME_SIDE..][..FRAME_SIDE],
+                    &mut row,
+                    &as_t,
+                );
+                // Channels (c, dy, 0..4) of each position: every 16th group of 4 in the band.
+                let channel = c * STRIDE + dy;
+                let (pixels, _) = row.as_chunks::<STRIDE>();
+                for (to, from) in band[channel..].iter_mut().step_by(block / STRIDE).zip(pixels) {
+                    *to = *from;
                 }
             }
         }
-    });
+    }
+}
+
+multiversion! {
+    fn sample_f32(o: &[u8], xs: &mut [f32]) {
+        sample(o, xs, |v| v)
+    }
+}
+
+multiversion! {
+    fn sample_bf16(o: &[u8], xs: &mut [u16]) {
+        sample(o, xs, bf16)
+    }
 }
 
 /// Each conv1 weight's index in the parameters' `[o, c, ky, kx]` paired with its index in the
@@ -135,10 +156,13 @@ mod tests {
         let w: Vec<f32> = (0..cout * STACK * KERNEL * KERNEL)
             .map(|i| ((i * 37 % 101) as f32 - 50.0) / 50.0)
             .collect();
-        let frames: Vec<f32> = obs.iter().map(|&v| f32::from(v) * (1.0 / 255.0)).collect();
+        let pixels: Vec<f32> = obs.iter().map(|&v| f32::from(v) * (1.0 / 255.0)).collect();
         let mut x = vec![0.0f32; obs.len()];
-        frames_as(&obs, &mut x, |v| v);
-        let (want, got) = (conv1(&frames, &w, cout), rearranged(&x, &weights(&w), cout));
+        frames(&obs, &mut x);
+        let mut x_bf16 = vec![0u16; obs.len()];
+        frames_bf16(&obs, &mut x_bf16);
+        assert!(x_bf16.iter().zip(&x).all(|(&b, &v)| b == bf16(v)), "bfloat16: the floats rounded");
+        let (want, got) = (conv1(&pixels, &w, cout), rearranged(&x, &weights(&w), cout));
         assert_eq!(want.len(), cout * 20 * 20);
         let worst = want.iter().zip(&got).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
         assert!(worst < 1e-5, "the same products summed in f64 in another order: {worst}");

@@ -14,7 +14,7 @@ pub use layer::{Geometry, Layer, Output, Weight, Weights, next_version};
 pub use objects::{
     Clock, Md, Pd, Prim, api, clock, dnnl, exec, md, prim, query, reference_kernels, size_of,
 };
-pub use passes::{add, each, frames_nhwc, relu_into, relu_mask, shares};
+pub use passes::{add, by_sample, each, frames_nhwc, relu_into, relu_mask, row_as, shares};
 pub use precision::{
     Compute, Input, bf16, frames_nhwc_bf16, input, par_bf16_into, relu_bf16_into, relu_mask_bf16,
 };

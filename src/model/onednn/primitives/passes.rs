@@ -6,6 +6,7 @@ use std::ffi::c_void;
 use super::objects::dnnl;
 use crate::env::{FRAME_SIDE, STACK};
 use crate::model::onednn::ffi;
+use crate::simd::multiversion;
 
 /// Elements below which a pass between oneDNN's calls stays on the calling thread.
 const SHARE_MIN: usize = 1 << 15;
@@ -69,23 +70,50 @@ fn team<T: Send, F: Fn(usize, &mut [T]) + Sync>(x: &mut [T], unit: usize, min: u
 
 /// Stacked u8 frames `[n, 4, 84, 84]` as float `[n, 84, 84, 4]` (channels-last) in [0, 1].
 pub fn frames_nhwc(obs: &[u8], x: &mut [f32]) {
-    frames_nhwc_as(obs, x, |v| v);
+    by_sample(obs, x, nhwc_f32);
 }
 
-/// [`frames_nhwc`] with each float `as_t` of it: itself, or its bfloat16 (a bfloat16 network's
-/// input made in one pass, not through a float32 copy four times the frames' size).
-pub fn frames_nhwc_as<T: Send>(obs: &[u8], x: &mut [T], as_t: impl Fn(f32) -> T + Sync) {
+multiversion! {
+    fn nhwc_f32(o: &[u8], xs: &mut [f32]) {
+        nhwc_sample(o, xs, |v| v)
+    }
+}
+
+/// `sample(observation, its part of out)` on each of the stacked u8 frames `obs`, on every
+/// core: how the frames become a network's input.
+pub fn by_sample<T: Send>(obs: &[u8], out: &mut [T], sample: fn(&[u8], &mut [T])) {
+    let size = FRAME_SIDE * FRAME_SIDE * STACK;
+    shares(out, size, |at, out| {
+        let obs = &obs[at..at + out.len()];
+        out.chunks_exact_mut(size).zip(obs.chunks_exact(size)).for_each(|(x, o)| sample(o, x));
+    });
+}
+
+/// One row of a frame's pixels `src` as floats in [0, 1], each `as_t` of it, into `row`: a
+/// loop the compiler vectorizes (the frames' passes convert a row, then place it).
+#[inline(always)]
+pub fn row_as<T>(src: &[u8], row: &mut [T], as_t: impl Fn(f32) -> T) {
+    for (r, &p) in row.iter_mut().zip(src) {
+        *r = as_t(f32::from(p) * (1.0 / 255.0));
+    }
+}
+
+/// One observation `o` (`[4, 84, 84]`) as channels-last `xs` (`[84, 84, 4]`), each float
+/// `as_t` of it: a row of the four frames at a time, converted, then interleaved.
+#[inline(always)]
+pub fn nhwc_sample<T: Copy + Default>(o: &[u8], xs: &mut [T], as_t: impl Fn(f32) -> T) {
     let px = FRAME_SIDE * FRAME_SIDE;
-    shares(x, px * STACK, |at, x| {
-        let obs = &obs[at..at + x.len()];
-        for (xs, o) in x.chunks_exact_mut(px * STACK).zip(obs.chunks_exact(px * STACK)) {
-            for (i, pixel) in xs.chunks_exact_mut(STACK).enumerate() {
-                for (c, v) in pixel.iter_mut().enumerate() {
-                    *v = as_t(f32::from(o[c * px + i]) * (1.0 / 255.0));
-                }
+    let mut rows = [[T::default(); FRAME_SIDE]; STACK];
+    for (y, out) in xs.chunks_exact_mut(FRAME_SIDE * STACK).enumerate() {
+        for (c, row) in rows.iter_mut().enumerate() {
+            row_as(&o[c * px + y * FRAME_SIDE..][..FRAME_SIDE], row, &as_t);
+        }
+        for (i, pixel) in out.chunks_exact_mut(STACK).enumerate() {
+            for (c, v) in pixel.iter_mut().enumerate() {
+                *v = rows[c][i];
             }
         }
-    });
+    }
 }
 
 /// `y += x` (a residual sum).

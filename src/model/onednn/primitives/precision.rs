@@ -3,8 +3,9 @@
 
 use std::ffi::c_void;
 
-use super::passes::{frames_nhwc_as, shares};
+use super::passes::{by_sample, nhwc_sample, shares};
 use crate::model::Precision;
+use crate::simd::multiversion;
 
 /// What a layer's products run in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -92,7 +93,13 @@ pub fn relu_mask_bf16(dh: &mut [f32], h: &[u16]) {
 /// Stacked u8 frames as a bfloat16 network's input: [`super::frames_nhwc`]'s floats, each
 /// rounded to bfloat16 ([`bf16`]), written at once.
 pub fn frames_nhwc_bf16(obs: &[u8], out: &mut [u16]) {
-    frames_nhwc_as(obs, out, bf16);
+    by_sample(obs, out, nhwc_bf16);
+}
+
+multiversion! {
+    fn nhwc_bf16(o: &[u8], xs: &mut [u16]) {
+        nhwc_sample(o, xs, bf16)
+    }
 }
 
 /// A float32 buffer as oneDNN reads it for `precision`: borrowed as it is, or a bfloat16 copy.
@@ -177,7 +184,7 @@ mod tests {
     }
 
     #[test]
-    fn frames_in_bfloat16_are_the_float_frames_rounded() {
+    fn the_frames_are_channels_last_floats_and_their_bfloat16() {
         if crate::model::onednn::Onednn::get().is_err() {
             return; // its passes run on oneDNN's threads
         }
@@ -185,6 +192,11 @@ mod tests {
         let obs: Vec<u8> = (0..3 * n).map(|i| (i * 7919 % 256) as u8).collect();
         let mut x = vec![0.0f32; obs.len()];
         super::super::frames_nhwc(&obs, &mut x);
+        let px = crate::env::FRAME_SIDE * crate::env::FRAME_SIDE;
+        for (at, &v) in x.iter().enumerate() {
+            let (sample, pixel, c) = (at / n, at % n / 4, at % 4);
+            assert_eq!(v, f32::from(obs[sample * n + c * px + pixel]) * (1.0 / 255.0), "at {at}");
+        }
         let mut direct = vec![0u16; obs.len()];
         super::frames_nhwc_bf16(&obs, &mut direct);
         assert_eq!(direct, super::to_bf16(&x));
