@@ -15,7 +15,7 @@ use super::head::{Head, flatten, flatten_as};
 use super::library::Onednn;
 use super::primitives::{
     Compute, Geometry, Input, Layer, Output, Weight, Weights, bf16, frames_nhwc, frames_nhwc_bf16,
-    input, par_bf16_into, per_batch, relu_mask,
+    par_bf16_into, per_batch, relu_mask,
 };
 use super::space_to_depth::{self, KERNEL, STRIDE};
 use crate::env::{FRAME_SIDE, STACK};
@@ -103,6 +103,10 @@ struct Activations {
     /// bfloat16 copies of the inputs of conv1, conv2, conv3 and fc (bfloat16 only): the
     /// forward and the weight gradients read the same ones.
     bf: [Vec<u16>; 4],
+    /// The backward's gradients of conv1-3's outputs (`h`'s sizes), each written whole, and
+    /// their bfloat16 copies (bfloat16 only).
+    dh: [Vec<f32>; 3],
+    dh_bf: [Vec<u16>; 3],
 }
 
 impl Activations {
@@ -121,13 +125,20 @@ impl Activations {
                 [vec![0; frames], vec![0; side(g1)], vec![0; side(g2)], vec![0; n * f]],
             ),
         };
+        let h = [vec![0.0; side(g1)], vec![0.0; side(g2)], vec![0.0; side(g3)]];
+        let dh_bf = match net.precision() {
+            Precision::F32 => Default::default(),
+            Precision::Bf16 => [vec![0; side(g1)], vec![0; side(g2)], vec![0; side(g3)]],
+        };
         Activations {
             x0,
-            h: [vec![0.0; side(g1)], vec![0.0; side(g2)], vec![0.0; side(g3)]],
+            dh: h.clone(),
+            h,
             x4,
             h4: vec![0.0; n * net.head.hidden],
             q: vec![0.0; n * net.head.actions],
             bf,
+            dh_bf,
         }
     }
 
@@ -295,14 +306,21 @@ impl Net {
         )?;
         (acts.h4, acts.q) = (h4, q);
         if let Some(dx4) = dx4 {
-            let mut dy = vec![0.0f32; dx4.len()];
-            flatten(&dx4, &mut dy, self.features(), self.c[2], true);
+            flatten(&dx4, &mut acts.dh[2], self.features(), self.c[2], true);
             // Down from conv3: each layer's output gradient masked by its ReLU, then its
             // weight gradient, then (unless the layer below is frozen) its input gradient.
             for l in (frozen.conv_layers..3).rev() {
+                let (mut dy, mut dy_bf) =
+                    (std::mem::take(&mut acts.dh[l]), std::mem::take(&mut acts.dh_bf[l]));
                 relu_mask(&mut dy, &acts.h[l]);
                 let (g, conv) = &layers.0[l];
-                let dy_in = input(&dy, self.precision());
+                let dy_in = match self.precision() {
+                    Precision::F32 => Input::F32(&dy),
+                    Precision::Bf16 => {
+                        par_bf16_into(&dy, &mut dy_bf);
+                        Input::Bf16Of(&dy_bf)
+                    }
+                };
                 let x = acts.input(l, self.precision(), false);
                 let (mut w, b) = conv.backward_weights(&x, &dy_in)?;
                 if l == 0 && self.rearranged() {
@@ -314,10 +332,10 @@ impl Net {
                 put(CONV_PATHS[l].0, vec![g.cout, g.cin, g.k, g.k], w);
                 put(CONV_PATHS[l].1, vec![g.cout], b);
                 if l > frozen.conv_layers {
-                    let mut dx = vec![0.0f32; acts.h[l - 1].len()];
-                    conv.backward_data(&dy_in, self.conv_weight(p, l), &mut dx)?;
-                    dy = dx;
+                    // Written whole: what an earlier pass left there goes.
+                    conv.backward_data(&dy_in, self.conv_weight(p, l), &mut acts.dh[l - 1])?;
                 }
+                (acts.dh[l], acts.dh_bf[l]) = (dy, dy_bf);
             }
         }
         let q = acts.q.clone();

@@ -85,6 +85,9 @@ pub struct Layer {
     diff_w: Md,
     /// None where the weight gradient comes out in the parameters' layout already.
     from_diff_w: Option<Prim>,
+    /// Where the weight gradient comes out before that reorder: kept, not zeroed and
+    /// page-faulted in again at every update (6.4 MB for the Nature head's).
+    diff_w_out: Mutex<Option<Buf>>,
     /// Floats in the weights and in the bias.
     sizes: (usize, usize),
     compute: Compute,
@@ -232,6 +235,7 @@ impl Layer {
             to_bwd_data_w: reorder(&d.user_w, &bwd_data_w, &weights)?,
             bwd_data_reads_fwd_w: same(&bwd_data_w, &fwd_w),
             from_diff_w,
+            diff_w_out: Mutex::new(None),
             fwd: prim(&f, &format!("{what}, forward"))?,
             bwd_data: prim(&bd, &format!("{what}, backward data"))?,
             bwd_w: prim(&bw, &format!("{what}, backward weights"))?,
@@ -502,7 +506,8 @@ impl Layer {
             None => into(w),
             // oneDNN's layout differs from the parameters': reordered into `w` after.
             Some(from) => {
-                let mut dw = Buf::new(size_of(&self.diff_w));
+                let mut out = self.diff_w_out.lock().unwrap_or_else(|e| e.into_inner());
+                let dw = out.get_or_insert_with(|| Buf::new(size_of(&self.diff_w)));
                 into(dw.ptr())?;
                 exec(
                     from,
