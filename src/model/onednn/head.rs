@@ -116,12 +116,12 @@ pub(super) fn flatten(src: &[f32], dst: &mut [f32], features: usize, c: usize, b
 
 /// [`flatten`] with each value `as_t` of it, in the same pass: the head's input as its inner
 /// product reads it (a bfloat16 copy, the last ReLU too) with no float32 copy.
-pub(super) fn flatten_as<T: Send>(
-    src: &[f32],
+pub(super) fn flatten_as<S: Copy + Sync, T: Send>(
+    src: &[S],
     dst: &mut [T],
     (features, c): (usize, usize),
     back: bool,
-    as_t: impl Fn(f32) -> T + Sync,
+    as_t: impl Fn(S) -> T + Sync,
 ) {
     let pos = features / c;
     super::primitives::shares(dst, features, |at, dst| {

@@ -15,7 +15,7 @@ use super::head::{Head, flatten, flatten_as};
 use super::library::Onednn;
 use super::primitives::{
     Compute, Geometry, Input, Layer, Output, Weight, Weights, bf16, frames_nhwc, frames_nhwc_bf16,
-    par_bf16_into, per_batch, relu_mask,
+    par_bf16_into, per_batch, relu_mask, relu_mask_bf16,
 };
 use super::space_to_depth::{self, KERNEL, STRIDE};
 use crate::env::{FRAME_SIDE, STACK};
@@ -95,7 +95,10 @@ const CONV_PATHS: [(&str, &str); 3] = [
 struct Activations {
     /// The frames (float32 only: bfloat16 makes their copy in `bf` at once).
     x0: Vec<f32>,
+    /// conv1-3's outputs (none where the convolutions write bfloat16: `bf` and `h3_bf`).
     h: [Vec<f32>; 3],
+    /// conv3's output in bfloat16, channels-last, where the convolutions write bfloat16.
+    h3_bf: Vec<u16>,
     /// The flattened features (float32 only, as `x0`).
     x4: Vec<f32>,
     h4: Vec<f32>,
@@ -125,15 +128,21 @@ impl Activations {
                 [vec![0; frames], vec![0; side(g1)], vec![0; side(g2)], vec![0; n * f]],
             ),
         };
-        let h = [vec![0.0; side(g1)], vec![0.0; side(g2)], vec![0.0; side(g3)]];
+        let dh = [vec![0.0; side(g1)], vec![0.0; side(g2)], vec![0.0; side(g3)]];
         let dh_bf = match net.precision() {
             Precision::F32 => Default::default(),
             Precision::Bf16 => [vec![0; side(g1)], vec![0; side(g2)], vec![0; side(g3)]],
         };
+        // Convolutions writing bfloat16 write it into `bf` (conv1-2) and `h3_bf` (conv3).
+        let (h, h3_bf) = match net.bf16_outputs() {
+            true => (Default::default(), vec![0; side(g3)]),
+            false => (dh.clone(), Vec::new()),
+        };
         Activations {
             x0,
-            dh: h.clone(),
             h,
+            h3_bf,
+            dh,
             x4,
             h4: vec![0.0; n * net.head.hidden],
             q: vec![0.0; n * net.head.actions],
@@ -158,6 +167,22 @@ impl Activations {
                 }
                 Input::Bf16Of(&self.bf[k])
             }
+        }
+    }
+
+    /// Where conv `l` writes its output when the convolutions write bfloat16: the next
+    /// layer's input (conv1-2), or conv3's own buffer (the flatten reads it).
+    fn bf16_output(&mut self, l: usize) -> &mut Vec<u16> {
+        if l < 2 { &mut self.bf[l + 1] } else { &mut self.h3_bf }
+    }
+
+    /// `dy` masked by conv `l`'s ReLU: zero where its output is not positive (read off the
+    /// output, or off its bfloat16 where the convolutions write that).
+    fn relu_mask(&mut self, l: usize, dy: &mut [f32]) {
+        if self.h[l].is_empty() {
+            relu_mask_bf16(dy, self.bf16_output(l));
+        } else {
+            relu_mask(dy, &self.h[l]);
         }
     }
 }
@@ -186,8 +211,8 @@ impl Net {
     fn layers(&self, n: usize) -> Result<Arc<Layers>, String> {
         per_batch(&self.layers, n, || {
             let [g1, g2, g3] = geometries(self.c);
-            let conv =
-                |g, on| Ok::<_, String>((g, Layer::conv(on, n, self.compute, Output::Relu)?));
+            let out = if self.bf16_outputs() { Output::ReluBf16 } else { Output::Relu };
+            let conv = |g, on| Ok::<_, String>((g, Layer::conv(on, n, self.compute, out)?));
             Ok(Layers(
                 [conv(g1, self.conv1_geometry(g1))?, conv(g2, g2)?, conv(g3, g3)?],
                 Layer::inner_product(
@@ -210,6 +235,12 @@ impl Net {
 
     fn features(&self) -> usize {
         self.head.features
+    }
+
+    /// Whether the convolutions write their outputs in bfloat16 (on bfloat16's kernels, where
+    /// the next layer reads only that): no float32 outputs, no pass making their copies.
+    fn bf16_outputs(&self) -> bool {
+        self.compute == Compute::Bf16
     }
 
     fn rearranged(&self) -> bool {
@@ -250,15 +281,25 @@ impl Net {
         }
         for (l, (_, conv)) in layers.0.iter().enumerate() {
             let (w, bias) = (self.conv_weight(p, l), p.get(CONV_PATHS[l].1));
-            let mut y = std::mem::take(&mut acts.h[l]);
-            // The frames' bfloat16 copy is made above; the layers' below, from their outputs.
-            conv.forward(&acts.input(l, self.precision(), l > 0), w, bias, &mut y)?;
-            acts.h[l] = y;
+            if self.bf16_outputs() {
+                // Each writes the next one's bfloat16 input itself.
+                let mut y = std::mem::take(acts.bf16_output(l));
+                conv.forward_bf16(&Input::Bf16Of(&acts.bf[l]), w, bias, &mut y)?;
+                *acts.bf16_output(l) = y;
+            } else {
+                let mut y = std::mem::take(&mut acts.h[l]);
+                // The frames' bfloat16 copy is made above; the layers' below, from their outputs.
+                conv.forward(&acts.input(l, self.precision(), l > 0), w, bias, &mut y)?;
+                acts.h[l] = y;
+            }
         }
         // Flattened into the head's input, or straight into its bfloat16 copy.
         let shape = (self.features(), self.c[2]);
         match self.precision() {
             Precision::F32 => flatten_as(&acts.h[2], &mut acts.x4, shape, false, |v| v),
+            Precision::Bf16 if self.bf16_outputs() => {
+                flatten_as(&acts.h3_bf, &mut acts.bf[3], shape, false, |v| v)
+            }
             Precision::Bf16 => flatten_as(&acts.h[2], &mut acts.bf[3], shape, false, bf16),
         }
         let (mut h4, mut q) = (std::mem::take(&mut acts.h4), std::mem::take(&mut acts.q));
@@ -312,7 +353,7 @@ impl Net {
             for l in (frozen.conv_layers..3).rev() {
                 let (mut dy, mut dy_bf) =
                     (std::mem::take(&mut acts.dh[l]), std::mem::take(&mut acts.dh_bf[l]));
-                relu_mask(&mut dy, &acts.h[l]);
+                acts.relu_mask(l, &mut dy);
                 let (g, conv) = &layers.0[l];
                 let dy_in = match self.precision() {
                     Precision::F32 => Input::F32(&dy),

@@ -23,6 +23,9 @@ pub enum Output {
     /// ReLU, as a oneDNN post-op: no pass of its own over the output. The backward reads its
     /// mask off the output (positive where the input was).
     Relu,
+    /// [`Output::Relu`] written in bfloat16 ([`Layer::forward_bf16`], bfloat16's kernels
+    /// only): where the next layer reads the output's bfloat16 copy and nothing its float32.
+    ReluBf16,
 }
 
 impl Output {
@@ -30,7 +33,7 @@ impl Output {
     fn attr(self) -> Result<Option<Attr>, String> {
         match self {
             Output::Linear => Ok(None),
-            Output::Relu => relu_after().map(Some),
+            Output::Relu | Output::ReluBf16 => relu_after().map(Some),
         }
     }
 }
@@ -192,15 +195,20 @@ impl Descriptors {
         w: &[usize],
         act_tag: i32,
         user_tag: i32,
-        compute: Compute,
+        (compute, output): (Compute, Output),
     ) -> Result<Self, String> {
         let dt = match compute {
             Compute::F32 | Compute::Bf16Emulated => ffi::F32,
             Compute::Bf16 => ffi::BF16,
         };
+        let dst_dt = match output {
+            Output::ReluBf16 if compute == Compute::Bf16 => ffi::BF16,
+            Output::ReluBf16 => return Err(format!("a bfloat16 output on {}", compute.name())),
+            Output::Linear | Output::Relu => ffi::F32,
+        };
         Ok(Descriptors {
             src: md(src, dt, act_tag)?,
-            dst: md(dst, ffi::F32, act_tag)?,
+            dst: md(dst, dst_dt, act_tag)?,
             diff_dst: md(dst, dt, act_tag)?,
             diff_src: md(src, ffi::F32, act_tag)?,
             any_w: md(w, dt, ffi::TAG_ANY)?,
@@ -262,7 +270,7 @@ impl Layer {
             &[g.cout, g.cin, g.k, g.k],
             ffi::TAG_ACDB,
             ffi::TAG_ABCD,
-            compute,
+            (compute, output),
         )?;
         let (e, null) = (dnnl().engine, std::ptr::null_mut());
         let s = [g.stride as i64, g.stride as i64];
@@ -351,7 +359,8 @@ impl Layer {
         compute: Compute,
         output: Output,
     ) -> Result<Self, String> {
-        let d = Descriptors::new(&[n, ic], &[n, oc], &[oc, ic], ffi::TAG_AB, ffi::TAG_BA, compute)?;
+        let (dims, tags) = ((&[n, ic], &[n, oc], &[oc, ic]), (ffi::TAG_AB, ffi::TAG_BA));
+        let d = Descriptors::new(dims.0, dims.1, dims.2, tags.0, tags.1, (compute, output))?;
         let (e, null) = (dnnl().engine, std::ptr::null_mut());
         let (mut f, mut bd, mut bw) = (null, null, null);
         let attr = output.attr()?;
@@ -452,6 +461,29 @@ impl Layer {
 
     /// `y = layer(x) + b`.
     pub fn forward(&self, x: &Input, w: Weight, b: &[f32], y: &mut [f32]) -> Result<(), String> {
+        self.forward_to(x, w, b, (y.as_mut_ptr().cast(), size_of_val(y)))
+    }
+
+    /// [`Layer::forward`] into bfloat16, for a layer made with [`Output::ReluBf16`].
+    pub fn forward_bf16(
+        &self,
+        x: &Input,
+        w: Weight,
+        b: &[f32],
+        y: &mut [u16],
+    ) -> Result<(), String> {
+        self.forward_to(x, w, b, (y.as_mut_ptr().cast(), size_of_val(y)))
+    }
+
+    /// The forward into `y`, of that many bytes: the output's whole size, in its type.
+    fn forward_to(
+        &self,
+        x: &Input,
+        w: Weight,
+        b: &[f32],
+        y: (*mut c_void, usize),
+    ) -> Result<(), String> {
+        assert_eq!(y.1, size_of(&self.dst), "an output buffer of the layer's output size and type");
         let mut wide = Vec::new();
         let x = x.read(self.compute, &mut wide);
         self.with_weights(w, Reader::Forward, |wf| {
@@ -461,7 +493,7 @@ impl Layer {
                     (ffi::ARG_SRC, &self.src, x),
                     (ffi::ARG_WEIGHTS, &self.fwd_w, wf),
                     (ffi::ARG_BIAS, &self.bias, b.as_ptr() as *mut c_void),
-                    (ffi::ARG_DST, &self.dst, y.as_mut_ptr().cast()),
+                    (ffi::ARG_DST, &self.dst, y.0),
                 ],
             )
         })
