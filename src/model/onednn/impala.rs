@@ -88,7 +88,8 @@ unsafe impl Sync for Layers {}
 struct Block {
     /// `relu(x)` (float32 only: in bfloat16 its copy `bf[0]` is made from `x` at once).
     a: Vec<f32>,
-    /// `relu(conv1(a))` (its ReLU's mask is that of `conv1(a)`: positive at the same places).
+    /// `relu(conv1(a))` (its ReLU's mask is that of `conv1(a)`: positive at the same places);
+    /// none where the convolutions write bfloat16 (only its copy `bf[1]`).
     r: Vec<f32>,
     out: Vec<f32>,
     /// The bfloat16 copies of `a` and `r` (empty in float32).
@@ -149,6 +150,12 @@ impl Net {
         self.compute.precision()
     }
 
+    /// Whether convolutions whose output only a bfloat16 layer reads write it in bfloat16 (on
+    /// bfloat16's kernels): each residual block's first.
+    fn bf16_outputs(&self) -> bool {
+        self.compute == Compute::Bf16
+    }
+
     pub(super) fn compute(&self) -> Compute {
         self.compute
     }
@@ -176,9 +183,10 @@ impl Net {
         per_batch(&self.layers, n, || {
             let conv = |g, output| Layer::conv(g, n, self.compute, output);
             let [s1, s2, s3] = geometries(self.c);
+            // A block's first convolution feeds only the second: bfloat16 out where it can.
+            let relu = if self.bf16_outputs() { Output::ReluBf16 } else { Output::Relu };
             let stage = |(a, b)| {
-                let residual =
-                    Residual { conv1: conv(b, Output::Relu)?, conv2: conv(b, Output::Linear)? };
+                let residual = Residual { conv1: conv(b, relu)?, conv2: conv(b, Output::Linear)? };
                 Ok::<_, String>((conv(a, Output::Linear)?, residual))
             };
             let pool = |(a, b): (Geometry, Geometry)| {
@@ -262,10 +270,18 @@ impl Net {
             }
         }
         let ((w1, b1), (w2, b2)) = (paths(s, Some((k, 0))), paths(s, Some((k, 1))));
-        let (mut r, mut r_bf) = (self.spare.take(x.len()), Vec::new());
-        conv.conv1.forward(&self.again(&a, &a_bf), p.weight(&w1), p.get(&b1), &mut r)?;
+        let (mut r, mut r_bf) = (Vec::new(), Vec::new());
+        let a_in = self.again(&a, &a_bf);
+        if self.bf16_outputs() {
+            r_bf = self.spare_bf.take(x.len());
+            conv.conv1.forward_bf16(&a_in, p.weight(&w1), p.get(&b1), &mut r_bf)?;
+        } else {
+            r = self.spare.take(x.len());
+            conv.conv1.forward(&a_in, p.weight(&w1), p.get(&b1), &mut r)?;
+        }
+        let r_in = if r.is_empty() { Input::Bf16Of(&r_bf) } else { self.read(&r, &mut r_bf) };
         let mut out = self.spare.take(x.len());
-        conv.conv2.forward(&self.read(&r, &mut r_bf), p.weight(&w2), p.get(&b2), &mut out)?;
+        conv.conv2.forward(&r_in, p.weight(&w2), p.get(&b2), &mut out)?;
         add(&mut out, x);
         Ok(Block { a, r, out, bf: [a_bf, r_bf] })
     }
@@ -417,7 +433,11 @@ impl Net {
         put((w2.clone(), b2), conv.conv2.backward_weights(&r_in, &dout_in)?);
         let mut dr = self.spare.take(dout.len());
         conv.conv2.backward_data(&dout_in, p.weight(&w2), &mut dr)?;
-        relu_mask(&mut dr, &block.r);
+        if block.r.is_empty() {
+            relu_mask_bf16(&mut dr, &block.bf[1]);
+        } else {
+            relu_mask(&mut dr, &block.r);
+        }
         let dr_in = self.read(&dr, &mut dr_bf);
         put((w1.clone(), b1), conv.conv1.backward_weights(&a_in, &dr_in)?);
         let mut da = self.spare.take(dout.len());
