@@ -20,8 +20,7 @@ use super::library::Onednn;
 use super::pooling::{MaxPool, Workspace};
 use super::primitives::{
     Compute, Geometry, Input, Layer, Output, Spare, Weights, add, bf16, frames_nhwc,
-    frames_nhwc_bf16, par_bf16_into, per_batch, relu_bf16_into, relu_into, relu_mask,
-    relu_mask_bf16,
+    frames_nhwc_bf16, input_in, per_batch, relu_bf16_into, relu_into, relu_mask, relu_mask_bf16,
 };
 use crate::env::{FRAME_SIDE, STACK};
 use crate::model::Precision;
@@ -150,12 +149,6 @@ impl Net {
         self.compute.precision()
     }
 
-    /// Whether convolutions whose output only a bfloat16 layer reads write it in bfloat16 (on
-    /// bfloat16's kernels): each residual block's first.
-    fn bf16_outputs(&self) -> bool {
-        self.compute == Compute::Bf16
-    }
-
     pub(super) fn compute(&self) -> Compute {
         self.compute
     }
@@ -163,12 +156,10 @@ impl Net {
     /// `x` as the layers read it: itself in float32; in bfloat16 a copy made into `bf`, which
     /// the caller keeps (for the weight gradient) or gives back.
     fn read<'a>(&self, x: &'a [f32], bf: &'a mut Vec<u16>) -> Input<'a> {
-        if self.precision() == Precision::F32 {
-            return Input::F32(x);
+        if self.precision() == Precision::Bf16 {
+            *bf = self.spare_bf.take(x.len());
         }
-        *bf = self.spare_bf.take(x.len());
-        par_bf16_into(x, bf);
-        Input::Bf16Of(bf)
+        input_in(x, self.precision(), bf)
     }
 
     /// `x` again as [`Net::read`] gave it, its copy in `bf`.
@@ -184,7 +175,7 @@ impl Net {
             let conv = |g, output| Layer::conv(g, n, self.compute, output);
             let [s1, s2, s3] = geometries(self.c);
             // A block's first convolution feeds only the second: bfloat16 out where it can.
-            let relu = if self.bf16_outputs() { Output::ReluBf16 } else { Output::Relu };
+            let relu = if self.compute.bf16_outputs() { Output::ReluBf16 } else { Output::Relu };
             let stage = |(a, b)| {
                 let residual = Residual { conv1: conv(b, relu)?, conv2: conv(b, Output::Linear)? };
                 Ok::<_, String>((conv(a, Output::Linear)?, residual))
@@ -272,14 +263,18 @@ impl Net {
         let ((w1, b1), (w2, b2)) = (paths(s, Some((k, 0))), paths(s, Some((k, 1))));
         let (mut r, mut r_bf) = (Vec::new(), Vec::new());
         let a_in = self.again(&a, &a_bf);
-        if self.bf16_outputs() {
+        if self.compute.bf16_outputs() {
             r_bf = self.spare_bf.take(x.len());
             conv.conv1.forward_bf16(&a_in, p.weight(&w1), p.get(&b1), &mut r_bf)?;
         } else {
             r = self.spare.take(x.len());
             conv.conv1.forward(&a_in, p.weight(&w1), p.get(&b1), &mut r)?;
         }
-        let r_in = if r.is_empty() { Input::Bf16Of(&r_bf) } else { self.read(&r, &mut r_bf) };
+        let r_in = if self.compute.bf16_outputs() {
+            Input::Bf16Of(&r_bf)
+        } else {
+            self.read(&r, &mut r_bf)
+        };
         let mut out = self.spare.take(x.len());
         conv.conv2.forward(&r_in, p.weight(&w2), p.get(&b2), &mut out)?;
         add(&mut out, x);
@@ -433,7 +428,7 @@ impl Net {
         put((w2.clone(), b2), conv.conv2.backward_weights(&r_in, &dout_in)?);
         let mut dr = self.spare.take(dout.len());
         conv.conv2.backward_data(&dout_in, p.weight(&w2), &mut dr)?;
-        if block.r.is_empty() {
+        if self.compute.bf16_outputs() {
             relu_mask_bf16(&mut dr, &block.bf[1]);
         } else {
             relu_mask(&mut dr, &block.r);

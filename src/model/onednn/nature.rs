@@ -15,7 +15,7 @@ use super::head::{Head, flatten, flatten_as};
 use super::library::Onednn;
 use super::primitives::{
     Compute, Geometry, Input, Layer, Output, Weight, Weights, bf16, frames_nhwc, frames_nhwc_bf16,
-    par_bf16_into, per_batch, relu_mask, relu_mask_bf16,
+    input_in, par_bf16_into, per_batch, relu_mask, relu_mask_bf16,
 };
 use super::space_to_depth::{self, KERNEL, STRIDE};
 use crate::env::{FRAME_SIDE, STACK};
@@ -237,10 +237,10 @@ impl Net {
         self.head.features
     }
 
-    /// Whether the convolutions write their outputs in bfloat16 (on bfloat16's kernels, where
-    /// the next layer reads only that): no float32 outputs, no pass making their copies.
+    /// Whether the convolutions write their outputs in bfloat16 (the next layer reads only
+    /// that): no float32 outputs, no pass making their copies.
     fn bf16_outputs(&self) -> bool {
-        self.compute == Compute::Bf16
+        self.compute.bf16_outputs()
     }
 
     fn rearranged(&self) -> bool {
@@ -355,13 +355,7 @@ impl Net {
                     (std::mem::take(&mut acts.dh[l]), std::mem::take(&mut acts.dh_bf[l]));
                 acts.relu_mask(l, &mut dy);
                 let (g, conv) = &layers.0[l];
-                let dy_in = match self.precision() {
-                    Precision::F32 => Input::F32(&dy),
-                    Precision::Bf16 => {
-                        par_bf16_into(&dy, &mut dy_bf);
-                        Input::Bf16Of(&dy_bf)
-                    }
-                };
+                let dy_in = input_in(&dy, self.precision(), &mut dy_bf);
                 let x = acts.input(l, self.precision(), false);
                 let (mut w, b) = conv.backward_weights(&x, &dy_in)?;
                 if l == 0 && self.rearranged() {

@@ -202,7 +202,7 @@ impl Descriptors {
             Compute::Bf16 => ffi::BF16,
         };
         let dst_dt = match output {
-            Output::ReluBf16 if compute == Compute::Bf16 => ffi::BF16,
+            Output::ReluBf16 if compute.bf16_outputs() => ffi::BF16,
             Output::ReluBf16 => return Err(format!("a bfloat16 output on {}", compute.name())),
             Output::Linear | Output::Relu => ffi::F32,
         };
@@ -359,8 +359,8 @@ impl Layer {
         compute: Compute,
         output: Output,
     ) -> Result<Self, String> {
-        let (dims, tags) = ((&[n, ic], &[n, oc], &[oc, ic]), (ffi::TAG_AB, ffi::TAG_BA));
-        let d = Descriptors::new(dims.0, dims.1, dims.2, tags.0, tags.1, (compute, output))?;
+        let (src, dst, w) = ([n, ic], [n, oc], [oc, ic]);
+        let d = Descriptors::new(&src, &dst, &w, ffi::TAG_AB, ffi::TAG_BA, (compute, output))?;
         let (e, null) = (dnnl().engine, std::ptr::null_mut());
         let (mut f, mut bd, mut bw) = (null, null, null);
         let attr = output.attr()?;

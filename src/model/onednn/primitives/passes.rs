@@ -101,7 +101,7 @@ pub fn row_as<T>(src: &[u8], row: &mut [T], as_t: impl Fn(f32) -> T) {
 /// One observation `o` (`[4, 84, 84]`) as channels-last `xs` (`[84, 84, 4]`), each float
 /// `as_t` of it: a row of the four frames at a time, converted, then interleaved.
 #[inline(always)]
-pub fn nhwc_sample<T: Copy + Default>(o: &[u8], xs: &mut [T], as_t: impl Fn(f32) -> T) {
+pub(super) fn nhwc_sample<T: Copy + Default>(o: &[u8], xs: &mut [T], as_t: impl Fn(f32) -> T) {
     let px = FRAME_SIDE * FRAME_SIDE;
     let mut rows = [[T::default(); FRAME_SIDE]; STACK];
     for (y, out) in xs.chunks_exact_mut(FRAME_SIDE * STACK).enumerate() {

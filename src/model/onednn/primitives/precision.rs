@@ -41,6 +41,13 @@ impl Compute {
         }
     }
 
+    /// Whether layers whose output only a bfloat16 layer reads can write it in bfloat16
+    /// ([`super::Output::ReluBf16`]): on bfloat16's kernels, not on the emulation's float32
+    /// ones.
+    pub fn bf16_outputs(self) -> bool {
+        self == Compute::Bf16
+    }
+
     pub fn precision(self) -> Precision {
         match self {
             Compute::F32 => Precision::F32,
@@ -99,6 +106,18 @@ pub fn frames_nhwc_bf16(obs: &[u8], out: &mut [u16]) {
 multiversion! {
     fn nhwc_bf16(o: &[u8], xs: &mut [u16]) {
         nhwc_sample(o, xs, bf16)
+    }
+}
+
+/// `x` as a layer computing in `precision` reads it: itself, or its bfloat16 copy made into
+/// `bf` (of `x`'s length), a buffer the caller keeps.
+pub fn input_in<'a>(x: &'a [f32], precision: Precision, bf: &'a mut [u16]) -> Input<'a> {
+    match precision {
+        Precision::F32 => Input::F32(x),
+        Precision::Bf16 => {
+            par_bf16_into(x, bf);
+            Input::Bf16Of(bf)
+        }
     }
 }
 
