@@ -335,6 +335,38 @@ fn kept_target_layouts_follow_every_change_of_the_target() {
     }
 }
 
+/// The optimizer's pass writes each update's new weights (online and target) straight into
+/// the layouts oneDNN read the last ones in: acting, the TD targets and the gradients after
+/// each update are the bits a oneDNN learner computes from the same weights reordered anew.
+#[test]
+fn weights_the_optimizer_wrote_in_place_give_the_reorders_bits() {
+    let dqn = DqnConfig { batch_size: 8, ..DqnConfig::preset(Preset::Paper) };
+    let device = uga::agent::device("flex").unwrap();
+    bf16_here();
+    for (net, precision) in [
+        (QNetworkConfig::new(), Precision::F32),
+        (QNetworkConfig::new(), Precision::Bf16),
+        (impala(), Precision::Bf16),
+    ] {
+        let Some((_, mut dnnl)) = agents(net.clone(), dqn.clone(), precision) else { return };
+        let kind = LearnerKind::Onednn(precision);
+        let mut fresh = Agent::with_learner(net, dqn.clone(), &device, 3, kind);
+        let heads = [GameHead::new(&ToyGame::Shoot.spec(), dnnl.num_actions()).unwrap()];
+        let (b, obs) = batch(8);
+        dnnl.q_values(&obs);
+        for update in 1..=3 {
+            assert!(dnnl.update(b.clone(), &heads).loss.is_finite());
+            fresh.set_params(dnnl.online_params(), dnnl.target_params());
+            let what = format!("{precision:?}, update {update}");
+            assert_eq!(dnnl.q_values(&obs), fresh.q_values(&obs), "acting, {what}");
+            let (ours, grads) = dnnl.td_gradients(b.clone(), &heads);
+            let (theirs, expected) = fresh.td_gradients(b.clone(), &heads);
+            assert_eq!(ours.td_errors, theirs.td_errors, "TD errors, {what}");
+            assert!(grads == expected, "gradients, {what}");
+        }
+    }
+}
+
 /// Training on one learner and continuing on the other: a checkpoint holds weights by name,
 /// whoever computed them.
 #[test]

@@ -7,9 +7,10 @@ use std::collections::BTreeMap;
 use burn::prelude::*;
 
 use super::config::TargetUpdate;
-use super::optim::{Follow, Threads};
+use super::optim::{Copies, Follow, Threads};
 use super::replay::Batch;
 use super::{Agent, GameHead, Networks};
+use crate::model::params::NamedParams;
 use crate::model::{Input, greedy, host, mask_bias, onednn, params};
 
 /// What one update measured.
@@ -82,21 +83,41 @@ impl Agent {
         let (mut stats, grads) = self.gradients(batch, heads, ewc);
         stats.grad_norm = match &mut self.nets {
             Networks::Host { online, target } => {
-                // A soft target follows in the optimizer's pass, on the learner's threads.
-                let follow = match self.dqn.target_update {
-                    TargetUpdate::Soft { tau } => Some(Follow { target, tau }),
+                // A soft target follows in the optimizer's pass, on the learner's threads; the
+                // pass writes both networks' new weights into oneDNN's layouts too.
+                let tau = match self.dqn.target_update {
+                    TargetUpdate::Soft { tau } => Some(tau),
                     TargetUpdate::Hard { .. } => None,
                 };
-                let threads = if self.onednn.is_some() { Threads::OpenMp } else { Threads::Rayon };
-                self.optim.step_host_by_path(online, grads, &self.dqn, follow, threads)
+                let versions = (onednn::next_version(), tau.map(|_| onednn::next_version()));
+                let old = (self.online_version, tau.map(|_| self.target_version));
+                let kept = self.onednn.as_deref().map(onednn::Net::kept);
+                let nets = (&*online, &*target);
+                let copies = kept.map(|k| copies(k, nets, &grads, old, versions.0));
+                let copies = copies.unwrap_or_default();
+                let follow = tau.map(|tau| Follow { target, tau });
+                let threads = if kept.is_some() { Threads::OpenMp } else { Threads::Rayon };
+                let on = (threads, &copies);
+                let norm = self.optim.step_host_by_path(online, grads, &self.dqn, follow, on);
+                if let Some(k) = kept {
+                    copies.online.into_values().for_each(|c| k.label(c, versions.0));
+                    if let Some(v) = versions.1 {
+                        copies.target.into_values().for_each(|c| k.label(c, v));
+                    }
+                }
+                self.online_changed_to(versions.0);
+                if let Some(v) = versions.1 {
+                    self.target_version = v;
+                }
+                norm
             }
             Networks::Modules { online, .. } => {
                 let (new_online, norm) = self.optim.step_by_path(online.clone(), grads, &self.dqn);
                 *online = new_online;
+                self.online_changed();
                 norm
             }
         };
-        self.online_changed();
         self.counters.updates += 1;
         self.follow_target();
         self.recent_losses.push(stats.loss);
@@ -288,8 +309,8 @@ impl Agent {
                     online.get(path).map(|o| t.mul_scalar(1.0 - tau) + o.clone().mul_scalar(tau))
                 });
             }
-            // The optimizer's step moved it ([`Follow`]).
-            (Networks::Host { .. }, TargetUpdate::Soft { .. }) => {}
+            // The optimizer's step moved it ([`Follow`]) and named its version.
+            (Networks::Host { .. }, TargetUpdate::Soft { .. }) => return,
             (Networks::Modules { online, target }, TargetUpdate::Hard { .. }) if hard_copy => {
                 *target = online.valid()
             }
@@ -300,6 +321,32 @@ impl Agent {
         }
         self.target_version = crate::model::onednn::next_version();
     }
+}
+
+/// The copies of the update's new weights that the optimizer's pass writes into `kept`:
+/// the online weights with a gradient, the target's under a soft update (`old`'s second),
+/// wherever a layer read their last versions (`old`). The online weights without a gradient
+/// stay as they are: their layouts are named `online`, the online network's next version.
+fn copies(
+    kept: &onednn::KeptWeights,
+    (online_params, target_params): (&NamedParams, &NamedParams),
+    grads: &BTreeMap<String, Vec<f32>>,
+    (old_online, old_target): (u64, Option<u64>),
+    online: u64,
+) -> Copies {
+    let mut copies = Copies::default();
+    for path in online_params.keys() {
+        if grads.contains_key(path) {
+            copies.online.insert(path.clone(), kept.rewrite(path, old_online));
+        } else {
+            kept.retag(path, old_online, online);
+        }
+    }
+    for path in target_params.keys().filter(|_| old_target.is_some()) {
+        let old = old_target.expect("filtered");
+        copies.target.insert(path.clone(), kept.rewrite(path, old));
+    }
+    copies
 }
 
 fn huber_value(x: f32, delta: f32) -> f32 {

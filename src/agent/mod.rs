@@ -458,8 +458,13 @@ impl Agent {
     /// Drops what was derived from the online weights (their GEMM arrangement, their oneDNN
     /// version): call whenever they change.
     fn online_changed(&mut self) {
+        self.online_changed_to(onednn::next_version());
+    }
+
+    /// [`Agent::online_changed`], the new weights named `version` ([`onednn::next_version`]).
+    fn online_changed_to(&mut self, version: u64) {
         *self.online_conv.get_mut().unwrap_or_else(|e| e.into_inner()) = None;
-        self.online_version = onednn::next_version();
+        self.online_version = version;
     }
 
     /// Replaces both networks' weights by path (the paths and shapes of this agent's own, as

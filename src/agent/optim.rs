@@ -10,6 +10,7 @@ use burn::tensor::Gradients;
 use rayon::prelude::*;
 
 use crate::agent::config::{DqnConfig, Optimizer};
+use crate::model::onednn::Sink;
 use crate::model::params::NamedParams;
 use crate::simd::multiversion;
 
@@ -121,20 +122,21 @@ impl Adam {
     ) -> f32 {
         let grads: BTreeMap<String, Vec<f32>> =
             grads.into_iter().map(|(k, t)| (k, t.data)).collect();
-        self.step_host_by_path(params, grads, cfg, None, Threads::Rayon)
+        self.step_host_by_path(params, grads, cfg, None, (Threads::Rayon, &Copies::default()))
     }
 
     /// [`Adam::step_host`] with the gradients by path, on `threads`; with `follow`, the target
-    /// network's soft update too, of every parameter (those without gradient included). The
-    /// gradients' norm, the step and the target's update run in one pass over memory, block by
-    /// block (see [`BLOCK`]); clipping by norm needs the norm first, one pass more.
+    /// network's soft update too, of every parameter (those without gradient included); the
+    /// new values written into `copies` too. The gradients' norm, the step, the target's
+    /// update and the copies run in one pass over memory, block by block (see [`BLOCK`]);
+    /// clipping by norm needs the norm first, one pass more.
     pub fn step_host_by_path(
         &mut self,
         params: &mut NamedParams,
         grads: BTreeMap<String, Vec<f32>>,
         cfg: &DqnConfig,
         follow: Option<Follow>,
-        threads: Threads,
+        (threads, copies): (Threads, &Copies),
     ) -> f32 {
         let norm_first = cfg.grad_clip_norm.map(|_| norm_of(&grads));
         let clip = self.begin_step(cfg, norm_first.unwrap_or(0.0));
@@ -144,7 +146,7 @@ impl Adam {
             self.moments_for(path, g.len(), cfg);
         }
         let tau = follow.as_ref().map(|f| f.tau);
-        let mut blocks = blocks(params, &grads, &mut self.moments, follow);
+        let mut blocks = blocks(params, &grads, &mut self.moments, follow, copies);
         let pass = Pass { rule, squares: norm_first.is_none(), tau };
         match threads {
             Threads::OpenMp => crate::model::onednn::each(&mut blocks, |b| pass.run(b)),
@@ -205,7 +207,8 @@ impl Adam {
     fn apply(&mut self, path: String, p: &mut [f32], g: &[f32], cfg: &DqnConfig, clip: Clip) {
         let rule = self.rule(cfg, clip);
         let mut blocks = Vec::new();
-        push_blocks(&mut blocks, p, Some(g), Some(self.moments_for(&path, p.len(), cfg)), &mut []);
+        let arrays = (Some(g), Some(self.moments_for(&path, p.len(), cfg)), &mut [][..]);
+        push_blocks(&mut blocks, p, arrays, (&[], &[]));
         let pass = Pass { rule, squares: false, tau: None };
         blocks.par_iter_mut().for_each(|b| pass.run(b));
     }
@@ -234,6 +237,16 @@ pub struct Follow<'a> {
     pub tau: f32,
 }
 
+/// Copies of the weights in other layouts that the step's pass writes as it steps them, by
+/// parameter path: oneDNN's layouts of the online network's and of the target's weights
+/// ([`crate::model::onednn::KeptWeights::rewrite`]), written while the block's values are in
+/// cache, where a reorder would read the weights from memory again at their next use.
+#[derive(Default)]
+pub struct Copies {
+    pub online: BTreeMap<String, Vec<Sink>>,
+    pub target: BTreeMap<String, Vec<Sink>>,
+}
+
 /// Elements of a parameter one task of a host step takes: its slices of up to six arrays
 /// (parameter, gradient, moments, target) stay in the core's cache between the step's
 /// kernels, so the norm, the step and the target's update read memory once.
@@ -249,17 +262,23 @@ struct Block<'a> {
     v: &'a mut [f32],
     v_max: &'a mut [f32],
     target: &'a mut [f32],
+    /// The block's first element in its parameter, and where its new values go besides
+    /// (the online weights', the target's: [`Copies`]).
+    first: usize,
+    copies: (&'a [Sink], &'a [Sink]),
     /// The gradient's sum of squares, when the pass takes it.
     squares: f64,
 }
 
 /// Every parameter of `params` cut into [`Block`]s: those with a gradient in `grads` (and
-/// moments in `moments`), and with `follow` the others too, for the target alone.
+/// moments in `moments`), and with `follow` the others too, for the target alone; each with
+/// its parameter's `copies`.
 fn blocks<'a>(
     params: &'a mut NamedParams,
     grads: &'a BTreeMap<String, Vec<f32>>,
     moments: &'a mut BTreeMap<String, Moments>,
     follow: Option<Follow<'a>>,
+    copies: &'a Copies,
 ) -> Vec<Block<'a>> {
     let mut out = Vec::new();
     let mut moments = moments.iter_mut().filter(|(k, _)| grads.contains_key(*k));
@@ -275,23 +294,25 @@ fn blocks<'a>(
             continue;
         }
         let mo = g.map(|_| moments.next().expect("moments for every gradient").1);
-        push_blocks(&mut out, &mut param.data, g, mo, target.unwrap_or_default());
+        let of = |c: &'a BTreeMap<String, Vec<Sink>>| c.get(path).map_or(&[][..], |s| &s[..]);
+        let arrays = (g, mo, target.unwrap_or_default());
+        push_blocks(&mut out, &mut param.data, arrays, (of(&copies.online), of(&copies.target)));
     }
     out
 }
 
-/// One parameter's [`Block`]s.
+/// One parameter's [`Block`]s: `p` with its gradient, moments and target's values.
 fn push_blocks<'a>(
     out: &mut Vec<Block<'a>>,
     mut p: &'a mut [f32],
-    mut g: Option<&'a [f32]>,
-    mo: Option<&'a mut Moments>,
-    mut target: &'a mut [f32],
+    (mut g, mo, mut target): (Option<&'a [f32]>, Option<&'a mut Moments>, &'a mut [f32]),
+    copies: (&'a [Sink], &'a [Sink]),
 ) {
     let (mut m, mut v, mut v_max): (&mut [f32], &mut [f32], &mut [f32]) = match mo {
         Some(mo) => (&mut mo.m, &mut mo.v, &mut mo.v_max),
         None => (&mut [], &mut [], &mut []),
     };
+    let mut first = 0;
     while !p.is_empty() {
         let n = BLOCK.min(p.len());
         let g_n = g.map(|x| {
@@ -306,8 +327,11 @@ fn push_blocks<'a>(
             v: take(&mut v, n),
             v_max: take(&mut v_max, n),
             target: take(&mut target, n),
+            first,
+            copies,
             squares: 0.0,
         });
+        first += n;
     }
 }
 
@@ -346,9 +370,11 @@ impl Pass {
                 Rule::AmsGrad(h) => adam_amsgrad(b.p, g, b.m, b.v, b.v_max, h),
                 Rule::Rmsprop(h) => rmsprop(b.p, g, b.m, b.v, h),
             }
+            b.copies.0.iter().for_each(|c| c.write(b.first, b.p));
         }
         if let Some(tau) = self.tau {
             soft_update(b.target, b.p, tau);
+            b.copies.1.iter().for_each(|c| c.write(b.first, b.target));
         }
     }
 }
@@ -545,8 +571,9 @@ mod tests {
         for step in 1..4 {
             let g = BTreeMap::from([("a".to_string(), wave(7 + step))]);
             let follow = Some(Follow { target: &mut fused_t, tau });
-            let norm = opt_f.step_host_by_path(&mut fused, g.clone(), &cfg, follow, Threads::Rayon);
-            opt_p.step_host_by_path(&mut plain, g.clone(), &cfg, None, Threads::Rayon);
+            let on = (Threads::Rayon, &Copies::default());
+            let norm = opt_f.step_host_by_path(&mut fused, g.clone(), &cfg, follow, on);
+            opt_p.step_host_by_path(&mut plain, g.clone(), &cfg, None, on);
             for (path, t) in plain_t.iter_mut() {
                 soft_update(&mut t.data, &plain[path].data, tau);
             }

@@ -19,7 +19,7 @@ use super::head::{Head, flatten, flatten_as};
 use super::library::Onednn;
 use super::pooling::{MaxPool, Workspace};
 use super::primitives::{
-    Compute, Geometry, Input, Layer, Output, Spare, Weights, add, bf16, frames_nhwc,
+    Compute, Geometry, Input, KeptWeights, Layer, Output, Spare, Weights, add, bf16, frames_nhwc,
     frames_nhwc_bf16, input_in, per_batch, relu_bf16_into, relu_into, relu_mask, relu_mask_bf16,
 };
 use crate::env::{FRAME_SIDE, STACK};
@@ -129,6 +129,8 @@ pub struct Net {
     /// Activation and gradient buffers between passes, and their bfloat16 copies.
     spare: Spare<f32>,
     spare_bf: Spare<u16>,
+    /// The layers' weights in their layouts, for every batch size.
+    kept: Arc<KeptWeights>,
 }
 
 impl Net {
@@ -140,7 +142,7 @@ impl Net {
         let head = Head::new(config, c[2] * g3.side_out * g3.side_out);
         let layers = Mutex::new(HashMap::new());
         let (spare, spare_bf) = (Spare::default(), Spare::default());
-        let net = Net { c, head, compute, layers, spare, spare_bf };
+        let net = Net { c, head, compute, layers, spare, spare_bf, kept: Arc::default() };
         net.layers(1)?;
         Ok(net)
     }
@@ -151,6 +153,10 @@ impl Net {
 
     pub(super) fn compute(&self) -> Compute {
         self.compute
+    }
+
+    pub(super) fn kept(&self) -> &KeptWeights {
+        &self.kept
     }
 
     /// `x` as the layers read it: itself in float32; in bfloat16 a copy made into `bf`, which
@@ -172,7 +178,7 @@ impl Net {
 
     fn layers(&self, n: usize) -> Result<Arc<Layers>, String> {
         per_batch(&self.layers, n, || {
-            let conv = |g, output| Layer::conv(g, n, self.compute, output);
+            let conv = |g, output| Layer::conv(g, n, (self.compute, output), &self.kept);
             let [s1, s2, s3] = geometries(self.c);
             // A block's first convolution feeds only the second: bfloat16 out where it can.
             let relu = if self.compute.bf16_outputs() { Output::ReluBf16 } else { Output::Relu };
@@ -184,7 +190,12 @@ impl Net {
                 MaxPool::new(n, a.cout, (a.side_out, b.side_in), POOL)
             };
             let (features, hidden) = (self.head.features, self.head.hidden);
-            let fc = Layer::inner_product(n, (features, hidden), self.compute, Output::Relu)?;
+            let fc = Layer::inner_product(
+                n,
+                (features, hidden),
+                (self.compute, Output::Relu),
+                &self.kept,
+            )?;
             let (convs, pools) =
                 ([stage(s1)?, stage(s2)?, stage(s3)?], [pool(s1)?, pool(s2)?, pool(s3)?]);
             Ok(Layers { convs, pools, fc })

@@ -27,7 +27,9 @@ pub use library::{
     ONEDNN_WHEEL, Onednn, bf16_emulated, bf16_env, emulate_bf16, install_dir, installed,
 };
 pub use nature::Conv1;
-pub use primitives::{Clock, Compute, Weights, clock, each, next_version, reference_kernels};
+pub use primitives::{
+    Clock, Compute, KeptWeights, Sink, Weights, clock, each, next_version, reference_kernels,
+};
 
 pub use super::Precision;
 use crate::model::host::Frozen;
@@ -91,6 +93,15 @@ impl Net {
     /// Whether its bfloat16 is emulated on float32 kernels (fixed when it was made).
     pub fn emulated(&self) -> bool {
         self.compute() == primitives::Compute::Bf16Emulated
+    }
+
+    /// Its weights as its layers read them, which the optimizer's pass can write
+    /// ([`KeptWeights::rewrite`]).
+    pub fn kept(&self) -> &KeptWeights {
+        match self {
+            Net::Nature(n) => n.kept(),
+            Net::Impala(n) => n.kept(),
+        }
     }
 
     fn compute(&self) -> primitives::Compute {

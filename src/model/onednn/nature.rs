@@ -14,8 +14,8 @@ use std::sync::{Arc, Mutex};
 use super::head::{Head, flatten, flatten_as};
 use super::library::Onednn;
 use super::primitives::{
-    Compute, Geometry, Input, Layer, Output, Weight, Weights, bf16, frames_nhwc, frames_nhwc_bf16,
-    input_in, par_bf16_into, per_batch, relu_mask, relu_mask_bf16,
+    Compute, Geometry, Input, KeptWeights, Layer, Output, Weight, Weights, bf16, frames_nhwc,
+    frames_nhwc_bf16, input_in, par_bf16_into, per_batch, relu_mask, relu_mask_bf16,
 };
 use super::space_to_depth::{self, KERNEL, STRIDE};
 use crate::env::{FRAME_SIDE, STACK};
@@ -50,6 +50,8 @@ pub struct Net {
     /// Spare activation buffers by batch size.
     pool: Mutex<HashMap<usize, Vec<Activations>>>,
     conv1: Conv1,
+    /// The layers' weights in their layouts, for every batch size.
+    kept: Arc<KeptWeights>,
 }
 
 /// How the Nature network computes conv1 (8x8, stride 4, 4 input channels).
@@ -203,6 +205,7 @@ impl Net {
             layers: Mutex::new(HashMap::new()),
             pool: Mutex::new(HashMap::new()),
             conv1,
+            kept: Arc::default(),
         };
         net.layers(1)?;
         Ok(net)
@@ -212,14 +215,15 @@ impl Net {
         per_batch(&self.layers, n, || {
             let [g1, g2, g3] = geometries(self.c);
             let out = if self.bf16_outputs() { Output::ReluBf16 } else { Output::Relu };
-            let conv = |g, on| Ok::<_, String>((g, Layer::conv(on, n, self.compute, out)?));
+            let conv =
+                |g, on| Ok::<_, String>((g, Layer::conv(on, n, (self.compute, out), &self.kept)?));
             Ok(Layers(
                 [conv(g1, self.conv1_geometry(g1))?, conv(g2, g2)?, conv(g3, g3)?],
                 Layer::inner_product(
                     n,
                     (self.features(), self.head.hidden),
-                    self.compute,
-                    Output::Relu,
+                    (self.compute, Output::Relu),
+                    &self.kept,
                 )?,
             ))
         })
@@ -231,6 +235,10 @@ impl Net {
 
     pub(super) fn compute(&self) -> Compute {
         self.compute
+    }
+
+    pub(super) fn kept(&self) -> &KeptWeights {
+        &self.kept
     }
 
     fn features(&self) -> usize {

@@ -1,13 +1,14 @@
 //! [`Layer`]: a convolution's or inner product's three primitives (forward, backward data,
 //! backward weights) for one batch size, weights passed in at each call in the parameters' own
-//! layout ([`Weights`]) and reordered into the primitives' once per version of them.
+//! layout ([`Weights`]) and reordered into the primitives' once per version of them
+//! ([`KeptWeights`]).
 
-use std::collections::HashMap;
 use std::ffi::c_void;
-use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 
 use super::buffers::{Buf, written_whole};
+use super::kept::{KeptWeights, Scatter};
 use super::objects::{
     Attr, Md, Pd, Prim, api, dnnl, exec, md, prim, query, relu_after, reorder, same, size_of,
 };
@@ -94,22 +95,9 @@ pub struct Layer {
     /// Floats in the weights and in the bias.
     sizes: (usize, usize),
     compute: Compute,
-    /// The weights in `fwd_w`'s and `bwd_data_w`'s layouts by parameter path ([`Kept`]).
-    reordered: [Mutex<HashMap<String, Kept>>; 2],
-}
-
-/// One weight's buffers in one primitive's layout, two of them: the online network's and the
-/// target network's versions both stay while neither changes (a target copied from the online
-/// network every few thousand updates), and a version not kept goes into the buffer that was
-/// not read last, so the target's read at every update (a soft update changes it each time)
-/// leaves the online network's kept. Allocated at first use, then reused.
-#[derive(Default)]
-struct Kept {
-    /// The version each buffer holds (None while being rewritten, or for weights read without
-    /// a version, which never match).
-    slots: [(Option<u64>, Option<Buf>); 2],
-    /// The slot read last.
-    last: usize,
+    /// The weights in `fwd_w`'s and `bwd_data_w`'s layouts, kept with the network's other
+    /// layers'.
+    kept: Arc<KeptWeights>,
 }
 
 /// A network's parameters by path as its layers read them, and the version that names these
@@ -137,6 +125,8 @@ pub type Arrange = fn(&[f32]) -> Vec<f32>;
 pub struct Weight<'a> {
     path: &'a str,
     data: &'a [f32],
+    /// The parameter's first dimension.
+    rows: usize,
     version: Option<u64>,
     /// What the layer's weights are of the parameter's (none: the parameter itself), applied
     /// when it reorders them.
@@ -163,7 +153,9 @@ impl<'a> Weights<'a> {
     where
         'a: 'b,
     {
-        Weight { path, data: self.get(path), version: self.version, arrange: None }
+        let t = self.params.get(path).unwrap_or_else(|| panic!("parameter {path} missing"));
+        let rows = t.shape.first().copied().unwrap_or(1);
+        Weight { path, data: &t.data, rows, version: self.version, arrange: None }
     }
 }
 
@@ -227,7 +219,7 @@ impl Layer {
         (f, bd, bw): (Pd, Pd, Pd),
         what: &str,
         sizes: (usize, usize),
-        compute: Compute,
+        (compute, kept): (Compute, &Arc<KeptWeights>),
     ) -> Result<Self, String> {
         let fwd_w = query(&f, ffi::QUERY_WEIGHTS_MD)?;
         let bwd_data_w = query(&bd, ffi::QUERY_WEIGHTS_MD)?;
@@ -258,12 +250,18 @@ impl Layer {
             diff_w,
             sizes,
             compute,
-            reordered: Default::default(),
+            kept: kept.clone(),
         })
     }
 
-    /// A convolution of geometry `g` on `n` samples, channels-last, its output `output`.
-    pub fn conv(g: Geometry, n: usize, compute: Compute, output: Output) -> Result<Self, String> {
+    /// A convolution of geometry `g` on `n` samples, channels-last, its output `output`, its
+    /// weights kept in `kept`.
+    pub fn conv(
+        g: Geometry,
+        n: usize,
+        (compute, output): (Compute, Output),
+        kept: &Arc<KeptWeights>,
+    ) -> Result<Self, String> {
         let d = Descriptors::new(
             &[n, g.cin, g.side_in, g.side_in],
             &[n, g.cout, g.side_out, g.side_out],
@@ -348,16 +346,17 @@ impl Layer {
                 k = g.k,
                 s = g.side_in,
             );
-            Layer::from(d, (f, bd, Pd(bw)), &what, sizes, compute)
+            Layer::from(d, (f, bd, Pd(bw)), &what, sizes, (compute, kept))
         }
     }
 
-    /// The head's hidden layer (`[in, out]` as Burn stores it) on `n` samples.
+    /// The head's hidden layer (`[in, out]` as Burn stores it) on `n` samples, its weights
+    /// kept in `kept`.
     pub fn inner_product(
         n: usize,
         (ic, oc): (usize, usize),
-        compute: Compute,
-        output: Output,
+        (compute, output): (Compute, Output),
+        kept: &Arc<KeptWeights>,
     ) -> Result<Self, String> {
         let (src, dst, w) = ([n, ic], [n, oc], [oc, ic]);
         let d = Descriptors::new(&src, &dst, &w, ffi::TAG_AB, ffi::TAG_BA, (compute, output))?;
@@ -409,13 +408,14 @@ impl Layer {
                 "inner_product_backward_weights_primitive_desc_create",
             )?;
             let what = format!("the inner product {ic}->{oc} of {n} inputs in {}", compute.name());
-            Layer::from(d, (f, bd, Pd(bw)), &what, (oc * ic, oc), compute)
+            Layer::from(d, (f, bd, Pd(bw)), &what, (oc * ic, oc), (compute, kept))
         }
     }
 
     /// Runs `f` on `w` in the layout `reader` reads weights in: reordered from the parameters'
-    /// layout once per version of them and kept, or at this call for weights with no version
-    /// (into a buffer of their own, so the online network's kept weights stay).
+    /// layout once per version of them (unless the optimizer's pass wrote that version there)
+    /// and kept, or at this call for weights with no version (into a buffer of their own, so
+    /// the online network's kept weights stay).
     fn with_weights<R>(
         &self,
         w: Weight,
@@ -430,9 +430,9 @@ impl Layer {
             Reader::Forward => (&self.to_fwd_w, &self.fwd_w),
             Reader::BackwardData => (&self.to_bwd_data_w, &self.bwd_data_w),
         };
-        let reorder = |out: &mut Buf| {
-            let arranged = w.arrange.map(|arrange| arrange(w.data));
-            let src = arranged.as_deref().unwrap_or(w.data).as_ptr() as *mut c_void;
+        let reorder = |data: &[f32], out: &mut Buf| {
+            let arranged = w.arrange.map(|arrange| arrange(data));
+            let src = arranged.as_deref().unwrap_or(data).as_ptr() as *mut c_void;
             exec(to, &[(ffi::ARG_SRC, &self.user_w, src), (ffi::ARG_DST, layout, out.ptr())])?;
             if self.compute == Compute::Bf16Emulated {
                 // The whole buffer: a blocked layout interleaves its padding (zeros).
@@ -440,22 +440,12 @@ impl Layer {
             }
             Ok::<(), String>(())
         };
-        let mut kept = self.reordered[reader as usize].lock().unwrap_or_else(|e| e.into_inner());
-        if !kept.contains_key(w.path) {
-            kept.insert(w.path.to_string(), Kept::default());
-        }
-        let kept = kept.get_mut(w.path).expect("inserted above");
-        let held = kept.slots.iter().position(|(v, _)| v.is_some() && *v == w.version);
-        let i = held.unwrap_or(1 - kept.last);
-        kept.last = i;
-        let (version, buf) = &mut kept.slots[i];
-        let buf = buf.get_or_insert_with(|| Buf::new(size_of(layout)));
-        if held.is_none() {
-            // Into the buffer another version had: no allocation per update.
-            *version = None;
-            reorder(buf)?;
-            *version = w.version;
-        }
+        let size = size_of(layout);
+        let entry = self.kept.entry(w.path, layout, || {
+            Scatter::find(w.data.len(), w.rows, size, self.compute, reorder)
+        })?;
+        let mut laid = entry.lock().unwrap_or_else(|e| e.into_inner());
+        let buf = laid.buffer(w.version, size, |out| reorder(w.data, out))?;
         f(buf.ptr())
     }
 

@@ -1,15 +1,17 @@
 //! The oneDNN objects both encoders are built from: owned descriptors and primitives
 //! ([`objects`]), buffers ([`buffers`]), float32 or bfloat16 operands ([`precision`]), the
-//! host's passes between oneDNN's calls ([`passes`]) and [`Layer`], one convolution or inner
-//! product with its weights kept in its primitives' layouts ([`layer`]).
+//! host's passes between oneDNN's calls ([`passes`]), [`Layer`], one convolution or inner
+//! product ([`layer`]), and the weights as the layers read them ([`kept`]).
 
 mod buffers;
+mod kept;
 mod layer;
 mod objects;
 mod passes;
 mod precision;
 
 pub use buffers::{Buf, Spare, per_batch};
+pub use kept::{KeptWeights, Sink};
 pub use layer::{Geometry, Layer, Output, Weight, Weights, next_version};
 pub use objects::{
     Clock, Md, Pd, Prim, api, clock, dnnl, exec, md, prim, query, reference_kernels, size_of,

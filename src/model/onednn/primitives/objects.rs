@@ -48,6 +48,16 @@ pub fn relu_after() -> Result<Attr, String> {
     }
 }
 
+impl Md {
+    /// An owned copy.
+    pub fn duplicate(&self) -> Result<Md, String> {
+        let mut h: Handle = std::ptr::null_mut();
+        // SAFETY: a valid descriptor; the clone is ours.
+        check(unsafe { (api().memory_desc_clone)(&mut h, self.0) }, "memory_desc_clone")?;
+        Ok(Md(h))
+    }
+}
+
 impl Drop for Md {
     fn drop(&mut self) {
         // SAFETY: created or cloned by this module, destroyed once.

@@ -132,6 +132,8 @@ impl Input<'_> {
     /// Where a layer computing in `compute` reads it: as it is, or (emulated bfloat16) widened
     /// back to float32 into `wide`.
     pub(super) fn read(&self, compute: Compute, wide: &mut Vec<f32>) -> *mut c_void {
+        let floats = matches!(self, Input::F32(_));
+        assert!(!(floats && compute == Compute::Bf16), "float32 input to bfloat16's kernels");
         let bits: &[u16] = match self {
             Input::Bf16(b) if compute == Compute::Bf16Emulated => b,
             Input::Bf16Of(b) if compute == Compute::Bf16Emulated => b,
