@@ -15,7 +15,7 @@ use super::head::{Head, flatten, flatten_as};
 use super::library::Onednn;
 use super::primitives::{
     Compute, Geometry, Input, KeptWeights, Layer, Output, Weight, Weights, bf16, frames_nhwc,
-    frames_nhwc_bf16, input_in, par_bf16_into, per_batch, relu_mask, relu_mask_bf16,
+    frames_nhwc_bf16, input_in, par_bf16_into, per_batch, relu_mask, relu_mask_bf16_into,
 };
 use super::space_to_depth::{self, KERNEL, STRIDE};
 use crate::env::{FRAME_SIDE, STACK};
@@ -178,14 +178,27 @@ impl Activations {
         if l < 2 { &mut self.bf[l + 1] } else { &mut self.h3_bf }
     }
 
-    /// `dy` masked by conv `l`'s ReLU: zero where its output is not positive (read off the
-    /// output, or off its bfloat16 where the convolutions write that).
-    fn relu_mask(&mut self, l: usize, dy: &mut [f32]) {
+    fn bf16_output_of(&self, l: usize) -> &[u16] {
+        if l < 2 { &self.bf[l + 1] } else { &self.h3_bf }
+    }
+
+    /// `dy` masked by conv `l`'s ReLU (zero where its output is not positive) as the layer's
+    /// backward reads it in `precision`: `dy` itself, or its copy made in `dy_bf`. Where the
+    /// convolutions write bfloat16 the mask is read off that output and the masked copy made
+    /// in the same pass (`dy` left as it is); otherwise `dy` is masked in place first.
+    fn masked<'a>(
+        &self,
+        l: usize,
+        dy: &'a mut [f32],
+        precision: Precision,
+        dy_bf: &'a mut [u16],
+    ) -> Input<'a> {
         if self.h[l].is_empty() {
-            relu_mask_bf16(dy, self.bf16_output(l));
-        } else {
-            relu_mask(dy, &self.h[l]);
+            relu_mask_bf16_into(dy, self.bf16_output_of(l), dy_bf);
+            return Input::Bf16Of(dy_bf);
         }
+        relu_mask(dy, &self.h[l]);
+        input_in(dy, precision, dy_bf)
     }
 }
 
@@ -361,9 +374,8 @@ impl Net {
             for l in (frozen.conv_layers..3).rev() {
                 let (mut dy, mut dy_bf) =
                     (std::mem::take(&mut acts.dh[l]), std::mem::take(&mut acts.dh_bf[l]));
-                acts.relu_mask(l, &mut dy);
                 let (g, conv) = &layers.0[l];
-                let dy_in = input_in(&dy, self.precision(), &mut dy_bf);
+                let dy_in = acts.masked(l, &mut dy, self.precision(), &mut dy_bf);
                 let x = acts.input(l, self.precision(), false);
                 let (mut w, b) = conv.backward_weights(&x, &dy_in)?;
                 if l == 0 && self.rearranged() {

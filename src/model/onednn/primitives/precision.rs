@@ -97,6 +97,20 @@ pub fn relu_mask_bf16(dh: &mut [f32], h: &[u16]) {
     });
 }
 
+/// [`relu_mask_bf16`] of `dh` into its bfloat16 copy `out` in the same pass, `dh` left as it
+/// is: the backward's next layers read only the copy.
+pub fn relu_mask_bf16_into(dh: &[f32], h: &[u16], out: &mut [u16]) {
+    shares(out, 1, |at, out| masked_bf16(&dh[at..at + out.len()], &h[at..], out));
+}
+
+multiversion! {
+    fn masked_bf16(dh: &[f32], h: &[u16], out: &mut [u16]) {
+        for ((o, &d), &v) in out.iter_mut().zip(dh).zip(h) {
+            *o = if v as i16 <= 0 { 0 } else { bf16(d) };
+        }
+    }
+}
+
 /// Stacked u8 frames as a bfloat16 network's input: [`super::frames_nhwc`]'s floats, each
 /// rounded to bfloat16 ([`bf16`]), written at once.
 pub fn frames_nhwc_bf16(obs: &[u8], out: &mut [u16]) {
