@@ -81,42 +81,9 @@ impl Agent {
     pub fn update(&mut self, batch: Batch, heads: &[GameHead]) -> UpdateStats {
         let ewc = self.dqn.ewc.as_ref().map(|c| c.lambda).filter(|_| !self.ewc.by_path.is_empty());
         let (mut stats, grads) = self.gradients(batch, heads, ewc);
-        stats.grad_norm = match &mut self.nets {
-            Networks::Host { online, target } => {
-                // A soft target follows in the optimizer's pass, on the learner's threads; the
-                // pass writes both networks' new weights into oneDNN's layouts too.
-                let tau = match self.dqn.target_update {
-                    TargetUpdate::Soft { tau } => Some(tau),
-                    TargetUpdate::Hard { .. } => None,
-                };
-                let versions = (onednn::next_version(), tau.map(|_| onednn::next_version()));
-                let old = (self.online_version, tau.map(|_| self.target_version));
-                let kept = self.onednn.as_deref().map(onednn::Net::kept);
-                let nets = (&*online, &*target);
-                let copies = kept.map(|k| copies(k, nets, &grads, old, versions.0));
-                let copies = copies.unwrap_or_default();
-                let follow = tau.map(|tau| Follow { target, tau });
-                let threads = if kept.is_some() { Threads::OpenMp } else { Threads::Rayon };
-                let on = (threads, &copies);
-                let norm = self.optim.step_host_by_path(online, grads, &self.dqn, follow, on);
-                if let Some(k) = kept {
-                    copies.online.into_values().for_each(|c| k.label(c, versions.0));
-                    if let Some(v) = versions.1 {
-                        copies.target.into_values().for_each(|c| k.label(c, v));
-                    }
-                }
-                self.online_changed_to(versions.0);
-                if let Some(v) = versions.1 {
-                    self.target_version = v;
-                }
-                norm
-            }
-            Networks::Modules { online, .. } => {
-                let (new_online, norm) = self.optim.step_by_path(online.clone(), grads, &self.dqn);
-                *online = new_online;
-                self.online_changed();
-                norm
-            }
+        stats.grad_norm = match self.nets {
+            Networks::Host { .. } => self.step_host(grads),
+            Networks::Modules { .. } => self.step_modules(grads),
         };
         self.counters.updates += 1;
         self.follow_target();
@@ -125,6 +92,46 @@ impl Agent {
             self.recent_losses.remove(0);
         }
         stats
+    }
+
+    /// The optimizer's step on host weights; returns the gradients' norm. A soft target
+    /// follows in the same pass, on the learner's threads, and the pass writes both networks'
+    /// new weights into oneDNN's layouts too ([`copies`]), under the versions named here.
+    fn step_host(&mut self, grads: Grads) -> f32 {
+        let Networks::Host { online, target } = &mut self.nets else { unreachable!("host") };
+        let tau = match self.dqn.target_update {
+            TargetUpdate::Soft { tau } => Some(tau),
+            TargetUpdate::Hard { .. } => None,
+        };
+        let versions = (onednn::next_version(), tau.map(|_| onednn::next_version()));
+        let old = (self.online_version, tau.map(|_| self.target_version));
+        let kept = self.onednn.as_deref().map(onednn::Net::kept);
+        let nets = (&*online, &*target);
+        let copies = kept.map(|k| copies(k, nets, &grads, old, versions.0)).unwrap_or_default();
+        let follow = tau.map(|tau| Follow { target, tau });
+        let threads = if kept.is_some() { Threads::OpenMp } else { Threads::Rayon };
+        let norm =
+            self.optim.step_host_by_path(online, grads, &self.dqn, follow, (threads, &copies));
+        if let Some(k) = kept {
+            copies.online.into_values().for_each(|c| k.label(c, versions.0));
+            if let Some(v) = versions.1 {
+                copies.target.into_values().for_each(|c| k.label(c, v));
+            }
+        }
+        self.online_changed_to(versions.0);
+        if let Some(v) = versions.1 {
+            self.target_version = v;
+        }
+        norm
+    }
+
+    /// The optimizer's step on Burn modules; returns the gradients' norm.
+    fn step_modules(&mut self, grads: Grads) -> f32 {
+        let Networks::Modules { online, .. } = &mut self.nets else { unreachable!("modules") };
+        let (new_online, norm) = self.optim.step_by_path(online.clone(), grads, &self.dqn);
+        *online = new_online;
+        self.online_changed();
+        norm
     }
 
     /// The TD loss's gradients on `batch` by parameter path, and what the loss measured
@@ -342,9 +349,10 @@ fn copies(
             kept.retag(path, old_online, online);
         }
     }
-    for path in target_params.keys().filter(|_| old_target.is_some()) {
-        let old = old_target.expect("filtered");
-        copies.target.insert(path.clone(), kept.rewrite(path, old));
+    if let Some(old) = old_target {
+        for path in target_params.keys() {
+            copies.target.insert(path.clone(), kept.rewrite(path, old));
+        }
     }
     copies
 }

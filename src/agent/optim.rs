@@ -352,7 +352,8 @@ enum Rule {
 }
 
 /// What a host step does on each [`Block`]: the gradient's sum of squares if `squares`, the
-/// step by `rule`, then the target's update with `tau`.
+/// step by `rule`, then the target's update with `tau`, each network's new values written
+/// into the block's copies.
 struct Pass {
     rule: Rule,
     squares: bool,

@@ -261,7 +261,9 @@ fn read(buf: &mut Buf, elem: Elem, p: usize) -> f32 {
 
 /// One buffer of one weight's layout that the optimizer's pass writes the weight's next
 /// version into, block by block ([`Sink::write`]); the blocks of one step write disjoint
-/// elements, from any threads.
+/// elements, from any threads. No layer of the network reads its weights between
+/// [`KeptWeights::rewrite`] and [`KeptWeights::label`] (the learner's update runs them in
+/// turn).
 pub struct Sink {
     entry: Arc<Mutex<Laid>>,
     slot: usize,
