@@ -84,9 +84,9 @@ pub(super) fn figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Re
 
 /// `onednn_bf16_kernels_ms`: on a CPU without bfloat16 instructions where oneDNN still has
 /// bfloat16 kernels (AVX-512 ones: they emulate the instructions), the Nature network's
-/// forward and backward on them against float32's, the weights reordered at each call as in
-/// an update (`params`, the Nature network's): why `precision = "bf16"` trains in float32
-/// there. Nothing where it has none.
+/// forward and backward on them against float32's, the weights reordered at each call
+/// (`params`, the Nature network's; an update reorders the convolutions' as often): why
+/// `precision = "bf16"` trains in float32 there. Nothing where it has none.
 fn bf16_kernels_without_instructions(
     cfg: &BenchConfig,
     d: &Onednn,
