@@ -292,8 +292,8 @@ impl Sink {
             }
             let j1 = cols.min(j0 + end - e);
             let v = &v[..j1 - j0];
-            if s.paired || s.runs.len() == cols {
-                // One by one: a pair cut by the block's end, or no runs (a convolution's).
+            if s.paired {
+                // One by one: a pair of rows cut by the block's edge.
                 for (j, &x) in (j0..j1).zip(v) {
                     self.one(s.row[i] + s.col[j], x);
                 }
