@@ -342,17 +342,22 @@ fn copies(
     online: u64,
 ) -> Copies {
     let mut copies = Copies::default();
+    // Most weights have none (oneDNN reorders them): only the ones written go in.
+    let put = |to: &mut BTreeMap<String, Vec<onednn::Sink>>, path: &String, old| {
+        let sinks = kept.rewrite(path, old);
+        if !sinks.is_empty() {
+            to.insert(path.clone(), sinks);
+        }
+    };
     for path in online_params.keys() {
         if grads.contains_key(path) {
-            copies.online.insert(path.clone(), kept.rewrite(path, old_online));
+            put(&mut copies.online, path, old_online);
         } else {
             kept.retag(path, old_online, online);
         }
     }
     if let Some(old) = old_target {
-        for path in target_params.keys() {
-            copies.target.insert(path.clone(), kept.rewrite(path, old));
-        }
+        target_params.keys().for_each(|path| put(&mut copies.target, path, old));
     }
     copies
 }

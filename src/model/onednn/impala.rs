@@ -21,6 +21,7 @@ use super::pooling::{MaxPool, Workspace};
 use super::primitives::{
     Compute, Geometry, Input, KeptWeights, Layer, Output, Spare, Weights, add, bf16, frames_nhwc,
     frames_nhwc_bf16, input_in, per_batch, relu_bf16_into, relu_into, relu_mask, relu_mask_bf16,
+    relu_mask_bf16_into,
 };
 use crate::env::{FRAME_SIDE, STACK};
 use crate::model::Precision;
@@ -273,17 +274,14 @@ impl Net {
         }
         let ((w1, b1), (w2, b2)) = (paths(s, Some((k, 0))), paths(s, Some((k, 1))));
         let (mut r, mut r_bf) = (Vec::new(), Vec::new());
-        let a_in = self.again(&a, &a_bf);
-        if self.compute.bf16_outputs() {
-            r_bf = self.spare_bf.take(x.len());
-            conv.conv1.forward_bf16(&a_in, p.weight(&w1), p.get(&b1), &mut r_bf)?;
-        } else {
-            r = self.spare.take(x.len());
-            conv.conv1.forward(&a_in, p.weight(&w1), p.get(&b1), &mut r)?;
-        }
+        let (a_in, (w1, b1)) = (self.again(&a, &a_bf), (p.weight(&w1), p.get(&b1)));
         let r_in = if self.compute.bf16_outputs() {
+            r_bf = self.spare_bf.take(x.len());
+            conv.conv1.forward_bf16(&a_in, w1, b1, &mut r_bf)?;
             Input::Bf16Of(&r_bf)
         } else {
+            r = self.spare.take(x.len());
+            conv.conv1.forward(&a_in, w1, b1, &mut r)?;
             self.read(&r, &mut r_bf)
         };
         let mut out = self.spare.take(x.len());
@@ -439,12 +437,15 @@ impl Net {
         put((w2.clone(), b2), conv.conv2.backward_weights(&r_in, &dout_in)?);
         let mut dr = self.spare.take(dout.len());
         conv.conv2.backward_data(&dout_in, p.weight(&w2), &mut dr)?;
-        if self.compute.bf16_outputs() {
-            relu_mask_bf16(&mut dr, &block.bf[1]);
+        // Masked by conv1's ReLU: on bfloat16's kernels straight into the copy conv1 reads.
+        let dr_in = if self.compute.bf16_outputs() {
+            dr_bf = self.spare_bf.take(dr.len());
+            relu_mask_bf16_into(&dr, &block.bf[1], &mut dr_bf);
+            Input::Bf16Of(&dr_bf)
         } else {
             relu_mask(&mut dr, &block.r);
-        }
-        let dr_in = self.read(&dr, &mut dr_bf);
+            self.read(&dr, &mut dr_bf)
+        };
         put((w1.clone(), b1), conv.conv1.backward_weights(&a_in, &dr_in)?);
         let mut da = self.spare.take(dout.len());
         conv.conv1.backward_data(&dr_in, p.weight(&w1), &mut da)?;

@@ -132,8 +132,9 @@ impl Laid {
 
 /// The shortest mean run of consecutive places a scatter is kept for: a convolution's
 /// blocked weights scatter element by element (the channels' blocks go innermost, the
-/// kernel's positions outside them), slower in the pass than oneDNN's reorder after it (its
-/// weights are small); the head's hidden layer's go in runs of 32 to 64.
+/// kernel's positions outside them), plain scalar stores where oneDNN's reorder of those
+/// small weights is vector code (0.23 ms an update for all three); the head's hidden layer's
+/// go in runs of 32 to 64.
 const MIN_RUN: usize = 16;
 
 /// What one layout's elements are.

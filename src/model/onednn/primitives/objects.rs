@@ -51,11 +51,20 @@ pub fn relu_after() -> Result<Attr, String> {
 impl Md {
     /// An owned copy.
     pub fn duplicate(&self) -> Result<Md, String> {
-        let mut h: Handle = std::ptr::null_mut();
-        // SAFETY: a valid descriptor; the clone is ours.
-        check(unsafe { (api().memory_desc_clone)(&mut h, self.0) }, "memory_desc_clone")?;
-        Ok(Md(h))
+        // SAFETY: a valid descriptor.
+        unsafe { clone_md(self.0) }
     }
+}
+
+/// An owned copy of the descriptor `h`.
+///
+/// # Safety
+/// `h` is a valid memory descriptor.
+unsafe fn clone_md(h: Handle) -> Result<Md, String> {
+    let mut out: Handle = std::ptr::null_mut();
+    // SAFETY: `h` is valid (the caller's promise); the clone is ours.
+    check(unsafe { (api().memory_desc_clone)(&mut out, h) }, "memory_desc_clone")?;
+    Ok(Md(out))
 }
 
 impl Drop for Md {
@@ -113,9 +122,7 @@ pub fn query(pd: &Pd, what: i32) -> Result<Md, String> {
         if q.is_null() {
             return Err(format!("oneDNN has no descriptor for query {what}"));
         }
-        let mut h: Handle = std::ptr::null_mut();
-        check((api().memory_desc_clone)(&mut h, q), "memory_desc_clone")?;
-        Ok(Md(h))
+        clone_md(q)
     }
 }
 
