@@ -55,7 +55,11 @@ impl KeptWeights {
         scatter: impl FnOnce() -> Option<Scatter>,
     ) -> Result<Arc<Mutex<Laid>>, String> {
         let mut by_path = lock(&self.by_path);
-        let entries = by_path.entry(path.to_string()).or_default();
+        // Looked up by `&str`: a layer reads its weights at every call, a new path is rare.
+        if !by_path.contains_key(path) {
+            by_path.insert(path.to_string(), Vec::new());
+        }
+        let entries = by_path.get_mut(path).expect("inserted above");
         if let Some(e) = entries.iter().find(|e| same(&lock(e).layout, layout)) {
             return Ok(e.clone());
         }
