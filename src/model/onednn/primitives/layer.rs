@@ -10,7 +10,8 @@ use std::sync::{Arc, Mutex};
 use super::buffers::{Buf, written_whole};
 use super::kept::{KeptWeights, Scatter};
 use super::objects::{
-    Attr, Md, Pd, Prim, api, dnnl, exec, md, prim, query, relu_after, reorder, same, size_of,
+    Attr, Md, Pd, Prim, api, dnnl, exec, implementation, is_reference, md, prim, query, relu_after,
+    reorder, same, size_of,
 };
 use super::precision::{Compute, Input, round_to_bf16};
 use crate::model::onednn::ffi;
@@ -90,7 +91,8 @@ pub struct Layer {
     /// None where the weight gradient comes out in the parameters' layout already.
     from_diff_w: Option<Prim>,
     /// Where the weight gradient comes out before that reorder: kept, not zeroed and
-    /// page-faulted in again at every update (6.4 MB for the Nature head's).
+    /// page-faulted in again at every update (6.4 MB for the Nature head's, where no
+    /// optimized kernel writes it in the parameters' layout).
     diff_w_out: Mutex<Option<Buf>>,
     /// Floats in the weights and in the bias.
     sizes: (usize, usize),
@@ -361,7 +363,7 @@ impl Layer {
         let (src, dst, w) = ([n, ic], [n, oc], [oc, ic]);
         let d = Descriptors::new(&src, &dst, &w, ffi::TAG_AB, ffi::TAG_BA, (compute, output))?;
         let (e, null) = (dnnl().engine, std::ptr::null_mut());
-        let (mut f, mut bd, mut bw) = (null, null, null);
+        let (mut f, mut bd) = (null, null);
         let attr = output.attr()?;
         let attr = attr.as_ref().map_or(null, |a| a.0);
         // SAFETY: valid descriptors and engine; the forward's attributes alive until it is made.
@@ -394,21 +396,33 @@ impl Layer {
                 "inner_product_backward_data_primitive_desc_create",
             )?;
             let bd = Pd(bd);
-            check(
-                (a.inner_product_backward_weights_primitive_desc_create)(
-                    &mut bw,
-                    e,
-                    d.src.0,
-                    d.any_dw.0,
-                    d.bias.0,
-                    d.diff_dst.0,
-                    f.0,
-                    null,
-                ),
-                "inner_product_backward_weights_primitive_desc_create",
-            )?;
+            let backward_weights = |dw: &Md| {
+                let mut bw = null;
+                check(
+                    (a.inner_product_backward_weights_primitive_desc_create)(
+                        &mut bw,
+                        e,
+                        d.src.0,
+                        dw.0,
+                        d.bias.0,
+                        d.diff_dst.0,
+                        f.0,
+                        null,
+                    ),
+                    "inner_product_backward_weights_primitive_desc_create",
+                )
+                .map(|()| Pd(bw))
+            };
+            // The weight gradient straight in the parameters' layout where an optimized kernel
+            // writes it (oneDNN's gemm): no reorder of it after every backward (6.4 MB for the
+            // Nature head's), for a kernel as fast in bfloat16 and a few percent slower in
+            // float32 than the blocked layout's (docs/performance.md).
+            let bw = match backward_weights(&d.user_w) {
+                Ok(bw) if !is_reference(&implementation(&bw)) => bw,
+                _ => backward_weights(&d.any_dw)?,
+            };
             let what = format!("the inner product {ic}->{oc} of {n} inputs in {}", compute.name());
-            Layer::from(d, (f, bd, Pd(bw)), &what, (oc * ic, oc), (compute, kept))
+            Layer::from(d, (f, bd, bw), &what, (oc * ic, oc), (compute, kept))
         }
     }
 
@@ -538,5 +552,53 @@ impl Layer {
             }
         })?;
         Ok((w, db))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::onednn::Onednn;
+    use crate::model::onednn::primitives::input;
+
+    /// The inner product's weight gradient comes out of oneDNN in the parameters' layout
+    /// (`[in, out]`, no reorder after it), and is `x^T dy` there.
+    #[test]
+    fn the_inner_products_weight_gradient_is_written_in_the_parameters_layout() {
+        let Ok(dnnl) = Onednn::get() else {
+            return; // no oneDNN here
+        };
+        let (n, ic, oc) = (8, 96, 64);
+        let x: Vec<f32> = (0..n * ic).map(|i| ((i * 37) % 19) as f32 / 8.0 - 1.0).collect();
+        let dy: Vec<f32> = (0..n * oc).map(|i| ((i * 11) % 23) as f32 / 16.0 - 0.7).collect();
+        for compute in [Compute::F32, Compute::Bf16Emulated, Compute::Bf16] {
+            if compute == Compute::Bf16 && !dnnl.has_bf16() {
+                continue; // no bfloat16 kernels on this CPU
+            }
+            let kept = Arc::new(KeptWeights::default());
+            let fc = Layer::inner_product(n, (ic, oc), (compute, Output::Linear), &kept).unwrap();
+            assert!(fc.from_diff_w.is_none(), "{}: a reorder after the gradient", compute.name());
+            let p = compute.precision();
+            let (dw, db) = fc.backward_weights(&input(&x, p), &input(&dy, p)).unwrap();
+            // The products of the values the kernels read (bfloat16's where they read it).
+            let read = |v: &[f32]| -> Vec<f32> {
+                let mut v = v.to_vec();
+                if compute != Compute::F32 {
+                    round_to_bf16(&mut v);
+                }
+                v
+            };
+            let (xr, dyr) = (read(&x), read(&dy));
+            for (i, j) in [(0, 0), (5, 63), (95, 1), (40, 33)] {
+                let want: f32 = (0..n).map(|s| xr[s * ic + i] * dyr[s * oc + j]).sum();
+                let got = dw[i * oc + j];
+                assert!(
+                    (got - want).abs() <= 1e-5 * (1.0 + want.abs()),
+                    "dw[{i}][{j}] {got} {want}"
+                );
+            }
+            let db0: f32 = (0..n).map(|s| dyr[s * oc]).sum();
+            assert!((db[0] - db0).abs() <= 1e-5 * (1.0 + db0.abs()), "db[0] {} {db0}", db[0]);
+        }
     }
 }
