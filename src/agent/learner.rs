@@ -7,10 +7,9 @@ use std::collections::BTreeMap;
 use burn::prelude::*;
 
 use super::config::TargetUpdate;
-use super::optim::{Copies, Follow, Threads};
+use super::optim::{Follow, Threads};
 use super::replay::Batch;
 use super::{Agent, GameHead, Networks};
-use crate::model::params::NamedParams;
 use crate::model::{Input, greedy, host, mask_bias, onednn, params};
 
 /// What one update measured.
@@ -95,29 +94,29 @@ impl Agent {
     }
 
     /// The optimizer's step on host weights; returns the gradients' norm. A soft target
-    /// follows in the same pass, on the learner's threads, and the pass writes both networks'
-    /// new weights into oneDNN's layouts too ([`copies`]), under the versions named here.
+    /// follows in the same pass, on the learner's threads, and on oneDNN the pass writes both
+    /// networks' new weights into the layouts oneDNN read their last versions in too
+    /// ([`onednn::KeptWeights::step`]).
     fn step_host(&mut self, grads: Grads) -> f32 {
         let Networks::Host { online, target } = &mut self.nets else { unreachable!("host") };
         let tau = match self.dqn.target_update {
             TargetUpdate::Soft { tau } => Some(tau),
             TargetUpdate::Hard { .. } => None,
         };
-        let versions = (onednn::next_version(), tau.map(|_| onednn::next_version()));
         let old = (self.online_version, tau.map(|_| self.target_version));
-        let kept = self.onednn.as_deref().map(onednn::Net::kept);
-        let nets = (&*online, &*target);
-        let copies = kept.map(|k| copies(k, nets, &grads, old, versions.0)).unwrap_or_default();
-        let follow = tau.map(|tau| Follow { target, tau });
+        let kept = self.onednn.as_deref().map(|net| {
+            net.kept().step(online.keys().map(String::as_str), |p| grads.contains_key(p), old)
+        });
+        let none = onednn::Copies::default();
+        let copies = kept.as_ref().map_or(&none, |step| &step.copies);
         let threads = if kept.is_some() { Threads::OpenMp } else { Threads::Rayon };
+        let follow = tau.map(|tau| Follow { target, tau });
         let norm =
-            self.optim.step_host_by_path(online, grads, &self.dqn, follow, (threads, &copies));
-        if let Some(k) = kept {
-            copies.online.into_values().for_each(|c| k.label(c, versions.0));
-            if let Some(v) = versions.1 {
-                copies.target.into_values().for_each(|c| k.label(c, v));
-            }
-        }
+            self.optim.step_host_by_path(online, grads, &self.dqn, follow, (threads, copies));
+        let versions = match kept {
+            Some(step) => step.done(),
+            None => (onednn::next_version(), tau.map(|_| onednn::next_version())),
+        };
         self.online_changed_to(versions.0);
         if let Some(v) = versions.1 {
             self.target_version = v;
@@ -328,38 +327,6 @@ impl Agent {
         }
         self.target_version = crate::model::onednn::next_version();
     }
-}
-
-/// The copies of the update's new weights that the optimizer's pass writes into `kept`:
-/// the online weights with a gradient, the target's under a soft update (`old`'s second),
-/// wherever a layer read their last versions (`old`). The online weights without a gradient
-/// stay as they are: their layouts are named `online`, the online network's next version.
-fn copies(
-    kept: &onednn::KeptWeights,
-    (online_params, target_params): (&NamedParams, &NamedParams),
-    grads: &BTreeMap<String, Vec<f32>>,
-    (old_online, old_target): (u64, Option<u64>),
-    online: u64,
-) -> Copies {
-    let mut copies = Copies::default();
-    // Most weights have none (oneDNN reorders them): only the ones written go in.
-    let put = |to: &mut BTreeMap<String, Vec<onednn::Sink>>, path: &String, old| {
-        let sinks = kept.rewrite(path, old);
-        if !sinks.is_empty() {
-            to.insert(path.clone(), sinks);
-        }
-    };
-    for path in online_params.keys() {
-        if grads.contains_key(path) {
-            put(&mut copies.online, path, old_online);
-        } else {
-            kept.retag(path, old_online, online);
-        }
-    }
-    if let Some(old) = old_target {
-        target_params.keys().for_each(|path| put(&mut copies.target, path, old));
-    }
-    copies
 }
 
 fn huber_value(x: f32, delta: f32) -> f32 {

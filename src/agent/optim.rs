@@ -10,7 +10,7 @@ use burn::tensor::Gradients;
 use rayon::prelude::*;
 
 use crate::agent::config::{DqnConfig, Optimizer};
-use crate::model::onednn::Sink;
+use crate::model::onednn::{Copies, Sink};
 use crate::model::params::NamedParams;
 use crate::simd::multiversion;
 
@@ -235,16 +235,6 @@ pub enum Threads {
 pub struct Follow<'a> {
     pub target: &'a mut NamedParams,
     pub tau: f32,
-}
-
-/// Copies of the weights in other layouts that the step's pass writes as it steps them, by
-/// parameter path: oneDNN's layouts of the online network's and of the target's weights
-/// ([`crate::model::onednn::KeptWeights::rewrite`]), written while the block's values are in
-/// cache, where a reorder would read the weights from memory again at their next use.
-#[derive(Default)]
-pub struct Copies {
-    pub online: BTreeMap<String, Vec<Sink>>,
-    pub target: BTreeMap<String, Vec<Sink>>,
 }
 
 /// Elements of a parameter one task of a host step takes: its slices of up to six arrays

@@ -28,7 +28,8 @@ pub use library::{
 };
 pub use nature::Conv1;
 pub use primitives::{
-    Clock, Compute, KeptWeights, Sink, Weights, clock, each, next_version, reference_kernels,
+    Clock, Compute, Copies, KeptWeights, Sink, Step, Weights, clock, each, next_version,
+    reference_kernels,
 };
 
 pub use super::Precision;

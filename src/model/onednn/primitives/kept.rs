@@ -3,10 +3,11 @@
 //! written straight into those layouts by the optimizer's pass as it steps the weights
 //! ([`Sink`]), where oneDNN's reorder would read them from memory again.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use super::buffers::Buf;
+use super::layer::next_version;
 use super::objects::{Md, same};
 use super::precision::{Compute, bf16};
 use crate::simd::multiversion;
@@ -74,39 +75,109 @@ impl KeptWeights {
         Ok(e)
     }
 
-    /// Buffers of `path` that hold version `old` and can take the next one written in place
-    /// ([`Sink::write`]), each marked unread (no version) until [`KeptWeights::label`].
-    pub fn rewrite(&self, path: &str, old: u64) -> Vec<Sink> {
+    /// Before one optimizer step on the network whose weights are `online_paths` (the
+    /// target's the same): the step's new versions named, the buffers its pass writes them
+    /// into taken ([`Step::copies`]: the online weights `stepped` and, where `old` has a
+    /// target version, all of the soft-updated target's, wherever their last versions
+    /// `old` were read), and the online weights the step leaves as they are (frozen) named
+    /// with the new version. The network's layers must not run before [`Step::done`].
+    pub fn step<'a>(
+        &'a self,
+        online_paths: impl IntoIterator<Item = &'a str>,
+        stepped: impl Fn(&str) -> bool,
+        (old_online, old_target): (u64, Option<u64>),
+    ) -> Step {
+        let versions = (next_version(), old_target.map(|_| next_version()));
+        let mut copies = Copies::default();
         let by_path = lock(&self.by_path);
-        let Some(entries) = by_path.get(path) else { return Vec::new() };
-        let mut sinks = Vec::new();
-        for e in entries {
-            let mut laid = lock(e);
-            let Some(scatter) = laid.scatter.clone() else { continue };
-            let Some(i) = laid.slots.iter().position(|(v, _)| *v == Some(old)) else { continue };
-            let (version, buf) = &mut laid.slots[i];
-            let Some(buf) = buf else { continue };
-            *version = None;
-            sinks.push(Sink { entry: e.clone(), slot: i, at: buf.ptr().cast(), scatter });
-        }
-        sinks
-    }
-
-    /// `path`'s buffers holding version `old` hold `new`: its values did not change.
-    pub fn retag(&self, path: &str, old: u64, new: u64) {
-        let by_path = lock(&self.by_path);
-        for e in by_path.get(path).into_iter().flatten() {
-            for (v, _) in lock(e).slots.iter_mut().filter(|(v, _)| *v == Some(old)) {
-                *v = Some(new);
+        // Most weights have none (oneDNN reorders them): only the ones written go in.
+        let put = |to: &mut BTreeMap<String, Vec<Sink>>, path: &str, old| {
+            let sinks = rewrite(by_path.get(path), old);
+            if !sinks.is_empty() {
+                to.insert(path.to_string(), sinks);
+            }
+        };
+        for path in online_paths {
+            if stepped(path) {
+                put(&mut copies.online, path, old_online);
+            } else {
+                retag(by_path.get(path), old_online, versions.0);
+            }
+            if let Some(old) = old_target {
+                put(&mut copies.target, path, old);
             }
         }
+        drop(by_path);
+        Step { copies, versions }
     }
 
-    /// The buffers `sinks` wrote hold version `new`.
-    pub fn label(&self, sinks: Vec<Sink>, new: u64) {
-        for s in sinks {
-            lock(&s.entry).slots[s.slot].0 = Some(new);
+    /// Whether a buffer of `path` holds `version` (a layer reading it reorders nothing).
+    #[cfg(test)]
+    fn holds(&self, path: &str, version: u64) -> bool {
+        let by_path = lock(&self.by_path);
+        let entries = by_path.get(path).into_iter().flatten();
+        entries.into_iter().any(|e| lock(e).slots.iter().any(|(v, _)| *v == Some(version)))
+    }
+}
+
+/// Buffers of `entries` (one path's) that hold version `old` and can take the next one
+/// written in place ([`Sink::write`]), each marked unread (no version) until [`Step::done`].
+fn rewrite(entries: Option<&Vec<Arc<Mutex<Laid>>>>, old: u64) -> Vec<Sink> {
+    let mut sinks = Vec::new();
+    for e in entries.into_iter().flatten() {
+        let mut laid = lock(e);
+        let Some(scatter) = laid.scatter.clone() else { continue };
+        let Some(i) = laid.slots.iter().position(|(v, _)| *v == Some(old)) else { continue };
+        let (version, buf) = &mut laid.slots[i];
+        let Some(buf) = buf else { continue };
+        *version = None;
+        sinks.push(Sink { entry: e.clone(), slot: i, at: buf.ptr().cast(), scatter });
+    }
+    sinks
+}
+
+/// `entries`' buffers (one path's) holding version `old` hold `new`: its values did not
+/// change.
+fn retag(entries: Option<&Vec<Arc<Mutex<Laid>>>>, old: u64, new: u64) {
+    for e in entries.into_iter().flatten() {
+        for (v, _) in lock(e).slots.iter_mut().filter(|(v, _)| *v == Some(old)) {
+            *v = Some(new);
         }
+    }
+}
+
+/// Where one optimizer step's pass writes the new weights besides the parameters, by path:
+/// the online network's and the soft-updated target's buffers in oneDNN's layouts, written
+/// while a block's values are in cache, where a reorder would read them from memory again at
+/// their next use.
+#[derive(Default)]
+pub struct Copies {
+    pub online: BTreeMap<String, Vec<Sink>>,
+    pub target: BTreeMap<String, Vec<Sink>>,
+}
+
+/// One optimizer step on a network's kept weights ([`KeptWeights::step`]).
+pub struct Step {
+    pub copies: Copies,
+    /// The online weights' new version and, under a soft update, the target's.
+    pub versions: (u64, Option<u64>),
+}
+
+impl Step {
+    /// After the step's pass has written every copy: the buffers written hold the new
+    /// versions, which this returns (online, target).
+    pub fn done(self) -> (u64, Option<u64>) {
+        let (online, target) = self.versions;
+        let label = |sinks: BTreeMap<String, Vec<Sink>>, v: u64| {
+            for s in sinks.into_values().flatten() {
+                lock(&s.entry).slots[s.slot].0 = Some(v);
+            }
+        };
+        label(self.copies.online, online);
+        if let Some(v) = target {
+            label(self.copies.target, v);
+        }
+        self.versions
     }
 }
 
@@ -267,8 +338,7 @@ fn read(buf: &mut Buf, elem: Elem, p: usize) -> f32 {
 /// One buffer of one weight's layout that the optimizer's pass writes the weight's next
 /// version into, block by block ([`Sink::write`]); the blocks of one step write disjoint
 /// elements, from any threads. No layer of the network reads its weights between
-/// [`KeptWeights::rewrite`] and [`KeptWeights::label`] (the learner's update runs them in
-/// turn).
+/// [`KeptWeights::step`] and [`Step::done`] (the learner's update runs them in turn).
 pub struct Sink {
     entry: Arc<Mutex<Laid>>,
     slot: usize,
@@ -276,7 +346,7 @@ pub struct Sink {
     scatter: Arc<Scatter>,
 }
 
-// SAFETY: `at` points into a buffer `entry` keeps (unread until labelled); writes through it
+// SAFETY: `at` points into a buffer `entry` keeps (unread until the step is done); writes through it
 // go to the places of distinct elements.
 unsafe impl Send for Sink {}
 unsafe impl Sync for Sink {}
@@ -448,7 +518,8 @@ mod tests {
                 y
             };
             forward(&params(&[ic, oc], 1), Some(1));
-            let sinks = kept.rewrite("w", 1);
+            let step = kept.step(["w"], |_| true, (1, None));
+            let sinks = &step.copies.online["w"];
             assert_eq!(
                 sinks.len(),
                 1,
@@ -462,8 +533,13 @@ mod tests {
             for (k, block) in values.chunks(1000).enumerate() {
                 sinks.iter().for_each(|s| s.write(k * 1000, block));
             }
-            kept.label(sinks, 2);
-            let (written, reordered) = (forward(&next, Some(2)), forward(&next, None));
+            let (v, _) = step.done();
+            assert!(
+                kept.holds("w", v),
+                "{}: the written buffer holds the new version (no reorder)",
+                compute.name()
+            );
+            let (written, reordered) = (forward(&next, Some(v)), forward(&next, None));
             assert!(written.iter().zip(&reordered).all(|(a, b)| a.to_bits() == b.to_bits()));
             assert_ne!(written, forward(&params(&[ic, oc], 1), None), "the new weights were read");
 
@@ -475,7 +551,8 @@ mod tests {
             let w = Weights { params: &p, version: Some(3) };
             conv.forward(&input(&x, compute.precision()), w.weight("w"), &[0.0; 64], &mut y)
                 .unwrap();
-            assert!(kept.rewrite("w", 3).is_empty(), "a convolution's weights left to the reorder");
+            let step = kept.step(["w"], |_| true, (3, None));
+            assert!(step.copies.online.is_empty(), "a convolution's weights left to the reorder");
         }
     }
 }

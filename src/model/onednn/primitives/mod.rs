@@ -11,7 +11,7 @@ mod passes;
 mod precision;
 
 pub use buffers::{Buf, Spare, per_batch};
-pub use kept::{KeptWeights, Sink};
+pub use kept::{Copies, KeptWeights, Sink, Step};
 pub use layer::{Geometry, Layer, Output, Weight, Weights, next_version};
 pub use objects::{
     Clock, Md, Pd, Prim, api, clock, dnnl, exec, md, prim, query, reference_kernels, size_of,
