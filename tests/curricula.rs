@@ -84,7 +84,21 @@ fn the_summary_says_why_auto_keeps_the_host_learner() {
         let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
         curriculum::load_with(Path::new(file), 1.0, &set).unwrap().describe()
     };
-    assert!(summary("curricula/shooters.toml", &[]).contains(why));
+    let plan = summary("curricula/shooters.toml", &[]);
+    assert!(plan.contains(why));
+    // And the faster bfloat16 learner, where this CPU has its instructions (AVX512-BF16 by
+    // the CPU's flags, or any oneDNN runs bfloat16 on where it is installed).
+    #[cfg(target_arch = "x86_64")]
+    {
+        use uga::model::onednn;
+        let flags = std::arch::is_x86_feature_detected!("avx512bf16");
+        let bf16 = match onednn::installed() {
+            true => onednn::Onednn::get().is_ok_and(|d| d.has_bf16()),
+            false => flags,
+        };
+        let hint = "this CPU has bfloat16 instructions: agent.precision = \"bf16\" trains on";
+        assert_eq!(plan.contains(hint), bf16, "the bfloat16 hint where the CPU has bfloat16");
+    }
     for set in [&["agent.learner=host"][..], &["agent.learner=onednn"], &["agent.precision=bf16"]] {
         assert!(!summary("curricula/shooters.toml", set).contains(why), "{set:?}");
     }

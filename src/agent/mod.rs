@@ -176,18 +176,29 @@ impl LearnerKind {
     }
 
     /// Why `dqn.learner = "auto"` trains on the host learner rather than oneDNN, where it
-    /// does ([`LearnerKind::from_config`]'s float32 rule): the plan prints it.
+    /// does ([`LearnerKind::from_config`]'s float32 rule), and on a CPU with bfloat16
+    /// instructions what would be faster: the plan prints it.
     pub fn why_auto_keeps_host(
         net: &QNetworkConfig,
         dqn: &DqnConfig,
         device: &Device,
-    ) -> Option<&'static str> {
+    ) -> Option<String> {
         let host =
             dqn.learner == LearnerChoice::Auto && Self::from_config(net, dqn, device) == Self::Host;
-        host.then_some(
-            "the host learner, as oneDNN's float32 update was no faster on any CPU measured \
-             (docs/performance.md); agent.learner = \"onednn\" asks for oneDNN",
-        )
+        if !host {
+            return None;
+        }
+        let mut why = "the host learner, as oneDNN's float32 update was no faster on any CPU \
+                       measured (docs/performance.md); agent.learner = \"onednn\" asks for oneDNN"
+            .to_string();
+        if cpu_has_bf16() {
+            why.push_str(
+                "; this CPU has bfloat16 instructions: agent.precision = \"bf16\" trains on \
+                 oneDNN's bfloat16 kernels, 1.3-1.6x the float32 update's speed on an \
+                 AVX512-BF16 EPYC, where it learned SpaceInvaders as float32 did",
+            );
+        }
+        Some(why)
     }
 
     /// What an agent made now with this kind for `net` would train on, told without making
@@ -218,6 +229,19 @@ fn without_onednn(net: &QNetworkConfig) -> LearnerKind {
 }
 
 /// Whether bfloat16 networks run on `dnnl`: on its bfloat16 kernels, or emulated.
+/// Whether this CPU has bfloat16 instructions, told without installing oneDNN: oneDNN's
+/// word where it is installed, else the CPU's own flags (AVX512-BF16, which AMX CPUs have
+/// too).
+fn cpu_has_bf16() -> bool {
+    if onednn::installed() {
+        return onednn::Onednn::get().is_ok_and(|d| d.has_bf16());
+    }
+    #[cfg(target_arch = "x86_64")]
+    return std::arch::is_x86_feature_detected!("avx512bf16");
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
 fn bf16_runs(dnnl: &onednn::Onednn) -> bool {
     onednn::bf16_emulated() || dnnl.has_bf16()
 }
