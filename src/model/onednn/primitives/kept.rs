@@ -107,7 +107,6 @@ impl KeptWeights {
                 put(&mut copies.target, path, old);
             }
         }
-        drop(by_path);
         Step { copies, versions }
     }
 
@@ -115,8 +114,8 @@ impl KeptWeights {
     #[cfg(test)]
     fn holds(&self, path: &str, version: u64) -> bool {
         let by_path = lock(&self.by_path);
-        let entries = by_path.get(path).into_iter().flatten();
-        entries.into_iter().any(|e| lock(e).slots.iter().any(|(v, _)| *v == Some(version)))
+        let mut entries = by_path.get(path).into_iter().flatten();
+        entries.any(|e| lock(e).slots.iter().any(|(v, _)| *v == Some(version)))
     }
 }
 
