@@ -228,7 +228,6 @@ fn without_onednn(net: &QNetworkConfig) -> LearnerKind {
     if host::supports(net) { LearnerKind::Host } else { LearnerKind::Autodiff }
 }
 
-/// Whether bfloat16 networks run on `dnnl`: on its bfloat16 kernels, or emulated.
 /// Whether this CPU has bfloat16 instructions, told without installing oneDNN: oneDNN's
 /// word where it is installed, else the CPU's own flags (AVX512-BF16, which AMX CPUs have
 /// too).
@@ -242,6 +241,7 @@ fn cpu_has_bf16() -> bool {
     false
 }
 
+/// Whether bfloat16 networks run on `dnnl`: on its bfloat16 kernels, or emulated.
 fn bf16_runs(dnnl: &onednn::Onednn) -> bool {
     onednn::bf16_emulated() || dnnl.has_bf16()
 }

@@ -97,7 +97,7 @@ impl Net {
     }
 
     /// Its weights as its layers read them, which the optimizer's pass can write
-    /// ([`KeptWeights::rewrite`]).
+    /// ([`KeptWeights::step`]).
     pub fn kept(&self) -> &KeptWeights {
         match self {
             Net::Nature(n) => n.kept(),

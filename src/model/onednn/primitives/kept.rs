@@ -9,7 +9,7 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use super::buffers::Buf;
 use super::layer::next_version;
 use super::objects::{Md, same};
-use super::precision::{Compute, bf16};
+use super::precision::{Compute, bf16, widen};
 use crate::simd::multiversion;
 
 /// Every weight of one network's layers in its primitives' layouts, by parameter path and
@@ -466,11 +466,6 @@ multiversion! {
             out.for_each(|((o, &x), &y)| *o = word(x, y));
         }
     }
-}
-
-/// bfloat16 `b` as a float.
-fn widen(b: u16) -> f32 {
-    f32::from_bits(u32::from(b) << 16)
 }
 
 /// `x`, or zero (its sign kept) where it is subnormal.

@@ -16,7 +16,7 @@ use super::objects::{
 use super::precision::{Compute, Input, round_to_bf16};
 use crate::model::onednn::ffi;
 use crate::model::onednn::library::check;
-use crate::model::params::NamedParams;
+use crate::model::params::{HostTensor, NamedParams};
 
 /// What a layer's forward does to its output as it writes it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -146,8 +146,11 @@ impl Weight<'_> {
 impl<'a> Weights<'a> {
     /// The values of `path`.
     pub fn get(&self, path: &str) -> &'a [f32] {
-        let t = self.params.get(path).unwrap_or_else(|| panic!("parameter {path} missing"));
-        &t.data
+        &self.tensor(path).data
+    }
+
+    fn tensor(&self, path: &str) -> &'a HostTensor {
+        self.params.get(path).unwrap_or_else(|| panic!("parameter {path} missing"))
     }
 
     /// The weight at `path`, for a layer to reorder (or find reordered).
@@ -155,7 +158,7 @@ impl<'a> Weights<'a> {
     where
         'a: 'b,
     {
-        let t = self.params.get(path).unwrap_or_else(|| panic!("parameter {path} missing"));
+        let t = self.tensor(path);
         let rows = t.shape.first().copied().unwrap_or(1);
         Weight { path, data: &t.data, rows, version: self.version, arrange: None }
     }
@@ -428,8 +431,8 @@ impl Layer {
 
     /// Runs `f` on `w` in the layout `reader` reads weights in: reordered from the parameters'
     /// layout once per version of them (unless the optimizer's pass wrote that version there)
-    /// and kept, or at this call for weights with no version (into a buffer of their own, so
-    /// the online network's kept weights stay).
+    /// and kept, or at this call for weights with no version (into the buffer not read last,
+    /// which then holds no version; the one read last stays).
     fn with_weights<R>(
         &self,
         w: Weight,

@@ -173,7 +173,7 @@ pub fn bf16_into(x: &[f32], out: &mut [u16]) {
 }
 
 /// The float32 value of a bfloat16 (exact).
-fn widen(b: u16) -> f32 {
+pub(super) fn widen(b: u16) -> f32 {
     f32::from_bits(u32::from(b) << 16)
 }
 
