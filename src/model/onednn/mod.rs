@@ -14,6 +14,7 @@
 //! ([`impala`]), built from the objects of `primitives/`. Where a CPU has no bfloat16 kernels,
 //! bfloat16 can be emulated on float32 ones ([`emulate_bf16`]), to check its numbers there.
 
+mod columns;
 pub mod ffi;
 mod head;
 pub mod impala;

@@ -2,7 +2,9 @@
 //! backward-weights as oneDNN primitives (float32, or bfloat16 inputs with float32
 //! accumulation and outputs), activations channels-last (`nhwc`) in float32 between them (in
 //! bfloat16 the first convolution as the 2x2 one it equals on the frames rearranged
-//! space-to-depth, [`Conv1`]); the head's hidden layer as a oneDNN inner product; each of the
+//! space-to-depth, [`Conv1`]; otherwise it and the second as the convolutions they equal on
+//! their inputs' columns folded into channels, the same memory, [`super::columns`]); the
+//! head's hidden layer as a oneDNN inner product; each of the
 //! four with its ReLU as a oneDNN post-op; the small output layer on the host. Weights come
 //! in and gradients go out in the parameters' own layout and names ([`NamedParams`]), so the
 //! optimizer, checkpoints and transfer are the host learner's; tests/onednn.rs holds both
@@ -11,11 +13,13 @@
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
+use super::columns;
 use super::head::{Head, flatten, flatten_as};
 use super::library::Onednn;
 use super::primitives::{
-    Compute, Geometry, Input, KeptWeights, Layer, Output, Weight, Weights, bf16, frames_nhwc,
-    frames_nhwc_bf16, input_in, par_bf16_into, per_batch, relu_mask, relu_mask_bf16_into,
+    Compute, Geometry, Input, KeptWeights, Layer, Output, Shape, Weight, Weights, bf16,
+    frames_nhwc, frames_nhwc_bf16, input_in, par_bf16_into, per_batch, relu_mask,
+    relu_mask_bf16_into,
 };
 use super::space_to_depth::{self, KERNEL, STRIDE};
 use crate::env::{FRAME_SIDE, STACK};
@@ -24,16 +28,20 @@ use crate::model::QNetworkConfig;
 use crate::model::host::Frozen;
 use crate::model::params::{HostTensor, NamedParams};
 
+/// conv2's kernel side and stride.
+const CONV2: (usize, usize) = (4, 2);
+
 fn geometries(c: [usize; 3]) -> [Geometry; 3] {
     let g = |cin, cout, k, stride, side_in| Geometry::new(cin, cout, k, stride, 0, side_in);
     let g1 = g(STACK, c[0], KERNEL, STRIDE, FRAME_SIDE);
-    let g2 = g(c[0], c[1], 4, 2, g1.side_out);
+    let g2 = g(c[0], c[1], CONV2.0, CONV2.1, g1.side_out);
     let g3 = g(c[1], c[2], 3, 1, g2.side_out);
     [g1, g2, g3]
 }
 
-/// The three convolutions (with their geometry; conv1's the parameters', its primitives the
-/// rearranged convolution's) and the head's hidden layer for one batch size.
+/// The three convolutions (with their geometry, the parameters'; conv1's and conv2's
+/// primitives compute their rearranged or folded forms) and the head's hidden layer for one
+/// batch size.
 struct Layers([(Geometry, Layer); 3], Layer);
 
 // SAFETY: oneDNN primitives and descriptors are immutable once created and may be used from
@@ -57,7 +65,8 @@ pub struct Net {
 /// How the Nature network computes conv1 (8x8, stride 4, 4 input channels).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Conv1 {
-    /// As itself, on the frames channels-last.
+    /// On the frames channels-last, as they are (its primitives fold their columns into
+    /// channels, the same memory: [`super::columns`]).
     Direct,
     /// As the 2x2 convolution it equals on 64 input channels, the frames rearranged
     /// space-to-depth ([`super::space_to_depth`]): the same products.
@@ -68,8 +77,10 @@ impl Conv1 {
     /// The form a network computing in `compute` takes: bfloat16's rearranged, float32's
     /// direct. On the AVX512-BF16 EPYC the rearranged weight gradient ran faster in bfloat16
     /// and the rearranged forward slower in float32: a bfloat16 forward and backward 0.91-1.02x
-    /// as long (median 0.965), a float32 one 1.00-1.10x (docs/performance.md). `uga bench`
-    /// times both on every CPU (`conv1_rearranged_ms`).
+    /// as long (median 0.965), a float32 one 1.00-1.10x, against the direct form before it was
+    /// folded; folded, its float32 passes took 0.93-0.94x as long, its bfloat16 ones as long as
+    /// the rearranged (docs/performance.md). `uga bench` times both on every CPU
+    /// (`conv1_rearranged_ms`).
     pub fn for_compute(compute: Compute) -> Self {
         match compute {
             Compute::F32 => Conv1::Direct,
@@ -228,10 +239,15 @@ impl Net {
         per_batch(&self.layers, n, || {
             let [g1, g2, g3] = geometries(self.c);
             let out = if self.bf16_outputs() { Output::ReluBf16 } else { Output::Relu };
-            let conv =
-                |g, on| Ok::<_, String>((g, Layer::conv(on, n, (self.compute, out), &self.kept)?));
+            let conv = |g, on: Shape| {
+                Ok::<_, String>((g, Layer::conv(on, n, (self.compute, out), &self.kept)?))
+            };
             Ok(Layers(
-                [conv(g1, self.conv1_geometry(g1))?, conv(g2, g2)?, conv(g3, g3)?],
+                [
+                    conv(g1, self.conv1_shape(g1))?,
+                    conv(g2, columns::shape(g2))?,
+                    conv(g3, g3.into())?,
+                ],
                 Layer::inner_product(
                     n,
                     (self.features(), self.head.hidden),
@@ -268,15 +284,21 @@ impl Net {
         self.conv1 == Conv1::Rearranged
     }
 
-    /// conv1's geometry `g1` as its primitives compute it.
-    fn conv1_geometry(&self, g1: Geometry) -> Geometry {
-        if self.rearranged() { space_to_depth::geometry(g1) } else { g1 }
+    /// conv1's geometry `g1` as its primitives compute it: rearranged, or folded.
+    fn conv1_shape(&self, g1: Geometry) -> Shape {
+        if self.rearranged() { space_to_depth::geometry(g1).into() } else { columns::shape(g1) }
     }
 
-    /// Convolution `l`'s weights as its primitives read them (conv1's rearranged with it).
+    /// Convolution `l`'s weights as its primitives read them: conv1's rearranged or folded,
+    /// conv2's folded ([`columns`]).
     fn conv_weight<'a>(&self, p: Weights<'a>, l: usize) -> Weight<'a> {
         let w = p.weight(CONV_PATHS[l].0);
-        if l == 0 && self.rearranged() { w.arranged(space_to_depth::weights) } else { w }
+        match l {
+            0 if self.rearranged() => w.arranged(space_to_depth::weights),
+            0 => w.arranged(columns::weights::<KERNEL, STRIDE>),
+            1 => w.arranged(columns::weights::<{ CONV2.0 }, { CONV2.1 }>),
+            _ => w,
+        }
     }
 
     fn take(&self, n: usize) -> Activations {
@@ -378,9 +400,12 @@ impl Net {
                 let dy_in = acts.masked(l, &mut dy, self.precision(), &mut dy_bf);
                 let x = acts.input(l, self.precision(), false);
                 let (mut w, b) = conv.backward_weights(&x, &dy_in)?;
-                if l == 0 && self.rearranged() {
-                    w = space_to_depth::weight_gradient(&w);
-                }
+                w = match l {
+                    0 if self.rearranged() => space_to_depth::weight_gradient(&w),
+                    0 => columns::weight_gradient::<KERNEL, STRIDE>(&w, g.cout),
+                    1 => columns::weight_gradient::<{ CONV2.0 }, { CONV2.1 }>(&w, g.cout),
+                    _ => w,
+                };
                 let mut put = |path: &str, shape: Vec<usize>, data: Vec<f32>| {
                     grads.insert(path.to_string(), HostTensor { shape, data });
                 };

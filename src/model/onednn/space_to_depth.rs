@@ -89,8 +89,9 @@ fn indices(len: usize) -> impl Iterator<Item = (usize, usize)> {
     })
 }
 
-/// conv1's weights `[o, 4, 8, 8]` as the rearranged convolution's `[o, 64, 2, 2]`.
-pub fn weights(w: &[f32]) -> Vec<f32> {
+/// conv1's weights `[o, 4, 8, 8]` as the rearranged convolution's `[o, 64, 2, 2]` (for any
+/// `_cout`: the rearrangement is within each output's weights).
+pub fn weights(w: &[f32], _cout: usize) -> Vec<f32> {
     let mut out = vec![0.0; w.len()];
     indices(w.len()).for_each(|(at, to)| out[to] = w[at]);
     out
@@ -162,11 +163,11 @@ mod tests {
         let mut x_bf16 = vec![0u16; obs.len()];
         frames_bf16(&obs, &mut x_bf16);
         assert!(x_bf16.iter().zip(&x).all(|(&b, &v)| b == bf16(v)), "bfloat16: the floats rounded");
-        let (want, got) = (conv1(&pixels, &w, cout), rearranged(&x, &weights(&w), cout));
+        let (want, got) = (conv1(&pixels, &w, cout), rearranged(&x, &weights(&w, cout), cout));
         assert_eq!(want.len(), cout * 20 * 20);
         let worst = want.iter().zip(&got).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
         assert!(worst < 1e-5, "the same products summed in f64 in another order: {worst}");
         assert!(want.iter().any(|&v| v.abs() > 1.0));
-        assert_eq!(weight_gradient(&weights(&w)), w);
+        assert_eq!(weight_gradient(&weights(&w, cout)), w);
     }
 }

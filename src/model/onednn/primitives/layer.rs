@@ -67,6 +67,34 @@ impl Geometry {
     }
 }
 
+/// A convolution as its primitives compute it: a network's [`Geometry`], or the convolution
+/// with the same products that a rearrangement makes of one (kernel, stride and sides as
+/// `[height, width]`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shape {
+    pub cin: usize,
+    pub cout: usize,
+    pub k: [usize; 2],
+    pub stride: [usize; 2],
+    pub pad: usize,
+    pub side_in: [usize; 2],
+    pub side_out: [usize; 2],
+}
+
+impl From<Geometry> for Shape {
+    fn from(g: Geometry) -> Self {
+        Shape {
+            cin: g.cin,
+            cout: g.cout,
+            k: [g.k; 2],
+            stride: [g.stride; 2],
+            pad: g.pad,
+            side_in: [g.side_in; 2],
+            side_out: [g.side_out; 2],
+        }
+    }
+}
+
 /// One layer's three primitives (forward, backward-data, backward-weights) for one batch size,
 /// the weight layouts they chose, and the reorders between those and the parameters' own
 /// layout: what a convolution and an inner product share.
@@ -119,8 +147,8 @@ pub fn next_version() -> u64 {
     NEXT.fetch_add(1, Ordering::Relaxed)
 }
 
-/// A layer's weights made from a parameter's ([`Weight::arranged`]).
-pub type Arrange = fn(&[f32]) -> Vec<f32>;
+/// A layer's weights made from a parameter's and its first dimension ([`Weight::arranged`]).
+pub type Arrange = fn(&[f32], usize) -> Vec<f32>;
 
 /// One weight of [`Weights`], with its path and version.
 #[derive(Clone, Copy)]
@@ -137,7 +165,7 @@ pub struct Weight<'a> {
 
 impl Weight<'_> {
     /// The layer's weights are `arrange` of the parameter's, made when the layer reorders them
-    /// (once per version): the rearranged conv1 of [`crate::model::onednn::nature`].
+    /// (once per version): the rearranged conv1 and conv2 of [`crate::model::onednn::nature`].
     pub fn arranged(self, arrange: Arrange) -> Self {
         Weight { arrange: Some(arrange), ..self }
     }
@@ -259,24 +287,25 @@ impl Layer {
         })
     }
 
-    /// A convolution of geometry `g` on `n` samples, channels-last, its output `output`, its
+    /// A convolution of shape `g` on `n` samples, channels-last, its output `output`, its
     /// weights kept in `kept`.
     pub fn conv(
-        g: Geometry,
+        g: impl Into<Shape>,
         n: usize,
         (compute, output): (Compute, Output),
         kept: &Arc<KeptWeights>,
     ) -> Result<Self, String> {
+        let g: Shape = g.into();
         let d = Descriptors::new(
-            &[n, g.cin, g.side_in, g.side_in],
-            &[n, g.cout, g.side_out, g.side_out],
-            &[g.cout, g.cin, g.k, g.k],
+            &[n, g.cin, g.side_in[0], g.side_in[1]],
+            &[n, g.cout, g.side_out[0], g.side_out[1]],
+            &[g.cout, g.cin, g.k[0], g.k[1]],
             ffi::TAG_ACDB,
             ffi::TAG_ABCD,
             (compute, output),
         )?;
         let (e, null) = (dnnl().engine, std::ptr::null_mut());
-        let s = [g.stride as i64, g.stride as i64];
+        let s = g.stride.map(|s| s as i64);
         let zero = [0i64; 2];
         let pad = [g.pad as i64; 2];
         let (mut f, mut bd, mut bw) = (null, null, null);
@@ -341,15 +370,18 @@ impl Layer {
                 ),
                 "convolution_backward_weights_primitive_desc_create",
             )?;
-            let sizes = (g.cout * g.cin * g.k * g.k, g.cout);
+            let sizes = (g.cout * g.cin * g.k[0] * g.k[1], g.cout);
             let what = format!(
-                "the {k}x{k} convolution {}->{} stride {} of {n} {s}x{s} inputs in {}",
+                "the {}x{} convolution {}->{} stride {}x{} of {n} {}x{} inputs in {}",
+                g.k[0],
+                g.k[1],
                 g.cin,
                 g.cout,
-                g.stride,
+                g.stride[0],
+                g.stride[1],
+                g.side_in[0],
+                g.side_in[1],
                 compute.name(),
-                k = g.k,
-                s = g.side_in,
             );
             Layer::from(d, (f, bd, Pd(bw)), &what, sizes, (compute, kept))
         }
@@ -448,7 +480,7 @@ impl Layer {
             Reader::BackwardData => (&self.to_bwd_data_w, &self.bwd_data_w),
         };
         let reorder = |data: &[f32], out: &mut Buf| {
-            let arranged = w.arrange.map(|arrange| arrange(data));
+            let arranged = w.arrange.map(|arrange| arrange(data, w.rows));
             let src = arranged.as_deref().unwrap_or(data).as_ptr() as *mut c_void;
             exec(to, &[(ffi::ARG_SRC, &self.user_w, src), (ffi::ARG_DST, layout, out.ptr())])?;
             if self.compute == Compute::Bf16Emulated {
