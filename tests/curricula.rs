@@ -86,16 +86,11 @@ fn the_summary_says_why_auto_keeps_the_host_learner() {
     };
     let plan = summary("curricula/shooters.toml", &[]);
     assert!(plan.contains(why));
-    // And the faster bfloat16 learner, where this CPU has its instructions (AVX512-BF16 by
-    // the CPU's flags, or any oneDNN runs bfloat16 on where it is installed).
-    #[cfg(target_arch = "x86_64")]
-    {
-        use uga::model::onednn;
-        let flags = std::arch::is_x86_feature_detected!("avx512bf16");
-        let bf16 = match onednn::installed() {
-            true => onednn::Onednn::get().is_ok_and(|d| d.has_bf16()),
-            false => flags,
-        };
+    // And the faster bfloat16 learner, where this CPU has its instructions: Linux's account
+    // of the CPU (AVX512-BF16, which AMX CPUs have too), not the code's own test of it.
+    if let Ok(cpuinfo) = std::fs::read_to_string("/proc/cpuinfo") {
+        let flags = cpuinfo.lines().find(|l| l.starts_with("flags")).unwrap_or_default();
+        let bf16 = flags.split_whitespace().any(|f| f == "avx512_bf16");
         let hint = "this CPU has bfloat16 instructions: agent.precision = \"bf16\" trains on";
         assert_eq!(plan.contains(hint), bf16, "the bfloat16 hint where the CPU has bfloat16");
     }

@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use burn::prelude::*;
 
 use super::config::TargetUpdate;
-use super::optim::{Follow, Threads};
+use super::optim::{Follow, HostStep, Threads};
 use super::replay::Batch;
 use super::{Agent, GameHead, Networks};
 use crate::model::{Input, greedy, host, mask_bias, onednn, params};
@@ -111,8 +111,8 @@ impl Agent {
         let copies = kept.as_ref().map_or(&none, |step| &step.copies);
         let threads = if kept.is_some() { Threads::OpenMp } else { Threads::Rayon };
         let follow = tau.map(|tau| Follow { target, tau });
-        let norm =
-            self.optim.step_host_by_path(online, grads, &self.dqn, follow, (threads, copies));
+        let how = HostStep { follow, threads, copies };
+        let norm = self.optim.step_host_by_path(online, grads, &self.dqn, how);
         let versions = match kept {
             Some(step) => step.done(),
             None => (onednn::next_version(), tau.map(|_| onednn::next_version())),

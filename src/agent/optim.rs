@@ -122,22 +122,23 @@ impl Adam {
     ) -> f32 {
         let grads: BTreeMap<String, Vec<f32>> =
             grads.into_iter().map(|(k, t)| (k, t.data)).collect();
-        self.step_host_by_path(params, grads, cfg, None, (Threads::Rayon, &Copies::default()))
+        let plain = HostStep { follow: None, threads: Threads::Rayon, copies: &Copies::default() };
+        self.step_host_by_path(params, grads, cfg, plain)
     }
 
-    /// [`Adam::step_host`] with the gradients by path, on `threads`; with `follow`, the target
-    /// network's soft update too, of every parameter (those without gradient included); the
-    /// new values written into `copies` too. The gradients' norm, the step, the target's
-    /// update and the copies run in one pass over memory, block by block (see [`BLOCK`]);
-    /// clipping by norm needs the norm first, one pass more.
+    /// [`Adam::step_host`] with the gradients by path, as `how` says: on its threads; with its
+    /// `follow`, the target network's soft update too, of every parameter (those without
+    /// gradient included); the new values written into its `copies` too. The gradients' norm,
+    /// the step, the target's update and the copies run in one pass over memory, block by
+    /// block (see [`BLOCK`]); clipping by norm needs the norm first, one pass more.
     pub fn step_host_by_path(
         &mut self,
         params: &mut NamedParams,
         grads: BTreeMap<String, Vec<f32>>,
         cfg: &DqnConfig,
-        follow: Option<Follow>,
-        (threads, copies): (Threads, &Copies),
+        how: HostStep,
     ) -> f32 {
+        let HostStep { follow, threads, copies } = how;
         let norm_first = cfg.grad_clip_norm.map(|_| norm_of(&grads));
         let clip = self.begin_step(cfg, norm_first.unwrap_or(0.0));
         let rule = self.rule(cfg, clip);
@@ -228,6 +229,15 @@ pub enum Threads {
     /// oneDNN's OpenMP team: the oneDNN learner's. Its workers spin on the cores for a while
     /// after each oneDNN call, where Rayon's would contend with them.
     OpenMp,
+}
+
+/// How a host step runs: on which threads, and what its pass updates besides the parameters.
+pub struct HostStep<'a> {
+    /// The target network, following the online one (a soft update), if it does.
+    pub follow: Option<Follow<'a>>,
+    pub threads: Threads,
+    /// Where the new values of some parameters go besides (oneDNN's layouts).
+    pub copies: &'a Copies,
 }
 
 /// The target network following the online one in the optimizer's pass:
@@ -561,10 +571,16 @@ mod tests {
         let tau = 0.1;
         for step in 1..4 {
             let g = BTreeMap::from([("a".to_string(), wave(7 + step))]);
+            let (threads, copies) = (Threads::Rayon, &Copies::default());
             let follow = Some(Follow { target: &mut fused_t, tau });
-            let on = (Threads::Rayon, &Copies::default());
-            let norm = opt_f.step_host_by_path(&mut fused, g.clone(), &cfg, follow, on);
-            opt_p.step_host_by_path(&mut plain, g.clone(), &cfg, None, on);
+            let how = HostStep { follow, threads, copies };
+            let norm = opt_f.step_host_by_path(&mut fused, g.clone(), &cfg, how);
+            opt_p.step_host_by_path(
+                &mut plain,
+                g.clone(),
+                &cfg,
+                HostStep { follow: None, threads, copies },
+            );
             for (path, t) in plain_t.iter_mut() {
                 soft_update(&mut t.data, &plain[path].data, tau);
             }

@@ -108,6 +108,8 @@ const CONV_PATHS: [(&str, &str); 3] = [
 struct Activations {
     /// The frames (float32 only: bfloat16 makes their copy in `bf` at once).
     x0: Vec<f32>,
+    /// Whether the convolutions write their outputs in bfloat16 ([`Net::bf16_outputs`]).
+    bf16_outputs: bool,
     /// conv1-3's outputs (none where the convolutions write bfloat16: `bf` and `h3_bf`).
     h: [Vec<f32>; 3],
     /// conv3's output in bfloat16, channels-last, where the convolutions write bfloat16.
@@ -153,6 +155,7 @@ impl Activations {
         };
         Activations {
             x0,
+            bf16_outputs: net.bf16_outputs(),
             h,
             h3_bf,
             dh,
@@ -189,23 +192,19 @@ impl Activations {
         if l < 2 { &mut self.bf[l + 1] } else { &mut self.h3_bf }
     }
 
-    fn bf16_output_of(&self, l: usize) -> &[u16] {
-        if l < 2 { &self.bf[l + 1] } else { &self.h3_bf }
-    }
-
     /// `dy` masked by conv `l`'s ReLU (zero where its output is not positive) as the layer's
     /// backward reads it in `precision`: `dy` itself, or its copy made in `dy_bf`. Where the
     /// convolutions write bfloat16 the mask is read off that output and the masked copy made
     /// in the same pass (`dy` left as it is); otherwise `dy` is masked in place first.
     fn masked<'a>(
-        &self,
+        &mut self,
         l: usize,
         dy: &'a mut [f32],
         precision: Precision,
         dy_bf: &'a mut [u16],
     ) -> Input<'a> {
-        if self.h[l].is_empty() {
-            relu_mask_bf16_into(dy, self.bf16_output_of(l), dy_bf);
+        if self.bf16_outputs {
+            relu_mask_bf16_into(dy, self.bf16_output(l), dy_bf);
             return Input::Bf16Of(dy_bf);
         }
         relu_mask(dy, &self.h[l]);
