@@ -1,5 +1,6 @@
-//! `conv1_rearranged_ms`: the Nature network on oneDNN with its conv1 computed as itself and
-//! rearranged space-to-depth ([`Conv1`]), side by side in alternating rounds: an update's
+//! `conv1_rearranged_ms`: the Nature network on oneDNN with its conv1 computed on the frames as
+//! they are (`direct`, its columns folded into channels) and rearranged space-to-depth
+//! ([`Conv1`]), side by side in alternating rounds: an update's
 //! forward and backward at each batch size, and acting on 16 observations, in float32 and
 //! (where the CPU has the kernels) bfloat16: the figures [`Conv1::for_compute`]'s choice
 //! stands on.
