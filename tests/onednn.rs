@@ -234,7 +234,31 @@ fn emulated_bfloat16_gives_the_numbers_of_onednns_bfloat16_kernels() {
 /// emulated where there are none) far nearer the direct form than either is to float32.
 #[test]
 fn the_rearranged_conv1_computes_what_conv1_does() {
-    use uga::model::onednn::{Compute, Conv1, Net, Onednn};
+    use uga::model::onednn::{Conv1, Forms};
+    let direct = |c| Forms { conv1: Conv1::Direct, ..Forms::for_compute(c) };
+    let rearranged = |c| Forms { conv1: Conv1::Rearranged, ..Forms::for_compute(c) };
+    forms_agree(direct, rearranged, "conv1 rearranged");
+}
+
+/// The strided convolutions folded (conv1 direct, conv2: their inputs' columns as channels)
+/// compute what they compute unfolded, as the rearranged conv1 does.
+#[test]
+fn the_folded_convolutions_compute_what_they_fold() {
+    use uga::model::onednn::{Conv1, Forms};
+    let plain = |_| Forms { conv1: Conv1::Direct, folded: false };
+    let folded = |_| Forms { conv1: Conv1::Direct, folded: true };
+    forms_agree(plain, folded, "folded");
+}
+
+/// The Nature network in `second`'s forms against `first`'s: float32 Q-values and gradients
+/// within float rounding (every gradient back in its parameter's layout), bfloat16 (the
+/// kernels, or emulated where there are none) far nearer `first`'s than either is to float32.
+fn forms_agree(
+    first: impl Fn(uga::model::onednn::Compute) -> uga::model::onednn::Forms,
+    second: impl Fn(uga::model::onednn::Compute) -> uga::model::onednn::Forms,
+    what: &str,
+) {
+    use uga::model::onednn::{Compute, Net, Onednn};
     let Ok(d) = Onednn::get() else { return eprintln!("skipped: oneDNN does not load here") };
     let device = uga::agent::device("flex").unwrap();
     let dqn = DqnConfig { batch_size: 32, ..DqnConfig::preset(Preset::Nature) };
@@ -242,28 +266,26 @@ fn the_rearranged_conv1_computes_what_conv1_does() {
     let config = QNetworkConfig::new();
     let agent = Agent::with_learner(config.clone(), dqn.clone(), &device, 3, LearnerKind::Host);
     let params = agent.online_params();
-    let run = |compute: Compute, conv1: Conv1| {
-        fixed_loss(&Net::with_conv1(&config, compute, conv1).unwrap(), &params, &b)
+    let run = |compute: Compute, forms: &dyn Fn(Compute) -> uga::model::onednn::Forms| {
+        let net = Net::with_forms(&config, compute, forms(compute)).unwrap();
+        fixed_loss(&net, &params, &b)
     };
-    let (q, g) = run(Compute::F32, Conv1::Direct);
-    let (qr, gr) = run(Compute::F32, Conv1::Rearranged);
-    assert_close(&qr, &q, 1e-5, "float32, conv1 rearranged");
+    let (q, g) = run(Compute::F32, &first);
+    let (qr, gr) = run(Compute::F32, &second);
+    assert_close(&qr, &q, 1e-5, &format!("float32, {what}"));
     assert_eq!(gr["encoder.conv1.weight"].len(), 32 * 4 * 8 * 8);
+    assert_eq!(gr["encoder.conv2.weight"].len(), 64 * 32 * 4 * 4);
     for (k, e) in compare(&gr, &g) {
-        assert!(e < 1e-5, "float32: `{k}` rearranged {e} from direct");
+        assert!(e < 1e-5, "float32: `{k}` {what} {e} from the other");
     }
     let bf16 = if d.has_bf16() { Compute::Bf16 } else { Compute::Bf16Emulated };
-    let (qb, gb) = run(bf16, Conv1::Direct);
-    let (qbr, gbr) = run(bf16, Conv1::Rearranged);
+    let (qb, gb) = run(bf16, &first);
+    let (qbr, gbr) = run(bf16, &second);
     let (apart, rounding) = (gap(&qbr, &qb), gap(&qb, &q));
-    assert!(apart < 0.4 * rounding, "{bf16:?}: Q rearranged {apart} apart, bf16 itself {rounding}");
+    assert!(apart < 0.4 * rounding, "{bf16:?}: Q {what} {apart} apart, bf16 itself {rounding}");
     let rounding: BTreeMap<_, _> = compare(&gb, &g).into_iter().collect();
     for (k, e) in compare(&gbr, &gb) {
-        assert!(
-            e < 0.4 * rounding[&k],
-            "{bf16:?}: `{k}` rearranged {e} apart, bf16 {}",
-            rounding[&k]
-        );
+        assert!(e < 0.4 * rounding[&k], "{bf16:?}: `{k}` {what} {e} apart, bf16 {}", rounding[&k]);
     }
 }
 

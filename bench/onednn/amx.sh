@@ -5,9 +5,11 @@
 #   bench     `uga bench --torch --only learner,train`: the bfloat16 update against PyTorch's
 #             autocast at batch 32 and 128, train_sps against PyTorch's training loop, IMPALA's
 #             update in bfloat16 beside the Nature CNN's (`ratio_bf16`), each oneDNN
-#             figure's shares of kernels, reorders and host glue (`share_*`), and conv1
+#             figure's shares of kernels, reorders and host glue (`share_*`), conv1
 #             rearranged space-to-depth against direct (`conv1_rearranged_ms`: whether
-#             `Conv1::for_compute` keeps bfloat16's rearranged); into OUT/bench.txt
+#             `Conv1::for_compute` keeps bfloat16's rearranged), and the strided
+#             convolutions folded against plain (`strided_folded_ms`: whether
+#             `Forms::for_compute` keeps them folded); into OUT/bench.txt
 #   quality   SpaceInvaders from scratch at the results page's settings in bfloat16 on the
 #             CPU's kernels and in float32, the same oneDNN learner, seeds and steps; into
 #             OUT/quality/{f32,bf16}, then `uga results OUT/quality` (OUT/quality/results)

@@ -61,7 +61,7 @@ pub(super) fn figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Re
         bf16_kernels_without_instructions(cfg, d, &params, &replay, &mut rng, report);
     }
     if let Some(d) = onednn {
-        super::conv1::figures(cfg, d, &actor.online_params(), &replay, &mut rng, report);
+        super::forms::figures(cfg, d, &actor.online_params(), &replay, &mut rng, report);
     }
     for &batch in &cfg.batches {
         let times = time_ms(0, cfg.iters, || {

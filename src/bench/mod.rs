@@ -3,15 +3,15 @@
 //! shared and noisy, so nothing here is a pass/fail test.
 
 //!
-//! The parts, a file each: [`learner`] (updates and acting, with PyTorch's beside; [`conv1`]
-//! the Nature network's first convolution computed two ways), [`costs`]
+//! The parts, a file each: [`learner`] (updates and acting, with PyTorch's beside; [`forms`]
+//! the Nature network's strided convolutions computed two ways), [`costs`]
 //! (what rehearsal, EWC and the IMPALA encoder add to an update), [`throughput`] (toy and Atari
 //! environments, the whole training loop) and [`torch`] (the PyTorch reference scripts);
 //! before them [`cores`], how many cores' work the machine's threads do at the moment.
 
-mod conv1;
 mod cores;
 mod costs;
+mod forms;
 mod learner;
 mod throughput;
 mod torch;

@@ -27,7 +27,7 @@ mod space_to_depth;
 pub use library::{
     ONEDNN_WHEEL, Onednn, bf16_emulated, bf16_env, emulate_bf16, install_dir, installed,
 };
-pub use nature::Conv1;
+pub use nature::{Conv1, Forms};
 pub use primitives::{
     Clock, Compute, Copies, KeptWeights, Sink, Step, Weights, clock, each, next_version,
     reference_kernels,
@@ -64,16 +64,16 @@ impl Net {
         config: &crate::model::QNetworkConfig,
         compute: Compute,
     ) -> Result<Self, String> {
-        Self::with_conv1(config, compute, Conv1::for_compute(compute))
+        Self::with_forms(config, compute, Forms::for_compute(compute))
     }
 
-    /// The same with the Nature encoder's conv1 computed as `conv1` says, not as `compute`'s
-    /// default ([`Conv1::for_compute`]); IMPALA's first convolution (3x3, stride 1) is
-    /// computed as itself.
-    pub fn with_conv1(
+    /// The same with the Nature encoder's strided convolutions computed as `forms` says, not
+    /// as `compute`'s default ([`Forms::for_compute`]); IMPALA's convolutions (3x3, stride 1)
+    /// are computed as themselves.
+    pub fn with_forms(
         config: &crate::model::QNetworkConfig,
         compute: Compute,
-        conv1: Conv1,
+        forms: Forms,
     ) -> Result<Self, String> {
         if impala::supports(config) {
             return Ok(Net::Impala(impala::Net::new(config, compute)?));
@@ -85,7 +85,7 @@ impl Net {
                 if config.frame_difference { " on frame differences" } else { "" }
             ));
         }
-        Ok(Net::Nature(nature::Net::new(config, compute, conv1)?))
+        Ok(Net::Nature(nature::Net::new(config, compute, forms)?))
     }
 
     pub fn precision(&self) -> Precision {

@@ -57,7 +57,7 @@ pub struct Net {
     layers: Mutex<HashMap<usize, Arc<Layers>>>,
     /// Spare activation buffers by batch size.
     pool: Mutex<HashMap<usize, Vec<Activations>>>,
-    conv1: Conv1,
+    forms: Forms,
     /// The layers' weights in their layouts, for every batch size.
     kept: Arc<KeptWeights>,
 }
@@ -71,6 +71,23 @@ pub enum Conv1 {
     /// As the 2x2 convolution it equals on 64 input channels, the frames rearranged
     /// space-to-depth ([`super::space_to_depth`]): the same products.
     Rearranged,
+}
+
+/// How the Nature network computes its strided convolutions: conv1's form, and whether conv1
+/// (where it is direct) and conv2 run on their inputs' columns folded into channels
+/// ([`super::columns`], the default) or as themselves. `uga bench` times both on every CPU
+/// (`strided_folded_ms`, `conv1_rearranged_ms`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Forms {
+    pub conv1: Conv1,
+    pub folded: bool,
+}
+
+impl Forms {
+    /// The forms a network computing in `compute` takes: [`Conv1::for_compute`], folded.
+    pub fn for_compute(compute: Compute) -> Self {
+        Forms { conv1: Conv1::for_compute(compute), folded: true }
+    }
 }
 
 impl Conv1 {
@@ -213,10 +230,10 @@ impl Activations {
 }
 
 impl Net {
-    /// Builds (and tries) the primitives for `config` computing in `compute`, conv1 as `conv1`
-    /// says; the error says what oneDNN could not do (e.g. bfloat16 on a CPU it has no kernel
-    /// for).
-    pub fn new(config: &QNetworkConfig, compute: Compute, conv1: Conv1) -> Result<Self, String> {
+    /// Builds (and tries) the primitives for `config` computing in `compute`, its strided
+    /// convolutions as `forms` says; the error says what oneDNN could not do (e.g. bfloat16 on
+    /// a CPU it has no kernel for).
+    pub fn new(config: &QNetworkConfig, compute: Compute, forms: Forms) -> Result<Self, String> {
         Onednn::get()?;
         let c = config.channels;
         let [.., g3] = geometries(c);
@@ -227,7 +244,7 @@ impl Net {
             compute,
             layers: Mutex::new(HashMap::new()),
             pool: Mutex::new(HashMap::new()),
-            conv1,
+            forms,
             kept: Arc::default(),
         };
         net.layers(1)?;
@@ -244,7 +261,7 @@ impl Net {
             Ok(Layers(
                 [
                     conv(g1, self.conv1_shape(g1))?,
-                    conv(g2, columns::shape(g2))?,
+                    conv(g2, if self.forms.folded { columns::shape(g2) } else { g2.into() })?,
                     conv(g3, g3.into())?,
                 ],
                 Layer::inner_product(
@@ -280,22 +297,26 @@ impl Net {
     }
 
     fn rearranged(&self) -> bool {
-        self.conv1 == Conv1::Rearranged
+        self.forms.conv1 == Conv1::Rearranged
     }
 
-    /// conv1's geometry `g1` as its primitives compute it: rearranged, or folded.
+    /// conv1's geometry `g1` as its primitives compute it: rearranged, folded, or itself.
     fn conv1_shape(&self, g1: Geometry) -> Shape {
-        if self.rearranged() { space_to_depth::geometry(g1).into() } else { columns::shape(g1) }
+        match (self.rearranged(), self.forms.folded) {
+            (true, _) => space_to_depth::geometry(g1).into(),
+            (false, true) => columns::shape(g1),
+            (false, false) => g1.into(),
+        }
     }
 
     /// Convolution `l`'s weights as its primitives read them: conv1's rearranged or folded,
-    /// conv2's folded ([`columns`]).
+    /// conv2's folded ([`columns`]), or as they are.
     fn conv_weight<'a>(&self, p: Weights<'a>, l: usize) -> Weight<'a> {
         let w = p.weight(CONV_PATHS[l].0);
         match l {
             0 if self.rearranged() => w.arranged(space_to_depth::weights),
-            0 => w.arranged(columns::weights::<KERNEL, STRIDE>),
-            1 => w.arranged(columns::weights::<{ CONV2.0 }, { CONV2.1 }>),
+            0 if self.forms.folded => w.arranged(columns::weights::<KERNEL, STRIDE>),
+            1 if self.forms.folded => w.arranged(columns::weights::<{ CONV2.0 }, { CONV2.1 }>),
             _ => w,
         }
     }
@@ -401,8 +422,12 @@ impl Net {
                 let (mut w, b) = conv.backward_weights(&x, &dy_in)?;
                 w = match l {
                     0 if self.rearranged() => space_to_depth::weight_gradient(&w),
-                    0 => columns::weight_gradient::<KERNEL, STRIDE>(&w, g.cout),
-                    1 => columns::weight_gradient::<{ CONV2.0 }, { CONV2.1 }>(&w, g.cout),
+                    0 if self.forms.folded => {
+                        columns::weight_gradient::<KERNEL, STRIDE>(&w, g.cout)
+                    }
+                    1 if self.forms.folded => {
+                        columns::weight_gradient::<{ CONV2.0 }, { CONV2.1 }>(&w, g.cout)
+                    }
                     _ => w,
                 };
                 let mut put = |path: &str, shape: Vec<usize>, data: Vec<f32>| {
