@@ -2,10 +2,9 @@
 //! in alternating rounds ([`Forms`]): `conv1_rearranged_ms`, conv1 on the frames as they are
 //! (`direct`) against rearranged space-to-depth; `strided_folded_ms`, conv2 and conv1 (where
 //! the precision computes it direct) as themselves (`plain`) against on their inputs' columns
-//! folded into channels, conv1 otherwise in the precision's form. Each for an
-//! update's forward and backward at each batch size and for acting on 16 observations, in
-//! float32 and (where the CPU has the kernels) bfloat16: the figures [`Forms::for_compute`]'s
-//! choices stand on.
+//! folded into channels, conv1 otherwise in the precision's form. Each for an update's forward
+//! and backward at each batch size and for acting on 16 observations, in float32 and (where
+//! the CPU has the kernels) bfloat16: the figures [`Forms::for_compute`]'s choices stand on.
 
 use rand_pcg::Pcg64;
 
