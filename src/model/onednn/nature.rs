@@ -2,13 +2,14 @@
 //! backward-weights as oneDNN primitives (float32, or bfloat16 inputs with float32
 //! accumulation and outputs), activations channels-last (`nhwc`) in float32 between them (in
 //! bfloat16 the first convolution as the 2x2 one it equals on the frames rearranged
-//! space-to-depth, [`Conv1`]; otherwise it and the second as the convolutions they equal on
-//! their inputs' columns folded into channels, the same memory, [`super::columns`]); the
-//! head's hidden layer as a oneDNN inner product; each of the
-//! four with its ReLU as a oneDNN post-op; the small output layer on the host. Weights come
-//! in and gradients go out in the parameters' own layout and names ([`NamedParams`]), so the
-//! optimizer, checkpoints and transfer are the host learner's; tests/onednn.rs holds both
-//! equal. Primitives are built once per batch size (oneDNN compiles a kernel for each).
+//! space-to-depth, [`Conv1`]; by default, [`Forms`], the second, and the first where not
+//! rearranged, as the convolutions they equal on their inputs' columns folded into channels,
+//! the same memory, [`super::columns`]); the head's hidden layer as a oneDNN inner product;
+//! each of the four with its ReLU as a oneDNN post-op; the small output layer on the host.
+//! Weights come in and gradients go out in the parameters' own layout and names
+//! ([`NamedParams`]), so the optimizer, checkpoints and transfer are the host learner's;
+//! tests/onednn.rs holds both equal. Primitives are built once per batch size (oneDNN
+//! compiles a kernel for each).
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
