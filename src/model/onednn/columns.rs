@@ -28,16 +28,20 @@ pub fn shape(g: Geometry) -> Shape {
 
 /// Each weight's index in the parameters' `[o, c, ky, kx]` (`K x K` kernels) paired with its
 /// index in the folded convolution's `[o, (px, c), ky, bx]` (`kx = S bx + px`), for weights of
-/// `len` floats and `cout` outputs.
+/// `len` floats and `cout` outputs. Run at every reorder of a version (a few an update): one
+/// division by the runtime `cin` per kernel, the rest by constants.
 fn indices<const K: usize, const S: usize>(
     len: usize,
     cout: usize,
 ) -> impl Iterator<Item = (usize, usize)> {
     let cin = len / (cout * K * K);
-    (0..len).map(move |at| {
-        let (o, c, ky, kx) = (at / (cin * K * K), at / (K * K) % cin, at / K % K, at % K);
-        let channel = (o * S + kx % S) * cin + c;
-        (at, (channel * K + ky) * (K / S) + kx / S)
+    (0..cout * cin).flat_map(move |oc| {
+        let (o, c) = (oc / cin, oc % cin);
+        (0..K * K).map(move |k| {
+            let (ky, kx) = (k / K, k % K);
+            let channel = (o * S + kx % S) * cin + c;
+            (oc * K * K + k, (channel * K + ky) * (K / S) + kx / S)
+        })
     })
 }
 
