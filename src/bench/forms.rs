@@ -75,24 +75,7 @@ pub(super) fn figures(
             let nets = (Net::with_forms(&config, compute, a), Net::with_forms(&config, compute, b));
             let (Ok(a), Ok(b)) = nets else { continue };
             for (pass, batch, states) in &passes {
-                let time = |net: &Net| {
-                    if *pass == "act" {
-                        // Weights the same between updates: reordered once.
-                        let w = Weights { params, version: Some(next_version()) };
-                        return time_ms(2, cfg.iters, || drop(net.forward(w, states, *batch)));
-                    }
-                    time_ms(2, cfg.iters, || {
-                        // New weights every update, as training has them.
-                        let w = Weights { params, version: Some(next_version()) };
-                        onednn_pass(net, w, states, *batch)
-                    })
-                };
-                let (mut ta, mut tb) = (Vec::new(), Vec::new());
-                for _ in 0..ROUNDS {
-                    ta.extend(time(&a));
-                    tb.extend(time(&b));
-                }
-                let ((ta, _), (tb, tb_min)) = (median_min(ta), median_min(tb));
+                let (ta, (tb, tb_min)) = side_by_side(cfg, params, (&a, &b), pass, states);
                 let fields = [
                     ("pass", pass.to_string()),
                     ("batch", batch.to_string()),
@@ -107,4 +90,34 @@ pub(super) fn figures(
             }
         }
     }
+}
+
+/// `nets`' times for `pass` on `states` (`act`: a forward on weights reordered once, as
+/// between two updates; else an update's forward and backward on new weights every repeat, as
+/// training has them), taking turns for [`ROUNDS`] rounds: the first's median, the second's
+/// median and minimum.
+fn side_by_side(
+    cfg: &BenchConfig,
+    params: &NamedParams,
+    nets: (&Net, &Net),
+    pass: &str,
+    states: &[u8],
+) -> (f64, (f64, f64)) {
+    let batch = states.len() / crate::env::OBS_BYTES;
+    let time = |net: &Net| {
+        if pass == "act" {
+            let w = Weights { params, version: Some(next_version()) };
+            return time_ms(2, cfg.iters, || drop(net.forward(w, states, batch)));
+        }
+        time_ms(2, cfg.iters, || {
+            let w = Weights { params, version: Some(next_version()) };
+            onednn_pass(net, w, states, batch)
+        })
+    };
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    for _ in 0..ROUNDS {
+        a.extend(time(nets.0));
+        b.extend(time(nets.1));
+    }
+    (median_min(a).0, median_min(b))
 }
