@@ -18,7 +18,7 @@ use super::columns;
 use super::head::{Head, flatten, flatten_as};
 use super::library::Onednn;
 use super::primitives::{
-    Compute, Geometry, Input, KeptWeights, Layer, Output, Shape, Weight, Weights, bf16,
+    Arrange, Compute, Geometry, Input, KeptWeights, Layer, Output, Shape, Weight, Weights, bf16,
     frames_nhwc, frames_nhwc_bf16, input_in, par_bf16_into, per_batch, relu_mask,
     relu_mask_bf16_into,
 };
@@ -40,10 +40,17 @@ fn geometries(c: [usize; 3]) -> [Geometry; 3] {
     [g1, g2, g3]
 }
 
-/// The three convolutions (with their geometry, the parameters'; conv1's and conv2's
-/// primitives compute their rearranged or folded forms) and the head's hidden layer for one
-/// batch size.
-struct Layers([(Geometry, Layer); 3], Layer);
+/// The three convolutions and the head's hidden layer for one batch size.
+struct Layers([Conv; 3], Layer);
+
+/// One convolution: its geometry (the parameters'), and its layer, which may compute a
+/// rearranged or folded form of it ([`Net::form`]): then how the parameter's weights go in
+/// and their gradient comes back (each of the values and the first dimension).
+struct Conv {
+    g: Geometry,
+    layer: Layer,
+    arranged: Option<(Arrange, Arrange)>,
+}
 
 // SAFETY: oneDNN primitives and descriptors are immutable once created and may be used from
 // any thread; every execution goes through the one stream under its mutex.
@@ -256,15 +263,13 @@ impl Net {
         per_batch(&self.layers, n, || {
             let [g1, g2, g3] = geometries(self.c);
             let out = if self.bf16_outputs() { Output::ReluBf16 } else { Output::Relu };
-            let conv = |g, on: Shape| {
-                Ok::<_, String>((g, Layer::conv(on, n, (self.compute, out), &self.kept)?))
+            let conv = |l, g| {
+                let (shape, arranged) = self.form(l, g);
+                let layer = Layer::conv(shape, n, (self.compute, out), &self.kept)?;
+                Ok::<_, String>(Conv { g, layer, arranged })
             };
             Ok(Layers(
-                [
-                    conv(g1, self.conv1_shape(g1))?,
-                    conv(g2, if self.forms.folded { columns::shape(g2) } else { g2.into() })?,
-                    conv(g3, g3.into())?,
-                ],
+                [conv(0, g1)?, conv(1, g2)?, conv(2, g3)?],
                 Layer::inner_product(
                     n,
                     (self.features(), self.head.hidden),
@@ -301,24 +306,40 @@ impl Net {
         self.forms.conv1 == Conv1::Rearranged
     }
 
-    /// conv1's geometry `g1` as its primitives compute it: rearranged, folded, or itself.
-    fn conv1_shape(&self, g1: Geometry) -> Shape {
-        match (self.rearranged(), self.forms.folded) {
-            (true, _) => space_to_depth::geometry(g1).into(),
-            (false, true) => columns::shape(g1),
-            (false, false) => g1.into(),
+    /// Convolution `l` of geometry `g` as its primitives compute it, as [`Forms`] say: its
+    /// shape and, for a rearranged or folded form, how the weights go in and their gradient
+    /// comes back. conv1 rearranged ([`space_to_depth`]) or folded, conv2 folded
+    /// ([`columns`]), conv3 as itself.
+    fn form(&self, l: usize, g: Geometry) -> (Shape, Option<(Arrange, Arrange)>) {
+        match l {
+            0 if self.rearranged() => (
+                space_to_depth::geometry(g).into(),
+                Some((space_to_depth::weights, space_to_depth::weight_gradient)),
+            ),
+            0 if self.forms.folded => (
+                columns::shape(g),
+                Some((
+                    columns::weights::<KERNEL, STRIDE>,
+                    columns::weight_gradient::<KERNEL, STRIDE>,
+                )),
+            ),
+            1 if self.forms.folded => (
+                columns::shape(g),
+                Some((
+                    columns::weights::<{ CONV2.0 }, { CONV2.1 }>,
+                    columns::weight_gradient::<{ CONV2.0 }, { CONV2.1 }>,
+                )),
+            ),
+            _ => (g.into(), None),
         }
     }
 
-    /// Convolution `l`'s weights as its primitives read them: conv1's rearranged or folded,
-    /// conv2's folded ([`columns`]), or as they are.
-    fn conv_weight<'a>(&self, p: Weights<'a>, l: usize) -> Weight<'a> {
+    /// Convolution `l`'s weights as its primitives read them.
+    fn conv_weight<'a>(&self, p: Weights<'a>, l: usize, conv: &Conv) -> Weight<'a> {
         let w = p.weight(CONV_PATHS[l].0);
-        match l {
-            0 if self.rearranged() => w.arranged(space_to_depth::weights),
-            0 if self.forms.folded => w.arranged(columns::weights::<KERNEL, STRIDE>),
-            1 if self.forms.folded => w.arranged(columns::weights::<{ CONV2.0 }, { CONV2.1 }>),
-            _ => w,
+        match conv.arranged {
+            Some((arrange, _)) => w.arranged(arrange),
+            None => w,
         }
     }
 
@@ -343,8 +364,8 @@ impl Net {
             Precision::F32 => frames_nhwc(obs, &mut acts.x0),
             Precision::Bf16 => frames_nhwc_bf16(obs, &mut acts.bf[0]),
         }
-        for (l, (_, conv)) in layers.0.iter().enumerate() {
-            let (w, bias) = (self.conv_weight(p, l), p.get(CONV_PATHS[l].1));
+        for (l, c) in layers.0.iter().enumerate() {
+            let (w, bias, conv) = (self.conv_weight(p, l, c), p.get(CONV_PATHS[l].1), &c.layer);
             if self.bf16_outputs() {
                 // Each writes the next one's bfloat16 input itself.
                 let mut y = std::mem::take(acts.bf16_output(l));
@@ -417,20 +438,14 @@ impl Net {
             for l in (frozen.conv_layers..3).rev() {
                 let (mut dy, mut dy_bf) =
                     (std::mem::take(&mut acts.dh[l]), std::mem::take(&mut acts.dh_bf[l]));
-                let (g, conv) = &layers.0[l];
+                let c = &layers.0[l];
+                let (g, conv) = (c.g, &c.layer);
                 let dy_in = acts.masked(l, &mut dy, self.precision(), &mut dy_bf);
                 let x = acts.input(l, self.precision(), false);
                 let (mut w, b) = conv.backward_weights(&x, &dy_in)?;
-                w = match l {
-                    0 if self.rearranged() => space_to_depth::weight_gradient(&w),
-                    0 if self.forms.folded => {
-                        columns::weight_gradient::<KERNEL, STRIDE>(&w, g.cout)
-                    }
-                    1 if self.forms.folded => {
-                        columns::weight_gradient::<{ CONV2.0 }, { CONV2.1 }>(&w, g.cout)
-                    }
-                    _ => w,
-                };
+                if let Some((_, back)) = c.arranged {
+                    w = back(&w, g.cout);
+                }
                 let mut put = |path: &str, shape: Vec<usize>, data: Vec<f32>| {
                     grads.insert(path.to_string(), HostTensor { shape, data });
                 };
@@ -438,7 +453,7 @@ impl Net {
                 put(CONV_PATHS[l].1, vec![g.cout], b);
                 if l > frozen.conv_layers {
                     // Written whole: what an earlier pass left there goes.
-                    conv.backward_data(&dy_in, self.conv_weight(p, l), &mut acts.dh[l - 1])?;
+                    conv.backward_data(&dy_in, self.conv_weight(p, l, c), &mut acts.dh[l - 1])?;
                 }
                 (acts.dh[l], acts.dh_bf[l]) = (dy, dy_bf);
             }

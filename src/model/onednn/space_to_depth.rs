@@ -97,8 +97,9 @@ pub fn weights(w: &[f32], _cout: usize) -> Vec<f32> {
     out
 }
 
-/// The rearranged convolution's weight gradient `[o, 64, 2, 2]` as conv1's `[o, 4, 8, 8]`.
-pub fn weight_gradient(dw: &[f32]) -> Vec<f32> {
+/// The rearranged convolution's weight gradient `[o, 64, 2, 2]` as conv1's `[o, 4, 8, 8]`
+/// (for any `_cout`, as [`weights`]).
+pub fn weight_gradient(dw: &[f32], _cout: usize) -> Vec<f32> {
     let mut out = vec![0.0; dw.len()];
     indices(dw.len()).for_each(|(at, from)| out[at] = dw[from]);
     out
@@ -168,6 +169,6 @@ mod tests {
         let worst = want.iter().zip(&got).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
         assert!(worst < 1e-5, "the same products summed in f64 in another order: {worst}");
         assert!(want.iter().any(|&v| v.abs() > 1.0));
-        assert_eq!(weight_gradient(&weights(&w, cout)), w);
+        assert_eq!(weight_gradient(&weights(&w, cout), cout), w);
     }
 }

@@ -345,8 +345,8 @@ pub struct Sink {
     scatter: Arc<Scatter>,
 }
 
-// SAFETY: `at` points into a buffer `entry` keeps (unread until the step is done); writes through it
-// go to the places of distinct elements.
+// SAFETY: `at` points into a buffer `entry` keeps (unread until the step is done); writes
+// through it go to the places of distinct elements.
 unsafe impl Send for Sink {}
 unsafe impl Sync for Sink {}
 

@@ -147,7 +147,8 @@ pub fn next_version() -> u64 {
     NEXT.fetch_add(1, Ordering::Relaxed)
 }
 
-/// A layer's weights made from a parameter's and its first dimension ([`Weight::arranged`]).
+/// A layer's weights made from a parameter's ([`Weight::arranged`]), or a parameter's
+/// gradient from the layer's, given the parameter's first dimension.
 pub type Arrange = fn(&[f32], usize) -> Vec<f32>;
 
 /// One weight of [`Weights`], with its path and version.
