@@ -14,6 +14,7 @@ pub const SUCCESS: Status = 0;
 pub const CPU: c_int = 1;
 
 // dnnl_data_type_t
+pub const UNDEF: c_int = 0;
 pub const BF16: c_int = 2;
 pub const F32: c_int = 3;
 
@@ -194,6 +195,7 @@ pub struct Api {
     pub post_ops_create: unsafe extern "C" fn(*mut Handle) -> Status,
     pub post_ops_destroy: unsafe extern "C" fn(Handle) -> Status,
     pub post_ops_append_eltwise: unsafe extern "C" fn(Handle, c_int, f32, f32) -> Status,
+    pub post_ops_append_sum: unsafe extern "C" fn(Handle, f32, i32, c_int) -> Status,
     pub primitive_desc_query_md: unsafe extern "C" fn(Handle, c_int, c_int) -> Handle,
     pub primitive_desc_query: unsafe extern "C" fn(Handle, c_int, c_int, *mut c_void) -> Status,
     pub primitive_desc_destroy: unsafe extern "C" fn(Handle) -> Status,
@@ -273,6 +275,7 @@ impl Api {
             post_ops_create: sym!("post_ops_create"),
             post_ops_destroy: sym!("post_ops_destroy"),
             post_ops_append_eltwise: sym!("post_ops_append_eltwise"),
+            post_ops_append_sum: sym!("post_ops_append_sum"),
             primitive_desc_query_md: sym!("primitive_desc_query_md"),
             primitive_desc_query: sym!("primitive_desc_query"),
             primitive_desc_destroy: sym!("primitive_desc_destroy"),

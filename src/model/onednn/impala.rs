@@ -2,9 +2,10 @@
 //! fifteen 3x3 convolutions forward, backward-data and backward-weights as oneDNN primitives
 //! (float32, or bfloat16 inputs with float32 accumulation) and its three max-poolings
 //! ([`super::pooling`]), activations channels-last in float32 between them; the ReLU after
-//! each residual block's first convolution a oneDNN post-op, the other ReLUs and the residual
-//! sums on the host (elementwise: their inputs are also needed without them); the head as the
-//! Nature network's ([`super::head`]). In bfloat16 each activation a convolution reads is
+//! each residual block's first convolution a oneDNN post-op, and the residual sum too (its
+//! second convolution adds into the block's input buffer as it writes), the other ReLUs on the
+//! host (elementwise: their inputs are also needed without them; the backward adds the skip's
+//! gradient in the ReLU's masking pass); the head as the Nature network's ([`super::head`]). In bfloat16 each activation a convolution reads is
 //! copied to bfloat16 once, when it is made, and the copy serves the forward and the weight
 //! gradient; the ReLU before each residual block's first convolution writes only that copy
 //! (its backward masks by it), not a float32 output as well. A stage's residual convolutions
@@ -19,9 +20,9 @@ use super::head::{Head, flatten, flatten_as};
 use super::library::Onednn;
 use super::pooling::{MaxPool, Workspace};
 use super::primitives::{
-    Compute, Geometry, Input, KeptWeights, Layer, Output, Spare, Weights, add, bf16, frames_nhwc,
-    frames_nhwc_bf16, input_in, per_batch, relu_bf16_into, relu_into, relu_mask, relu_mask_bf16,
-    relu_mask_bf16_into,
+    Compute, Geometry, Input, KeptWeights, Layer, Output, Spare, Weights, add_masked,
+    add_masked_bf16, bf16, frames_nhwc, frames_nhwc_bf16, input_in, per_batch, relu_bf16_into,
+    relu_into, relu_mask, relu_mask_bf16_into,
 };
 use crate::env::{FRAME_SIDE, STACK};
 use crate::model::Precision;
@@ -66,6 +67,7 @@ fn paths(stage: usize, block: Option<(usize, usize)>) -> (String, String) {
 struct Residual {
     /// `relu(conv1(a))`, the ReLU a post-op.
     conv1: Layer,
+    /// `x + conv2(r)`, added into the block's input `x` as oneDNN writes it (a post-op).
     conv2: Layer,
 }
 
@@ -84,14 +86,14 @@ struct Layers {
 unsafe impl Send for Layers {}
 unsafe impl Sync for Layers {}
 
-/// One residual block's activations: `out = x + conv2(relu(conv1(relu(x))))`.
+/// One residual block's activations, those of `out = x + conv2(relu(conv1(relu(x))))` its
+/// backward reads (`out` is written over `x`: neither is read there).
 struct Block {
     /// `relu(x)` (float32 only: in bfloat16 its copy `bf[0]` is made from `x` at once).
     a: Vec<f32>,
     /// `relu(conv1(a))` (its ReLU's mask is that of `conv1(a)`: positive at the same places);
     /// none where the convolutions write bfloat16 (only its copy `bf[1]`).
     r: Vec<f32>,
-    out: Vec<f32>,
     /// The bfloat16 copies of `a` and `r` (empty in float32).
     bf: [Vec<u16>; 2],
 }
@@ -103,6 +105,8 @@ struct Stage {
     /// Where each pooled value came from in the convolution's output.
     pooled_from: Workspace,
     blocks: [Block; 2],
+    /// The stage's output, its second block's.
+    out: Vec<f32>,
 }
 
 /// The head's input, `relu(stage3)` flattened: float32, or in bfloat16 only its bfloat16 copy
@@ -184,7 +188,7 @@ impl Net {
             // A block's first convolution feeds only the second: bfloat16 out where it can.
             let relu = if self.compute.bf16_outputs() { Output::ReluBf16 } else { Output::Relu };
             let stage = |(a, b)| {
-                let residual = Residual { conv1: conv(b, relu)?, conv2: conv(b, Output::Linear)? };
+                let residual = Residual { conv1: conv(b, relu)?, conv2: conv(b, Output::Sum)? };
                 Ok::<_, String>((conv(a, Output::Linear)?, residual))
             };
             let pool = |(a, b): (Geometry, Geometry)| {
@@ -217,7 +221,7 @@ impl Net {
         let mut stages: Vec<Stage> = Vec::with_capacity(3);
         let mut input_bf = x0_bf;
         for (s, ((conv, block), (g, gb))) in layers.convs.iter().zip(geometry).enumerate() {
-            let x = stages.last().map_or(x0, |st| st.blocks[1].out.as_slice());
+            let x = stages.last().map_or(x0, |st| st.out.as_slice());
             let (w, b) = paths(s, None);
             let mut out = self.spare.take(n * g.side_out * g.side_out * g.cout);
             let x_in = if input_bf.is_empty() {
@@ -229,14 +233,14 @@ impl Net {
             let mut pooled = self.spare.take(n * gb.side_in * gb.side_in * g.cout);
             let mut pooled_from = layers.pools[s].workspace();
             layers.pools[s].forward(&out, &mut pooled, &mut pooled_from)?;
-            let first = self.residual(block, p, &pooled, s, 0)?;
-            let second = self.residual(block, p, &first.out, s, 1)?;
-            self.spare.give([out, pooled]);
+            self.spare.give([out]);
+            let (first, x) = self.residual(block, p, pooled, s, 0)?;
+            let (second, out) = self.residual(block, p, x, s, 1)?;
             let input_bf = std::mem::take(&mut input_bf);
-            stages.push(Stage { input_bf, pooled_from, blocks: [first, second] });
+            stages.push(Stage { input_bf, pooled_from, blocks: [first, second], out });
         }
         // relu(stage 3) flattened in one pass, into the features or their bfloat16 copy.
-        let (out, shape) = (&stages[2].blocks[1].out, (self.head.features, self.c[2]));
+        let (out, shape) = (&stages[2].out, (self.head.features, self.c[2]));
         let features = match self.precision() {
             Precision::F32 => {
                 let mut x = self.spare.take(out.len());
@@ -252,24 +256,25 @@ impl Net {
         Ok((stages, features))
     }
 
-    /// Residual block `k` of stage `s` on `x`.
+    /// Residual block `k` of stage `s` on `x`: its activations, and its output written over
+    /// `x`.
     fn residual(
         &self,
         conv: &Residual,
         p: Weights,
-        x: &[f32],
+        mut x: Vec<f32>,
         s: usize,
         k: usize,
-    ) -> Result<Block, String> {
+    ) -> Result<(Block, Vec<f32>), String> {
         let (mut a, mut a_bf) = (Vec::new(), Vec::new());
         match self.precision() {
             Precision::F32 => {
                 a = self.spare.take(x.len());
-                relu_into(x, &mut a);
+                relu_into(&x, &mut a);
             }
             Precision::Bf16 => {
                 a_bf = self.spare_bf.take(x.len());
-                relu_bf16_into(x, &mut a_bf);
+                relu_bf16_into(&x, &mut a_bf);
             }
         }
         let ((w1, b1), (w2, b2)) = (paths(s, Some((k, 0))), paths(s, Some((k, 1))));
@@ -284,10 +289,8 @@ impl Net {
             conv.conv1.forward(&a_in, w1, b1, &mut r)?;
             self.read(&r, &mut r_bf)
         };
-        let mut out = self.spare.take(x.len());
-        conv.conv2.forward(&r_in, p.weight(&w2), p.get(&b2), &mut out)?;
-        add(&mut out, x);
-        Ok(Block { a, r, out, bf: [a_bf, r_bf] })
+        conv.conv2.forward(&r_in, p.weight(&w2), p.get(&b2), &mut x)?;
+        Ok((Block { a, r, bf: [a_bf, r_bf] }, x))
     }
 
     /// The whole forward pass of `n` observations.
@@ -319,8 +322,9 @@ impl Net {
         for (s, st) in pass.stages.into_iter().enumerate() {
             layers.pools[s].give_back(st.pooled_from);
             self.spare_bf.give([st.input_bf]);
+            self.spare.give([st.out]);
             for b in st.blocks {
-                self.spare.give([b.a, b.r, b.out]);
+                self.spare.give([b.a, b.r]);
                 self.spare_bf.give(b.bf);
             }
         }
@@ -383,7 +387,7 @@ impl Net {
         let n = pass.h.len() / self.head.hidden;
         let mut dy = self.spare.take(df.len());
         flatten(&df, &mut dy, self.head.features, self.c[2], true);
-        relu_mask(&mut dy, &stages[2].blocks[1].out);
+        relu_mask(&mut dy, &stages[2].out);
         let geometry = geometries(self.c);
         for s in (frozen.conv_layers..3).rev() {
             let ((conv, block), (g, _)) = (&layers.convs[s], geometry[s]);
@@ -393,7 +397,7 @@ impl Net {
             }
             let mut dconv = self.spare.take(n * g.side_out * g.side_out * g.cout);
             layers.pools[s].backward(&dy, &mut st.pooled_from, &mut dconv)?;
-            let x = if s == 0 { x0 } else { &stages[s - 1].blocks[1].out };
+            let x = if s == 0 { x0 } else { &stages[s - 1].out };
             let mut dconv_bf = Vec::new();
             let dconv_in = self.read(&dconv, &mut dconv_bf);
             let x_in = self.again(x, &stages[s].input_bf);
@@ -449,13 +453,12 @@ impl Net {
         put((w1.clone(), b1), conv.conv1.backward_weights(&a_in, &dr_in)?);
         let mut da = self.spare.take(dout.len());
         conv.conv1.backward_data(&dr_in, p.weight(&w1), &mut da)?;
-        // a = relu(x): x > 0 exactly where a > 0.
-        match self.precision() {
-            Precision::F32 => relu_mask(&mut da, &block.a),
-            Precision::Bf16 => relu_mask_bf16(&mut da, &block.bf[0]),
-        }
+        // dx = dout (the skip) + da through a = relu(x): x > 0 exactly where a > 0.
         let mut dx = dout;
-        add(&mut dx, &da);
+        match self.precision() {
+            Precision::F32 => add_masked(&mut dx, &da, &block.a),
+            Precision::Bf16 => add_masked_bf16(&mut dx, &da, &block.bf[0]),
+        }
         self.spare.give([dr, da]);
         self.spare_bf.give([dout_bf, dr_bf]);
         Ok(dx)

@@ -10,8 +10,8 @@ use std::sync::{Arc, Mutex};
 use super::buffers::{Buf, written_whole};
 use super::kept::{KeptWeights, Scatter};
 use super::objects::{
-    Attr, Md, Pd, Prim, api, dnnl, exec, implementation, is_reference, md, prim, query, relu_after,
-    reorder, same, size_of,
+    Attr, Md, Pd, PostOp, Prim, after, api, dnnl, exec, implementation, is_reference, md, prim,
+    query, reorder, same, size_of,
 };
 use super::precision::{Compute, Input, round_to_bf16};
 use crate::model::onednn::ffi;
@@ -28,6 +28,9 @@ pub enum Output {
     /// [`Output::Relu`] written in bfloat16 ([`Layer::forward_bf16`], bfloat16's kernels
     /// only): where the next layer reads the output's bfloat16 copy and nothing its float32.
     ReluBf16,
+    /// Linear, added to what the output buffer holds as it is written (a oneDNN post-op): a
+    /// residual sum `y += layer(x)` with no pass of its own.
+    Sum,
 }
 
 impl Output {
@@ -35,7 +38,8 @@ impl Output {
     fn attr(self) -> Result<Option<Attr>, String> {
         match self {
             Output::Linear => Ok(None),
-            Output::Relu | Output::ReluBf16 => relu_after().map(Some),
+            Output::Relu | Output::ReluBf16 => after(PostOp::Relu).map(Some),
+            Output::Sum => after(PostOp::Sum).map(Some),
         }
     }
 }
@@ -230,7 +234,7 @@ impl Descriptors {
         let dst_dt = match output {
             Output::ReluBf16 if compute.bf16_outputs() => ffi::BF16,
             Output::ReluBf16 => return Err(format!("a bfloat16 output on {}", compute.name())),
-            Output::Linear | Output::Relu => ffi::F32,
+            Output::Linear | Output::Relu | Output::Sum => ffi::F32,
         };
         Ok(Descriptors {
             src: md(src, dt, act_tag)?,
@@ -499,7 +503,7 @@ impl Layer {
         f(buf.ptr())
     }
 
-    /// `y = layer(x) + b`.
+    /// `y = layer(x) + b` (`y += layer(x) + b` for a layer made with [`Output::Sum`]).
     pub fn forward(&self, x: &Input, w: Weight, b: &[f32], y: &mut [f32]) -> Result<(), String> {
         self.forward_to(x, w, b, (y.as_mut_ptr().cast(), size_of_val(y)))
     }

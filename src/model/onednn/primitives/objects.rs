@@ -24,14 +24,22 @@ pub struct Attr(pub Handle);
 
 impl Drop for Attr {
     fn drop(&mut self) {
-        // SAFETY: created by `relu_after`, destroyed once.
+        // SAFETY: created by `after`, destroyed once.
         unsafe { (api().primitive_attr_destroy)(self.0) };
     }
 }
 
-/// Attributes that have a forward primitive apply ReLU to its output as it writes it (a
-/// post-op): one pass over the output fewer than a ReLU after it.
-pub fn relu_after() -> Result<Attr, String> {
+/// What a forward primitive does to its output as it writes it (a post-op): one pass over the
+/// output fewer than doing it after.
+#[derive(Debug, Clone, Copy)]
+pub enum PostOp {
+    Relu,
+    /// Adds the result to what the output buffer holds (a residual sum in place).
+    Sum,
+}
+
+/// Attributes that have a forward primitive apply `op` to its output.
+pub fn after(op: PostOp) -> Result<Attr, String> {
     let a = api();
     let (mut attr, mut ops): (Handle, Handle) = (std::ptr::null_mut(), std::ptr::null_mut());
     // SAFETY: out-pointers to locals; the attributes keep their own copy of the post-ops.
@@ -39,10 +47,14 @@ pub fn relu_after() -> Result<Attr, String> {
         check((a.primitive_attr_create)(&mut attr), "primitive_attr_create")?;
         let attr = Attr(attr);
         check((a.post_ops_create)(&mut ops), "post_ops_create")?;
-        let appended = (a.post_ops_append_eltwise)(ops, ffi::ELTWISE_RELU, 0.0, 0.0);
+        let appended = match op {
+            PostOp::Relu => (a.post_ops_append_eltwise)(ops, ffi::ELTWISE_RELU, 0.0, 0.0),
+            // Scale 1, no zero point, the output read as its own type.
+            PostOp::Sum => (a.post_ops_append_sum)(ops, 1.0, 0, ffi::UNDEF),
+        };
         let set = (a.primitive_attr_set_post_ops)(attr.0, ops);
         (a.post_ops_destroy)(ops);
-        check(appended, "post_ops_append_eltwise")?;
+        check(appended, "post_ops_append")?;
         check(set, "primitive_attr_set_post_ops")?;
         Ok(attr)
     }

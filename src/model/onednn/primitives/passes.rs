@@ -1,5 +1,5 @@
 //! The host's passes between oneDNN's calls (the frames' layout, ReLUs and their masks,
-//! residual sums), run on oneDNN's own OpenMP threads ([`shares`]).
+//! the residual backward's sums), run on oneDNN's own OpenMP threads ([`shares`]).
 
 use std::ffi::c_void;
 
@@ -116,9 +116,18 @@ pub(super) fn nhwc_sample<T: Copy + Default>(o: &[u8], xs: &mut [T], as_t: impl 
     }
 }
 
-/// `y += x` (a residual sum).
-pub fn add(y: &mut [f32], x: &[f32]) {
-    shares(y, 1, |at, y| y.iter_mut().zip(&x[at..]).for_each(|(y, &x)| *y += x));
+/// `y += dh` where the ReLU's output `h` is positive: a residual block's input gradient, the
+/// skip's `y` and the gradient `dh` through the ReLU, in one pass.
+pub fn add_masked(y: &mut [f32], dh: &[f32], h: &[f32]) {
+    shares(y, 1, |at, y| plus_masked(y, &dh[at..], &h[at..]));
+}
+
+multiversion! {
+    fn plus_masked(y: &mut [f32], dh: &[f32], h: &[f32]) {
+        for ((y, &d), &v) in y.iter_mut().zip(dh).zip(h) {
+            *y += if v > 0.0 { d } else { 0.0 };
+        }
+    }
 }
 
 /// `out = max(x, 0)`.

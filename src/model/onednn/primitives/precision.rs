@@ -83,22 +83,25 @@ pub fn relu_bf16_into(x: &[f32], out: &mut [u16]) {
     });
 }
 
-/// `dh` zeroed where the ReLU's bfloat16 output `h` is not positive: the ReLU's backward from
+/// `y += dh` where the ReLU's bfloat16 output `h` is positive: [`super::add_masked`] from
 /// [`relu_bf16_into`]'s copy (positive where the float32 output is, but for values below
 /// bfloat16's smallest, which round to zero).
-pub fn relu_mask_bf16(dh: &mut [f32], h: &[u16]) {
-    shares(dh, 1, |at, dh| {
-        dh.iter_mut().zip(&h[at..]).for_each(|(d, &v)| {
-            // The sign bit set (-0) or all zero: not positive.
-            if v as i16 <= 0 {
-                *d = 0.0
-            }
-        })
-    });
+pub fn add_masked_bf16(y: &mut [f32], dh: &[f32], h: &[u16]) {
+    shares(y, 1, |at, y| plus_masked_bf16(y, &dh[at..], &h[at..]));
 }
 
-/// [`relu_mask_bf16`] of `dh` into its bfloat16 copy `out` in the same pass, `dh` left as it
-/// is: the backward's next layers read only the copy.
+multiversion! {
+    fn plus_masked_bf16(y: &mut [f32], dh: &[f32], h: &[u16]) {
+        for ((y, &d), &v) in y.iter_mut().zip(dh).zip(h) {
+            // The sign bit set (-0) or all zero: not positive.
+            *y += if v as i16 > 0 { d } else { 0.0 };
+        }
+    }
+}
+
+/// `dh` zeroed where the ReLU's bfloat16 output `h` is not positive (as [`add_masked_bf16`]
+/// reads it), into its bfloat16 copy `out`, `dh` left as it is: the backward's next layers
+/// read only the copy.
 pub fn relu_mask_bf16_into(dh: &[f32], h: &[u16], out: &mut [u16]) {
     shares(out, 1, |at, out| masked_bf16(&dh[at..at + out.len()], &h[at..], out));
 }
@@ -213,9 +216,9 @@ mod tests {
         let widened: Vec<f32> = h.iter().map(|&b| super::widen(b)).collect();
         assert_eq!(widened[..4], [0.0, 0.0, 0.0, 2.5]);
         assert_eq!(h[6], super::bf16(7.0));
-        let mut d = [1.0f32; 7];
-        super::relu_mask_bf16(&mut d, &h);
-        assert_eq!(d, [0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 1.0]);
+        let mut y = [10.0f32; 7];
+        super::add_masked_bf16(&mut y, &[1.0; 7], &h);
+        assert_eq!(y, [10.0, 10.0, 10.0, 11.0, 11.0, 10.0, 11.0]);
     }
 
     #[test]
