@@ -8,10 +8,10 @@
 
 use rand_pcg::Pcg64;
 
+use super::learner::NetSitting;
 use super::{BenchConfig, Figure, median_min, onednn_pass, time_ms};
-use crate::agent::Replay;
 use crate::model::QNetworkConfig;
-use crate::model::onednn::{Compute, Conv1, Forms, Net, Onednn, Weights, next_version};
+use crate::model::onednn::{Compute, Conv1, Forms, Net, Weights, next_version};
 use crate::model::params::NamedParams;
 
 /// Rounds of each form, alternating: the machine's drift falls on both.
@@ -47,16 +47,10 @@ const COMPARISONS: [Comparison; 2] = [
     },
 ];
 
-pub(super) fn figures(
-    cfg: &BenchConfig,
-    d: &Onednn,
-    params: &NamedParams,
-    replay: &Replay,
-    rng: &mut Pcg64,
-    report: &mut impl FnMut(&Figure),
-) {
+pub(super) fn figures(s: &NetSitting, rng: &mut Pcg64, report: &mut impl FnMut(&Figure)) {
+    let (cfg, replay) = (s.cfg, s.replay);
     let mut computes = vec![Compute::F32];
-    if d.runs_bf16_kernels() {
+    if s.onednn.runs_bf16_kernels() {
         computes.push(Compute::Bf16);
     }
     let mut passes = Vec::new();
@@ -75,7 +69,7 @@ pub(super) fn figures(
             let nets = (Net::with_forms(&config, compute, a), Net::with_forms(&config, compute, b));
             let (Ok(a), Ok(b)) = nets else { continue };
             for (pass, batch, states) in &passes {
-                let (ta, (tb, tb_min)) = side_by_side(cfg, params, (&a, &b), pass, states);
+                let (ta, (tb, tb_min)) = side_by_side(cfg, s.params, (&a, &b), pass, states);
                 let fields = [
                     ("pass", pass.to_string()),
                     ("batch", batch.to_string()),

@@ -38,6 +38,16 @@ struct Timings {
     torch_act: Vec<f64>,
 }
 
+/// What the oneDNN network figures run on: the bench's settings, the loaded library, the
+/// Nature network's weights (the actor's: an update reorders the convolutions' as often as
+/// these figures do) and a replay to sample their batches from.
+pub(super) struct NetSitting<'a> {
+    pub cfg: &'a BenchConfig,
+    pub onednn: &'a Onednn,
+    pub params: &'a NamedParams,
+    pub replay: &'a Replay,
+}
+
 pub(super) fn figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Result<()> {
     let device = crate::agent::device("flex")?;
     let spec = ToyGame::Catch.spec();
@@ -56,12 +66,13 @@ pub(super) fn figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Re
     let mut actor = Agent::new(QNetworkConfig::new(), DqnConfig::default(), &device, 0);
     let timings = time_rounds(cfg, &replay, &head, &obs, &mut agents, &mut actor, &mut rng)?;
     report_updates(&agents, &timings, onednn, report);
-    if let Some(d) = onednn.filter(|d| !d.has_bf16()) {
+    if let Some(onednn) = onednn {
         let params = actor.online_params();
-        bf16_kernels_without_instructions(cfg, d, &params, &replay, &mut rng, report);
-    }
-    if let Some(d) = onednn {
-        super::forms::figures(cfg, d, &actor.online_params(), &replay, &mut rng, report);
+        let sitting = NetSitting { cfg, onednn, params: &params, replay: &replay };
+        if !onednn.has_bf16() {
+            bf16_kernels_without_instructions(&sitting, &mut rng, report);
+        }
+        super::forms::figures(&sitting, &mut rng, report);
     }
     for &batch in &cfg.batches {
         let times = time_ms(0, cfg.iters, || {
@@ -84,17 +95,14 @@ pub(super) fn figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Re
 
 /// `onednn_bf16_kernels_ms`: on a CPU without bfloat16 instructions where oneDNN still has
 /// bfloat16 kernels (AVX-512 ones: they emulate the instructions), the Nature network's
-/// forward and backward on them against float32's, the weights reordered at each call
-/// (`params`, the Nature network's; an update reorders the convolutions' as often): why
+/// forward and backward on them against float32's, the weights reordered at each call: why
 /// `precision = "bf16"` trains in float32 there. Nothing where it has none.
 fn bf16_kernels_without_instructions(
-    cfg: &BenchConfig,
-    d: &Onednn,
-    params: &NamedParams,
-    replay: &Replay,
+    s: &NetSitting,
     rng: &mut Pcg64,
     report: &mut impl FnMut(&Figure),
 ) {
+    let (cfg, params) = (s.cfg, s.params);
     use crate::model::onednn::{Compute, Net, Weights};
     let config = QNetworkConfig::new();
     let (Ok(kernels), Ok(f32_net)) =
@@ -103,7 +111,7 @@ fn bf16_kernels_without_instructions(
         return;
     };
     for &batch in &cfg.batches {
-        let Some(sample) = replay.sample(batch, 0.4, rng) else { continue };
+        let Some(sample) = s.replay.sample(batch, 0.4, rng) else { continue };
         let states = sample.states;
         let time = |net: &Net| {
             let pass = || onednn_pass(net, Weights { params, version: None }, &states, batch);
@@ -112,7 +120,7 @@ fn bf16_kernels_without_instructions(
         let ((f, _), (b, b_min)) = (time(&f32_net), time(&kernels));
         let fields = [
             ("batch", batch.to_string()),
-            ("isa", d.isa_name().into()),
+            ("isa", s.onednn.isa_name().into()),
             ("f32_median", format!("{f:.1}")),
             ("bf16_median", format!("{b:.1}")),
             ("bf16_min", format!("{b_min:.1}")),
