@@ -102,8 +102,8 @@ fn bf16_kernels_without_instructions(
     rng: &mut Pcg64,
     report: &mut impl FnMut(&Figure),
 ) {
-    let (cfg, params) = (s.cfg, s.params);
     use crate::model::onednn::{Compute, Net, Weights};
+    let (cfg, params) = (s.cfg, s.params);
     let config = QNetworkConfig::new();
     let (Ok(kernels), Ok(f32_net)) =
         (Net::with_compute(&config, Compute::Bf16), Net::with_compute(&config, Compute::F32))

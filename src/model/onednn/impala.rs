@@ -2,16 +2,17 @@
 //! fifteen 3x3 convolutions forward, backward-data and backward-weights as oneDNN primitives
 //! (float32, or bfloat16 inputs with float32 accumulation) and its three max-poolings
 //! ([`super::pooling`]), activations channels-last in float32 between them; the ReLU after
-//! each residual block's first convolution a oneDNN post-op, and the residual sum too (its
-//! second convolution adds into the block's input buffer as it writes), the other ReLUs on the
+//! each residual block's first convolution a oneDNN post-op, and its residual sum too (the
+//! second convolution adds into the block's input buffer as it writes); the other ReLUs on the
 //! host (elementwise: their inputs are also needed without them; the backward adds the skip's
-//! gradient in the ReLU's masking pass); the head as the Nature network's ([`super::head`]). In bfloat16 each activation a convolution reads is
-//! copied to bfloat16 once, when it is made, and the copy serves the forward and the weight
-//! gradient; the ReLU before each residual block's first convolution writes only that copy
-//! (its backward masks by it), not a float32 output as well. A stage's residual convolutions
-//! share two sets of primitives, the blocks' first convolutions (with the ReLU) and their
-//! second: each pair has one geometry, and the weights come in at each call. Burn's autodiff
-//! computes the same network, and tests/onednn.rs holds the two equal.
+//! gradient in the ReLU's masking pass); the head as the Nature network's ([`super::head`]).
+//! In bfloat16 each activation a convolution reads is copied to bfloat16 once, when it is
+//! made, and the copy serves the forward and the weight gradient; the ReLU before each
+//! residual block's first convolution writes only that copy (its backward masks by it), not a
+//! float32 output as well. A stage's residual convolutions share two sets of primitives, the
+//! blocks' first convolutions (with the ReLU) and their second (with the sum): each pair has
+//! one geometry, and the weights come in at each call. Burn's autodiff computes the same
+//! network, and tests/onednn.rs holds the two equal.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -223,17 +224,17 @@ impl Net {
         for (s, ((conv, block), (g, gb))) in layers.convs.iter().zip(geometry).enumerate() {
             let x = stages.last().map_or(x0, |st| st.out.as_slice());
             let (w, b) = paths(s, None);
-            let mut out = self.spare.take(n * g.side_out * g.side_out * g.cout);
+            let mut y = self.spare.take(n * g.side_out * g.side_out * g.cout);
             let x_in = if input_bf.is_empty() {
                 self.read(x, &mut input_bf)
             } else {
                 Input::Bf16Of(&input_bf)
             };
-            conv.forward(&x_in, p.weight(&w), p.get(&b), &mut out)?;
+            conv.forward(&x_in, p.weight(&w), p.get(&b), &mut y)?;
             let mut pooled = self.spare.take(n * gb.side_in * gb.side_in * g.cout);
             let mut pooled_from = layers.pools[s].workspace();
-            layers.pools[s].forward(&out, &mut pooled, &mut pooled_from)?;
-            self.spare.give([out]);
+            layers.pools[s].forward(&y, &mut pooled, &mut pooled_from)?;
+            self.spare.give([y]);
             let (first, x) = self.residual(block, p, pooled, s, 0)?;
             let (second, out) = self.residual(block, p, x, s, 1)?;
             let input_bf = std::mem::take(&mut input_bf);
