@@ -264,6 +264,32 @@ fn progress_covers_the_whole_curriculum() {
 }
 
 #[test]
+fn progress_says_where_each_stages_loop_spent_its_time() {
+    let tiny = THREE
+        .replace("budget = { steps = 100 }", "budget = { steps = 60 }")
+        .replace("learning_starts = 100", "learning_starts = 20")
+        .replace("[evaluate]\ngames = [\"ToyCatch\", \"Breakout\"]", "");
+    let plan =
+        curriculum::parse(&format!("eval_games = \"stage\"\n{tiny}"), Path::new("p.toml"), 1.0)
+            .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let rd = RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
+    let mut seen = Record(Vec::new());
+    let started = std::time::Instant::now();
+    train::train(&plan, &rd, &mut seen, &AtomicBool::new(false)).unwrap();
+    let wall = started.elapsed().as_secs_f64();
+    for w in seen.0.windows(2).filter(|w| w[0].stage == w[1].stage) {
+        let (a, b) = (w[0].loop_time, w[1].loop_time);
+        assert!(a.act_s <= b.act_s && a.env_s <= b.env_s && a.learn_s <= b.learn_s, "{a:?} {b:?}");
+    }
+    let last = seen.0.last().unwrap().loop_time;
+    assert!(last.act_s > 0.0 && last.env_s > 0.0 && last.learn_s > 0.0, "{last:?}");
+    assert!(last.act_s + last.env_s + last.learn_s < wall, "{last:?} within {wall} s");
+    let shares = last.shares();
+    assert!((shares.iter().sum::<f64>() - 1.0).abs() < 1e-9, "{shares:?}");
+}
+
+#[test]
 fn forward_transfer_on_hand_made_curves() {
     use uga::evaluation::continual::forward_transfer;
     let scratch: Vec<f64> = (0..40).map(|i| i as f64 / 4.0).collect(); // 0 .. 9.75, a ramp

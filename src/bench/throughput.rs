@@ -10,6 +10,7 @@ use super::{BenchConfig, Figure, median_min, torch};
 use crate::Result;
 use crate::agent::Precision;
 use crate::env::{self, EnvConfig, toy::ToyGame};
+use crate::train::{self, LoopTime};
 
 pub(super) fn toy_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Result<()> {
     let mut rng = rand_pcg::Pcg64::seed_from_u64(1);
@@ -40,7 +41,7 @@ pub(super) fn toy_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -
 
 pub(super) fn train_figure(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Result<()> {
     let spec = env::games::resolve(&cfg.game)?;
-    let (mut ours, mut theirs, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut ours, mut theirs) = (Vec::new(), Vec::new());
     // The oneDNN bfloat16 learner beside, where it runs on this CPU's bfloat16 kernels.
     let bf16 = crate::model::onednn::Onednn::get().is_ok_and(|d| d.runs_bf16_kernels());
     let mut ours_bf16 = Vec::new();
@@ -51,32 +52,48 @@ pub(super) fn train_figure(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) 
         }
         if cfg.torch {
             theirs.push(torch::train_sps(&spec.id, cfg.train_steps, cfg.threads)?);
-            ratios.push(ours[ours.len() - 1] / theirs[theirs.len() - 1]);
         }
     }
-    let ours = ours.iter().sum::<f64>() / ours.len() as f64;
     let mut fields = vec![
         ("game", spec.id.clone()),
         ("envs", "8".into()),
         ("steps", cfg.train_steps.to_string()),
         ("preset", "paper".into()),
-        ("uga", format!("{ours:.1}")),
+        ("uga", format!("{:.1}", mean(ours.iter().map(|r| r.0)))),
     ];
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     if bf16 {
-        fields.push(("uga_bf16", format!("{:.1}", mean(&ours_bf16))));
+        fields.push(("uga_bf16", format!("{:.1}", mean(ours_bf16.iter().map(|r| r.0)))));
     }
     if cfg.torch {
-        fields.push(("torch", format!("{:.1}", mean(&theirs))));
-        fields.push(("ratio", format!("{:.2}", mean(&ratios))));
+        // Each round's ratio: uga's run over PyTorch's after it.
+        let ratio = |runs: &[(f64, LoopTime)]| mean(runs.iter().zip(&theirs).map(|(o, t)| o.0 / t));
+        fields.push(("torch", format!("{:.1}", mean(theirs.iter().copied()))));
+        fields.push(("ratio", format!("{:.2}", ratio(&ours))));
         if bf16 {
-            let r: Vec<f64> = ours_bf16.iter().zip(&theirs).map(|(o, t)| o / t).collect();
-            fields.push(("ratio_bf16", format!("{:.2}", mean(&r))));
+            fields.push(("ratio_bf16", format!("{:.2}", ratio(&ours_bf16))));
         }
-        fields.push(("rounds", ratios.len().to_string()));
+        fields.push(("rounds", theirs.len().to_string()));
     }
-    report(&Figure::new("train_sps", &fields));
+    let mut figure = Figure::new("train_sps", &fields);
+    // Where uga's loop spent its time, each precision's phases over its rounds.
+    for (prefix, runs) in [("", &ours), ("bf16_", &ours_bf16)] {
+        if runs.is_empty() {
+            continue;
+        }
+        let shares: Vec<[f64; 3]> = runs.iter().map(|r| r.1.shares()).collect();
+        for (k, phase) in ["act", "env", "learn"].iter().enumerate() {
+            let share = mean(shares.iter().map(|s| s[k]));
+            figure.fields.push((format!("{prefix}share_{phase}"), format!("{share:.2}")));
+        }
+    }
+    report(&figure);
     Ok(())
+}
+
+/// The mean of `values` (NaN of none).
+fn mean(values: impl ExactSizeIterator<Item = f64>) -> f64 {
+    let n = values.len();
+    values.sum::<f64>() / n as f64
 }
 
 pub(super) fn env_figure(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Result<()> {
@@ -139,11 +156,10 @@ pub(super) fn env_figure(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) ->
 /// the `paper` preset on 8 envs, one update per vector step and learning from step 1,000: the
 /// settings of bench/torch/torch_dqn_train.py. Timed as that script times itself: the loop,
 /// from the environments' reset to the last step (not building the agent or envs, nor writing
-/// the final checkpoint).
-pub fn train_sps(game: &str, steps: u64, precision: Precision) -> Result<f64> {
+/// the final checkpoint). With it, where the loop's time went.
+pub fn train_sps(game: &str, steps: u64, precision: Precision) -> Result<(f64, LoopTime)> {
     use crate::curriculum;
     use crate::run_dir::RunDir;
-    use crate::train;
     let precision = match precision {
         Precision::F32 => "f32",
         Precision::Bf16 => "bf16",
@@ -156,17 +172,17 @@ pub fn train_sps(game: &str, steps: u64, precision: Precision) -> Result<f64> {
     let dir = std::env::temp_dir().join(format!("uga-bench-train-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let run_dir = RunDir::create_at(&dir, &plan)?;
-    /// Keeps the loop's own steps/s, reported after every vector step.
-    struct LoopRate(f64);
+    /// Keeps the loop's own steps/s and phase times, reported after every vector step.
+    struct LoopRate(f64, LoopTime);
     impl train::Observer for LoopRate {
         fn progress(&mut self, p: &train::Progress) {
-            self.0 = p.steps_per_s;
+            (self.0, self.1) = (p.steps_per_s, p.loop_time);
         }
     }
-    let mut rate = LoopRate(0.0);
+    let mut rate = LoopRate(0.0, LoopTime::default());
     let result =
         train::train(&plan, &run_dir, &mut rate, &std::sync::atomic::AtomicBool::new(false));
     let _ = std::fs::remove_dir_all(&dir);
     result?;
-    Ok(rate.0)
+    Ok((rate.0, rate.1))
 }

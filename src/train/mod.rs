@@ -66,6 +66,28 @@ pub struct Progress {
     /// Fraction of the whole curriculum done, stages weighted by their agent steps (episode
     /// budgets estimated from the run's mean episode length; `None` until one has finished).
     pub run_done: Option<f64>,
+    /// Where the stage's loop spent its time so far.
+    pub loop_time: LoopTime,
+}
+
+/// Seconds a stage's loop (this session of it) spent in each of its phases: acting in every
+/// game and sending the actions; the environments' steps (waiting for them) into memory; and
+/// learning (sampling, updates, priorities). Reporting, evaluations and checkpoints are not
+/// in any of them.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LoopTime {
+    pub act_s: f64,
+    pub env_s: f64,
+    pub learn_s: f64,
+}
+
+impl LoopTime {
+    /// Each phase's share of the three together (zeros before any time is counted).
+    pub fn shares(&self) -> [f64; 3] {
+        let total = self.act_s + self.env_s + self.learn_s;
+        let share = |s: f64| if total > 0.0 { s / total } else { 0.0 };
+        [share(self.act_s), share(self.env_s), share(self.learn_s)]
+    }
 }
 
 /// The outcome of a run.

@@ -5,7 +5,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use super::world::{Acted, World, sample_mixed};
-use super::{Observer, Progress, Trainer};
+use super::{LoopTime, Observer, Progress, Trainer};
 use crate::agent::Agent;
 use crate::curriculum::StagePlan;
 use crate::run_dir::EpisodeRecord;
@@ -30,9 +30,13 @@ impl Trainer<'_> {
                 return Err(Error::Interrupted);
             }
             let steps_before = self.state.stage_steps;
+            let started = Instant::now();
             let acted = world.act_and_send(&mut agent)?;
+            let sent = Instant::now();
             self.receive_and_store(index, &mut agent, &mut world, &acted, &mut meter, observer)?;
+            let stored = Instant::now();
             self.learn(index, &mut agent, &mut world, &mut meter)?;
+            meter.count_phases([started, sent, stored, Instant::now()]);
             observer.progress(&self.progress(index, &agent, &meter));
             if crossed(steps_before, self.state.stage_steps, self.plan.eval_every) {
                 match self.evaluate_all(index, &mut agent, false, observer, stop) {
@@ -180,6 +184,7 @@ impl Trainer<'_> {
             epsilon: agent.epsilon(),
             loss: meter.last_loss,
             run_done: self.run_done(index),
+            loop_time: meter.loop_time,
         }
     }
 
@@ -219,6 +224,7 @@ struct StageMeter {
     /// Losses of the updates since training episodes last ended, for the next ones that end.
     loss_sum: f64,
     loss_n: u64,
+    loop_time: LoopTime,
 }
 
 impl StageMeter {
@@ -230,7 +236,15 @@ impl StageMeter {
             last_loss: None,
             loss_sum: 0.0,
             loss_n: 0,
+            loop_time: LoopTime::default(),
         }
+    }
+    /// One vector step's phases, from the times they began and the last ended.
+    fn count_phases(&mut self, [started, sent, stored, learned]: [Instant; 4]) {
+        let t = &mut self.loop_time;
+        t.act_s += (sent - started).as_secs_f64();
+        t.env_s += (stored - sent).as_secs_f64();
+        t.learn_s += (learned - stored).as_secs_f64();
     }
     fn reset_losses(&mut self) {
         (self.loss_sum, self.loss_n) = (0.0, 0);
