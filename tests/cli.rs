@@ -37,6 +37,12 @@ fn train_then_zero_shot_then_resume() {
     assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
     assert!(stdout.contains("seed 2"), "{stdout}");
     assert!(stdout.contains("ToyShoot: mean raw score"), "{stdout}");
+    // Each stage's last line says where its loop's time went.
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let done = stderr.lines().find(|l| l.starts_with("stage 1 done: ")).expect(&stderr);
+    for part in ["(its loop: learning ", "%, acting ", "%, environments "] {
+        assert!(done.contains(part), "{done}");
+    }
     // The estimate comes before training, by stage, with the zero-shot evaluation.
     let time = stdout.lines().find(|l| l.trim_start().starts_with("time: ")).expect(&stdout);
     for part in ["on this machine", "source ", "shoot ", "shoot_scratch ", "zero-shot "] {

@@ -6,18 +6,20 @@ use std::path::Path;
 use indicatif::{ProgressBar, ProgressStyle};
 use uga::curriculum::StagePlan;
 use uga::evaluation::EvalResult;
-use uga::train::{Observer, Progress};
+use uga::train::{LoopTime, Observer, Progress};
 
 /// Progress bars and episode lines on the terminal.
 pub struct Terminal {
     bar: Option<ProgressBar>,
     /// When this session's first progress came, and the run's fraction done then.
     run_start: Option<(std::time::Instant, f64)>,
+    /// The stage's loop phases at its last progress, for its last line.
+    loop_time: LoopTime,
 }
 
 impl Terminal {
     pub fn new() -> Self {
-        Self { bar: None, run_start: None }
+        Self { bar: None, run_start: None, loop_time: LoopTime::default() }
     }
 
     /// `run 34% eta 1h05m`: the whole curriculum's progress and the time left at this
@@ -37,6 +39,7 @@ impl Terminal {
 
 impl Observer for Terminal {
     fn stage_started(&mut self, index: usize, stage: &StagePlan) {
+        self.loop_time = LoopTime::default();
         let bar = ProgressBar::new(1000);
         bar.set_style(
             ProgressStyle::with_template("{prefix} [{bar:30}] {percent:>3}% stage eta {eta} {msg}")
@@ -48,6 +51,7 @@ impl Observer for Terminal {
         self.bar = Some(bar);
     }
     fn progress(&mut self, p: &Progress) {
+        self.loop_time = p.loop_time;
         let run = self.run_eta(p.run_done);
         if let Some(bar) = &self.bar {
             bar.set_position((p.done * 1000.0) as u64);
@@ -63,7 +67,7 @@ impl Observer for Terminal {
         if let Some(bar) = self.bar.take() {
             bar.finish();
         }
-        eprintln!("stage {} done: {}", index + 1, checkpoint.display());
+        eprintln!("stage {} done: {}{}", index + 1, checkpoint.display(), phases(&self.loop_time));
     }
     fn evaluated(&mut self, r: &EvalResult) {
         print_eval(r);
@@ -113,24 +117,39 @@ fn actions_taken(actions: &[uga::evaluation::ActionCount]) -> String {
     format!("; actions {}{more}", top.join(", "))
 }
 
+/// " (its loop: learning 81%, acting 11%, environments 8%)": where a stage's time went, so
+/// that a slow run says whether the learner or the games hold it up. Nothing for a stage that
+/// ran no loop this session.
+fn phases(t: &LoopTime) -> String {
+    if t.act_s + t.env_s + t.learn_s <= 0.0 {
+        return String::new();
+    }
+    let [act, env, learn] = t.shares().map(|s| s * 100.0);
+    format!(" (its loop: learning {learn:.0}%, acting {act:.0}%, environments {env:.0}%)")
+}
+
 /// Lines for a log file, where a progress bar would be noise: each stage, each evaluation and
 /// the progress every 30 seconds.
 pub struct LogLines {
     last: std::time::Instant,
+    /// As [`Terminal`]'s.
+    loop_time: LoopTime,
 }
 
 impl LogLines {
     pub fn new() -> Self {
-        Self { last: std::time::Instant::now() }
+        Self { last: std::time::Instant::now(), loop_time: LoopTime::default() }
     }
 }
 
 impl Observer for LogLines {
     fn stage_started(&mut self, index: usize, stage: &StagePlan) {
+        self.loop_time = LoopTime::default();
         let games: Vec<&str> = stage.games.iter().map(|g| g.name.as_str()).collect();
         eprintln!("stage {} {} ({})", index + 1, stage.name, games.join("+"));
     }
     fn progress(&mut self, p: &Progress) {
+        self.loop_time = p.loop_time;
         if self.last.elapsed().as_secs() < 30 {
             return;
         }
@@ -147,7 +166,7 @@ impl Observer for LogLines {
         );
     }
     fn stage_finished(&mut self, index: usize, checkpoint: &Path) {
-        eprintln!("stage {} done: {}", index + 1, checkpoint.display());
+        eprintln!("stage {} done: {}{}", index + 1, checkpoint.display(), phases(&self.loop_time));
     }
     fn evaluated(&mut self, r: &EvalResult) {
         print_eval(r);
