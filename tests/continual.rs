@@ -243,31 +243,12 @@ impl train::Observer for Record {
     }
 }
 
-#[test]
-fn progress_covers_the_whole_curriculum() {
+/// Every progress report of [`THREE`] trained for `budget` steps a stage, learning from step
+/// `learning_starts`, evaluated only at each stage's end; and the run's wall time, seconds.
+fn progress_of(budget: u64, learning_starts: u64) -> (Vec<train::Progress>, f64) {
     let tiny = THREE
-        .replace("budget = { steps = 100 }", "budget = { steps = 48 }")
-        .replace("[evaluate]\ngames = [\"ToyCatch\", \"Breakout\"]", "");
-    let plan =
-        curriculum::parse(&format!("eval_games = \"stage\"\n{tiny}"), Path::new("p.toml"), 1.0)
-            .unwrap();
-    let dir = tempfile::tempdir().unwrap();
-    let rd = RunDir::create_at(&dir.path().join("run"), &plan).unwrap();
-    let mut seen = Record(Vec::new());
-    train::train(&plan, &rd, &mut seen, &AtomicBool::new(false)).unwrap();
-    let runs: Vec<f64> =
-        seen.0.iter().map(|p| p.run_done.expect("step budgets are known")).collect();
-    assert!(runs.windows(2).all(|w| w[0] <= w[1] + 1e-12), "never goes back: {runs:?}");
-    let end_of_first = seen.0.iter().rev().find(|p| p.stage == 0).and_then(|p| p.run_done).unwrap();
-    assert!((end_of_first - 1.0 / 3.0).abs() < 1e-9, "three equal stages: {end_of_first}");
-    assert!((runs.last().unwrap() - 1.0).abs() < 1e-9);
-}
-
-#[test]
-fn progress_says_where_each_stages_loop_spent_its_time() {
-    let tiny = THREE
-        .replace("budget = { steps = 100 }", "budget = { steps = 60 }")
-        .replace("learning_starts = 100", "learning_starts = 20")
+        .replace("budget = { steps = 100 }", &format!("budget = {{ steps = {budget} }}"))
+        .replace("learning_starts = 100", &format!("learning_starts = {learning_starts}"))
         .replace("[evaluate]\ngames = [\"ToyCatch\", \"Breakout\"]", "");
     let plan =
         curriculum::parse(&format!("eval_games = \"stage\"\n{tiny}"), Path::new("p.toml"), 1.0)
@@ -277,12 +258,27 @@ fn progress_says_where_each_stages_loop_spent_its_time() {
     let mut seen = Record(Vec::new());
     let started = std::time::Instant::now();
     train::train(&plan, &rd, &mut seen, &AtomicBool::new(false)).unwrap();
-    let wall = started.elapsed().as_secs_f64();
-    for w in seen.0.windows(2).filter(|w| w[0].stage == w[1].stage) {
+    (seen.0, started.elapsed().as_secs_f64())
+}
+
+#[test]
+fn progress_covers_the_whole_curriculum() {
+    let (seen, _) = progress_of(48, 100);
+    let runs: Vec<f64> = seen.iter().map(|p| p.run_done.expect("step budgets are known")).collect();
+    assert!(runs.windows(2).all(|w| w[0] <= w[1] + 1e-12), "never goes back: {runs:?}");
+    let end_of_first = seen.iter().rev().find(|p| p.stage == 0).and_then(|p| p.run_done).unwrap();
+    assert!((end_of_first - 1.0 / 3.0).abs() < 1e-9, "three equal stages: {end_of_first}");
+    assert!((runs.last().unwrap() - 1.0).abs() < 1e-9);
+}
+
+#[test]
+fn progress_says_where_each_stages_loop_spent_its_time() {
+    let (seen, wall) = progress_of(60, 20);
+    for w in seen.windows(2).filter(|w| w[0].stage == w[1].stage) {
         let (a, b) = (w[0].loop_time, w[1].loop_time);
         assert!(a.act_s <= b.act_s && a.env_s <= b.env_s && a.learn_s <= b.learn_s, "{a:?} {b:?}");
     }
-    let last = seen.0.last().unwrap().loop_time;
+    let last = seen.last().unwrap().loop_time;
     assert!(last.act_s > 0.0 && last.env_s > 0.0 && last.learn_s > 0.0, "{last:?}");
     assert!(last.act_s + last.env_s + last.learn_s < wall, "{last:?} within {wall} s");
     let shares = last.shares();
