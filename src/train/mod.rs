@@ -71,9 +71,9 @@ pub struct Progress {
 }
 
 /// Seconds a stage's loop (this session of it) spent in each of its phases: acting in every
-/// game and sending the actions; the environments' steps (waiting for them) into memory; and
-/// learning (sampling, updates, priorities). Reporting, evaluations and checkpoints are not
-/// in any of them.
+/// game and sending the actions; the environments' steps (waiting for them) into memory, with
+/// the records of the episodes they end; and learning (sampling, updates, priorities).
+/// Progress reports, evaluations and checkpoints are in none of them.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct LoopTime {
     pub act_s: f64,
