@@ -3,7 +3,8 @@
 # (docs/performance.md, "bfloat16 emulated where a CPU has no bfloat16 kernels"), in one
 # sitting on such a machine (AMX or AVX512-BF16):
 #   bench     `uga bench --torch --only learner,train`: the bfloat16 update against PyTorch's
-#             autocast at batch 32 and 128, train_sps against PyTorch's training loop, IMPALA's
+#             autocast at batch 32 and 128, train_sps against PyTorch's training loop (with
+#             where uga's loop spends its time: acting, environments, learning), IMPALA's
 #             update in bfloat16 beside the Nature CNN's (`ratio_bf16`), each oneDNN
 #             figure's shares of kernels, reorders and host glue (`share_*`), conv1
 #             rearranged space-to-depth against direct (`conv1_rearranged_ms`: whether
