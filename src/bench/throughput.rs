@@ -10,6 +10,7 @@ use super::{BenchConfig, Figure, median_min, torch};
 use crate::Result;
 use crate::agent::Precision;
 use crate::env::{self, EnvConfig, toy::ToyGame};
+use crate::evaluation::stats::mean;
 use crate::train::{self, LoopTime};
 
 pub(super) fn toy_figures(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Result<()> {
@@ -54,20 +55,23 @@ pub(super) fn train_figure(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) 
             theirs.push(torch::train_sps(&spec.id, cfg.train_steps, cfg.threads)?);
         }
     }
+    let sps = |runs: &[(f64, LoopTime)]| -> Vec<f64> { runs.iter().map(|r| r.0).collect() };
     let mut fields = vec![
         ("game", spec.id.clone()),
         ("envs", "8".into()),
         ("steps", cfg.train_steps.to_string()),
         ("preset", "paper".into()),
-        ("uga", format!("{:.1}", mean(ours.iter().map(|r| r.0)))),
+        ("uga", format!("{:.1}", mean(&sps(&ours)))),
     ];
     if bf16 {
-        fields.push(("uga_bf16", format!("{:.1}", mean(ours_bf16.iter().map(|r| r.0)))));
+        fields.push(("uga_bf16", format!("{:.1}", mean(&sps(&ours_bf16)))));
     }
     if cfg.torch {
         // Each round's ratio: uga's run over PyTorch's after it.
-        let ratio = |runs: &[(f64, LoopTime)]| mean(runs.iter().zip(&theirs).map(|(o, t)| o.0 / t));
-        fields.push(("torch", format!("{:.1}", mean(theirs.iter().copied()))));
+        let ratio = |runs: &[(f64, LoopTime)]| {
+            mean(&sps(runs).iter().zip(&theirs).map(|(o, t)| o / t).collect::<Vec<_>>())
+        };
+        fields.push(("torch", format!("{:.1}", mean(&theirs))));
         fields.push(("ratio", format!("{:.2}", ratio(&ours))));
         if bf16 {
             fields.push(("ratio_bf16", format!("{:.2}", ratio(&ours_bf16))));
@@ -80,20 +84,13 @@ pub(super) fn train_figure(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) 
         if runs.is_empty() {
             continue;
         }
-        let shares: Vec<[f64; 3]> = runs.iter().map(|r| r.1.shares()).collect();
         for (k, phase) in ["act", "env", "learn"].iter().enumerate() {
-            let share = mean(shares.iter().map(|s| s[k]));
+            let share = mean(&runs.iter().map(|r| r.1.shares()[k]).collect::<Vec<_>>());
             figure.fields.push((format!("{prefix}share_{phase}"), format!("{share:.2}")));
         }
     }
     report(&figure);
     Ok(())
-}
-
-/// The mean of `values` (NaN of none).
-fn mean(values: impl ExactSizeIterator<Item = f64>) -> f64 {
-    let n = values.len();
-    values.sum::<f64>() / n as f64
 }
 
 pub(super) fn env_figure(cfg: &BenchConfig, report: &mut impl FnMut(&Figure)) -> Result<()> {
