@@ -8,7 +8,7 @@
 //! as they are (8x8, stride 4) run so: oneDNN's backward passes ran faster on the folded forms
 //! (stride 1 across), the forward as fast (the AVX512-BF16 EPYC, docs/performance.md).
 
-use super::primitives::{Geometry, Shape};
+use super::primitives::{Geometry, Shape, moved};
 
 /// The folded convolution's shape for `g`: the same output.
 pub fn shape(g: Geometry) -> Shape {
@@ -48,16 +48,12 @@ fn indices<const K: usize, const S: usize>(
 /// Weights `[o, c, K, K]` of a convolution of stride `S` as its folded form's
 /// `[o, S c, K, K / S]`.
 pub fn weights<const K: usize, const S: usize>(w: &[f32], cout: usize) -> Vec<f32> {
-    let mut out = vec![0.0; w.len()];
-    indices::<K, S>(w.len(), cout).for_each(|(at, to)| out[to] = w[at]);
-    out
+    moved(w, indices::<K, S>(w.len(), cout))
 }
 
 /// The folded form's weight gradient `[o, S c, K, K / S]` as the convolution's `[o, c, K, K]`.
 pub fn weight_gradient<const K: usize, const S: usize>(dw: &[f32], cout: usize) -> Vec<f32> {
-    let mut out = vec![0.0; dw.len()];
-    indices::<K, S>(dw.len(), cout).for_each(|(at, from)| out[at] = dw[from]);
-    out
+    moved(dw, indices::<K, S>(dw.len(), cout).map(|(at, to)| (to, at)))
 }
 
 #[cfg(test)]

@@ -8,7 +8,7 @@
 //! rearranged when a layer reorders them (once per version, [`super::primitives::Weights`])
 //! and the weight gradient back, 8,192 floats each, on the host.
 
-use super::primitives::{Geometry, bf16, by_sample, row_as};
+use super::primitives::{Geometry, bf16, by_sample, moved, row_as};
 use crate::env::{FRAME_SIDE, STACK};
 use crate::simd::multiversion;
 
@@ -92,17 +92,13 @@ fn indices(len: usize) -> impl Iterator<Item = (usize, usize)> {
 /// conv1's weights `[o, 4, 8, 8]` as the rearranged convolution's `[o, 64, 2, 2]` (for any
 /// `_cout`: the rearrangement is within each output's weights).
 pub fn weights(w: &[f32], _cout: usize) -> Vec<f32> {
-    let mut out = vec![0.0; w.len()];
-    indices(w.len()).for_each(|(at, to)| out[to] = w[at]);
-    out
+    moved(w, indices(w.len()))
 }
 
 /// The rearranged convolution's weight gradient `[o, 64, 2, 2]` as conv1's `[o, 4, 8, 8]`
 /// (for any `_cout`, as [`weights`]).
 pub fn weight_gradient(dw: &[f32], _cout: usize) -> Vec<f32> {
-    let mut out = vec![0.0; dw.len()];
-    indices(dw.len()).for_each(|(at, from)| out[at] = dw[from]);
-    out
+    moved(dw, indices(dw.len()).map(|(at, to)| (to, at)))
 }
 
 #[cfg(test)]

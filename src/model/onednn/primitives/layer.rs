@@ -155,6 +155,14 @@ pub fn next_version() -> u64 {
 /// gradient from the layer's, given the parameter's first dimension.
 pub type Arrange = fn(&[f32], usize) -> Vec<f32>;
 
+/// `x` with each element `at` moved to `to`, for the `(at, to)` of `moves` (a permutation of
+/// its indices): how an [`Arrange`] rearranges weights or brings a gradient back.
+pub fn moved(x: &[f32], moves: impl Iterator<Item = (usize, usize)>) -> Vec<f32> {
+    let mut out = vec![0.0; x.len()];
+    moves.for_each(|(at, to)| out[to] = x[at]);
+    out
+}
+
 /// One weight of [`Weights`], with its path and version.
 #[derive(Clone, Copy)]
 pub struct Weight<'a> {

@@ -12,7 +12,7 @@ mod precision;
 
 pub use buffers::{Buf, Spare, per_batch};
 pub use kept::{Copies, KeptWeights, Sink, Step};
-pub use layer::{Arrange, Geometry, Layer, Output, Shape, Weight, Weights, next_version};
+pub use layer::{Arrange, Geometry, Layer, Output, Shape, Weight, Weights, moved, next_version};
 pub use objects::{
     Clock, Md, Pd, Prim, api, clock, dnnl, exec, md, prim, query, reference_kernels, size_of,
 };
