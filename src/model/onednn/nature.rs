@@ -43,13 +43,26 @@ fn geometries(c: [usize; 3]) -> [Geometry; 3] {
 /// The three convolutions and the head's hidden layer for one batch size.
 struct Layers([Conv; 3], Layer);
 
-/// One convolution: its geometry (the parameters'), and its layer, which may compute a
-/// rearranged or folded form of it ([`Net::form`]): then how the parameter's weights go in
-/// and their gradient comes back (each of the values and the first dimension).
+/// One convolution: its geometry and weight and bias paths (the parameters'), and its layer,
+/// which may compute a rearranged or folded form of it ([`Net::form`]): then how the
+/// parameter's weights go in and their gradient comes back (each of the values and the first
+/// dimension).
 struct Conv {
     g: Geometry,
+    paths: (&'static str, &'static str),
     layer: Layer,
     arranged: Option<(Arrange, Arrange)>,
+}
+
+impl Conv {
+    /// Its weights as its primitives read them.
+    fn weight<'a>(&self, p: Weights<'a>) -> Weight<'a> {
+        let w = p.weight(self.paths.0);
+        match self.arranged {
+            Some((arrange, _)) => w.arranged(arrange),
+            None => w,
+        }
+    }
 }
 
 // SAFETY: oneDNN primitives and descriptors are immutable once created and may be used from
@@ -266,7 +279,7 @@ impl Net {
             let conv = |l, g| {
                 let (shape, arranged) = self.form(l, g);
                 let layer = Layer::conv(shape, n, (self.compute, out), &self.kept)?;
-                Ok::<_, String>(Conv { g, layer, arranged })
+                Ok::<_, String>(Conv { g, paths: CONV_PATHS[l], layer, arranged })
             };
             Ok(Layers(
                 [conv(0, g1)?, conv(1, g2)?, conv(2, g3)?],
@@ -334,15 +347,6 @@ impl Net {
         }
     }
 
-    /// Convolution `l`'s weights as its primitives read them.
-    fn conv_weight<'a>(&self, p: Weights<'a>, l: usize, conv: &Conv) -> Weight<'a> {
-        let w = p.weight(CONV_PATHS[l].0);
-        match conv.arranged {
-            Some((arrange, _)) => w.arranged(arrange),
-            None => w,
-        }
-    }
-
     fn take(&self, n: usize) -> Activations {
         let mut pool = self.pool.lock().unwrap_or_else(|e| e.into_inner());
         pool.get_mut(&n).and_then(Vec::pop).unwrap_or_else(|| Activations::new(self, n))
@@ -365,7 +369,7 @@ impl Net {
             Precision::Bf16 => frames_nhwc_bf16(obs, &mut acts.bf[0]),
         }
         for (l, c) in layers.0.iter().enumerate() {
-            let (w, bias, conv) = (self.conv_weight(p, l, c), p.get(CONV_PATHS[l].1), &c.layer);
+            let (w, bias, conv) = (c.weight(p), p.get(c.paths.1), &c.layer);
             if self.bf16_outputs() {
                 // Each writes the next one's bfloat16 input itself.
                 let mut y = std::mem::take(acts.bf16_output(l));
@@ -449,11 +453,11 @@ impl Net {
                 let mut put = |path: &str, shape: Vec<usize>, data: Vec<f32>| {
                     grads.insert(path.to_string(), HostTensor { shape, data });
                 };
-                put(CONV_PATHS[l].0, vec![g.cout, g.cin, g.k, g.k], w);
-                put(CONV_PATHS[l].1, vec![g.cout], b);
+                put(c.paths.0, vec![g.cout, g.cin, g.k, g.k], w);
+                put(c.paths.1, vec![g.cout], b);
                 if l > frozen.conv_layers {
                     // Written whole: what an earlier pass left there goes.
-                    conv.backward_data(&dy_in, self.conv_weight(p, l, c), &mut acts.dh[l - 1])?;
+                    conv.backward_data(&dy_in, c.weight(p), &mut acts.dh[l - 1])?;
                 }
                 (acts.dh[l], acts.dh_bf[l]) = (dy, dy_bf);
             }
