@@ -1,7 +1,7 @@
 //! The Q head on oneDNN, shared by the encoders: its hidden layer (features -> hidden, ReLU) an
 //! inner product, its small output layer (and the dueling value stream) on the host.
 
-use super::primitives::{Input, Layer, Weights, input, relu_mask};
+use super::primitives::{GradientOut, Input, Layer, Weights, input, relu_mask};
 use crate::model::Precision;
 use crate::model::host::{self, gemm as mm};
 use crate::model::params::{HostTensor, NamedParams};
@@ -47,7 +47,8 @@ impl Head {
 
     /// The backward of [`Head::forward`] from `loss_grad` (sample, its Q-values, their
     /// gradient out): the head's weight gradients into `grads` unless `frozen`, and the
-    /// features' gradient (flatten order) if `features_grad`.
+    /// features' gradient (flatten order) into `features_grad` if given (in the type `fc`
+    /// writes it in).
     #[allow(clippy::too_many_arguments)]
     pub fn backward(
         &self,
@@ -56,9 +57,9 @@ impl Head {
         (x, h, q): (&Input, &[f32], &[f32]),
         loss_grad: impl Fn(usize, &[f32], &mut [f32]),
         precision: Precision,
-        (frozen, features_grad): (bool, bool),
+        (frozen, features_grad): (bool, Option<GradientOut>),
         grads: &mut NamedParams,
-    ) -> Result<Option<Vec<f32>>, String> {
+    ) -> Result<(), String> {
         let (f, hd, a) = (self.features, self.hidden, self.actions);
         let n = h.len() / hd;
         let mut da = vec![0.0f32; n * a];
@@ -99,12 +100,10 @@ impl Head {
                 put("head.value.bias", vec![1], vec![dv.iter().sum()]);
             }
         }
-        if !features_grad {
-            return Ok(None);
+        if let Some(dx) = features_grad {
+            fc.backward_data(&dh_in, p.weight("head.fc.weight"), dx)?;
         }
-        let mut dx = vec![0.0f32; n * f];
-        fc.backward_data(&dh_in, p.weight("head.fc.weight"), &mut dx)?;
-        Ok(Some(dx))
+        Ok(())
     }
 }
 
@@ -135,6 +134,30 @@ pub(super) fn flatten_as<S: Copy + Sync, T: Send>(
                     } else {
                         d[flat] = as_t(s[last]);
                     }
+                }
+            }
+        }
+    });
+}
+
+/// The features' gradient `src` (flatten order, bfloat16) back channels-last into `dst`, zeroed
+/// where the encoder's last ReLU output `h` (channels-last, bfloat16) is not positive:
+/// [`flatten`] back and that ReLU's backward in one pass.
+pub(super) fn unflatten_masked_bf16(
+    src: &[u16],
+    h: &[u16],
+    dst: &mut [u16],
+    (features, c): (usize, usize),
+) {
+    let pos = features / c;
+    super::primitives::shares(dst, features, |at, dst| {
+        let (src, h) = (&src[at..at + dst.len()], &h[at..at + dst.len()]);
+        let samples = src.chunks_exact(features).zip(h.chunks_exact(features));
+        for ((s, h), d) in samples.zip(dst.chunks_exact_mut(features)) {
+            for q in 0..pos {
+                for ch in 0..c {
+                    let last = q * c + ch;
+                    d[last] = if h[last] as i16 <= 0 { 0 } else { s[ch * pos + q] };
                 }
             }
         }

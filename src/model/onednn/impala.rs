@@ -21,9 +21,9 @@ use super::head::{Head, flatten, flatten_as};
 use super::library::Onednn;
 use super::pooling::{MaxPool, Workspace};
 use super::primitives::{
-    Compute, Geometry, Input, KeptWeights, Layer, Output, Spare, Weights, add_masked,
-    add_masked_bf16, bf16, frames_nhwc, frames_nhwc_bf16, input_in, per_batch, relu_bf16_into,
-    relu_into, relu_mask, relu_mask_bf16_into,
+    Compute, Geometry, GradientOut, Input, InputGradient, KeptWeights, Layer, Output, Spare,
+    Weights, add_masked, add_masked_bf16, bf16, frames_nhwc, frames_nhwc_bf16, input_in, per_batch,
+    relu_bf16_into, relu_into, relu_mask, relu_mask_bf16_into,
 };
 use crate::env::{FRAME_SIDE, STACK};
 use crate::model::Precision;
@@ -184,7 +184,10 @@ impl Net {
 
     fn layers(&self, n: usize) -> Result<Arc<Layers>, String> {
         per_batch(&self.layers, n, || {
-            let conv = |g, output| Layer::conv(g, n, (self.compute, output), &self.kept);
+            // Input gradients in float32: the residual stream sums them with the skips'.
+            let conv = |g, output| {
+                Layer::conv(g, n, (self.compute, output, InputGradient::F32), &self.kept)
+            };
             let [s1, s2, s3] = geometries(self.c);
             // A block's first convolution feeds only the second: bfloat16 out where it can.
             let relu = if self.compute.bf16_outputs() { Output::ReluBf16 } else { Output::Relu };
@@ -199,7 +202,7 @@ impl Net {
             let fc = Layer::inner_product(
                 n,
                 (features, hidden),
-                (self.compute, Output::Relu),
+                (self.compute, Output::Relu, InputGradient::F32),
                 &self.kept,
             )?;
             let (convs, pools) =
@@ -355,19 +358,21 @@ impl Net {
         let mut pass = self.pass(&layers, p, obs, n)?;
         let x = self.again(&pass.features.0, &pass.features.1);
         let mut grads = NamedParams::new();
-        let wanted = (frozen.head, frozen.conv_layers < 3);
-        let df = self.head.backward(
+        let features_grad = frozen.conv_layers < 3;
+        let mut df = if features_grad { self.spare.take(n * self.head.features) } else { vec![] };
+        self.head.backward(
             &layers.fc,
             p,
             (&x, &pass.h, &pass.q),
             loss_grad,
             self.precision(),
-            wanted,
+            (frozen.head, features_grad.then_some(GradientOut::F32(&mut df))),
             &mut grads,
         )?;
-        if let Some(df) = df {
-            self.encoder_backward(&layers, p, &mut pass, df, frozen, &mut grads)?;
+        if features_grad {
+            self.encoder_backward(&layers, p, &mut pass, &df, frozen, &mut grads)?;
         }
+        self.spare.give([df]);
         let q = std::mem::take(&mut pass.q);
         self.give_back(&layers, pass);
         Ok((q, grads))
@@ -380,14 +385,14 @@ impl Net {
         layers: &Layers,
         p: Weights,
         pass: &mut Pass,
-        df: Vec<f32>,
+        df: &[f32],
         frozen: Frozen,
         grads: &mut NamedParams,
     ) -> Result<(), String> {
         let (x0, stages) = (pass.x0.as_slice(), &mut pass.stages);
         let n = pass.h.len() / self.head.hidden;
         let mut dy = self.spare.take(df.len());
-        flatten(&df, &mut dy, self.head.features, self.c[2], true);
+        flatten(df, &mut dy, self.head.features, self.c[2], true);
         relu_mask(&mut dy, &stages[2].out);
         let geometry = geometries(self.c);
         for s in (frozen.conv_layers..3).rev() {
@@ -409,7 +414,7 @@ impl Net {
             // The stage's input gradient becomes the next stage's output gradient.
             if s > frozen.conv_layers {
                 let mut dx = self.spare.take(x.len());
-                conv.backward_data(&dconv_in, p.weight(&w), &mut dx)?;
+                conv.backward_data(&dconv_in, p.weight(&w), GradientOut::F32(&mut dx))?;
                 self.spare.give([std::mem::replace(&mut dy, dx)]);
             }
             self.spare.give([dconv]);
@@ -441,7 +446,7 @@ impl Net {
         let dout_in = self.read(&dout, &mut dout_bf);
         put((w2.clone(), b2), conv.conv2.backward_weights(&r_in, &dout_in)?);
         let mut dr = self.spare.take(dout.len());
-        conv.conv2.backward_data(&dout_in, p.weight(&w2), &mut dr)?;
+        conv.conv2.backward_data(&dout_in, p.weight(&w2), GradientOut::F32(&mut dr))?;
         // Masked by conv1's ReLU: on bfloat16's kernels straight into the copy conv1 reads.
         let dr_in = if self.compute.bf16_outputs() {
             dr_bf = self.spare_bf.take(dr.len());
@@ -453,7 +458,7 @@ impl Net {
         };
         put((w1.clone(), b1), conv.conv1.backward_weights(&a_in, &dr_in)?);
         let mut da = self.spare.take(dout.len());
-        conv.conv1.backward_data(&dr_in, p.weight(&w1), &mut da)?;
+        conv.conv1.backward_data(&dr_in, p.weight(&w1), GradientOut::F32(&mut da))?;
         // dx = dout (the skip) + da through a = relu(x): x > 0 exactly where a > 0.
         let mut dx = dout;
         match self.precision() {

@@ -15,12 +15,12 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
 use super::columns;
-use super::head::{Head, flatten, flatten_as};
+use super::head::{Head, flatten, flatten_as, unflatten_masked_bf16};
 use super::library::Onednn;
 use super::primitives::{
-    Arrange, Compute, Geometry, Input, KeptWeights, Layer, Output, Shape, Weight, Weights, bf16,
-    frames_nhwc, frames_nhwc_bf16, input_in, par_bf16_into, per_batch, relu_mask,
-    relu_mask_bf16_into,
+    Arrange, Compute, Geometry, GradientOut, Input, InputGradient, KeptWeights, Layer, Output,
+    Shape, Weight, Weights, bf16, frames_nhwc, frames_nhwc_bf16, input_in, par_bf16_into,
+    per_batch, relu_mask, relu_mask_bf16,
 };
 use super::space_to_depth::{self, KERNEL, STRIDE};
 use crate::env::{FRAME_SIDE, STACK};
@@ -160,9 +160,14 @@ struct Activations {
     /// forward and the weight gradients read the same ones.
     bf: [Vec<u16>; 4],
     /// The backward's gradients of conv1-3's outputs (`h`'s sizes), each written whole, and
-    /// their bfloat16 copies (bfloat16 only).
+    /// their bfloat16 copies (bfloat16 only); where the convolutions write bfloat16 their
+    /// backward-data writes the bfloat16 ones itself (no float32 `dh`).
     dh: [Vec<f32>; 3],
     dh_bf: [Vec<u16>; 3],
+    /// The features' gradient (flatten order) as the head's backward-data writes it: float32,
+    /// or bfloat16 where the convolutions write bfloat16 (then `dx4` is empty).
+    dx4: Vec<f32>,
+    dx4_bf: Vec<u16>,
 }
 
 impl Activations {
@@ -181,15 +186,18 @@ impl Activations {
                 [vec![0; frames], vec![0; side(g1)], vec![0; side(g2)], vec![0; n * f]],
             ),
         };
-        let dh = [vec![0.0; side(g1)], vec![0.0; side(g2)], vec![0.0; side(g3)]];
+        let floats = [vec![0.0; side(g1)], vec![0.0; side(g2)], vec![0.0; side(g3)]];
         let dh_bf = match net.precision() {
             Precision::F32 => Default::default(),
             Precision::Bf16 => [vec![0; side(g1)], vec![0; side(g2)], vec![0; side(g3)]],
         };
-        // Convolutions writing bfloat16 write it into `bf` (conv1-2) and `h3_bf` (conv3).
-        let (h, h3_bf) = match net.bf16_outputs() {
-            true => (Default::default(), vec![0; side(g3)]),
-            false => (dh.clone(), Vec::new()),
+        // Convolutions writing bfloat16 write it into `bf` (conv1-2) and `h3_bf` (conv3), and
+        // their gradients into `dh_bf` and `dx4_bf`.
+        let (h, h3_bf, dh, dx4, dx4_bf) = match net.bf16_outputs() {
+            true => {
+                (Default::default(), vec![0; side(g3)], Default::default(), vec![], vec![0; n * f])
+            }
+            false => (floats.clone(), Vec::new(), floats, vec![0.0; n * f], vec![]),
         };
         Activations {
             x0,
@@ -197,6 +205,8 @@ impl Activations {
             h,
             h3_bf,
             dh,
+            dx4,
+            dx4_bf,
             x4,
             h4: vec![0.0; n * net.head.hidden],
             q: vec![0.0; n * net.head.actions],
@@ -230,10 +240,11 @@ impl Activations {
         if l < 2 { &mut self.bf[l + 1] } else { &mut self.h3_bf }
     }
 
-    /// `dy` masked by conv `l`'s ReLU (zero where its output is not positive) as the layer's
-    /// backward reads it in `precision`: `dy` itself, or its copy made in `dy_bf`. Where the
-    /// convolutions write bfloat16 the mask is read off that output and the masked copy made
-    /// in the same pass (`dy` left as it is); otherwise `dy` is masked in place first.
+    /// Conv `l`'s output gradient masked by its ReLU (zero where its output is not positive)
+    /// as the layer's backward reads it in `precision`: `dy` itself, or its copy made in
+    /// `dy_bf`, masked in place first. Where the convolutions write bfloat16 the gradient is
+    /// `dy_bf` as oneDNN wrote it (`dy` is empty), masked in place by that output (conv3's came
+    /// masked out of [`unflatten_masked_bf16`]).
     fn masked<'a>(
         &mut self,
         l: usize,
@@ -242,7 +253,9 @@ impl Activations {
         dy_bf: &'a mut [u16],
     ) -> Input<'a> {
         if self.bf16_outputs {
-            relu_mask_bf16_into(dy, self.bf16_output(l), dy_bf);
+            if l < 2 {
+                relu_mask_bf16(dy_bf, self.bf16_output(l));
+            }
             return Input::Bf16Of(dy_bf);
         }
         relu_mask(dy, &self.h[l]);
@@ -275,10 +288,16 @@ impl Net {
     fn layers(&self, n: usize) -> Result<Arc<Layers>, String> {
         per_batch(&self.layers, n, || {
             let [g1, g2, g3] = geometries(self.c);
-            let out = if self.bf16_outputs() { Output::ReluBf16 } else { Output::Relu };
+            // Where the convolutions write bfloat16, bfloat16 kernels read every gradient too:
+            // conv2-3 and fc write their input gradients in it (conv1's is never computed).
+            let (out, dx) = match self.bf16_outputs() {
+                true => (Output::ReluBf16, InputGradient::Bf16),
+                false => (Output::Relu, InputGradient::F32),
+            };
             let conv = |l, g| {
                 let (shape, arranged) = self.form(l, g);
-                let layer = Layer::conv(shape, n, (self.compute, out), &self.kept)?;
+                let dx = if l == 0 { InputGradient::F32 } else { dx };
+                let layer = Layer::conv(shape, n, (self.compute, out, dx), &self.kept)?;
                 Ok::<_, String>(Conv { g, paths: CONV_PATHS[l], layer, arranged })
             };
             Ok(Layers(
@@ -286,7 +305,7 @@ impl Net {
                 Layer::inner_product(
                     n,
                     (self.features(), self.head.hidden),
-                    (self.compute, Output::Relu),
+                    (self.compute, Output::Relu, dx),
                     &self.kept,
                 )?,
             ))
@@ -425,18 +444,29 @@ impl Net {
         let layers = self.layers(n)?;
         let mut grads = NamedParams::new();
         let (h4, q) = (std::mem::take(&mut acts.h4), std::mem::take(&mut acts.q));
-        let dx4 = self.head.backward(
+        let (mut dx4, mut dx4_bf) =
+            (std::mem::take(&mut acts.dx4), std::mem::take(&mut acts.dx4_bf));
+        let features_grad = frozen.conv_layers < 3;
+        let dx4_out = features_grad.then(|| match self.bf16_outputs() {
+            true => GradientOut::Bf16(&mut dx4_bf),
+            false => GradientOut::F32(&mut dx4),
+        });
+        self.head.backward(
             &layers.1,
             p,
             (&acts.input(3, self.precision(), false), &h4, &q),
             loss_grad,
             self.precision(),
-            (frozen.head, frozen.conv_layers < 3),
+            (frozen.head, dx4_out),
             &mut grads,
         )?;
         (acts.h4, acts.q) = (h4, q);
-        if let Some(dx4) = dx4 {
-            flatten(&dx4, &mut acts.dh[2], self.features(), self.c[2], true);
+        if features_grad {
+            let shape = (self.features(), self.c[2]);
+            match self.bf16_outputs() {
+                true => unflatten_masked_bf16(&dx4_bf, &acts.h3_bf, &mut acts.dh_bf[2], shape),
+                false => flatten(&dx4, &mut acts.dh[2], shape.0, shape.1, true),
+            }
             // Down from conv3: each layer's output gradient masked by its ReLU, then its
             // weight gradient, then (unless the layer below is frozen) its input gradient.
             for l in (frozen.conv_layers..3).rev() {
@@ -457,11 +487,16 @@ impl Net {
                 put(c.paths.1, vec![g.cout], b);
                 if l > frozen.conv_layers {
                     // Written whole: what an earlier pass left there goes.
-                    conv.backward_data(&dy_in, c.weight(p), &mut acts.dh[l - 1])?;
+                    let dx = match self.bf16_outputs() {
+                        true => GradientOut::Bf16(&mut acts.dh_bf[l - 1]),
+                        false => GradientOut::F32(&mut acts.dh[l - 1]),
+                    };
+                    conv.backward_data(&dy_in, c.weight(p), dx)?;
                 }
                 (acts.dh[l], acts.dh_bf[l]) = (dy, dy_bf);
             }
         }
+        (acts.dx4, acts.dx4_bf) = (dx4, dx4_bf);
         let q = acts.q.clone();
         self.give_back(n, acts);
         Ok((q, grads))

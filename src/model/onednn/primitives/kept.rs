@@ -478,7 +478,7 @@ fn flushed(x: f32) -> f32 {
 mod tests {
     use super::*;
     use crate::model::onednn::Onednn;
-    use crate::model::onednn::primitives::{Layer, Output, Weights, input};
+    use crate::model::onednn::primitives::{InputGradient, Layer, Output, Weights, input};
     use crate::model::params::{HostTensor, NamedParams};
 
     fn params(shape: &[usize], seed: usize) -> NamedParams {
@@ -502,7 +502,8 @@ mod tests {
             }
             let (n, ic, oc) = (4, 96, 48);
             let kept = Arc::new(KeptWeights::default());
-            let fc = Layer::inner_product(n, (ic, oc), (compute, Output::Linear), &kept).unwrap();
+            let kinds = (compute, Output::Linear, InputGradient::F32);
+            let fc = Layer::inner_product(n, (ic, oc), kinds, &kept).unwrap();
             let x: Vec<f32> = (0..n * ic).map(|i| (i % 17) as f32 / 8.0 - 1.0).collect();
             let bias = vec![0.5f32; oc];
             let forward = |p: &NamedParams, version| {
@@ -538,7 +539,8 @@ mod tests {
             assert_ne!(written, forward(&params(&[ic, oc], 1), None), "the new weights were read");
 
             let g = super::super::Geometry::new(32, 64, 4, 2, 0, 20);
-            let conv = Layer::conv(g, n, (compute, Output::Relu), &kept).unwrap();
+            let kinds = (compute, Output::Relu, InputGradient::F32);
+            let conv = Layer::conv(g, n, kinds, &kept).unwrap();
             let p = params(&[64, 32, 4, 4], 3);
             let mut y = vec![0.0f32; n * 64 * 9 * 9];
             let x = vec![0.25f32; n * 32 * 20 * 20];

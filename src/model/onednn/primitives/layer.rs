@@ -44,6 +44,35 @@ impl Output {
     }
 }
 
+/// What a layer's backward-data writes the input gradient in: float32, or (bfloat16's kernels
+/// only) bfloat16 where only a bfloat16 layer reads it (the Nature network's: each layer's
+/// output gradient is masked and read by bfloat16 kernels, so no float32 copy is written and
+/// read again).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InputGradient {
+    F32,
+    Bf16,
+}
+
+/// An input gradient's buffer for [`Layer::backward_data`], in the type its layer writes.
+pub enum GradientOut<'a> {
+    F32(&'a mut [f32]),
+    Bf16(&'a mut [u16]),
+}
+
+impl GradientOut<'_> {
+    /// Where it starts, and its size in bytes.
+    fn raw(&mut self) -> (*mut c_void, usize) {
+        match self {
+            GradientOut::F32(x) => (x.as_mut_ptr().cast(), size_of_val(*x)),
+            GradientOut::Bf16(x) => (x.as_mut_ptr().cast(), size_of_val(*x)),
+        }
+    }
+}
+
+/// What a layer computes in, what its forward writes, and what its backward-data writes.
+pub type Kinds = (Compute, Output, InputGradient);
+
 /// One convolution's geometry.
 #[derive(Debug, Clone, Copy)]
 pub struct Geometry {
@@ -233,7 +262,7 @@ impl Descriptors {
         w: &[usize],
         act_tag: i32,
         user_tag: i32,
-        (compute, output): (Compute, Output),
+        (compute, output, dx): Kinds,
     ) -> Result<Self, String> {
         let dt = match compute {
             Compute::F32 | Compute::Bf16Emulated => ffi::F32,
@@ -244,11 +273,18 @@ impl Descriptors {
             Output::ReluBf16 => return Err(format!("a bfloat16 output on {}", compute.name())),
             Output::Linear | Output::Relu | Output::Sum => ffi::F32,
         };
+        let diff_src_dt = match dx {
+            InputGradient::Bf16 if compute.bf16_outputs() => ffi::BF16,
+            InputGradient::Bf16 => {
+                return Err(format!("a bfloat16 input gradient on {}", compute.name()));
+            }
+            InputGradient::F32 => ffi::F32,
+        };
         Ok(Descriptors {
             src: md(src, dt, act_tag)?,
             dst: md(dst, dst_dt, act_tag)?,
             diff_dst: md(dst, dt, act_tag)?,
-            diff_src: md(src, ffi::F32, act_tag)?,
+            diff_src: md(src, diff_src_dt, act_tag)?,
             any_w: md(w, dt, ffi::TAG_ANY)?,
             any_dw: md(w, ffi::F32, ffi::TAG_ANY)?,
             user_w: md(w, ffi::F32, user_tag)?,
@@ -300,14 +336,15 @@ impl Layer {
         })
     }
 
-    /// A convolution of shape `g` on `n` samples, channels-last, its output `output`, its
-    /// weights kept in `kept`.
+    /// A convolution of shape `g` on `n` samples, channels-last, computing and writing as
+    /// `kinds` say, its weights kept in `kept`.
     pub fn conv(
         g: impl Into<Shape>,
         n: usize,
-        (compute, output): (Compute, Output),
+        kinds: Kinds,
         kept: &Arc<KeptWeights>,
     ) -> Result<Self, String> {
+        let (compute, output, _) = kinds;
         let g: Shape = g.into();
         let d = Descriptors::new(
             &[n, g.cin, g.side_in[0], g.side_in[1]],
@@ -315,7 +352,7 @@ impl Layer {
             &[g.cout, g.cin, g.k[0], g.k[1]],
             ffi::TAG_ACDB,
             ffi::TAG_ABCD,
-            (compute, output),
+            kinds,
         )?;
         let (e, null) = (dnnl().engine, std::ptr::null_mut());
         let s = g.stride.map(|s| s as i64);
@@ -400,16 +437,17 @@ impl Layer {
         }
     }
 
-    /// The head's hidden layer (`[in, out]` as Burn stores it) on `n` samples, its weights
-    /// kept in `kept`.
+    /// The head's hidden layer (`[in, out]` as Burn stores it) on `n` samples, computing and
+    /// writing as `kinds` say, its weights kept in `kept`.
     pub fn inner_product(
         n: usize,
         (ic, oc): (usize, usize),
-        (compute, output): (Compute, Output),
+        kinds: Kinds,
         kept: &Arc<KeptWeights>,
     ) -> Result<Self, String> {
+        let (compute, output, _) = kinds;
         let (src, dst, w) = ([n, ic], [n, oc], [oc, ic]);
-        let d = Descriptors::new(&src, &dst, &w, ffi::TAG_AB, ffi::TAG_BA, (compute, output))?;
+        let d = Descriptors::new(&src, &dst, &w, ffi::TAG_AB, ffi::TAG_BA, kinds)?;
         let (e, null) = (dnnl().engine, std::ptr::null_mut());
         let (mut f, mut bd) = (null, null);
         let attr = output.attr()?;
@@ -551,8 +589,11 @@ impl Layer {
         })
     }
 
-    /// The input gradient `dx` (float32) of the output gradient `dy`.
-    pub fn backward_data(&self, dy: &Input, w: Weight, dx: &mut [f32]) -> Result<(), String> {
+    /// The input gradient `dx` (of the layer's input size, in the type it was made to write:
+    /// [`InputGradient`]) of the output gradient `dy`.
+    pub fn backward_data(&self, dy: &Input, w: Weight, mut dx: GradientOut) -> Result<(), String> {
+        let dx = dx.raw();
+        assert_eq!(dx.1, size_of(&self.diff_src), "an input gradient of the layer's size and type");
         let mut wide = Vec::new();
         let dy = dy.read(self.compute, &mut wide);
         self.with_weights(w, Reader::BackwardData, |wb| {
@@ -561,7 +602,7 @@ impl Layer {
                 &[
                     (ffi::ARG_DIFF_DST, &self.diff_dst, dy),
                     (ffi::ARG_WEIGHTS, &self.bwd_data_w, wb),
-                    (ffi::ARG_DIFF_SRC, &self.diff_src, dx.as_mut_ptr().cast()),
+                    (ffi::ARG_DIFF_SRC, &self.diff_src, dx.0),
                 ],
             )
         })
@@ -624,7 +665,8 @@ mod tests {
                 continue; // no bfloat16 kernels on this CPU
             }
             let kept = Arc::new(KeptWeights::default());
-            let fc = Layer::inner_product(n, (ic, oc), (compute, Output::Linear), &kept).unwrap();
+            let kinds = (compute, Output::Linear, InputGradient::F32);
+            let fc = Layer::inner_product(n, (ic, oc), kinds, &kept).unwrap();
             assert!(fc.from_diff_w.is_none(), "{}: a reorder after the gradient", compute.name());
             let p = compute.precision();
             let (dw, db) = fc.backward_weights(&input(&x, p), &input(&dy, p)).unwrap();

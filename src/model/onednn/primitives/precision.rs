@@ -114,6 +114,20 @@ multiversion! {
     }
 }
 
+/// `dh` (bfloat16) zeroed in place where the ReLU's bfloat16 output `h` is not positive (as
+/// [`relu_mask_bf16_into`] reads it): the mask of a gradient oneDNN wrote in bfloat16.
+pub fn relu_mask_bf16(dh: &mut [u16], h: &[u16]) {
+    shares(dh, 1, |at, dh| mask_bf16(dh, &h[at..]));
+}
+
+multiversion! {
+    fn mask_bf16(dh: &mut [u16], h: &[u16]) {
+        for (d, &v) in dh.iter_mut().zip(h) {
+            *d = if v as i16 <= 0 { 0 } else { *d };
+        }
+    }
+}
+
 /// Stacked u8 frames as a bfloat16 network's input: [`super::frames_nhwc`]'s floats, each
 /// rounded to bfloat16 ([`bf16`]), written at once.
 pub fn frames_nhwc_bf16(obs: &[u8], out: &mut [u16]) {
