@@ -8,7 +8,9 @@
 //! as they are (8x8, stride 4) run so: oneDNN's backward passes ran faster on the folded forms
 //! (stride 1 across), the forward as fast (the AVX512-BF16 EPYC, docs/performance.md).
 
-use super::primitives::{Geometry, Shape, moved};
+use std::sync::Arc;
+
+use super::primitives::{Geometry, Moves, Shape};
 
 /// The folded convolution's shape for `g`: the same output.
 pub fn shape(g: Geometry) -> Shape {
@@ -28,19 +30,17 @@ pub fn shape(g: Geometry) -> Shape {
 
 /// Each weight's index in the parameters' `[o, c, ky, kx]` (`K x K` kernels) paired with its
 /// index in the folded convolution's `[o, (px, c), ky, bx]` (`kx = S bx + px`), for weights of
-/// `len` floats and `cout` outputs. Run at every reorder of a version (a few an update): one
-/// division by the runtime `cin` per kernel, the rest by constants.
-fn indices<const K: usize, const S: usize>(
-    len: usize,
-    cout: usize,
-) -> impl Iterator<Item = (usize, usize)> {
-    let cin = len / (cout * K * K);
-    (0..cout * cin).flat_map(move |oc| {
-        let (o, c) = (oc / cin, oc % cin);
-        (0..K * K).map(move |k| {
-            let (ky, kx) = (k / K, k % K);
-            let channel = (o * S + kx % S) * cin + c;
-            (oc * K * K + k, (channel * K + ky) * (K / S) + kx / S)
+/// `len` floats and `cout` outputs: worked out once for each size ([`Moves::of`]).
+fn moves<const K: usize, const S: usize>(len: usize, cout: usize) -> Arc<Moves> {
+    Moves::of(("folded columns", [K, S, len, cout]), || {
+        let cin = len / (cout * K * K);
+        (0..cout * cin).flat_map(move |oc| {
+            let (o, c) = (oc / cin, oc % cin);
+            (0..K * K).map(move |k| {
+                let (ky, kx) = (k / K, k % K);
+                let channel = (o * S + kx % S) * cin + c;
+                (oc * K * K + k, (channel * K + ky) * (K / S) + kx / S)
+            })
         })
     })
 }
@@ -48,12 +48,12 @@ fn indices<const K: usize, const S: usize>(
 /// Weights `[o, c, K, K]` of a convolution of stride `S` as its folded form's
 /// `[o, S c, K, K / S]`.
 pub fn weights<const K: usize, const S: usize>(w: &[f32], cout: usize) -> Vec<f32> {
-    moved(w, indices::<K, S>(w.len(), cout))
+    moves::<K, S>(w.len(), cout).forward(w)
 }
 
 /// The folded form's weight gradient `[o, S c, K, K / S]` as the convolution's `[o, c, K, K]`.
 pub fn weight_gradient<const K: usize, const S: usize>(dw: &[f32], cout: usize) -> Vec<f32> {
-    moved(dw, indices::<K, S>(dw.len(), cout).map(|(at, to)| (to, at)))
+    moves::<K, S>(dw.len(), cout).back(dw)
 }
 
 #[cfg(test)]

@@ -8,7 +8,9 @@
 //! rearranged when a layer reorders them (once per version, [`super::primitives::Weights`])
 //! and the weight gradient back, 8,192 floats each, on the host.
 
-use super::primitives::{Geometry, bf16, by_sample, moved, row_as};
+use std::sync::Arc;
+
+use super::primitives::{Geometry, Moves, bf16, by_sample, row_as};
 use crate::env::{FRAME_SIDE, STACK};
 use crate::simd::multiversion;
 
@@ -79,26 +81,28 @@ multiversion! {
 
 /// Each conv1 weight's index in the parameters' `[o, c, ky, kx]` paired with its index in the
 /// rearranged convolution's `[o, (c, dy, dx), by, bx]` (`ky = 4 by + dy`, `kx = 4 bx + dx`),
-/// for weights of `len` floats.
-fn indices(len: usize) -> impl Iterator<Item = (usize, usize)> {
-    let (k, s, k2) = (KERNEL, STRIDE, KERNEL / STRIDE);
-    (0..len).map(move |at| {
-        let (o_c, ky, kx) = (at / (k * k), at / k % k, at % k);
-        let channel = (o_c * s + ky % s) * s + kx % s;
-        (at, (channel * k2 + ky / s) * k2 + kx / s)
+/// for weights of `len` floats: worked out once for each size ([`Moves::of`]).
+fn moves(len: usize) -> Arc<Moves> {
+    Moves::of(("space-to-depth", [len, 0, 0, 0]), || {
+        let (k, s, k2) = (KERNEL, STRIDE, KERNEL / STRIDE);
+        (0..len).map(move |at| {
+            let (o_c, ky, kx) = (at / (k * k), at / k % k, at % k);
+            let channel = (o_c * s + ky % s) * s + kx % s;
+            (at, (channel * k2 + ky / s) * k2 + kx / s)
+        })
     })
 }
 
 /// conv1's weights `[o, 4, 8, 8]` as the rearranged convolution's `[o, 64, 2, 2]` (for any
 /// `_cout`: the rearrangement is within each output's weights).
 pub fn weights(w: &[f32], _cout: usize) -> Vec<f32> {
-    moved(w, indices(w.len()))
+    moves(w.len()).forward(w)
 }
 
 /// The rearranged convolution's weight gradient `[o, 64, 2, 2]` as conv1's `[o, 4, 8, 8]`
 /// (for any `_cout`, as [`weights`]).
 pub fn weight_gradient(dw: &[f32], _cout: usize) -> Vec<f32> {
-    moved(dw, indices(dw.len()).map(|(at, to)| (to, at)))
+    moves(dw.len()).back(dw)
 }
 
 #[cfg(test)]

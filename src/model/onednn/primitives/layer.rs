@@ -3,9 +3,10 @@
 //! layout ([`Weights`]) and reordered into the primitives' once per version of them
 //! ([`KeptWeights`]).
 
+use std::collections::HashMap;
 use std::ffi::c_void;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
 
 use super::buffers::{Buf, written_whole};
 use super::kept::{KeptWeights, Scatter};
@@ -184,12 +185,49 @@ pub fn next_version() -> u64 {
 /// gradient from the layer's, given the parameter's first dimension.
 pub type Arrange = fn(&[f32], usize) -> Vec<f32>;
 
-/// `x` with each element `at` moved to `to`, for the `(at, to)` of `moves` (a permutation of
-/// its indices): how an [`Arrange`] rearranges weights or brings a gradient back.
-pub fn moved(x: &[f32], moves: impl Iterator<Item = (usize, usize)>) -> Vec<f32> {
-    let mut out = vec![0.0; x.len()];
-    moves.for_each(|(at, to)| out[to] = x[at]);
-    out
+/// Where each element of a rearrangement's input goes (`to[at]`): an [`Arrange`]'s
+/// permutation, worked out once for its kind and size ([`Moves::of`]) and kept. Rearranging
+/// runs a few times an update (each new version of conv1's and conv2's weights, their
+/// gradients back); working the indices out every time took ~0.4 ms of a batch-32 update on
+/// the calling thread, the other one waiting (docs/performance.md).
+pub struct Moves(Vec<u32>);
+
+impl Moves {
+    /// The moves for `key` (the rearrangement's name and sizes), from `pairs` (each element's
+    /// `(at, to)`, a permutation of the indices) the first time it is asked for.
+    pub fn of<I: Iterator<Item = (usize, usize)>>(
+        key: (&'static str, [usize; 4]),
+        pairs: impl FnOnce() -> I,
+    ) -> Arc<Moves> {
+        type Table = HashMap<(&'static str, [usize; 4]), Arc<Moves>>;
+        static KEPT: OnceLock<Mutex<Table>> = OnceLock::new();
+        let mut kept = KEPT.get_or_init(Mutex::default).lock().unwrap_or_else(|e| e.into_inner());
+        let moves = kept.entry(key).or_insert_with(|| {
+            let mut to = Vec::new();
+            for (at, t) in pairs() {
+                if to.len() <= at {
+                    to.resize(at + 1, u32::MAX);
+                }
+                to[at] = u32::try_from(t).expect("a weight index within u32");
+            }
+            Arc::new(Moves(to))
+        });
+        moves.clone()
+    }
+
+    /// `x` with each element moved to where it goes: the weights in.
+    pub fn forward(&self, x: &[f32]) -> Vec<f32> {
+        assert_eq!(x.len(), self.0.len(), "as many values as moves");
+        let mut out = vec![0.0; x.len()];
+        x.iter().zip(&self.0).for_each(|(&v, &to)| out[to as usize] = v);
+        out
+    }
+
+    /// `y` with each element brought back from where it went: a gradient back.
+    pub fn back(&self, y: &[f32]) -> Vec<f32> {
+        assert_eq!(y.len(), self.0.len(), "as many values as moves");
+        self.0.iter().map(|&to| y[to as usize]).collect()
+    }
 }
 
 /// One weight of [`Weights`], with its path and version.

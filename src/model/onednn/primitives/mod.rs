@@ -13,7 +13,7 @@ mod precision;
 pub use buffers::{Buf, Spare, per_batch};
 pub use kept::{Copies, KeptWeights, Sink, Step};
 pub use layer::{
-    Arrange, Geometry, GradientOut, InputGradient, Layer, Output, Shape, Weight, Weights, moved,
+    Arrange, Geometry, GradientOut, InputGradient, Layer, Moves, Output, Shape, Weight, Weights,
     next_version,
 };
 pub use objects::{
