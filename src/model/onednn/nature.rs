@@ -1,10 +1,11 @@
 //! The Nature CNN on oneDNN: its three convolutions forward, backward-data and
 //! backward-weights as oneDNN primitives (float32, or bfloat16 inputs with float32
-//! accumulation and outputs), activations channels-last (`nhwc`) in float32 between them (in
-//! bfloat16 the first convolution as the 2x2 one it equals on the frames rearranged
-//! space-to-depth, [`Conv1`]; by default, [`Forms`], the second, and the first where not
-//! rearranged, as the convolutions they equal on their inputs' columns folded into channels,
-//! the same memory, [`super::columns`]); the head's hidden layer as a oneDNN inner product;
+//! accumulation; on bfloat16's kernels the outputs and input gradients written in bfloat16),
+//! activations channels-last (`nhwc`) between them (in bfloat16 the first convolution as the
+//! 2x2 one it equals on the frames rearranged space-to-depth, [`Conv1`]; by default,
+//! [`Forms`], the second, and the first where not rearranged, as the convolutions they equal
+//! on their inputs' columns folded into channels, the same memory, [`super::columns`]); the
+//! head's hidden layer as a oneDNN inner product;
 //! each of the four with its ReLU as a oneDNN post-op; the small output layer on the host.
 //! Weights come in and gradients go out in the parameters' own layout and names
 //! ([`NamedParams`]), so the optimizer, checkpoints and transfer are the host learner's;
@@ -186,7 +187,7 @@ impl Activations {
                 [vec![0; frames], vec![0; side(g1)], vec![0; side(g2)], vec![0; n * f]],
             ),
         };
-        let floats = [vec![0.0; side(g1)], vec![0.0; side(g2)], vec![0.0; side(g3)]];
+        let floats = || [vec![0.0; side(g1)], vec![0.0; side(g2)], vec![0.0; side(g3)]];
         let dh_bf = match net.precision() {
             Precision::F32 => Default::default(),
             Precision::Bf16 => [vec![0; side(g1)], vec![0; side(g2)], vec![0; side(g3)]],
@@ -197,7 +198,7 @@ impl Activations {
             true => {
                 (Default::default(), vec![0; side(g3)], Default::default(), vec![], vec![0; n * f])
             }
-            false => (floats.clone(), Vec::new(), floats, vec![0.0; n * f], vec![]),
+            false => (floats(), Vec::new(), floats(), vec![0.0; n * f], vec![]),
         };
         Activations {
             x0,
