@@ -22,7 +22,7 @@ fn train_a_little(agent: &mut Agent, replay: &Replay, heads: &[GameHead], update
     let mut rng = rand_pcg::Pcg64::new(1, 1);
     for _ in 0..updates {
         let b = replay.sample(agent.dqn.batch_size, 0.4, &mut rng).unwrap();
-        let s = agent.update(b, heads);
+        let s = agent.update(&b, heads);
         assert!(s.loss.is_finite());
     }
 }
@@ -160,7 +160,7 @@ fn updates_move_q_values_towards_their_targets() {
             b.rewards[i] = if i % 2 == 0 { 1.0 } else { 0.0 };
             b.discounts[i] = 0.0;
         }
-        agent.update(b, &heads);
+        agent.update(&b, &heads);
     }
     let q = agent.q_values(&obs[..OBS_BYTES]);
     assert!((q[3] - 1.0).abs() < 0.15, "Q(s, RIGHT) = {}", q[3]);
@@ -184,7 +184,7 @@ fn learners_agree(net: QNetworkConfig, dqn: DqnConfig, freeze: (usize, bool), ga
     let mut rng = rand_pcg::Pcg64::new(3, 3);
     for step in 0..4 {
         let b = replay.sample(host.dqn.batch_size, 0.4, &mut rng).unwrap();
-        let (sh, sa) = (host.update(b.clone(), &heads), auto.update(b, &heads));
+        let (sh, sa) = (host.update(&b, &heads), auto.update(&b, &heads));
         assert!(
             (sh.loss - sa.loss).abs() <= 1e-5 * sa.loss.abs().max(1e-3),
             "step {step}: loss {} vs {}",

@@ -58,7 +58,7 @@ fn impala_trains_on_autodiff_freezes_by_stage_and_round_trips() {
     let heads = [GameHead::new(&ToyGame::Catch.spec(), 18).unwrap()];
     let mut rng = rand_pcg::Pcg64::new(1, 1);
     for _ in 0..3 {
-        let s = agent.update(replay.sample(8, 0.4, &mut rng).unwrap(), &heads);
+        let s = agent.update(&replay.sample(8, 0.4, &mut rng).unwrap(), &heads);
         assert!(s.loss.is_finite());
     }
     let after = agent.online_params();

@@ -86,8 +86,8 @@ fn check(net: QNetworkConfig, dqn: DqnConfig, precision: Precision, freeze: usiz
     for (x, y) in qh.iter().zip(&qd) {
         assert!((x - y).abs() <= tol * qscale, "{precision:?}: Q {y} vs host {x}");
     }
-    let (sh, gh) = host.td_gradients(b.clone(), &heads);
-    let (sd, gd) = dnnl.td_gradients(b, &heads);
+    let (sh, gh) = host.td_gradients(&b, &heads);
+    let (sd, gd) = dnnl.td_gradients(&b, &heads);
     assert!(
         (sh.loss - sd.loss).abs() <= tol * sh.loss.abs().max(1e-6),
         "loss {} vs {}",
@@ -315,7 +315,7 @@ fn kept_weight_layouts_follow_every_change_of_the_weights() {
         // Acting reorders the weights for this batch size and keeps them.
         let mut before = dnnl.q_values(&obs);
         for update in 1..=3 {
-            assert!(dnnl.update(b.clone(), &heads).loss.is_finite());
+            assert!(dnnl.update(&b, &heads).loss.is_finite());
             let q = dnnl.q_values(&obs);
             reference.set_params(dnnl.online_params(), dnnl.target_params());
             assert_close(&q, &reference.q_values(&obs), 1e-4, &format!("after update {update}"));
@@ -350,8 +350,8 @@ fn kept_target_layouts_follow_every_change_of_the_target() {
         let (b, _) = batch(8);
         for update in 1..=5 {
             reference.set_params(dnnl.online_params(), dnnl.target_params());
-            let expected = reference.update(b.clone(), &heads).td_errors;
-            let td = dnnl.update(b.clone(), &heads).td_errors;
+            let expected = reference.update(&b, &heads).td_errors;
+            let td = dnnl.update(&b, &heads).td_errors;
             assert_close(&td, &expected, 1e-4, &format!("{what}, update {update}"));
         }
     }
@@ -377,12 +377,12 @@ fn weights_the_optimizer_wrote_in_place_give_the_reorders_bits() {
         let (b, obs) = batch(8);
         dnnl.q_values(&obs);
         for update in 1..=3 {
-            assert!(dnnl.update(b.clone(), &heads).loss.is_finite());
+            assert!(dnnl.update(&b, &heads).loss.is_finite());
             fresh.set_params(dnnl.online_params(), dnnl.target_params());
             let what = format!("{precision:?}, update {update}");
             assert_eq!(dnnl.q_values(&obs), fresh.q_values(&obs), "acting, {what}");
-            let (ours, grads) = dnnl.td_gradients(b.clone(), &heads);
-            let (theirs, expected) = fresh.td_gradients(b.clone(), &heads);
+            let (ours, grads) = dnnl.td_gradients(&b, &heads);
+            let (theirs, expected) = fresh.td_gradients(&b, &heads);
             assert_eq!(ours.td_errors, theirs.td_errors, "TD errors, {what}");
             assert!(grads == expected, "gradients, {what}");
         }
@@ -400,7 +400,7 @@ fn a_checkpoint_trained_on_onednn_continues_on_the_host_learner() {
     let heads = [GameHead::new(&ToyGame::Shoot.spec(), dnnl.num_actions()).unwrap()];
     let (b, obs) = batch(8);
     for _ in 0..3 {
-        assert!(dnnl.update(b.clone(), &heads).loss.is_finite());
+        assert!(dnnl.update(&b, &heads).loss.is_finite());
     }
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("a.safetensors");
@@ -413,7 +413,7 @@ fn a_checkpoint_trained_on_onednn_continues_on_the_host_learner() {
     for (x, y) in qa.iter().zip(&qb) {
         assert!((x - y).abs() <= 2e-4 * scale, "Q {y} vs {x}");
     }
-    assert!(back.update(b, &heads).loss.is_finite());
+    assert!(back.update(&b, &heads).loss.is_finite());
 }
 
 #[test]
@@ -423,7 +423,7 @@ fn the_onednn_clock_counts_an_updates_kernels_and_reorders() {
     let heads = [GameHead::new(&ToyGame::Shoot.spec(), dnnl.num_actions()).unwrap()];
     let (b, _) = batch(8);
     let before = uga::model::onednn::clock();
-    assert!(dnnl.update(b, &heads).loss.is_finite());
+    assert!(dnnl.update(&b, &heads).loss.is_finite());
     let spent = uga::model::onednn::clock().since(before);
     // Lower bounds only: other tests of this process may run oneDNN at the same time. An
     // update runs at least three convolutions and the head's layer forward (online and
@@ -446,7 +446,7 @@ fn neither_encoder_runs_on_onednns_reference_code() {
         for precision in [Precision::F32, Precision::Bf16] {
             let Some((_, mut dnnl)) = agents(net.clone(), dqn.clone(), precision) else { continue };
             let heads = [GameHead::new(&ToyGame::Shoot.spec(), dnnl.num_actions()).unwrap()];
-            assert!(dnnl.update(b.clone(), &heads).loss.is_finite());
+            assert!(dnnl.update(&b, &heads).loss.is_finite());
         }
     }
     let on_reference = uga::model::onednn::reference_kernels();

@@ -52,7 +52,7 @@ fn the_autodiff_learner_on_wgpu_matches_the_host_learner() {
     let mut rng = rand_pcg::Pcg64::new(3, 3);
     for step in 0..4 {
         let b = replay.sample(8, 0.4, &mut rng).unwrap();
-        let (sh, sg) = (host.update(b.clone(), &heads), gpu.update(b, &heads));
+        let (sh, sg) = (host.update(&b, &heads), gpu.update(&b, &heads));
         assert!(
             close(sg.loss, sh.loss, 1e-4, 1e-3),
             "step {step}: loss {} vs {}",

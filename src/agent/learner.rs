@@ -77,7 +77,7 @@ impl Agent {
     /// One gradient step on `batch`; `heads[g]` gives game `g`'s legal actions. With anchors
     /// from earlier stages (elastic weight consolidation) their penalty's gradient joins the
     /// TD loss's before the optimizer sees it.
-    pub fn update(&mut self, batch: Batch, heads: &[GameHead]) -> UpdateStats {
+    pub fn update(&mut self, batch: &Batch, heads: &[GameHead]) -> UpdateStats {
         let ewc = self.dqn.ewc.as_ref().map(|c| c.lambda).filter(|_| !self.ewc.by_path.is_empty());
         let (mut stats, grads) = self.gradients(batch, heads, ewc);
         stats.grad_norm = match self.nets {
@@ -93,11 +93,19 @@ impl Agent {
         stats
     }
 
+    /// The threads the host's passes of its updates run on: oneDNN's OpenMP team on the
+    /// oneDNN learner, Rayon's pool otherwise. A trainer gathers its batches on them too
+    /// ([`crate::agent::Replay::sample_into`]).
+    pub fn host_threads(&self) -> Threads {
+        if self.onednn.is_some() { Threads::OpenMp } else { Threads::Rayon }
+    }
+
     /// The optimizer's step on host weights; returns the gradients' norm. A soft target
     /// follows in the same pass, on the learner's threads, and on oneDNN the pass writes both
     /// networks' new weights into the layouts oneDNN read their last versions in too
     /// ([`onednn::KeptWeights::step`]).
     fn step_host(&mut self, grads: Grads) -> f32 {
+        let threads = self.host_threads();
         let Networks::Host { online, target } = &mut self.nets else { unreachable!("host") };
         let tau = match self.dqn.target_update {
             TargetUpdate::Soft { tau } => Some(tau),
@@ -109,7 +117,6 @@ impl Agent {
         });
         let none = onednn::Copies::default();
         let copies = kept.as_ref().map_or(&none, |step| &step.copies);
-        let threads = if kept.is_some() { Threads::OpenMp } else { Threads::Rayon };
         let follow = tau.map(|tau| Follow { target, tau });
         let how = HostStep { follow, threads, copies };
         let norm = self.optim.step_host_by_path(online, grads, &self.dqn, how);
@@ -135,7 +142,7 @@ impl Agent {
 
     /// The TD loss's gradients on `batch` by parameter path, and what the loss measured
     /// (`grad_norm` is left for the optimizer step to fill in). Nothing changes.
-    pub fn td_gradients(&mut self, batch: Batch, heads: &[GameHead]) -> (UpdateStats, Grads) {
+    pub fn td_gradients(&mut self, batch: &Batch, heads: &[GameHead]) -> (UpdateStats, Grads) {
         self.gradients(batch, heads, None)
     }
 
@@ -144,7 +151,7 @@ impl Agent {
     /// learners add its gradient on the host. What the loss measured stays the TD loss's.
     fn gradients(
         &mut self,
-        batch: Batch,
+        batch: &Batch,
         heads: &[GameHead],
         ewc: Option<f32>,
     ) -> (UpdateStats, Grads) {
@@ -174,7 +181,7 @@ impl Agent {
         let mut sum = Grads::new();
         let mut n = 0usize;
         for batch in batches {
-            let (_, grads) = self.td_gradients(batch, heads);
+            let (_, grads) = self.td_gradients(&batch, heads);
             super::ewc::accumulate_squares(&mut sum, &grads);
             n += 1;
         }
@@ -193,7 +200,7 @@ impl Agent {
     }
 
     /// The CPU learner: the network's own forward and backward on host memory.
-    fn gradients_host(&mut self, batch: Batch, masks: &[bool]) -> (UpdateStats, Grads) {
+    fn gradients_host(&mut self, batch: &Batch, masks: &[bool]) -> (UpdateStats, Grads) {
         let Networks::Host { online, target } = &mut self.nets else {
             unreachable!("host networks")
         };
@@ -216,18 +223,18 @@ impl Agent {
             // Target: r + gamma^m * Q_target(s', argmax over legal actions).
             let qt = host::Net::new(target, &self.net).forward(ws, &batch.next_states, b);
             let online_next = self.dqn.double_dqn.then(|| o.forward(ws, &batch.next_states, b));
-            let y = td_targets(&batch, &qt, online_next.as_deref(), masks, a);
-            let grad = huber_grad(&batch, &y, delta);
+            let y = td_targets(batch, &qt, online_next.as_deref(), masks, a);
+            let grad = huber_grad(batch, &y, delta);
             let (q, grads) = o.forward_backward(ws, &batch.states, b, frozen, grad);
             (q, y, grads)
         };
         let grads: Grads = grads.into_iter().map(|(k, t)| (k, t.data)).collect();
-        (td_stats(&q, &y, &batch, a, delta), grads)
+        (td_stats(&q, &y, batch, a, delta), grads)
     }
 
     /// The host-held weights' passes on oneDNN ([`crate::model::onednn::Net`]): the
     /// same target, loss and gradients as [`Self::gradients_host`].
-    fn gradients_onednn(&mut self, batch: Batch, masks: &[bool]) -> (UpdateStats, Grads) {
+    fn gradients_onednn(&mut self, batch: &Batch, masks: &[bool]) -> (UpdateStats, Grads) {
         let Networks::Host { online, target } = &self.nets else { unreachable!("host networks") };
         let net = self.onednn.as_ref().expect("a oneDNN learner").clone();
         let (b, a) = (batch.len(), self.net.num_actions);
@@ -238,20 +245,20 @@ impl Agent {
         let qt = forward(onednn::Weights { params: target, version: Some(self.target_version) });
         let online = onednn::Weights { params: online, version: Some(self.online_version) };
         let online_next = self.dqn.double_dqn.then(|| forward(online));
-        let y = td_targets(&batch, &qt, online_next.as_deref(), masks, a);
-        let grad = huber_grad(&batch, &y, delta);
+        let y = td_targets(batch, &qt, online_next.as_deref(), masks, a);
+        let grad = huber_grad(batch, &y, delta);
         let (q, grads) = net
             .forward_backward(online, &batch.states, b, frozen, grad)
             .unwrap_or_else(|e| fail(e));
         let grads: Grads = grads.into_iter().map(|(k, t)| (k, t.data)).collect();
-        (td_stats(&q, &y, &batch, a, delta), grads)
+        (td_stats(&q, &y, batch, a, delta), grads)
     }
 
     /// Burn's autodiff on Burn modules (any backend); with `ewc` (its lambda) the loss that
     /// goes backward carries the anchors' penalty, computed on the device.
     fn gradients_modules(
         &mut self,
-        batch: Batch,
+        batch: &Batch,
         masks: &[bool],
         ewc: Option<f32>,
     ) -> (UpdateStats, Grads) {
@@ -280,11 +287,14 @@ impl Agent {
         let y = Tensor::<2>::from_data(TensorData::new(y, [b, 1]), &train_device);
 
         let q = online.forward_input(states(&batch.states, net, &train_device));
-        let actions =
-            Tensor::<2, Int>::from_data(TensorData::new(batch.actions, [b, 1]), &train_device);
+        let actions = Tensor::<2, Int>::from_data(
+            TensorData::new(batch.actions.clone(), [b, 1]),
+            &train_device,
+        );
         let q_sa = q.clone().gather(1, actions);
         let td = q_sa - y;
-        let weights = Tensor::<2>::from_data(TensorData::new(batch.weights, [b, 1]), &train_device);
+        let weights =
+            Tensor::<2>::from_data(TensorData::new(batch.weights.clone(), [b, 1]), &train_device);
         let loss = (huber(td.clone(), self.dqn.huber_delta) * weights).mean();
 
         let loss_value: f32 =

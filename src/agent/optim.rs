@@ -221,7 +221,8 @@ fn norm_of(grads: &BTreeMap<String, Vec<f32>>) -> f32 {
     blocks.map(sum_squares).sum::<f64>().sqrt() as f32
 }
 
-/// The threads a host step runs on.
+/// The threads the host's passes of an update run on (the optimizer's step, the replay's
+/// gather of a batch): the learner's own.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Threads {
     /// Rayon's pool: the host learner's.

@@ -114,7 +114,7 @@ pub(super) fn rehearsal_figures(
     let mut rng = rand_pcg::Pcg64::seed_from_u64(1);
     let mut time = |memories: &[Replay], sizes: &[usize]| {
         let times = time_ms(0, cfg.iters.max(5), || {
-            let batch = crate::train::sample_mixed(memories, sizes, 0.4, &mut rng);
+            let batch = crate::train::sample_mixed_new(memories, sizes, 0.4, &mut rng);
             std::hint::black_box(batch.expect("the memories hold enough"));
         });
         median_min(times).0

@@ -82,7 +82,7 @@ pub(super) fn time_updates(
     for i in 0..warmup + iters {
         let b = replay.sample(batch, 0.4, rng).expect("replay holds enough");
         let t = Instant::now();
-        agent.update(b, std::slice::from_ref(head));
+        agent.update(&b, std::slice::from_ref(head));
         if i >= warmup {
             times.push(t.elapsed().as_secs_f64() * 1e3);
         }

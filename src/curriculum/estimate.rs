@@ -347,7 +347,7 @@ fn time_learner(
     for k in 0..=TIMED_UPDATES {
         let Some(batch) = replay.sample(dqn.batch_size, 0.4, &mut rng) else { break };
         let t = Instant::now();
-        let _ = agent.update(batch, &heads);
+        let _ = agent.update(&batch, &heads);
         if k > 0 {
             updates.push(t.elapsed().as_secs_f64());
         }

@@ -144,13 +144,13 @@ impl Trainer<'_> {
                 continue;
             }
             let beta = dqn.priority_beta(agent.counters.agent_steps);
-            let Some((mut batch, spans)) =
-                sample_mixed(&world.replays, &world.batch_sizes, beta, &mut agent.rng)
+            let into = (&mut world.batch, agent.host_threads());
+            let Some(spans) =
+                sample_mixed(&world.replays, &world.batch_sizes, beta, &mut agent.rng, into)
             else {
                 continue;
             };
-            let indices = std::mem::take(&mut batch.indices);
-            let stats = agent.update(batch, &world.heads);
+            let stats = agent.update(&world.batch, &world.heads);
             if !stats.loss.is_finite() {
                 return Err(Error::Diverged {
                     stage: stage.name.clone(),
@@ -161,7 +161,7 @@ impl Trainer<'_> {
             }
             for (g, (lo, hi)) in spans.iter().enumerate() {
                 world.replays[g].update_priorities(
-                    &indices[*lo..*hi],
+                    &world.batch.indices[*lo..*hi],
                     &stats.td_errors[*lo..*hi],
                     dqn.priority_eps,
                 );

@@ -3,6 +3,7 @@
 
 use super::{Observer, Trainer};
 use crate::Result;
+use crate::agent::optim::Threads;
 use crate::agent::{Agent, Batch, GameHead, Replay};
 use crate::env::{self, VecEnv};
 
@@ -21,6 +22,8 @@ pub(super) struct World {
     pub(super) pending_updates: f64,
     /// The environment actions of one game's picks, reused every step.
     actions: Vec<u32>,
+    /// The batch every update is sampled into, its buffers kept ([`sample_mixed`]).
+    pub(super) batch: Batch,
 }
 
 /// What the agent chose in one game's environments this step.
@@ -79,6 +82,7 @@ impl Trainer<'_> {
             update_every: dqn.update_every,
             pending_updates: 0.0,
             actions: Vec::new(),
+            batch: Batch::default(),
         };
         for (g, game) in stage.games.iter().enumerate() {
             let mut env = env::make(game, &stage.env)?;
@@ -137,35 +141,36 @@ pub(super) fn batch_shares(total: usize, weights: &[f32]) -> Vec<usize> {
     sizes
 }
 
-/// One batch mixing the games' memories by their shares; returns each game's span in it.
+/// One batch mixing the games' memories by their shares, sampled into `out` (emptied first,
+/// its buffers kept), the observations gathered on `threads`; returns each game's span in it,
+/// or None where a memory could not give its share.
 pub(crate) fn sample_mixed(
     replays: &[Replay],
     sizes: &[usize],
     beta: f32,
     rng: &mut impl rand::Rng,
-) -> Option<(Batch, Vec<(usize, usize)>)> {
-    if let [replay] = replays {
-        // One game: its batch as sampled, no second copy.
-        let batch = replay.sample(sizes[0], beta, rng)?;
-        let n = batch.len();
-        return Some((batch, vec![(0, n)]));
-    }
-    let mut out = Batch::default();
+    (out, threads): (&mut Batch, Threads),
+) -> Option<Vec<(usize, usize)>> {
+    out.clear();
     let mut spans = Vec::with_capacity(replays.len());
     for (r, &b) in replays.iter().zip(sizes) {
         let lo = out.len();
-        if b > 0 {
-            let part = r.sample(b, beta, rng)?;
-            out.states.extend_from_slice(&part.states);
-            out.next_states.extend_from_slice(&part.next_states);
-            out.actions.extend_from_slice(&part.actions);
-            out.rewards.extend_from_slice(&part.rewards);
-            out.discounts.extend_from_slice(&part.discounts);
-            out.games.extend_from_slice(&part.games);
-            out.weights.extend_from_slice(&part.weights);
-            out.indices.extend_from_slice(&part.indices);
+        if b > 0 && !r.sample_into(out, b, beta, rng, threads) {
+            return None;
         }
         spans.push((lo, out.len()));
     }
+    Some(spans)
+}
+
+/// [`sample_mixed`] into a batch of its own, gathered on Rayon's threads.
+pub(crate) fn sample_mixed_new(
+    replays: &[Replay],
+    sizes: &[usize],
+    beta: f32,
+    rng: &mut impl rand::Rng,
+) -> Option<(Batch, Vec<(usize, usize)>)> {
+    let mut out = Batch::default();
+    let spans = sample_mixed(replays, sizes, beta, rng, (&mut out, Threads::Rayon))?;
     Some((out, spans))
 }

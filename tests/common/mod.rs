@@ -292,8 +292,8 @@ pub fn ewc_learners_agree(device: &burn::prelude::Device) -> uga::agent::Agent {
     auto.consolidate(fa);
     for step in 0..6 {
         let b = replay.sample(6, 0.4, &mut rng).unwrap();
-        let (sh, sa) = (host.update(b.clone(), &heads), auto.update(b.clone(), &heads));
-        free.update(b, &heads);
+        let (sh, sa) = (host.update(&b, &heads), auto.update(&b, &heads));
+        free.update(&b, &heads);
         let near = |x: f32, y: f32| (x - y).abs() <= 1e-3 * y.abs().max(1e-3);
         assert!(near(sh.loss, sa.loss), "step {step}: TD loss {} vs {}", sh.loss, sa.loss);
         assert!(

@@ -9,9 +9,12 @@
 //! Prioritized sampling draws from a [`SumTree`]; [`file`] is the memory's file format (for
 //! resumes and rehearsal).
 
+use std::mem::MaybeUninit;
+
 use rand::Rng;
 use rayon::prelude::*;
 
+use crate::agent::optim::Threads;
 use crate::env::ObsShape;
 
 mod file;
@@ -43,6 +46,20 @@ pub struct Batch {
 impl Batch {
     pub fn len(&self) -> usize {
         self.actions.len()
+    }
+
+    /// No samples, its buffers kept for the next ([`Replay::sample_into`]).
+    pub fn clear(&mut self) {
+        let Batch { states, next_states, actions, rewards, discounts, games, weights, indices } =
+            self;
+        states.clear();
+        next_states.clear();
+        actions.clear();
+        rewards.clear();
+        discounts.clear();
+        games.clear();
+        weights.clear();
+        indices.clear();
     }
     pub fn is_empty(&self) -> bool {
         self.actions.is_empty()
@@ -280,18 +297,19 @@ impl Replay {
     }
 
     /// Writes the stack ending at entry `e` into `out`.
-    fn stack_into(&self, s: &Stream, e: u64, out: &mut [u8]) {
+    fn stack_into(&self, s: &Stream, e: u64, out: &mut [MaybeUninit<u8>]) {
         let cap = self.cap as u64;
         let (stack, frame) = (self.shape.stack, self.shape.frame_bytes());
+        assert_eq!(out.len(), stack * frame, "a stack's bytes");
         let mut present = true;
         for t in 0..stack {
             let dst = &mut out[(stack - 1 - t) * frame..(stack - t) * frame];
             if present {
                 let slot = ((e - t as u64) % cap) as usize;
-                dst.copy_from_slice(&s.frames[slot * frame..(slot + 1) * frame]);
+                dst.write_copy_of_slice(&s.frames[slot * frame..(slot + 1) * frame]);
                 present = !s.start[slot];
             } else {
-                dst.fill(0);
+                dst.fill(MaybeUninit::new(0));
             }
         }
     }
@@ -308,8 +326,26 @@ impl Replay {
 
     /// Samples `batch` transitions, uniformly or by priority.
     pub fn sample(&self, batch: usize, beta: f32, rng: &mut impl Rng) -> Option<Batch> {
+        let mut out = Batch::default();
+        self.sample_into(&mut out, batch, beta, rng, Threads::Rayon).then_some(out)
+    }
+
+    /// [`Replay::sample`] appended to `out` (cleared by the caller for a batch of its own),
+    /// its observations gathered on `threads`: a trainer keeps one batch and refills it, so
+    /// the 7 MB of a batch-128 update's observations are neither zeroed nor faulted in again
+    /// at every update (~0.3 ms each), and a oneDNN learner's gather runs on OpenMP's threads
+    /// beside its spinning worker (on Rayon's, ~0.5 ms slower; docs/performance.md). False,
+    /// `out` as it was, where the memory has too few entries or no valid ones.
+    pub fn sample_into(
+        &self,
+        out: &mut Batch,
+        batch: usize,
+        beta: f32,
+        rng: &mut impl Rng,
+        threads: Threads,
+    ) -> bool {
         if self.len() < batch {
-            return None;
+            return false;
         }
         let total = self.streams.len() * self.cap;
         let mut picks: Vec<(usize, f32)> = Vec::with_capacity(batch);
@@ -317,7 +353,7 @@ impl Replay {
         while picks.len() < batch {
             tries += 1;
             if tries > batch * 1000 {
-                return None;
+                return false;
             }
             let (index, prob) = match &self.tree {
                 Some(tree) => {
@@ -336,26 +372,15 @@ impl Replay {
             }
         }
         let n = self.len() as f32;
-        let mut weights: Vec<f32> = if self.tree.is_some() {
+        let weights: Vec<f32> = if self.tree.is_some() {
             picks.iter().map(|&(_, p)| (n * p.max(1e-12)).powf(-beta)).collect()
         } else {
             vec![1.0; batch]
         };
         let wmax = weights.iter().cloned().fold(0.0f32, f32::max).max(1e-12);
-        weights.iter_mut().for_each(|w| *w /= wmax);
-
-        let bytes = self.shape.bytes();
-        let mut out = Batch {
-            states: vec![0; batch * bytes],
-            next_states: vec![0; batch * bytes],
-            actions: Vec::with_capacity(batch),
-            rewards: Vec::with_capacity(batch),
-            discounts: Vec::with_capacity(batch),
-            games: Vec::with_capacity(batch),
-            weights,
-            indices: picks.iter().map(|p| p.0).collect(),
-        };
-        let mut nexts = Vec::with_capacity(batch);
+        out.weights.extend(weights.iter().map(|w| w / wmax));
+        out.indices.extend(picks.iter().map(|p| p.0));
+        let (mut states, mut nexts) = (Vec::with_capacity(batch), Vec::with_capacity(batch));
         for &(index, _) in &picks {
             let (stream, e) = self.locate(index).expect("picked entries are written");
             let s = &self.streams[stream];
@@ -379,18 +404,35 @@ impl Replay {
             out.rewards.push(ret);
             out.discounts.push(disc);
             out.games.push(s.game);
-            nexts.push((stream, e - 1, last));
+            states.push((stream, e - 1));
+            nexts.push((stream, last));
         }
-        out.states
-            .par_chunks_mut(bytes)
-            .zip(out.next_states.par_chunks_mut(bytes))
-            .zip(nexts.par_iter())
-            .for_each(|((st, nx), &(stream, prev, last))| {
-                let s = &self.streams[stream];
-                self.stack_into(s, prev, st);
-                self.stack_into(s, last, nx);
-            });
-        Some(out)
+        self.gather(&mut out.states, &states, threads);
+        self.gather(&mut out.next_states, &nexts, threads);
+        true
+    }
+
+    /// The stacks of `entries` (stream, entry) appended to `out`, written straight into its
+    /// spare capacity (no zeroing first), on `threads`.
+    fn gather(&self, out: &mut Vec<u8>, entries: &[(usize, u64)], threads: Threads) {
+        let bytes = self.shape.bytes();
+        let (len, added) = (out.len(), entries.len() * bytes);
+        out.reserve(added);
+        let spare = &mut out.spare_capacity_mut()[..added];
+        let fill = |at: usize, part: &mut [MaybeUninit<u8>]| {
+            for (slot, &(stream, e)) in part.chunks_exact_mut(bytes).zip(&entries[at / bytes..]) {
+                self.stack_into(&self.streams[stream], e, slot);
+            }
+        };
+        match threads {
+            Threads::OpenMp => crate::model::onednn::shares(spare, bytes, fill),
+            Threads::Rayon => {
+                spare.par_chunks_mut(bytes).enumerate().for_each(|(k, slot)| fill(k * bytes, slot))
+            }
+        }
+        // SAFETY: every slot of `bytes` in the `added` bytes after `len` was written whole
+        // (`stack_into` writes each of its frames, copied or zero).
+        unsafe { out.set_len(len + added) };
     }
 
     /// Sets priorities from the batch's TD errors.
@@ -415,6 +457,45 @@ mod tests {
         let mut o = vec![0u8; OBS_BYTES];
         o[(STACK - 1) * FRAME_PIXELS..].fill(v);
         o
+    }
+
+    /// A batch refilled in place, on either learner's threads, is the batch sampled afresh:
+    /// its earlier contents gone, every stack written (episode starts' zeros included).
+    #[test]
+    fn a_batch_refilled_on_either_threads_is_a_fresh_sample() {
+        let mut r = Replay::new(ObsShape::ATARI, 64, &[0, 0], true, 0.6, 0.99, 1);
+        for env in 0..2 {
+            r.push_start(env, &obs_with(1 + env as u8));
+            // Episodes of 13 frames, each ending terminal, the next starting afresh.
+            for v in 2..=40u8 {
+                let o = obs_with(v + 100 * env as u8);
+                match v % 13 {
+                    0 => r.push_start(env, &o),
+                    k => r.push_step(env, &o, v % 4, v as f32, k == 12),
+                }
+            }
+        }
+        let fresh = |seed| r.sample(12, 0.5, &mut rand_pcg::Pcg64::seed_from_u64(seed)).unwrap();
+        let mut threads = vec![Threads::Rayon];
+        if crate::model::onednn::Onednn::get().is_ok() {
+            threads.push(Threads::OpenMp); // its gather runs on oneDNN's OpenMP threads
+        }
+        for t in threads {
+            let mut kept = fresh(7);
+            kept.states.iter_mut().for_each(|b| *b = 0xAB);
+            for seed in [3, 4] {
+                kept.clear();
+                let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
+                assert!(r.sample_into(&mut kept, 12, 0.5, &mut rng, t));
+                let want = fresh(seed);
+                assert!(kept.states == want.states, "{t:?}: the states differ");
+                assert!(kept.next_states == want.next_states, "{t:?}: the next states differ");
+                assert_eq!((&kept.actions, &kept.indices), (&want.actions, &want.indices));
+                assert_eq!((&kept.weights, &kept.discounts), (&want.weights, &want.discounts));
+            }
+            assert!(kept.states.iter().any(|&b| b == 0), "an episode's first stack has zeros");
+            assert!(!kept.states.contains(&0xAB), "nothing of the earlier contents is left");
+        }
     }
 
     #[test]

@@ -30,7 +30,7 @@ pub use library::{
 pub use nature::{Conv1, Forms};
 pub use primitives::{
     Clock, Compute, Copies, KeptWeights, Sink, Step, Weights, clock, each, next_version,
-    reference_kernels,
+    reference_kernels, shares,
 };
 
 pub use super::Precision;
