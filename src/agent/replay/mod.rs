@@ -493,7 +493,7 @@ mod tests {
                 assert_eq!((&kept.actions, &kept.indices), (&want.actions, &want.indices));
                 assert_eq!((&kept.weights, &kept.discounts), (&want.weights, &want.discounts));
             }
-            assert!(kept.states.iter().any(|&b| b == 0), "an episode's first stack has zeros");
+            assert!(kept.states.contains(&0), "an episode's first stack has zeros");
             assert!(!kept.states.contains(&0xAB), "nothing of the earlier contents is left");
         }
     }
