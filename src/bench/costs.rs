@@ -112,10 +112,13 @@ pub(super) fn rehearsal_figures(
         })
         .collect();
     let mut rng = rand_pcg::Pcg64::seed_from_u64(1);
+    // Refilling one kept batch, as the trainer does (the host learner's threads).
+    let mut kept = crate::agent::Batch::default();
     let mut time = |memories: &[Replay], sizes: &[usize]| {
         let times = time_ms(0, cfg.iters.max(5), || {
-            let batch = crate::train::sample_mixed_new(memories, sizes, 0.4, &mut rng);
-            std::hint::black_box(batch.expect("the memories hold enough"));
+            let into = (&mut kept, crate::agent::optim::Threads::Rayon);
+            let spans = crate::train::sample_mixed(memories, sizes, 0.4, &mut rng, into);
+            std::hint::black_box(spans.expect("the memories hold enough"));
         });
         median_min(times).0
     };

@@ -33,7 +33,7 @@ use crate::{Error, Result};
 
 pub use group::train_group;
 pub use state::TrainerState;
-pub(crate) use world::sample_mixed_new;
+pub(crate) use world::sample_mixed;
 
 /// Hooks for whoever runs training (the CLI draws progress bars; the library never prints).
 pub trait Observer {

@@ -2,7 +2,7 @@
 //! rehearses, kept beside the checkpoints, and elastic weight consolidation's anchors; and,
 //! at a rehearsing stage's start, those kept memories added to its world.
 
-use super::world::{World, batch_shares, sample_mixed_new};
+use super::world::{World, batch_shares, mixed_batch};
 use super::{Observer, Trainer};
 use crate::agent::{Agent, Batch, GameHead};
 use crate::curriculum::{EvalTarget, Rehearsal};
@@ -75,7 +75,7 @@ impl Trainer<'_> {
             self.plan.seed.wrapping_add(31 * index as u64),
         );
         let batches: Vec<Batch> = (0..cfg.fisher_batches)
-            .filter_map(|_| sample_mixed_new(own, sizes, 1.0, &mut rng).map(|(b, _)| b))
+            .filter_map(|_| mixed_batch(own, sizes, 1.0, &mut rng).map(|(b, _)| b))
             .collect();
         if batches.is_empty() {
             return Err(Error::Invalid(format!(

@@ -164,7 +164,7 @@ pub(crate) fn sample_mixed(
 }
 
 /// [`sample_mixed`] into a batch of its own, gathered on Rayon's threads.
-pub(crate) fn sample_mixed_new(
+pub(crate) fn mixed_batch(
     replays: &[Replay],
     sizes: &[usize],
     beta: f32,
