@@ -371,14 +371,17 @@ impl Replay {
                 picks.push((index, prob));
             }
         }
-        let n = self.len() as f32;
-        let weights: Vec<f32> = if self.tree.is_some() {
-            picks.iter().map(|&(_, p)| (n * p.max(1e-12)).powf(-beta)).collect()
-        } else {
-            vec![1.0; batch]
-        };
+        // Importance weights, appended to `out`'s and scaled there by this sample's largest.
+        let (n, first) = (self.len() as f32, out.weights.len());
+        match self.tree {
+            Some(_) => {
+                out.weights.extend(picks.iter().map(|&(_, p)| (n * p.max(1e-12)).powf(-beta)))
+            }
+            None => out.weights.resize(first + batch, 1.0),
+        }
+        let weights = &mut out.weights[first..];
         let wmax = weights.iter().cloned().fold(0.0f32, f32::max).max(1e-12);
-        out.weights.extend(weights.iter().map(|w| w / wmax));
+        weights.iter_mut().for_each(|w| *w /= wmax);
         out.indices.extend(picks.iter().map(|p| p.0));
         let (mut states, mut nexts) = (Vec::with_capacity(batch), Vec::with_capacity(batch));
         for &(index, _) in &picks {

@@ -1,7 +1,7 @@
 //! The Q head on oneDNN, shared by the encoders: its hidden layer (features -> hidden, ReLU) an
 //! inner product, its small output layer (and the dueling value stream) on the host.
 
-use super::primitives::{GradientOut, Input, Layer, Weights, input, relu_mask};
+use super::primitives::{GradientOut, Input, Layer, Weights, input, positive_bf16, relu_mask};
 use crate::model::Precision;
 use crate::model::host::{self, gemm as mm};
 use crate::model::params::{HostTensor, NamedParams};
@@ -157,7 +157,7 @@ pub(super) fn unflatten_masked_bf16(
             for q in 0..pos {
                 for ch in 0..c {
                     let last = q * c + ch;
-                    d[last] = if h[last] as i16 <= 0 { 0 } else { s[ch * pos + q] };
+                    d[last] = if positive_bf16(h[last]) { s[ch * pos + q] } else { 0 };
                 }
             }
         }

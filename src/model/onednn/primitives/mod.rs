@@ -22,5 +22,5 @@ pub use objects::{
 pub use passes::{add_masked, by_sample, each, frames_nhwc, relu_into, relu_mask, row_as, shares};
 pub use precision::{
     Compute, Input, add_masked_bf16, bf16, frames_nhwc_bf16, input, input_in, par_bf16_into,
-    relu_bf16_into, relu_mask_bf16, relu_mask_bf16_into,
+    positive_bf16, relu_bf16_into, relu_mask_bf16, relu_mask_bf16_into,
 };

@@ -63,6 +63,13 @@ pub fn bf16(x: f32) -> u16 {
     (b.wrapping_add(0x7fff + ((b >> 16) & 1)) >> 16) as u16
 }
 
+/// Whether a bfloat16 (a ReLU's output) is positive: not zero, not negative (-0 included), the
+/// one test every mask of a bfloat16 output makes.
+#[inline(always)]
+pub fn positive_bf16(v: u16) -> bool {
+    v as i16 > 0
+}
+
 /// [`bf16`] of every element, on every core.
 pub fn to_bf16(x: &[f32]) -> Vec<u16> {
     let mut out = vec![0u16; x.len()];
@@ -93,8 +100,7 @@ pub fn add_masked_bf16(y: &mut [f32], dh: &[f32], h: &[u16]) {
 multiversion! {
     fn plus_masked_bf16(y: &mut [f32], dh: &[f32], h: &[u16]) {
         for ((y, &d), &v) in y.iter_mut().zip(dh).zip(h) {
-            // The sign bit set (-0) or all zero: not positive.
-            *y += if v as i16 > 0 { d } else { 0.0 };
+            *y += if positive_bf16(v) { d } else { 0.0 };
         }
     }
 }
@@ -109,7 +115,7 @@ pub fn relu_mask_bf16_into(dh: &[f32], h: &[u16], out: &mut [u16]) {
 multiversion! {
     fn masked_bf16(dh: &[f32], h: &[u16], out: &mut [u16]) {
         for ((o, &d), &v) in out.iter_mut().zip(dh).zip(h) {
-            *o = if v as i16 <= 0 { 0 } else { bf16(d) };
+            *o = if positive_bf16(v) { bf16(d) } else { 0 };
         }
     }
 }
@@ -123,7 +129,7 @@ pub fn relu_mask_bf16(dh: &mut [u16], h: &[u16]) {
 multiversion! {
     fn mask_bf16(dh: &mut [u16], h: &[u16]) {
         for (d, &v) in dh.iter_mut().zip(h) {
-            *d = if v as i16 <= 0 { 0 } else { *d };
+            *d = if positive_bf16(v) { *d } else { 0 };
         }
     }
 }
